@@ -1,0 +1,290 @@
+"""Gradient-safe vector and quaternion primitives.
+
+Conventions (SPEC §1): +Y up, +Z forward, +X right; quaternions are ``(w, x, y, z)``, unit,
+Hamilton product, ``rotate(q, v) = q v q*``. Every function works on the trailing axis and
+broadcasts over leading axes, so it serves one boat or a fleet alike.
+
+Everything here is safe to differentiate at the degenerate points (zero vectors, zero angles,
+the clamp edges): the double-``where`` keeps NaN out of the branch not taken.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+Array = jnp.ndarray
+
+UP = (0.0, 1.0, 0.0)
+FORWARD = (0.0, 0.0, 1.0)
+RIGHT = (1.0, 0.0, 0.0)
+
+
+def safe_norm(x: Array, axis: int = -1, keepdims: bool = False, eps: float = 0.0) -> Array:
+    """Euclidean norm along ``axis``, elementwise-safe: gradient 0 (not NaN) at the zero vector."""
+    s = jnp.sum(x * x, axis=axis, keepdims=keepdims)
+    ok = s > eps
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, s, 1.0)), 0.0)
+
+
+def safe_normalize(x: Array, fallback: Array | None = None, axis: int = -1) -> Array:
+    """``x / |x|``; the zero vector maps to ``fallback`` (default: zero), with finite gradients."""
+    s = jnp.sum(x * x, axis=axis, keepdims=True)
+    ok = s > 0.0
+    inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, s, 1.0)), 0.0)
+    out = x * inv
+    if fallback is not None:
+        out = jnp.where(ok, out, jnp.broadcast_to(jnp.asarray(fallback, x.dtype), out.shape))
+    return out
+
+
+def safe_div(a: Array, b: Array, default: float = 0.0) -> Array:
+    """``a / b`` where ``b != 0``, else ``default``; finite gradients everywhere."""
+    ok = b != 0
+    return jnp.where(ok, a / jnp.where(ok, b, 1.0), default)
+
+
+def safe_pow(x: Array, p: Array) -> Array:
+    """``x ** p`` for ``x >= 0``, with ``0 ** p = 0`` (p > 0) and finite gradients at 0."""
+    ok = x > 0
+    return jnp.where(ok, jnp.power(jnp.where(ok, x, 1.0), p), jnp.where(p == 0, 1.0, 0.0))
+
+
+def safe_acos(x: Array) -> Array:
+    """``acos`` clamped to [-1, 1] with the gradient kept finite at the ends."""
+    eps = 1e-7
+    return jnp.arccos(jnp.clip(x, -1.0 + eps, 1.0 - eps))
+
+
+def cross(a: Array, b: Array) -> Array:
+    return jnp.cross(a, b)
+
+
+def dot(a: Array, b: Array) -> Array:
+    return jnp.sum(a * b, axis=-1)
+
+
+def smoothstep(edge0: Array, edge1: Array, x: Array) -> Array:
+    """GLSL smoothstep: 0 below ``edge0``, 1 above ``edge1``, ``3u² − 2u³`` between."""
+    width = edge1 - edge0
+    u = jnp.clip(safe_div(x - edge0, width, 0.0), 0.0, 1.0)
+    u = jnp.where(width == 0, jnp.where(x >= edge1, 1.0, 0.0), u)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def move_towards(current: Array, target: Array, max_delta: Array) -> Array:
+    """Unity ``Mathf.MoveTowards``: step from current toward target by at most ``max_delta``."""
+    d = target - current
+    return jnp.where(jnp.abs(d) <= max_delta, target, current + jnp.sign(d) * max_delta)
+
+
+def move_towards_vec(current: Array, target: Array, max_delta: Array) -> Array:
+    """Unity ``Vector3.MoveTowards`` on the trailing axis."""
+    d = target - current
+    n = safe_norm(d, keepdims=True)
+    md = jnp.asarray(max_delta)[..., None]
+    return jnp.where(n <= md, target, current + d * safe_div(md, n))
+
+
+def lerp(a: Array, b: Array, t: Array) -> Array:
+    return a + (b - a) * t
+
+
+def exp_blend(dt: Array, speed: Array) -> Array:
+    """The frame-rate independent lerp factor ``1 − exp(−speed · dt)``."""
+    return 1.0 - jnp.exp(-speed * dt)
+
+
+# ----------------------------------------------------------------------------- quaternions
+
+
+def quat_identity(shape: tuple[int, ...] = (), dtype=None) -> Array:
+    q = jnp.zeros(shape + (4,), dtype=dtype or jnp.zeros(()).dtype)
+    return q.at[..., 0].set(1.0)
+
+
+def quat_mul(a: Array, b: Array) -> Array:
+    """Hamilton product ``a ⊗ b`` of ``(w, x, y, z)`` quaternions."""
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return jnp.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_conj(q: Array) -> Array:
+    return q * jnp.asarray([1.0, -1.0, -1.0, -1.0], q.dtype)
+
+
+def quat_normalize(q: Array) -> Array:
+    return safe_normalize(q, fallback=jnp.asarray([1.0, 0.0, 0.0, 0.0], q.dtype))
+
+
+def rotate(q: Array, v: Array) -> Array:
+    """``q v q*`` for a unit quaternion ``q`` and a 3-vector ``v``."""
+    w = q[..., :1]
+    u = q[..., 1:]
+    t = 2.0 * jnp.cross(u, v)
+    return v + w * t + jnp.cross(u, t)
+
+
+def rotate_inv(q: Array, v: Array) -> Array:
+    """``q* v q``: world to local."""
+    return rotate(quat_conj(q), v)
+
+
+def quat_from_axis_angle(axis: Array, angle: Array) -> Array:
+    """Rotation by ``angle`` (rad) about the unit ``axis``."""
+    half = 0.5 * jnp.asarray(angle)[..., None]
+    return jnp.concatenate([jnp.cos(half), jnp.sin(half) * axis], axis=-1)
+
+
+def quat_from_rotvec(r: Array) -> Array:
+    """``exp`` of a rotation vector (axis · angle), safe and smooth at 0."""
+    theta = safe_norm(r, keepdims=True)
+    half = 0.5 * theta
+    # sin(θ/2)/θ → 1/2 − θ²/48 near 0 (series avoids 0/0 in value and gradient).
+    small = theta < 1e-4
+    ts = jnp.where(small, 1.0, theta)
+    k = jnp.where(small, 0.5 - theta * theta / 48.0, jnp.sin(0.5 * ts) / ts)
+    return jnp.concatenate([jnp.cos(half), k * r], axis=-1)
+
+
+def quat_from_yaw(yaw: Array) -> Array:
+    """Yaw ψ (rad) about +Y; maps +Z to (sin ψ, 0, cos ψ)."""
+    yaw = jnp.asarray(yaw)
+    z = jnp.zeros_like(yaw)
+    return jnp.stack([jnp.cos(0.5 * yaw), z, jnp.sin(0.5 * yaw), z], axis=-1)
+
+
+def quat_from_euler_deg(pitch: Array, yaw: Array, roll: Array) -> Array:
+    """Unity's ``Quaternion.Euler(x, y, z)``: roll about Z, then pitch about X, then yaw about Y."""
+    r = jnp.deg2rad
+    ex = jnp.asarray([1.0, 0.0, 0.0])
+    ey = jnp.asarray([0.0, 1.0, 0.0])
+    ez = jnp.asarray([0.0, 0.0, 1.0])
+    qx = quat_from_axis_angle(ex, r(pitch))
+    qy = quat_from_axis_angle(ey, r(yaw))
+    qz = quat_from_axis_angle(ez, r(roll))
+    return quat_mul(qy, quat_mul(qx, qz))
+
+
+def quat_to_matrix(q: Array) -> Array:
+    """Rotation matrix ``[..., 3, 3]`` with ``R v = rotate(q, v)``."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
+    )
+
+
+def quat_from_matrix(m: Array) -> Array:
+    """Unit quaternion (w ≥ 0) of a rotation matrix, by the branch-free Shepperd selection."""
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    tr = m00 + m11 + m22
+    cands = jnp.stack(
+        [
+            jnp.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
+                       m[..., 1, 0] - m[..., 0, 1]], -1),
+            jnp.stack([m[..., 2, 1] - m[..., 1, 2], 1 + m00 - m11 - m22, m[..., 0, 1] + m[..., 1, 0],
+                       m[..., 0, 2] + m[..., 2, 0]], -1),
+            jnp.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 - m00 + m11 - m22,
+                       m[..., 1, 2] + m[..., 2, 1]], -1),
+            jnp.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1],
+                       1 - m00 - m11 + m22], -1),
+        ],
+        axis=-2,
+    )
+    diag = jnp.stack([1 + tr, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
+    i = jnp.argmax(diag, axis=-1)
+    q = jnp.take_along_axis(cands, i[..., None, None], axis=-2)[..., 0, :]
+    q = quat_normalize(q)
+    return q * jnp.where(q[..., :1] < 0, -1.0, 1.0)
+
+
+def slerp(q0: Array, q1: Array, t: Array) -> Array:
+    """Spherical interpolation along the shorter arc; falls back to nlerp for nearby rotations."""
+    t = jnp.asarray(t)[..., None]
+    d = jnp.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = jnp.where(d < 0, -q1, q1)
+    d = jnp.abs(d)
+    near = d > 0.9995
+    theta = safe_acos(jnp.where(near, 0.5, d))
+    s = jnp.sin(theta)
+    a = jnp.sin((1 - t) * theta) / s
+    b = jnp.sin(t * theta) / s
+    out = jnp.where(near, (1 - t) * q0 + t * q1, a * q0 + b * q1)
+    return quat_normalize(out)
+
+
+def forward(q: Array) -> Array:
+    return rotate(q, jnp.broadcast_to(jnp.asarray(FORWARD, q.dtype), q.shape[:-1] + (3,)))
+
+
+def right(q: Array) -> Array:
+    return rotate(q, jnp.broadcast_to(jnp.asarray(RIGHT, q.dtype), q.shape[:-1] + (3,)))
+
+
+def up(q: Array) -> Array:
+    return rotate(q, jnp.broadcast_to(jnp.asarray(UP, q.dtype), q.shape[:-1] + (3,)))
+
+
+def flatten_y(v: Array) -> Array:
+    return v * jnp.asarray([1.0, 0.0, 1.0], v.dtype)
+
+
+def heading(q: Array) -> Array:
+    """Forward with y set to 0, normalised; +Z when the boat points straight up or down."""
+    f = flatten_y(forward(q))
+    return safe_normalize(f, fallback=jnp.asarray(FORWARD, q.dtype))
+
+
+def yaw_of(q: Array) -> Array:
+    """Yaw (rad) of the heading: atan2(x, z) of forward."""
+    f = forward(q)
+    return jnp.arctan2(f[..., 0], f[..., 2])
+
+
+def signed_angle_y(from_dir: Array, to_dir: Array) -> Array:
+    """Signed angle (rad) about +Y from one horizontal direction to another; + turns right."""
+    a = jnp.arctan2(from_dir[..., 0], from_dir[..., 2])
+    b = jnp.arctan2(to_dir[..., 0], to_dir[..., 2])
+    d = b - a
+    return jnp.arctan2(jnp.sin(d), jnp.cos(d))
+
+
+def swing_twist(q: Array, axis: Array) -> tuple[Array, Array]:
+    """Decompose ``q = swing ⊗ twist`` with ``twist`` about the unit ``axis`` (RotationUtils).
+
+    The twist is the projection of q's vector part on the axis, renormalised; when that projection
+    vanishes (a 180° swing) the twist is the identity.
+    """
+    axis = jnp.broadcast_to(axis, q.shape[:-1] + (3,))
+    proj = jnp.sum(q[..., 1:] * axis, axis=-1, keepdims=True) * axis
+    twist = jnp.concatenate([q[..., :1], proj], axis=-1)
+    twist = quat_normalize(twist)
+    swing = quat_mul(q, quat_conj(twist))
+    return swing, twist
+
+
+def rotation_between(a: Array, b: Array) -> Array:
+    """Shortest-arc quaternion that rotates unit vector ``a`` onto unit vector ``b``."""
+    c = jnp.cross(a, b)
+    d = jnp.sum(a * b, axis=-1, keepdims=True)
+    q = jnp.concatenate([1.0 + d, c], axis=-1)
+    # Opposite vectors: any perpendicular axis (choose one that is not parallel to a).
+    alt_axis = jnp.where(jnp.abs(a[..., :1]) < 0.9, jnp.asarray([1.0, 0, 0], a.dtype),
+                         jnp.asarray([0, 1.0, 0], a.dtype))
+    perp = safe_normalize(jnp.cross(a, alt_axis))
+    q_opp = jnp.concatenate([jnp.zeros_like(d), perp], axis=-1)
+    q = jnp.where(d < -1.0 + 1e-6, q_opp, q)
+    return quat_normalize(q)
