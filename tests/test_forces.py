@@ -1,0 +1,1045 @@
+"""WaterForces (SPEC §5) against float64 NumPy references written in this file from SPEC.
+
+The reference (``ref_boat``) is a plain per-probe loop over SPEC §5's formulas with its own
+Gerstner sampler (SPEC §3.2–3.3: fixed-point inversion, finite-difference normal and vertical
+velocity) and the filter reference of ``test_filters.py``. JAX runs the same cases as one vmapped
+fleet. Tolerances: both sides are float64 evaluations of the same formulas in different orders,
+so they agree to ~1e-12 relative; forces reach ~1e5 N (slamming is ``m s / dt``), hence
+``rtol 1e-9`` with ``atol 1e-6`` N.
+"""
+
+import dataclasses
+import functools
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import test_filters as tfl
+
+from wavejax import body as wb
+from wavejax import filters as wf
+from wavejax import forces as F
+from wavejax import hull as wh
+from wavejax import probes, struct, waves
+
+G = 9.81
+RING = 6
+NP = 8
+DT = 0.02
+T0 = 3.7
+RTOL, ATOL = 1e-9, 1e-6
+ITERS, DELTA = 4, 0.5
+
+
+# ============================================================================= NumPy Gerstner
+
+
+def np_layers(layers):
+    return {k: np.asarray(getattr(layers, k), np.float64) if k != "radial"
+            else np.asarray(layers.radial) for k in
+            ("k", "omega", "amplitude", "qa", "direction", "origin", "radial", "offset",
+             "offset_velocity")}
+
+
+def np_dir_phase(L, p, t):
+    rel = p[..., None, :] - L["origin"]
+    r = np.sqrt(np.sum(rel * rel, -1))
+    d_rad = np.where(r[..., None] > 0, rel / np.where(r > 0, r, 1)[..., None], [0.0, 1.0])
+    d = np.where(L["radial"][..., None], d_rad, L["direction"])
+    dist = np.where(L["radial"], r, np.sum(L["direction"] * p[..., None, :], -1))
+    return d, L["k"] * dist - L["omega"] * np.asarray(t)[..., None]
+
+
+def np_gerstner(L, p, t):
+    d, ph = np_dir_phase(L, p, t)
+    x = p + np.sum((L["qa"] * np.cos(ph))[..., None] * d, -2)
+    y = np.sum(L["amplitude"] * np.sin(ph), -1)
+    return x, y
+
+
+def np_rest_point(L, xz, t, iters=ITERS):
+    q = xz - (L["offset"] + L["offset_velocity"] * np.asarray(t)[..., None])
+    p = q.copy()
+    for _ in range(iters):
+        x, _ = np_gerstner(L, p, t)
+        p = q - (x - p)
+    return p
+
+
+def np_height(L, xz, t, iters=ITERS):
+    return np_gerstner(L, np_rest_point(L, xz, t, iters), t)[1]
+
+
+def np_sample(L, xz, t, dt, iters=ITERS, delta=DELTA):
+    """SPEC §3.3 finite-difference mode: height, normal, vertical velocity at points xz[n, 2]."""
+    t = np.full(xz.shape[:-1], t)
+    h0 = np_height(L, xz, t, iters)
+    hx = np_height(L, xz + [delta, 0], t, iters)
+    hz = np_height(L, xz + [0, delta], t, iters)
+    hp = np_height(L, xz, t - dt, iters)
+    n = np.stack([-(hx - h0) / delta, np.ones_like(h0), -(hz - h0) / delta], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    return h0, n, (h0 - hp) / dt
+
+
+def np_particle_velocity(L, xz, t, iters=ITERS):
+    """Horizontal world velocity (x, z) of the surface particle above xz (SPEC §3.2's dX/dt plus
+    the drift of the offset)."""
+    p = np_rest_point(L, xz, t, iters)
+    d, ph = np_dir_phase(L, p, t)
+    return np.sum((L["qa"] * L["omega"] * np.sin(ph))[..., None] * d, -2) + L["offset_velocity"]
+
+
+# ============================================================================= NumPy WaterForces
+
+
+def np_heading(Rm):
+    f = Rm @ [0.0, 0.0, 1.0]
+    f[1] = 0.0
+    n = np.linalg.norm(f)
+    return f / n if n > 0 else np.array([0.0, 0.0, 1.0])
+
+
+def ref_pipeline(f, st, raw_f, raw_t, hdg, dt):
+    """SPEC §5.4 a–d, sequentially. ``st`` is a dict with the ForceState field names."""
+    st = {k: np.array(v, copy=True) for k, v in st.items()}
+    R = st["push_buffer_force"].shape[0]
+    i = int(st["push_index"])
+    st["push_buffer_force"][i] = raw_f
+    st["push_buffer_torque"][i] = raw_t
+    cnt = min(int(st["push_count"]) + 1, R)
+    st["push_count"], st["push_index"] = cnt, (i + 1) % R
+    n = min(max(int(f["wave_push_smoothing_frames"]), 1), R, cnt)
+    idx = [(i - a) % R for a in range(n)]
+    sf = st["push_buffer_force"][idx].mean(0)
+    sm_t = st["push_buffer_torque"][idx].mean(0)
+    # b. clamping
+    if np.linalg.norm(sf) >= f["wave_push_min_magnitude"]:
+        of, ot = sf, sm_t
+        st["clamp_force"], st["clamp_torque"] = sf, sm_t
+        st["clamp_has_valid"], st["clamp_frames_below"] = True, 0
+    else:
+        j = int(st["clamp_frames_below"]) + 1
+        st["clamp_frames_below"] = j
+        hd, hm = bool(f["wave_push_clamp_direction"]), bool(f["wave_push_clamp_magnitude"])
+        snap_f, snap_t = st["clamp_force"], st["clamp_torque"]
+        if not st["clamp_has_valid"]:
+            of, ot = np.zeros(3), np.zeros(3)
+        elif not hd and not hm:
+            of, ot = sf, sm_t
+        else:
+            src_f, src_t = (snap_f, snap_t) if hd else (sf, sm_t)
+            ns = np.linalg.norm(src_f)
+            dirv = src_f / ns if ns > 0 else np.zeros(3)
+            if hm:
+                fr = int(f["wave_push_clamp_falloff_frames"])
+                mg = np.linalg.norm(snap_f) * max(0.0, (fr - j + 1) / fr) if fr > 0 else 0.0
+            else:
+                mg = np.linalg.norm(sf)
+            of = dirv * mg
+            ot = src_t * np.linalg.norm(of) / ns if ns > 0 else np.zeros(3)
+    # c. strength and the first matching band
+    no = np.linalg.norm(of)
+    d = np.dot(hdg, of / no) if no > 0 else 0.0
+    mult = 1.0
+    if f["wave_push_angle_enabled"]:
+        mult = f["wave_push_angle_fallback_multiplier"]
+        for b in range(int(f["wave_push_angle_count"])):
+            if f["wave_push_angle_dot_min"][b] <= d <= f["wave_push_angle_dot_max"][b]:
+                mult = f["wave_push_angle_multiplier"][b]
+                break
+    tgt_f = of * f["wave_push_strength"] * mult
+    tgt_t = ot * f["wave_push_strength"] * mult
+    # d. damping
+    sp = f["wave_push_damping_speed"]
+    k = 1.0 - np.exp(-sp * dt) if sp > 0 else 1.0
+    st["push_force"] = st["push_force"] + (tgt_f - st["push_force"]) * k
+    st["push_torque"] = st["push_torque"] + (tgt_t - st["push_torque"]) * k
+    return st["push_force"], st["push_torque"], st
+
+
+def ref_boat(h, f, fl, b, L, t, st, pend, dt, env):
+    """One boat, one step. Returns a dict: ``terms`` (name → [force, torque]), the filtered
+    ``force``/``torque``, ``ratio``, ``depth``, ``sub``, ``wave_push_force``, ``state``."""
+    m = h["mass"]
+    M = m if h["scale_forces_with_mass"] else 1.0
+    Rm = tfl.np_quat_matrix(b["rotation"])
+    v, om = b["velocity"], b["angular_velocity"]
+    com = b["position"] + Rm @ h["center_of_mass"]
+    terms = {}
+
+    def add(name, force, torque=None):
+        acc = terms.setdefault(name, [np.zeros(3), np.zeros(3)])
+        acc[0] = acc[0] + force
+        if torque is not None:
+            acc[1] = acc[1] + torque
+
+    # 1. gravity
+    add("gravity", np.array([0.0, -m * G * h["gravity_multiplier"], 0.0]))
+    # 2. probes
+    pos, wts = h["probe_position"], h["probe_weight"]
+    P = len(wts)
+    wpts = b["position"] + pos @ Rm.T
+    hs, ns, vws = np_sample(L, wpts[:, [0, 2]], t, dt)
+    depth, ratio, uy = np.zeros(P), np.zeros(P), np.zeros(P)
+    sub = np.zeros(P, bool)
+    rs = wpts - com
+    for i in range(P):
+        r = rs[i]
+        u = v + np.cross(om, r)
+        uy[i] = u[1]
+        disp = wpts[i, 1] - hs[i] - h["draft"]
+        if not (disp < 0 and wts[i] > 0):
+            continue
+        sub[i] = True
+        depth[i] = min(max(-disp, 0.0), h["hull_depth"])
+        rat = ratio[i] = depth[i] / h["hull_depth"]
+        w = wts[i]
+
+        def at(name, fy, r=r):
+            fv = np.array([0.0, fy, 0.0])
+            add(name, fv, np.cross(r, fv))
+
+        at("buoyancy", rat * h["buoyancy_force"] * w * M)
+        at("vertical_drag", -u[1] * f["vertical_drag"] * w * M)
+        if f["exit_drag"] > 0 and u[1] > 0:
+            at("exit_drag", -u[1] * f["exit_drag"] * (1 - rat) * w * M)
+        s = -u[1]
+        if f["slamming_ramp_speed"] > 0 and s > f["slamming_threshold"]:
+            intensity = min(1.0, (s / f["slamming_ramp_speed"]) ** f["slamming_power"])
+            at("slamming", m * s / dt * intensity * w)
+    sub_ratio = wts[sub].sum()
+    any_sub = bool(sub.any())
+
+    # 3. raw wave push
+    def raw(n, vw, u_y):
+        vt = vw - u_y if f["velocity_mode"] == 1 else vw
+        p = np.array([n[0], 0.0, n[2]]) * abs(vt) * M
+        if vw < 0:
+            if f["wave_backside_mode"] == 1:
+                p = p * f["wave_backside_multiplier"]
+            elif f["wave_backside_mode"] == 2:
+                p = p * 0.0
+        return p
+
+    raw_f, raw_t = np.zeros(3), np.zeros(3)
+    if f["wave_push_mode"] == 1 and any_sub:
+        _, nc, vwc = np_sample(L, com[None, [0, 2]], t, dt)
+        raw_f = raw(nc[0], vwc[0], v[1])
+    elif f["wave_push_mode"] == 2:
+        for i in np.nonzero(sub)[0]:
+            p = raw(ns[i], vws[i], uy[i]) * wts[i]
+            raw_f, raw_t = raw_f + p, raw_t + np.cross(rs[i], p)
+    hdg = np_heading(Rm)
+    # 4. pipeline
+    pf, pt, st_new = ref_pipeline(f, st, raw_f, raw_t, hdg, dt)
+    if any_sub:
+        add("wave_push", pf, pt)
+    # 5., 6. drag
+    if any_sub:
+        vref = np.zeros(3)
+        if f["drag_reference"] >= 1:
+            vref = vref + env["current"]
+        if f["drag_reference"] == 2:
+            pv = np_particle_velocity(L, com[None, [0, 2]], t)[0]
+            vref = vref + [pv[0], 0.0, pv[1]]
+        vh = v - vref
+        vh[1] = 0.0
+        fwd = np.dot(vh, hdg) * hdg
+        lat = vh - fwd
+        if f["drag_mode"] == 0:
+            fd = -f["forward_drag"] * fwd - f["lateral_drag"] * lat
+        else:
+            fd = (-f["forward_drag"] * np.linalg.norm(fwd) * fwd
+                  - f["lateral_drag"] * np.linalg.norm(lat) * lat)
+        scale = M * (sub_ratio if f["scale_drag_with_submersion"] else 1.0)
+        add("horizontal_drag", fd * scale)
+        wl = Rm.T @ om
+        tl = np.array([-wl[0] * f["tilt_drag"], -wl[1] * f["yaw_drag"], -wl[2] * f["tilt_drag"]])
+        add("angular_drag", np.zeros(3), Rm @ tl * scale)
+    # beyond the design: wind on the part above water
+    rel = env["wind"] - v
+    rel[1] = 0.0
+    immersion = np.sum(wts * ratio)
+    add("wind", 0.5 * F.AIR_DENSITY * f["wind_drag_coefficient"] * f["wind_area"]
+        * (1 - immersion) * np.linalg.norm(rel) * rel)
+    # 7. pending
+    add("pending", pend["force"], pend["torque"])
+    tot_f = sum(x[0] for x in terms.values())
+    tot_t = sum(x[1] for x in terms.values())
+    ff, ft = tfl.ref_filters(tot_f, tot_t, b, h, fl)
+    return {"terms": terms, "force": ff, "torque": ft, "unfiltered": (tot_f, tot_t),
+            "ratio": sub_ratio, "depth": depth, "sub": sub, "wave_push_force": pf,
+            "state": st_new}
+
+
+# ============================================================================= fleets
+
+
+def defaults(cls, n):
+    d = struct.to_arrays(cls())
+    return {fd.name: np.broadcast_to(np.asarray(getattr(d, fd.name)),
+                                     (n,) + np.shape(getattr(d, fd.name))).copy()
+            for fd in dataclasses.fields(cls)}
+
+
+def to_dc(cls, d):
+    return struct.to_arrays(cls(**d))
+
+
+def one(d, i):
+    return {k: v[i] for k, v in d.items()}
+
+
+def random_quat(rng, max_angle):
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    a = rng.uniform(0, max_angle)
+    yaw = rng.uniform(-np.pi, np.pi)
+    q = np.concatenate([[np.cos(a / 2)], np.sin(a / 2) * axis])
+    qy = np.array([np.cos(yaw / 2), 0, np.sin(yaw / 2), 0])
+    w1, x1, y1, z1 = qy
+    w2, x2, y2, z2 = q
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+VERTICAL_Q = np.array([0.5, -0.5, -0.5, -0.5])  # forward (+Z) → +Y exactly
+UPSIDE_DOWN_Q = np.array([0.0, 1.0, 0.0, 0.0])
+
+
+def random_fleet(rng, n, L, *, ring=RING):
+    """Random hulls, force params, filters, bodies (cycling partial level / partial tilted /
+    airborne / fully sunk), prior force-states and pending forces, as dicts of stacked NumPy."""
+    h = defaults(wh.HullParams, n)
+    pos, w = probes.preset("square8", (1.0, 2.0), 0.0)
+    h["probe_position"] = np.broadcast_to(pos, (n, NP, 3)).copy()
+    h["probe_weight"] = np.broadcast_to(w, (n, NP)).copy()
+    h["mass"] = rng.uniform(200, 2000, n)
+    h["hull_depth"] = rng.uniform(0.5, 1.5, n)
+    h["draft"] = rng.uniform(-0.2, 0.2, n)
+    h["gravity_multiplier"] = rng.uniform(0.5, 3, n)
+    h["scale_forces_with_mass"] = rng.uniform(size=n) < 0.5
+    M = np.where(h["scale_forces_with_mass"], h["mass"], 1.0)
+    h["buoyancy_force"] = rng.uniform(15, 40, n) * h["mass"] / M
+    h["center_of_mass"] = rng.uniform(-0.3, 0.3, (n, 3))
+
+    f = defaults(F.ForceParams, n)
+    f["vertical_drag"] = rng.uniform(0, 5, n) * h["mass"] / M
+    f["exit_drag"] = np.where(rng.uniform(size=n) < 0.3, 0.0, rng.uniform(0, 3, n)) * h["mass"] / M
+    f["slamming_threshold"] = rng.uniform(0, 1.5, n)
+    f["slamming_ramp_speed"] = np.where(rng.uniform(size=n) < 0.25, 0.0, rng.uniform(0.5, 6, n))
+    f["slamming_power"] = rng.uniform(0.5, 3, n)
+    f["wave_push_mode"] = rng.integers(0, 3, n)
+    f["velocity_mode"] = rng.integers(0, 2, n)
+    f["wave_backside_mode"] = rng.integers(0, 3, n)
+    f["wave_backside_multiplier"] = rng.uniform(-1, 1, n)
+    f["wave_push_smoothing_frames"] = rng.integers(0, ring + 1, n)
+    f["wave_push_min_magnitude"] = np.where(rng.uniform(size=n) < 0.3, 0.0,
+                                            rng.uniform(0, 0.4, n) * M)
+    f["wave_push_clamp_direction"] = rng.uniform(size=n) < 0.5
+    f["wave_push_clamp_magnitude"] = rng.uniform(size=n) < 0.5
+    f["wave_push_clamp_falloff_frames"] = rng.integers(0, 5, n)
+    f["wave_push_strength"] = rng.uniform(0.5, 2, n)
+    f["wave_push_angle_enabled"] = rng.uniform(size=n) < 0.5
+    lo = rng.uniform(-1, 0.8, (n, F.MAX_ANGLE_BANDS))
+    f["wave_push_angle_dot_min"] = lo
+    f["wave_push_angle_dot_max"] = lo + rng.uniform(0, 1.2, (n, F.MAX_ANGLE_BANDS))
+    f["wave_push_angle_multiplier"] = rng.uniform(0, 3, (n, F.MAX_ANGLE_BANDS))
+    f["wave_push_angle_count"] = rng.integers(0, F.MAX_ANGLE_BANDS + 1, n)
+    f["wave_push_angle_fallback_multiplier"] = rng.uniform(0, 2, n)
+    f["wave_push_damping_speed"] = np.where(rng.uniform(size=n) < 0.3, 0.0,
+                                            rng.uniform(0.5, 10, n))
+    f["drag_mode"] = rng.integers(0, 2, n)
+    f["forward_drag"] = rng.uniform(0, 3, n) * h["mass"] / M
+    f["lateral_drag"] = rng.uniform(0, 3, n) * h["mass"] / M
+    f["scale_drag_with_submersion"] = rng.uniform(size=n) < 0.5
+    f["tilt_drag"] = rng.uniform(0, 3, n) * h["mass"] / M
+    f["yaw_drag"] = rng.uniform(0, 3, n) * h["mass"] / M
+    f["drag_reference"] = rng.integers(0, 3, n)
+    f["wind_drag_coefficient"] = rng.uniform(0, 1.2, n)
+    f["wind_area"] = rng.uniform(0, 5, n)
+
+    fl = defaults(wf.FilterParams, n)
+    fl["filter_order"] = rng.integers(-1, 4, (n, wf.MAX_FILTERS))
+    lo = np.radians(rng.uniform(5, 30, n))
+    fl["capsizing_min_angle"] = lo
+    fl["capsizing_max_angle"] = lo + np.radians(rng.uniform(0, 60, n))
+    fl["capsizing_spring"] = rng.uniform(0, 20, n)
+    fl["capsizing_damper"] = rng.uniform(0, 5, n)
+    fl["max_force"] = rng.uniform(0.3, 2, n) * h["mass"] * G
+    fl["max_torque"] = rng.uniform(0.3, 2, n) * h["mass"] * G
+    fl["force_scale"] = rng.uniform(0.5, 1.5, n)
+    fl["torque_scale"] = rng.uniform(0.5, 1.5, n)
+    fl["vertical_min_y"] = rng.uniform(-4, -1, n)
+    fl["vertical_max_y"] = rng.uniform(1, 4, n)
+    fl["vertical_spring"] = rng.uniform(0, 20, n)
+    fl["vertical_damping"] = rng.uniform(0, 5, n)
+
+    b = random_bodies(rng, n, L, h)
+    s = {
+        "push_buffer_force": rng.normal(0, 0.3, (n, ring, 3)) * M[:, None, None],
+        "push_buffer_torque": rng.normal(0, 0.3, (n, ring, 3)) * M[:, None, None],
+        "push_count": rng.integers(0, ring + 1, n),
+        "push_index": rng.integers(0, ring, n),
+        "clamp_force": rng.normal(0, 0.3, (n, 3)) * M[:, None],
+        "clamp_torque": rng.normal(0, 0.3, (n, 3)) * M[:, None],
+        "clamp_has_valid": rng.uniform(size=n) < 0.7,
+        "clamp_frames_below": rng.integers(0, 6, n),
+        "push_force": rng.normal(0, 0.3, (n, 3)) * M[:, None],
+        "push_torque": rng.normal(0, 0.3, (n, 3)) * M[:, None],
+    }
+    for k in ("push_buffer_force", "clamp_force", "push_force"):
+        s[k][..., 1] = 0.0  # pushes are horizontal
+    p = {"force": rng.normal(0, 500, (n, 3)), "torque": rng.normal(0, 500, (n, 3))}
+    return h, f, fl, b, s, p
+
+
+def random_bodies(rng, n, L, h):
+    cat = np.arange(n) % 4
+    quats = np.stack([random_quat(rng, np.radians(10 if c == 0 else 50)) for c in cat])
+    xz = rng.uniform(-30, 30, (n, 2))
+    hw = np_height(L, xz, np.full(n, T0))
+    y = hw + rng.uniform(-0.9, 0.4, n) * h["hull_depth"]
+    y = np.where(cat == 2, 10.0, np.where(cat == 3, -10.0, y))
+    b = {
+        "position": np.stack([xz[:, 0], y, xz[:, 1]], -1),
+        "rotation": quats,
+        "velocity": rng.normal(0, 2.5, (n, 3)),
+        "angular_velocity": rng.normal(0, 1, (n, 3)),
+    }
+    if n >= 12:
+        b["velocity"][4:6] = 0.0
+        b["angular_velocity"][4:6] = 0.0
+        b["rotation"][6] = VERTICAL_Q
+        b["rotation"][7] = UPSIDE_DOWN_Q
+        b["rotation"][9] = VERTICAL_Q
+    return b
+
+
+ENV = {"current": np.array([0.4, 0.0, -0.7]), "wind": np.array([6.0, 0.0, 3.0])}
+
+
+def jax_args(h, f, fl, b, s, p):
+    return (to_dc(wh.HullParams, h), to_dc(F.ForceParams, f), to_dc(wf.FilterParams, fl),
+            to_dc(wb.BodyState, b), to_dc(F.ForceState, s), to_dc(wb.Pending, p))
+
+
+@functools.lru_cache(maxsize=None)
+def fleet_fn(features=F.ForceFeatures(), cfg=waves.SamplingConfig()):
+    def fn(h, f, fl, b, L, t, s, p, dt, env):
+        return F.compute_forces(h, f, fl, b, L, t, s, p, dt, cfg, env, features)
+
+    return jax.jit(jax.vmap(fn, in_axes=(0, 0, 0, 0, None, None, 0, 0, None, None)))
+
+
+def run_fleet(h, f, fl, b, s, p, layers, t=T0, features=F.ForceFeatures(), env=ENV):
+    jh, jf, jfl, jb, js, jp = jax_args(h, f, fl, b, s, p)
+    e = struct.to_arrays(F.Environment(current=tuple(env["current"]), wind=tuple(env["wind"])))
+    return fleet_fn(features)(jh, jf, jfl, jb, layers, jnp.asarray(t), js, jp, jnp.asarray(DT), e)
+
+
+def sea():
+    prof = waves.reference_profile().replace(offset_velocity=jnp.asarray([0.3, -0.2]))
+    layers = waves.effective_layers(prof)
+    return layers, np_layers(layers)
+
+
+def check_against_ref(res, new_state, h, f, fl, b, s, p, L, t=T0, env=ENV, idx=None):
+    n = h["mass"].shape[0]
+    for i in range(n) if idx is None else idx:
+        r = ref_boat(one(h, i), one(f, i), one(fl, i), one(b, i), L, t, one(s, i), one(p, i),
+                     DT, env)
+        ctx = f"boat {i}"
+        np.testing.assert_allclose(res.force[i], r["force"], RTOL, ATOL, err_msg=ctx)
+        np.testing.assert_allclose(res.torque[i], r["torque"], RTOL, ATOL, err_msg=ctx)
+        np.testing.assert_allclose(res.submerged_ratio[i], r["ratio"], RTOL, 1e-12, err_msg=ctx)
+        np.testing.assert_allclose(res.probe_depth[i], r["depth"], RTOL, 1e-12, err_msg=ctx)
+        np.testing.assert_array_equal(res.probe_submerged[i], r["sub"], err_msg=ctx)
+        np.testing.assert_allclose(res.wave_push_force[i], r["wave_push_force"], RTOL, ATOL,
+                                   err_msg=ctx)
+        np.testing.assert_allclose(res.velocity[i], b["velocity"][i], err_msg=ctx)
+        for k, v in r["state"].items():
+            np.testing.assert_allclose(np.asarray(getattr(new_state, k)[i], np.float64),
+                                       np.asarray(v, np.float64), RTOL, ATOL,
+                                       err_msg=f"{ctx} state {k}")
+
+
+# ============================================================================= term by term
+
+ALL_OFF_HULL = {"gravity_multiplier": 0.0, "buoyancy_force": 0.0}
+ALL_OFF_FORCES = {"vertical_drag": 0.0, "exit_drag": 0.0, "slamming_ramp_speed": 0.0,
+                  "wave_push_mode": 0, "forward_drag": 0.0, "lateral_drag": 0.0,
+                  "tilt_drag": 0.0, "yaw_drag": 0.0, "wind_drag_coefficient": 0.0,
+                  "wave_push_smoothing_frames": 1, "wave_push_min_magnitude": 0.0,
+                  "wave_push_strength": 1.0, "wave_push_angle_enabled": False,
+                  "wave_push_damping_speed": 0.0}
+
+# term → (hull keys, force-param keys) that switch it back on (to the random values)
+TERMS = {
+    "gravity": (["gravity_multiplier"], []),
+    "buoyancy": (["buoyancy_force"], []),
+    "vertical_drag": ([], ["vertical_drag"]),
+    "exit_drag": ([], ["exit_drag"]),
+    "slamming": ([], ["slamming_ramp_speed"]),
+    "wave_push": ([], ["wave_push_mode"]),
+    "horizontal_drag": ([], ["forward_drag", "lateral_drag"]),
+    "angular_drag": ([], ["tilt_drag", "yaw_drag"]),
+    "wind": ([], ["wind_drag_coefficient"]),
+    "pending": ([], []),
+}
+
+
+@pytest.mark.parametrize("term", list(TERMS))
+def test_each_term_alone(x64, term):
+    layers, L = sea()
+    rng = np.random.default_rng(abs(hash(term)) % 2**32)
+    n = 96
+    h, f, fl, b, s, p = random_fleet(rng, n, L)
+    on_h, on_f = TERMS[term]
+    keep_h = {k: h[k].copy() for k in on_h}
+    keep_f = {k: f[k].copy() for k in on_f}
+    for k, v in ALL_OFF_HULL.items():
+        h[k][:] = v
+    for k, v in ALL_OFF_FORCES.items():
+        f[k][:] = v
+    h.update(keep_h)
+    f.update(keep_f)
+    if term == "wave_push":
+        f["wave_push_mode"] = np.arange(n) % 3  # off, center_of_mass, per_probe
+    fl["filter_order"][:] = -1
+    s = {k: v * 0 for k, v in s.items()}
+    if term != "pending":
+        p = {k: v * 0 for k, v in p.items()}
+    res, st = run_fleet(h, f, fl, b, s, p, layers)
+    active = 0
+    for i in range(n):
+        r = ref_boat(one(h, i), one(f, i), one(fl, i), one(b, i), L, T0, one(s, i), one(p, i),
+                     DT, ENV)
+        want_f, want_t = r["terms"].get(term, [np.zeros(3), np.zeros(3)])
+        np.testing.assert_allclose(res.force[i], want_f, RTOL, ATOL, err_msg=f"boat {i}")
+        np.testing.assert_allclose(res.torque[i], want_t, RTOL, ATOL, err_msg=f"boat {i}")
+        active += bool(np.any(np.abs(want_f) > 1e-9) or np.any(np.abs(want_t) > 1e-9))
+    assert active >= n // 8, f"{term} active on only {active} of {n} boats"
+
+
+def test_whole_result_every_mode_combination(x64):
+    """Every combination of the enums and switches (3·2·3·2·3 enums × 2⁵ switches = 3456
+    boats), each at a random state (partly submerged level or tilted, airborne, fully sunk, at
+    rest, exactly vertical, upside down) with a random prior force-state, filters and pending
+    forces; all of the result and the new force-state against the reference."""
+    layers, L = sea()
+    combos = list(itertools.product(range(3), range(2), range(3), range(2), range(3),
+                                    *[(False, True)] * 5))
+    n = len(combos)
+    rng = np.random.default_rng(7)
+    h, f, fl, b, s, p = random_fleet(rng, n, L)
+    c = np.asarray(combos, dtype=np.int64)
+    f["wave_push_mode"], f["velocity_mode"], f["wave_backside_mode"] = c[:, 0], c[:, 1], c[:, 2]
+    f["drag_mode"], f["drag_reference"] = c[:, 3], c[:, 4]
+    f["scale_drag_with_submersion"] = c[:, 5].astype(bool)
+    h["scale_forces_with_mass"] = c[:, 6].astype(bool)
+    f["wave_push_clamp_direction"] = c[:, 7].astype(bool)
+    f["wave_push_clamp_magnitude"] = c[:, 8].astype(bool)
+    f["wave_push_angle_enabled"] = c[:, 9].astype(bool)
+    res, st = run_fleet(h, f, fl, b, s, p, layers)
+    check_against_ref(res, st, h, f, fl, b, s, p, L)
+    cats = np.arange(n) % 4
+    assert np.all(np.asarray(res.submerged_ratio)[cats == 2] == 0)  # airborne
+    np.testing.assert_allclose(np.asarray(res.submerged_ratio)[cats == 3], 1.0)  # sunk
+    np.testing.assert_allclose(np.asarray(res.probe_depth)[cats == 3],
+                               np.broadcast_to(h["hull_depth"][cats == 3, None], (np.sum(cats == 3), NP)))
+
+
+def test_sequence_against_reference(x64):
+    """Thirty steps, the force-state carried (the ring buffer wraps, clamps hold and fall off),
+    fresh random bodies each step."""
+    layers, L = sea()
+    rng = np.random.default_rng(11)
+    n = 24
+    h, f, fl, b, s, p = random_fleet(rng, n, L)
+    f["wave_push_mode"] = np.where(np.arange(n) % 3 == 0, 1, 2)
+    # the first step from an empty state, as a fleet starts
+    s = {k: np.asarray(getattr(F.init_force_state(RING, jnp.float64), k)) for k in s}
+    s = {k: np.broadcast_to(v, (n,) + v.shape).copy() for k, v in s.items()}
+    ref_states = [one(s, i) for i in range(n)]
+    js = to_dc(F.ForceState, s)
+    for step in range(30):
+        t = T0 + step * DT
+        b = random_bodies(rng, n, L, h)
+        jh, jf, jfl, jb, _, jp = jax_args(h, f, fl, b, s, p)
+        e = struct.to_arrays(F.Environment(current=tuple(ENV["current"]),
+                                           wind=tuple(ENV["wind"])))
+        res, js = fleet_fn()(jh, jf, jfl, jb, layers, jnp.asarray(t), js, jp, jnp.asarray(DT), e)
+        for i in range(n):
+            r = ref_boat(one(h, i), one(f, i), one(fl, i), one(b, i), L, t, ref_states[i],
+                         one(p, i), DT, ENV)
+            ref_states[i] = r["state"]
+            np.testing.assert_allclose(res.force[i], r["force"], RTOL, ATOL,
+                                       err_msg=f"step {step} boat {i}")
+            np.testing.assert_allclose(res.torque[i], r["torque"], RTOL, ATOL,
+                                       err_msg=f"step {step} boat {i}")
+            np.testing.assert_allclose(res.wave_push_force[i], r["wave_push_force"], RTOL, ATOL)
+            np.testing.assert_array_equal(int(js.clamp_frames_below[i]),
+                                          r["state"]["clamp_frames_below"])
+
+
+# ============================================================================= closed forms
+
+
+@pytest.mark.parametrize("gm,scaled,draft", [(1.0, True, 0.0), (3.0, True, 0.15),
+                                             (0.5, False, -0.1), (3.0, False, 0.0)])
+def test_calm_water_settles_at_draft_depth(x64, gm, scaled, draft):
+    """On flat water a boat at rest settles where buoyancy balances gravity: every probe at
+    depth ``ratio · hull_depth`` below the draft line, ``ratio = m g gm / (B M)``."""
+    layers = waves.effective_layers(waves.calm_profile())
+    m, hd, b_per_kg = 800.0, 1.2, 4 * G
+    M = m if scaled else 1.0
+    pos, w = probes.preset("square8", (1.0, 2.0), 0.0)
+    hull = struct.to_arrays(wh.HullParams(
+        mass=m, hull_depth=hd, draft=draft, gravity_multiplier=gm, scale_forces_with_mass=scaled,
+        buoyancy_force=b_per_kg * m / M, probe_position=tuple(map(tuple, pos)),
+        probe_weight=tuple(w)))
+    fp = struct.to_arrays(F.ForceParams(vertical_drag=6.0 * m / M, forward_drag=0.5 * m / M))
+    filt = struct.to_arrays(wf.FilterParams())
+    ratio = m * G * gm / (hull.buoyancy_force * M)
+    assert 0 < ratio < 1
+    expected_y = draft - ratio * hd
+    st0 = F.init_force_state(4)
+    pend = wb.Pending.zeros()
+
+    def step(carry, i):
+        body, st = carry
+        res, st = F.compute_forces(hull, fp, filt, body, layers, i * DT, st, pend, DT)
+        v = body.velocity + res.force / m * DT  # semi-implicit Euler (symmetric: no torque)
+        return (body.replace(velocity=v, position=body.position + v * DT), st), res.force[1]
+
+    body = wb.body_at_rest([0.0, 1.0, 0.0])
+    (body, _), fy = jax.jit(lambda c: jax.lax.scan(step, c, jnp.arange(3000)))((body, st0))
+    np.testing.assert_allclose(float(body.position[1]), expected_y, atol=1e-8)
+    np.testing.assert_allclose(float(fy[-1]), 0.0, atol=1e-6 * m * G)
+
+
+def test_slamming_never_exceeds_stopping_force(x64):
+    """A one-probe boat entering the water: the slamming force is at most ``m s / dt``, so one
+    step never reverses the probe's downward motion; it equals it once intensity saturates."""
+    n = 400
+    rng = np.random.default_rng(2)
+    layers, L = sea()
+    h, f, fl, b, s, p = random_fleet(rng, n, L)
+    h["probe_position"][:] = 0.0
+    h["probe_weight"][:] = 0.0
+    h["probe_weight"][:, 0] = 1.0
+    h["center_of_mass"][:] = 0.0
+    for k, v in ALL_OFF_HULL.items():
+        h[k][:] = v
+    for k, v in ALL_OFF_FORCES.items():
+        f[k][:] = v
+    f["slamming_ramp_speed"] = rng.uniform(0.1, 8, n)
+    f["slamming_power"] = rng.uniform(0.2, 4, n)
+    f["slamming_threshold"] = rng.uniform(0, 1, n)
+    fl["filter_order"][:] = -1
+    p = {k: v * 0 for k, v in p.items()}
+    speed = rng.uniform(0, 20, n)
+    b["velocity"] = np.stack([np.zeros(n), -speed, np.zeros(n)], -1)
+    b["angular_velocity"][:] = 0.0
+    b["position"][:, 1] = np_height(L, b["position"][:, [0, 2]], np.full(n, T0)) - 0.2
+    res, _ = run_fleet(h, f, fl, b, s, p, layers)
+    fy = np.asarray(res.force[:, 1])
+    stop = h["mass"] * speed / DT
+    on = speed > f["slamming_threshold"]
+    assert np.all(fy <= stop * (1 + 1e-12))
+    assert np.all(fy >= 0)
+    v_after = -speed + fy / h["mass"] * DT
+    assert np.all(v_after <= 1e-9)
+    sat = on & (speed >= f["slamming_ramp_speed"])
+    np.testing.assert_allclose(fy[sat], stop[sat], rtol=1e-12)
+    assert np.all(fy[~on] == 0)
+    assert sat.sum() > 50 and (on & ~sat).sum() > 20
+
+
+def _pipe_params(**kw):
+    base = dict(wave_push_smoothing_frames=1, wave_push_min_magnitude=0.0,
+                wave_push_strength=1.0, wave_push_angle_enabled=False,
+                wave_push_damping_speed=0.0)
+    base.update(kw)
+    return struct.to_arrays(F.ForceParams(**base))
+
+
+def _run_pipeline(fp, raws, ring, heading=(0.0, 0.0, 1.0), torques=None):
+    st = F.init_force_state(ring)
+    hdg = jnp.asarray(heading)
+    outs, touts = [], []
+    step = jax.jit(F.wave_push_pipeline)
+    for k, r in enumerate(raws):
+        tq = jnp.zeros(3) if torques is None else jnp.asarray(torques[k])
+        of, ot, st = step(fp, st, jnp.asarray(r), tq, hdg, DT)
+        outs.append(np.asarray(of))
+        touts.append(np.asarray(ot))
+    return np.stack(outs), np.stack(touts), st
+
+
+@pytest.mark.parametrize("frames", [0, 1, 3, 5, 8])
+def test_smoothing_is_a_moving_average(x64, frames):
+    ring = 8
+    rng = np.random.default_rng(frames)
+    raws = rng.normal(0, 10, (25, 3))
+    raws[:, 1] = 0
+    out, _, _ = _run_pipeline(_pipe_params(wave_push_smoothing_frames=frames), raws, ring)
+    n = max(frames, 1)
+    for k in range(len(raws)):
+        want = raws[max(0, k - n + 1): k + 1].mean(0)  # before it fills: the mean of what it has
+        np.testing.assert_allclose(out[k], want, rtol=1e-12, atol=1e-12)
+
+
+def test_clamp_holds_and_falls_off(x64):
+    """Before any valid push: 0. Then a valid push becomes the snapshot; below the minimum the
+    magnitude falls off as (F − j + 1)/F, the direction is held; the torque scales with it."""
+    ff = 4
+    fp = _pipe_params(wave_push_min_magnitude=5.0, wave_push_clamp_direction=True,
+                      wave_push_clamp_magnitude=True, wave_push_clamp_falloff_frames=ff)
+    snap = np.array([6.0, 0.0, 8.0])  # |snap| = 10
+    weak = np.array([-1.0, 0.0, 0.5])  # below the minimum, another direction
+    raws = [weak, weak, snap] + [weak] * 7
+    torques = [np.zeros(3), np.zeros(3), np.array([1.0, 2.0, 3.0])] + [np.ones(3)] * 7
+    out, tout, _ = _run_pipeline(fp, raws, 4, torques=torques)
+    np.testing.assert_array_equal(out[:2], 0.0)
+    np.testing.assert_allclose(out[2], snap)
+    for j in range(1, 8):
+        fall = max(0.0, (ff - j + 1) / ff)
+        np.testing.assert_allclose(out[2 + j], snap * fall, atol=1e-12)
+        np.testing.assert_allclose(tout[2 + j], np.array([1.0, 2.0, 3.0]) * fall, atol=1e-12)
+    # falloff 0: zero at once; neither flag: the weak value passes
+    out, _, _ = _run_pipeline(fp.replace(wave_push_clamp_falloff_frames=jnp.int32(0)),
+                              [snap, weak], 4)
+    np.testing.assert_allclose(out[1], 0.0)
+    fp2 = fp.replace(wave_push_clamp_direction=jnp.bool_(False),
+                     wave_push_clamp_magnitude=jnp.bool_(False))
+    out, _, _ = _run_pipeline(fp2, [weak, snap, weak], 4)
+    np.testing.assert_allclose(out, [np.zeros(3), snap, weak])
+    # magnitude only: the weak direction with the snapshot's falling magnitude
+    fp3 = fp.replace(wave_push_clamp_direction=jnp.bool_(False))
+    out, _, _ = _run_pipeline(fp3, [snap, weak, np.zeros(3)], 4)
+    np.testing.assert_allclose(out[1], weak / np.linalg.norm(weak) * 10.0)
+    np.testing.assert_allclose(out[2], 0.0)  # a zero push has no direction
+    # direction only: the snapshot's direction with the weak magnitude
+    fp4 = fp.replace(wave_push_clamp_magnitude=jnp.bool_(False))
+    out, _, _ = _run_pipeline(fp4, [snap, weak], 4)
+    np.testing.assert_allclose(out[1], snap / 10.0 * np.linalg.norm(weak))
+
+
+def test_first_matching_angle_band_wins(x64):
+    bands = F.angle_bands([(-1.0, 1.0, 2.0), (0.0, 1.0, 3.0), (0.5, 0.5, 5.0)])
+    fp = _pipe_params(wave_push_angle_enabled=True, wave_push_angle_fallback_multiplier=0.25,
+                      **bands)
+    step = jax.jit(F.wave_push_pipeline)
+    hdg = jnp.asarray([0.0, 0.0, 1.0])
+
+    def mult(fp, push):
+        st = F.init_force_state(2)
+        of, _, _ = step(fp, st, jnp.asarray(push, jnp.float64), jnp.zeros(3), hdg, DT)
+        n = np.linalg.norm(push)
+        return np.linalg.norm(np.asarray(of)) / n if n > 0 else float(np.linalg.norm(of))
+
+    c60 = [np.sin(np.pi / 3), 0, 0.5]  # dot 0.5 exactly: all three bands match; band 0 wins
+    assert mult(fp, np.array(c60) * 4) == pytest.approx(2.0)
+    # without band 0, band 1 wins over band 2 (both inclusive at 0.5)
+    fp1 = fp.replace(wave_push_angle_dot_min=jnp.asarray([2.0, 0.0, 0.5, 1.0]),
+                     wave_push_angle_dot_max=jnp.asarray([3.0, 1.0, 0.5, -1.0]))
+    assert mult(fp1, np.array(c60) * 4) == pytest.approx(3.0)
+    assert mult(fp1, np.array([0, 0, 2.0])) == pytest.approx(3.0)  # dot 1 = dot_max: inclusive
+    assert mult(fp1, np.array([0, 0, -2.0])) == pytest.approx(0.25)  # no band: fallback
+    # bands past the count are ignored
+    fp2 = fp1.replace(wave_push_angle_count=jnp.int32(1))
+    assert mult(fp2, np.array(c60) * 4) == pytest.approx(0.25)
+    # disabled: multiplier 1 (strength applies)
+    fp3 = fp1.replace(wave_push_angle_enabled=jnp.bool_(False), wave_push_strength=jnp.float64(2))
+    assert mult(fp3, np.array([0, 0, -2.0])) == pytest.approx(2.0)
+
+
+def test_damping_follows_the_exponential(x64):
+    k = 3.0
+    fp = _pipe_params(wave_push_damping_speed=k)
+    target = np.array([5.0, 0.0, -2.0])
+    out, _, _ = _run_pipeline(fp, [target] * 40, 2)
+    for n in range(1, 41):
+        np.testing.assert_allclose(out[n - 1], target * (1 - np.exp(-k * n * DT)), rtol=1e-12)
+
+
+# ============================================================================= features
+
+
+def test_features_for_and_equivalence(x64):
+    layers, L = sea()
+    rng = np.random.default_rng(4)
+    n = 24
+    h, f, fl, b, s, p = random_fleet(rng, n, L)
+    f["wave_push_mode"][:] = 0
+    f["drag_reference"] = np.arange(n) % 2  # world or current
+    feats = F.features_for(to_dc(F.ForceParams, f))
+    assert feats == F.ForceFeatures(per_probe_push=False, center_of_mass_push=False,
+                                    water_velocity=False)
+    full, st_full = run_fleet(h, f, fl, b, s, p, layers)
+    lean, st_lean = run_fleet(h, f, fl, b, s, p, layers, features=feats)
+    for a, c in zip(jax.tree_util.tree_leaves((full, st_full)),
+                    jax.tree_util.tree_leaves((lean, st_lean))):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(c), rtol=1e-12, atol=1e-9)
+    f["wave_push_mode"][0] = 2
+    f["drag_reference"][1] = 2
+    assert F.features_for(to_dc(F.ForceParams, f)) == F.ForceFeatures(
+        per_probe_push=True, center_of_mass_push=False, water_velocity=True)
+
+
+def test_analytic_normal_mode_runs_and_shares_heights(x64):
+    """The analytic sampler: same heights (so the same buoyancy), finite push."""
+    layers, L = sea()
+    rng = np.random.default_rng(8)
+    n = 16
+    h, f, fl, b, s, p = random_fleet(rng, n, L)
+    f["wave_push_mode"] = np.arange(n) % 3
+    cfg = waves.SamplingConfig(normal_mode=waves.NORMAL_ANALYTIC)
+    args = jax_args(h, f, fl, b, s, p)
+    e = struct.to_arrays(F.Environment())
+    res, _ = fleet_fn(F.ForceFeatures(), cfg)(*args[:4], layers, jnp.asarray(T0), args[4],
+                                              args[5], jnp.asarray(DT), e)
+    res_fd, _ = fleet_fn(F.ForceFeatures(), waves.SamplingConfig())(
+        *args[:4], layers, jnp.asarray(T0), args[4], args[5], jnp.asarray(DT), e)
+    np.testing.assert_allclose(res.probe_depth, res_fd.probe_depth, rtol=1e-12, atol=1e-12)
+    assert np.all(np.isfinite(np.asarray(res.force)))
+
+
+# ============================================================================= batch, gradients
+
+
+def test_4096_boats_float32_traced_once_no_nan():
+    """4,096 boats × 8 probes in one jitted vmapped call, float32, three batches of random
+    states (12,288 ≥ 10,000) with zero velocities, exactly vertical and upside-down boats; the
+    force-state carried between calls; compiled once."""
+    n = 4096
+    layers = waves.effective_layers(waves.reference_profile())
+    _, L = sea()
+    traces = []
+
+    def fn(h, f, fl, b, s, p, t):
+        traces.append(1)
+        return jax.vmap(lambda h, f, fl, b, s, p: F.compute_forces(
+            h, f, fl, b, layers, t, s, p, DT, waves.SamplingConfig(),
+            F.Environment(current=(0.3, 0.0, 0.1), wind=(5.0, 0.0, 0.0))))(h, f, fl, b, s, p)
+
+    jfn = jax.jit(fn)
+    rng = np.random.default_rng(0)
+    h, f, fl, b, _, p = random_fleet(rng, n, L)
+    s = None
+    for call in range(3):
+        b = random_bodies(rng, n, L, h)
+        b["velocity"][::7] = 0.0
+        b["angular_velocity"][::7] = 0.0
+        b["rotation"][1::11] = VERTICAL_Q
+        b["rotation"][2::13] = UPSIDE_DOWN_Q
+        b["rotation"][3::17] = [np.sqrt(0.5), np.sqrt(0.5), 0, 0]  # pitched 90°
+        args = jax_args(h, f, fl, b, _empty_states(n), p)
+        args = jax.tree_util.tree_map(lambda x: x.astype(jnp.float32)
+                                      if jnp.issubdtype(x.dtype, jnp.floating) else x, args)
+        jh, jf, jfl, jb, js, jp = args
+        if s is not None:
+            js = s
+        res, s = jfn(jh, jf, jfl, jb, js, jp, jnp.float32(T0 + call * DT))
+        assert res.force.dtype == jnp.float32
+        for leaf in jax.tree_util.tree_leaves((res, s)):
+            a = np.asarray(leaf)
+            if np.issubdtype(a.dtype, np.floating):
+                assert np.all(np.isfinite(a)), "non-finite output"
+    assert len(traces) == 1
+
+
+def _empty_states(n, ring=RING):
+    st = F.init_force_state(ring, jnp.float64)
+    return {k: np.broadcast_to(np.asarray(getattr(st, k)), (n,) + np.shape(getattr(st, k))).copy()
+            for k in ("push_buffer_force", "push_buffer_torque", "push_count", "push_index",
+                      "clamp_force", "clamp_torque", "clamp_has_valid", "clamp_frames_below",
+                      "push_force", "push_torque")}
+
+
+def test_gradients_finite_at_degenerate_states():
+    """float32: gradients w.r.t. the body and every float parameter stay finite at rest, at
+    exactly vertical and upside-down poses, airborne and sunk."""
+    _, L = sea()
+    layers = waves.effective_layers(waves.reference_profile())
+    rng = np.random.default_rng(5)
+    n = 16
+    h, f, fl, b, s, p = random_fleet(rng, n, L)
+    b["velocity"][:6] = 0.0
+    b["angular_velocity"][:6] = 0.0
+    b["rotation"][0] = VERTICAL_Q
+    b["rotation"][1] = UPSIDE_DOWN_Q
+    b["rotation"][2] = [1.0, 0, 0, 0]
+    f["drag_mode"][:] = 1
+    s = _empty_states(n)
+    args = jax.tree_util.tree_map(lambda x: x.astype(jnp.float32)
+                                  if jnp.issubdtype(x.dtype, jnp.floating) else x,
+                                  jax_args(h, f, fl, b, s, p))
+    jh, jf, jfl, jb, js, jp = args
+
+    def loss(jh, jf, jfl, jb):
+        res, st = jax.vmap(lambda a, b_, c, d, e, g: F.compute_forces(
+            a, b_, c, d, layers, T0, e, g, DT))(jh, jf, jfl, jb, js, jp)
+        return (jnp.sum(res.force) + jnp.sum(res.torque) + jnp.sum(res.wave_push_force)
+                + jnp.sum(st.push_force))
+
+    grads = jax.jit(jax.grad(loss, argnums=(0, 1, 2, 3), allow_int=True))(jh, jf, jfl, jb)
+    for g in jax.tree_util.tree_leaves(grads):
+        if jnp.issubdtype(g.dtype, jnp.floating):
+            assert np.all(np.isfinite(np.asarray(g)))
+
+
+def _float_leaves(obj):
+    return [fd.name for fd in dataclasses.fields(obj)
+            if jnp.issubdtype(jnp.asarray(getattr(obj, fd.name)).dtype, jnp.floating)]
+
+
+# Parameters whose gradient is zero almost everywhere (thresholds and band edges: the force is
+# piecewise constant in them), and those a generic state does not reach.
+ZERO_GRAD_OK = {"slamming_threshold", "wave_push_min_magnitude", "wave_push_angle_dot_min",
+                "wave_push_angle_dot_max", "inertia", "size", "probe_weight",
+                "capsizing_min_angle", "capsizing_max_angle", "custom_params"}
+
+
+def test_gradients_match_finite_differences(x64):
+    """d(result)/d(every float parameter of hull, forces and filters) by jax.grad against
+    central differences, at generic states that switch every term on."""
+    layers, L = sea()
+    rng = np.random.default_rng(21)
+    n = 6
+    h, f, fl, b, s, p = random_fleet(rng, n, L)
+    b["position"][:, 1] = np_height(L, b["position"][:, [0, 2]], np.full(n, T0)) - 0.3
+    b["rotation"] = np.stack([random_quat(rng, np.radians(25)) for _ in range(n)])
+    b["velocity"][:, 1] = np.linspace(-4, 1.5, n)
+    f["wave_push_mode"] = np.array([2, 1, 2, 1, 2, 2])
+    f["velocity_mode"] = np.array([1, 0, 0, 1, 1, 0])
+    f["wave_backside_mode"] = np.array([1, 1, 0, 2, 1, 1])
+    f["drag_mode"] = np.array([1, 0, 1, 0, 1, 0])
+    f["drag_reference"] = np.array([2, 1, 0, 2, 1, 2])
+    f["scale_drag_with_submersion"] = np.array([True, False, True, True, False, True])
+    f["wave_push_smoothing_frames"] = np.array([3, 1, 4, 2, 6, 1])
+    f["wave_push_min_magnitude"] = np.zeros(n)
+    f["wave_push_min_magnitude"][[1, 4]] = 1e9  # below: the held snapshot path
+    f["wave_push_clamp_direction"] = np.array([False, True, False, True, True, False])
+    f["wave_push_clamp_magnitude"] = np.array([False, True, False, False, True, False])
+    f["wave_push_clamp_falloff_frames"] = np.full(n, 6)
+    f["wave_push_angle_enabled"] = np.array([True, True, True, False, True, True])
+    f["wave_push_angle_count"] = np.array([2, 1, 0, 0, 4, 3])
+    f["wave_push_angle_dot_min"][:] = -1.0
+    f["wave_push_angle_dot_max"][:] = 1.0
+    f["wave_push_damping_speed"] = np.array([4.0, 0.0, 2.0, 7.0, 1.0, 0.0])
+    f["exit_drag"][:] = 1.5 * h["mass"] / np.where(h["scale_forces_with_mass"], h["mass"], 1)
+    f["slamming_ramp_speed"][:] = 9.0  # intensity < 1: smooth in s, ramp and power
+    f["slamming_threshold"][:] = 0.2
+    s["clamp_has_valid"][:] = True
+    s["clamp_frames_below"][:] = 2
+    fl["filter_order"] = np.tile([0, 3, 1, 2], (n, 1))
+    fl["capsizing_min_angle"][:] = 0.0
+    fl["capsizing_max_angle"][:] = np.radians(80.0)
+    fl["vertical_min_y"][:] = 2.0  # below: the spring acts
+    fl["max_force"][:] = 1e12
+    fl["max_force"][[0, 3]] = 10.0  # the clamp acts on these
+    fl["max_torque"][:] = 1e12
+    fl["max_torque"][[2]] = 10.0
+    jh, jf, jfl, jb, js, jp = jax_args(h, f, fl, b, s, p)
+    e = struct.to_arrays(F.Environment(current=tuple(ENV["current"]), wind=tuple(ENV["wind"])))
+    cf = jnp.asarray(rng.normal(size=(n, 3)))
+    ct = jnp.asarray(rng.normal(size=(n, 3)))
+    names_h, names_f, names_fl = _float_leaves(jh), _float_leaves(jf), _float_leaves(jfl)
+
+    def loss(ph, pf, pfl):
+        hh = jh.replace(**ph)
+        ff = jf.replace(**pf)
+        fll = jfl.replace(**pfl)
+        res, st = jax.vmap(lambda a, b_, c, d, s_, g: F.compute_forces(
+            a, b_, c, d, layers, T0, s_, g, DT, waves.SamplingConfig(), e))(
+            hh, ff, fll, jb, js, jp)
+        return (jnp.sum(res.force * cf) + jnp.sum(res.torque * ct)
+                + jnp.sum(res.wave_push_force * cf) + jnp.sum(st.push_torque * ct)) / 1e3
+
+    params = ({k: getattr(jh, k) for k in names_h}, {k: getattr(jf, k) for k in names_f},
+              {k: getattr(jfl, k) for k in names_fl})
+    loss_j = jax.jit(loss)
+    grads = jax.jit(jax.grad(loss, argnums=(0, 1, 2)))(*params)
+    nonzero = set()
+    for gi, (group, ggroup) in enumerate(zip(params, grads)):
+        for k, v in group.items():
+            g = np.asarray(ggroup[k])
+            assert np.all(np.isfinite(g)), k
+            flat = np.asarray(v).reshape(-1)
+            for j in range(flat.size):
+                step = 1e-6 * max(1.0, abs(flat[j]))
+
+                def at(delta, k=k, j=j, gi=gi):
+                    a = flat.copy()
+                    a[j] += delta
+                    new = [dict(x) for x in params]
+                    new[gi][k] = jnp.asarray(a.reshape(np.shape(v)))
+                    return float(loss_j(*new))
+
+                fd = (at(step) - at(-step)) / (2 * step)
+                gj = g.reshape(-1)[j]
+                assert abs(gj - fd) <= 1e-5 * max(1.0, abs(fd)), (k, j, gj, fd)
+                if abs(gj) > 1e-9:
+                    nonzero.add(k)
+    every = set(names_h) | set(names_f) | set(names_fl)
+    missing = every - nonzero - ZERO_GRAD_OK
+    assert not missing, f"no gradient reached {sorted(missing)}"
+
+
+# ============================================================================= validation
+
+
+def test_validate_force_params():
+    fp = F.ForceParams()
+    assert F.validate_force_params(fp, RING) == []
+    bad = fp.replace(wave_push_smoothing_frames=RING + 1,
+                     **F.angle_bands([(0.0, 1.0, 1.0)]))
+    bad = bad.replace(wave_push_angle_dot_min=np.array([0.0, 0.9, 0, 0]),
+                      wave_push_angle_dot_max=np.array([1.0, 0.2, 0, 0]),
+                      wave_push_angle_count=2, drag_mode=5)
+    msgs = F.validate_force_params(bad, RING)
+    assert any(m.startswith("wave_push_smoothing_frames") and "rule" in m and str(RING) in m
+               for m in msgs), msgs
+    assert any(m.startswith("wave_push_angle_bands[1]") and "dot_min" in m and "rule" in m
+               for m in msgs), msgs
+    assert any(m.startswith("drag_mode") for m in msgs), msgs
+    assert len(msgs) == 3
+    over = fp.replace(wave_push_angle_count=9)
+    assert any("capacity" in m for m in F.validate_force_params(over, RING))
+    # a fleet axis: the fault names the boat
+    fleet = fp.replace(wave_push_smoothing_frames=np.array([1, 2, 99]))
+    msgs = F.validate_force_params(fleet, RING)
+    assert len(msgs) == 1 and "boat 2" in msgs[0]
+
+
+def test_angle_bands_from_config():
+    out, faults = F.angle_bands_from_config(
+        [{"dot_min": -0.5, "dot_max": 0.5, "multiplier": 2.0}, [0.6, 1.0, 0.1]])
+    assert faults == []
+    assert out["wave_push_angle_count"] == 2
+    np.testing.assert_allclose(out["wave_push_angle_dot_min"][:2], [-0.5, 0.6])
+    np.testing.assert_allclose(out["wave_push_angle_multiplier"][:2], [2.0, 0.1])
+    _, faults = F.angle_bands_from_config([{"dot_min": 0.5, "dot_max": 0.1, "multiplier": 1}])
+    assert faults and faults[0][0] == "wave_push_angle_bands[0]" and "rule" in faults[0][1]
+    _, faults = F.angle_bands_from_config([{"dot_min": 0.5}])
+    assert faults
+    _, faults = F.angle_bands_from_config([[0, 1, 1]] * 5)
+    assert faults and "capacity" in faults[0][1]
+    _, faults = F.angle_bands_from_config([[0, "x", 1]])
+    assert faults and faults[0][0].endswith("dot_max")
+    with pytest.raises(ValueError):
+        F.angle_bands([(1.0, 0.0, 1.0)])
+
+
+def test_init_force_state():
+    st = F.init_force_state(5)
+    assert st.push_buffer_force.shape == (5, 3) and st.ring_size == 5
+    assert st.push_count.dtype == jnp.int32 and not bool(st.clamp_has_valid)
+    with pytest.raises(ValueError):
+        F.init_force_state(0)

@@ -1,0 +1,3 @@
+from wavejax.cli import main
+import sys
+sys.exit(main())

@@ -1,0 +1,526 @@
+"""The fleet step: the whole FixedUpdate of every boat as one XLA program (SPEC §12).
+
+``step(config, params, state, inputs) -> (state, outputs)`` advances N boats by one fixed step;
+``rollout`` scans it. The order inside a step follows the design's execution order:
+
+1. applier commands (teleport, impulse) at the start of the step;
+2. the wave manager and the tweener (one sea), then the effective wave layers;
+3. drivers: recorded player input tracks, the NPC state machine and PD laws (vmapped);
+4. LOD tiers (distance to the reference boat, with hysteresis);
+5. BoatDynamics (reads the previous step's ForceResult) -> pending forces;
+6. WaterForces, once per boat, its ForceResult shared by every consumer;
+7. the applier (manual integrator, then collisions; or MuJoCo MJX);
+8. the cheap LOD tiers: the NPC fallback move and SimpleWaterAlign; props; outputs.
+
+``config`` (:class:`FleetConfig`) is static: shapes, modes and switches that choose code paths;
+changing it recompiles. ``params`` (:class:`FleetParams`) and ``state`` (:class:`FleetState`) are
+traced: new values never recompile. Per-boat BoatStats carry a leading axis of size N, or of size
+1 for a fleet of one boat type (broadcast, no per-boat copy).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from wavejax import applier as app
+from wavejax import boats, drivers, dynamics, forces, lod, navigation, props, sea
+from wavejax import collisions as coll
+from wavejax import math as wm
+from wavejax import shapes, struct, waves
+from wavejax.body import BodyState, ForceResult, Pending
+
+Array = jnp.ndarray
+
+DRIVER_INPUT, DRIVER_NPC, DRIVER_NONE = 0, 1, 2
+DRIVER_NAMES = ("input", "npc", "none")
+APPLIER_MANUAL, APPLIER_DYNAMIC = "manual", "dynamic"
+
+
+@struct.dataclass
+class FleetConfig:
+    """Static configuration (hashed by jit; a change recompiles).
+
+    ``dt`` (s); ``sampling`` (waves.SamplingConfig); ``features`` (which water samples the fleet
+    needs); ``applier`` ("manual" | "dynamic"); ``collisions``; ``broad_phase``;
+    ``max_collision_iterations``; ``navigation`` (grid present); ``lod`` (tiers on);
+    ``lod_capacity`` (0: masked compute; C > 0: full-physics boats are compacted into a buffer of
+    C, boats beyond it are counted in ``outputs['lod_overflow']`` and take the cheap path for that
+    step); ``per_boat_amplitude`` (each boat samples the sea with the IDW amplitude at its own
+    position); ``player`` (the boat index of the wave manager's reference point, -1: the fixed
+    ``params.sea_point``); ``lod_reference`` (boat index).
+    """
+
+    dt: float = struct.field(static=True, default=0.02)
+    sampling: waves.SamplingConfig = struct.field(static=True, default=waves.SamplingConfig())
+    features: forces.ForceFeatures = struct.field(static=True, default=forces.ForceFeatures())
+    applier: str = struct.field(static=True, default=APPLIER_MANUAL)
+    collisions: bool = struct.field(static=True, default=False)
+    broad_phase: coll.BroadPhaseConfig = struct.field(
+        static=True, default=coll.BroadPhaseConfig())
+    max_collision_iterations: int = struct.field(static=True, default=4)
+    navigation: bool = struct.field(static=True, default=False)
+    lod: bool = struct.field(static=True, default=False)
+    lod_capacity: int = struct.field(static=True, default=0)
+    per_boat_amplitude: bool = struct.field(static=True, default=False)
+    player: int = struct.field(static=True, default=-1)
+    lod_reference: int = struct.field(static=True, default=0)
+    mjx: Any = struct.field(static=True, default=None)
+
+
+@struct.dataclass
+class InputTracks:
+    """Recorded inputs per boat: key ``k`` holds from step ``*_step[:, k]`` on (SPEC §13: the first
+    step with n·dt ≥ t); ``*_step`` is int32 ``[N, K]`` padded with a huge step, ``*_value [N, K]``."""
+
+    throttle_step: Array
+    throttle_value: Array
+    turning_step: Array
+    turning_value: Array
+
+
+@struct.dataclass
+class FleetParams:
+    """Traced parameters of a fleet and its world.
+
+    ``stats`` BoatStats ``[N or 1]``; ``driver [N]`` (input 0, npc 1, none 2); ``route`` Route
+    ``[N]``; ``route_index [N]`` (into the nav route fields); ``chase_slot [N]`` (into
+    ``chase_boats``, -1: no chase target); ``chase_boats [T]`` (boat indices of the chase
+    targets); ``tracks``; ``sea`` SeaParams; ``areas`` (influence areas, ``value`` = their
+    target_amplitude); ``obstacles``; ``collision`` CollisionParams; ``env`` (current, wind);
+    ``nav_grid`` / ``nav_route_fields`` (when ``config.navigation``); ``sea_point [3]``.
+    """
+
+    stats: boats.BoatStats
+    driver: Array
+    route: drivers.Route
+    route_index: Array
+    chase_slot: Array
+    chase_boats: Array
+    tracks: InputTracks
+    sea: sea.SeaParams
+    areas: shapes.Shapes
+    obstacles: shapes.Shapes
+    collision: coll.CollisionParams
+    env: forces.Environment
+    nav_grid: Any
+    nav_route_fields: Any
+    sea_point: Array
+
+
+@struct.dataclass
+class FleetState:
+    """Everything that changes between steps, so a run can stop, save and resume bit-exactly.
+
+    ``step`` (int32: steps done; the next step runs at t = step · dt); ``body`` [N]; ``forces``
+    (wave-push memory) [N]; ``last`` (the previous step's ForceResult) [N]; ``dynamics`` [N];
+    ``npc`` [N]; ``tier`` [N]; ``align`` [N]; ``props`` [N]; ``sea``; ``chase`` (chase fields,
+    or ``None``); ``mjx`` (the MJX data, dynamic applier only).
+    """
+
+    step: Array
+    body: BodyState
+    forces: forces.ForceState
+    last: ForceResult
+    dynamics: dynamics.DynamicsState
+    npc: drivers.NPCState
+    tier: Array
+    align: lod.AlignState
+    props: props.PropState
+    sea: sea.SeaState
+    chase: Any
+    mjx: Any
+
+
+@struct.dataclass
+class FleetInputs:
+    """Per-step inputs. ``override [N]`` (bool): take ``throttle``/``turning`` from here instead of
+    the boat's driver (for external controllers, e.g. an RL policy); ``boost_thrust [N]``,
+    ``boost_torque_reduction [N]``, ``anchor [N]`` (keep 0, drop 1, raise 2; NPCs drive their
+    own), ``npc_command [N]`` (none 0, anchor 1, resume 2), ``commands`` (applier commands [N]),
+    ``external`` (AddForce / AddTorque this step [N]), ``sea`` (SeaCommands)."""
+
+    override: Array
+    throttle: Array
+    turning: Array
+    boost_thrust: Array
+    boost_torque_reduction: Array
+    anchor: Array
+    npc_command: Array
+    commands: app.Commands
+    external: Pending
+    sea: sea.SeaCommands
+
+
+def no_inputs(num_boats: int, dtype=None) -> FleetInputs:
+    """Inputs that ask for nothing: drivers drive, no commands, no external forces."""
+    dtype = dtype or jnp.zeros(()).dtype
+    n = num_boats
+    z = jnp.zeros((n,), dtype)
+    zi = jnp.zeros((n,), jnp.int32)
+    cmd = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape),
+                                 app.Commands.none(dtype))
+    return FleetInputs(override=jnp.zeros((n,), bool), throttle=z, turning=z, boost_thrust=z,
+                       boost_torque_reduction=z, anchor=zi, npc_command=zi, commands=cmd,
+                       external=Pending.zeros((n,), dtype), sea=sea.no_commands(dtype))
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _boat_axis(stats: boats.BoatStats, n: int):
+    """``(stats, in_axis)``: squeeze a broadcast ``[1]`` fleet axis so vmap does not copy it."""
+    lead = jax.tree_util.tree_leaves(stats)[0].shape[0]
+    if lead == 1 and n != 1:
+        return jax.tree_util.tree_map(lambda x: x[0], stats), None
+    if lead != n:
+        raise ValueError(f"per-boat stats have a leading axis of {lead}, expected {n} or 1")
+    return stats, 0
+
+
+def _select(mask: Array, a, b):
+    """Per-boat select of two pytrees with a leading N axis."""
+
+    def sel(x, y):
+        m = mask.reshape(mask.shape + (1,) * (x.ndim - 1))
+        return jnp.where(m, x, y)
+
+    return jax.tree_util.tree_map(sel, a, b)
+
+
+def _track_value(steps: Array, values: Array, n: Array) -> Array:
+    """Value of held-key tracks ``[N, K]`` at step ``n`` (0 before the first key)."""
+    active = steps <= n
+    idx = jnp.sum(active, axis=-1) - 1
+    v = jnp.take_along_axis(values, jnp.maximum(idx, 0)[:, None], axis=-1)[:, 0]
+    return jnp.where(idx >= 0, v, 0.0)
+
+
+def triangle_points(hull) -> Array:
+    """The triangle probe preset over the hull's half size, ``[3, 3]`` (SimpleWaterAlign)."""
+    hx, hz = 0.5 * hull.size[0], 0.5 * hull.size[2]
+    z = jnp.zeros_like(hx)
+    return jnp.stack([jnp.stack([z, z, hz]), jnp.stack([-hx, z, -hz]), jnp.stack([hx, z, -hz])])
+
+
+def empty_result(num_probes: int, dtype=None) -> ForceResult:
+    dtype = dtype or jnp.zeros(()).dtype
+    z3 = jnp.zeros((3,), dtype)
+    return ForceResult(force=z3, torque=z3, submerged_ratio=jnp.zeros((), dtype), velocity=z3,
+                       angular_velocity=z3, wave_push_force=z3,
+                       probe_depth=jnp.zeros((num_probes,), dtype),
+                       probe_submerged=jnp.zeros((num_probes,), bool))
+
+
+# ----------------------------------------------------------------------------- stages
+
+
+def _layers_for(config: FleetConfig, params: FleetParams, sea_state: sea.SeaState,
+                positions: Array):
+    """The effective layers every boat samples: one shared set, or one per boat (per_boat)."""
+    if not config.per_boat_amplitude:
+        return waves.effective_layers(sea_state.active), None
+    amps = sea.amplitude_at(params.sea, sea_state, params.areas, positions)
+    layers = jax.vmap(lambda a: waves.effective_layers(
+        sea_state.active.replace(amplitude_multiplier=a)))(amps)
+    return layers, 0
+
+
+def _physics(config: FleetConfig, stats, s_axis, layers, l_axis, params: FleetParams,
+             body: BodyState, fstate, last, dyn, dyn_inputs, external, t):
+    """BoatDynamics -> WaterForces -> the manual integrator, for a batch of boats."""
+    dt = config.dt
+    env = params.env
+
+    def one(st, lay, b, fs, la, ds, di, ext):
+        ds, pending = dynamics.boat_dynamics(st.hull, st.forces, st.dynamics, ds, di, b, la, dt,
+                                             pending=ext)
+        res, fs = forces.compute_forces(st.hull, st.forces, st.filters, b, lay, t, fs, pending,
+                                        dt, config.sampling, env, config.features)
+        if config.applier == APPLIER_MANUAL:
+            nb = app.integrate(st.hull, st.applier, b, res.force, res.torque, dt)
+        else:
+            nb = b  # the MJX applier integrates the whole fleet afterwards
+        return nb, fs, res, ds
+
+    return jax.vmap(one, in_axes=(s_axis, l_axis, 0, 0, 0, 0, 0, 0))(
+        stats, layers, body, fstate, last, dyn, dyn_inputs, external)
+
+
+def step(config: FleetConfig, params: FleetParams, state: FleetState,
+         inputs: FleetInputs) -> tuple[FleetState, dict[str, Array]]:
+    """Advance the whole fleet by one fixed step. Pure; jit it with ``config`` static."""
+    n_boats = state.tier.shape[0]
+    dt = config.dt
+    fdt = state.body.position.dtype
+    n = state.step
+    t = n.astype(fdt) * jnp.asarray(dt, fdt)
+    stats, s_axis = _boat_axis(params.stats, n_boats)
+
+    with jax.named_scope("commands"):
+        body = jax.vmap(app.apply_commands, in_axes=(s_axis, 0, 0))(
+            stats.hull, state.body, inputs.commands)
+
+    with jax.named_scope("sea"):
+        ref = params.sea_point if config.player < 0 else body.position[config.player]
+        sea_state = sea.sea_step(params.sea, state.sea, inputs.sea, ref, params.areas, dt)
+        layers, l_axis = _layers_for(config, params, sea_state, body.position)
+
+    with jax.named_scope("drivers"):
+        chase = state.chase
+        if config.navigation and chase is not None:
+            targets = body.position[params.chase_boats][:, jnp.asarray([0, 2])]
+            chase = navigation.update_chase_fields(
+                params.nav_grid, chase, targets, stats.npc.chase_refresh_interval
+                if s_axis is None else stats.npc.chase_refresh_interval[0], dt)
+        slot = params.chase_slot
+        has_target = slot >= 0
+        tgt_idx = params.chase_boats[jnp.maximum(slot, 0)]
+        tgt_pos = body.position[tgt_idx]
+        if config.navigation:
+            view = navigation.nav_view(params.nav_grid, params.nav_route_fields, chase,
+                                       params.route_index, jnp.maximum(slot, 0))
+            npc_fn = jax.vmap(drivers.npc_step,
+                              in_axes=(s_axis, 0, 0, 0, 0, 0, 0, 0, navigation.nav_in_axes(),
+                                       None))
+            npc_state, th_npc, tu_npc, anc_npc, steer_xz = npc_fn(
+                stats.npc, state.npc, params.route, body, state.last, tgt_pos, has_target,
+                inputs.npc_command, view, dt)
+        else:
+            npc_fn = jax.vmap(drivers.npc_step,
+                              in_axes=(s_axis, 0, 0, 0, 0, 0, 0, 0, None, None))
+            npc_state, th_npc, tu_npc, anc_npc, steer_xz = npc_fn(
+                stats.npc, state.npc, params.route, body, state.last, tgt_pos, has_target,
+                inputs.npc_command, None, dt)
+        is_npc = params.driver == DRIVER_NPC
+        is_input = params.driver == DRIVER_INPUT
+        tr = params.tracks
+        th_track = _track_value(tr.throttle_step, tr.throttle_value, n)
+        tu_track = _track_value(tr.turning_step, tr.turning_value, n)
+        throttle = jnp.where(is_npc, th_npc, jnp.where(is_input, th_track, 0.0))
+        turning = jnp.where(is_npc, tu_npc, jnp.where(is_input, tu_track, 0.0))
+        throttle = jnp.where(inputs.override, inputs.throttle, throttle)
+        turning = jnp.where(inputs.override, inputs.turning, turning)
+        anchor = jnp.where(is_npc, anc_npc, inputs.anchor)
+        npc_state = _select(is_npc, npc_state, state.npc)
+        dyn_inputs = dynamics.DynamicsInputs(
+            throttle=throttle.astype(fdt), turning=turning.astype(fdt),
+            boost_thrust=inputs.boost_thrust, boost_torque_reduction=inputs.boost_torque_reduction,
+            anchor=anchor.astype(jnp.int32))
+
+    with jax.named_scope("lod"):
+        if config.lod:
+            ref_pos = body.position[config.lod_reference]
+            dist = wm.safe_norm(body.position - ref_pos)
+            tier = jax.vmap(lod.update_tier, in_axes=(0, 0, s_axis))(state.tier, dist, stats.lod)
+        else:
+            tier = state.tier
+        full = tier == 0
+
+    with jax.named_scope("physics"):
+        if config.lod and 0 < config.lod_capacity < n_boats:
+            cap = config.lod_capacity
+            (idx,) = jnp.nonzero(full, size=cap, fill_value=n_boats)
+            valid = idx < n_boats
+            lod_overflow = jnp.sum(full) - jnp.sum(valid)
+            gi = jnp.minimum(idx, n_boats - 1)
+
+            def g(x):
+                return jnp.take(x, gi, axis=0)
+
+            st_c = stats if s_axis is None else jax.tree_util.tree_map(g, stats)
+            lay_c = layers if l_axis is None else jax.tree_util.tree_map(g, layers)
+            out = _physics(config, st_c, s_axis, lay_c, l_axis, params,
+                           jax.tree_util.tree_map(g, body),
+                           jax.tree_util.tree_map(g, state.forces),
+                           jax.tree_util.tree_map(g, state.last),
+                           jax.tree_util.tree_map(g, state.dynamics),
+                           jax.tree_util.tree_map(g, dyn_inputs),
+                           jax.tree_util.tree_map(g, inputs.external), t)
+            scatter_idx = jnp.where(valid, idx, n_boats)  # out of range: dropped by mode="drop"
+
+            def s(base, new):
+                return base.at[scatter_idx].set(new, mode="drop")
+
+            phys_body = jax.tree_util.tree_map(s, body, out[0])
+            fstate = jax.tree_util.tree_map(s, state.forces, out[1])
+            result = jax.tree_util.tree_map(s, state.last, out[2])
+            dyn = jax.tree_util.tree_map(s, state.dynamics, out[3])
+            simulated = jnp.zeros((n_boats,), bool).at[scatter_idx].set(True, mode="drop")
+        else:
+            phys_body, fstate, result, dyn = _physics(
+                config, stats, s_axis, layers, l_axis, params, body, state.forces, state.last,
+                state.dynamics, dyn_inputs, inputs.external, t)
+            simulated = full
+            lod_overflow = jnp.zeros((), jnp.int32)
+
+    with jax.named_scope("applier"):
+        mjx_state = state.mjx
+        if config.applier == APPLIER_DYNAMIC:
+            from wavejax import mjx_applier
+
+            phys_body, mjx_state = mjx_applier.fleet_step(
+                config.mjx, stats, s_axis, mjx_state, phys_body, result, simulated, dt)
+        coll_stats = None
+        if config.collisions and config.applier == APPLIER_MANUAL:
+            half = 0.5 * jnp.broadcast_to(stats.hull.size, (n_boats, 3)) if s_axis is None \
+                else 0.5 * stats.hull.size
+            mass = jnp.broadcast_to(stats.hull.mass, (n_boats,))
+            com = jnp.broadcast_to(stats.hull.center_of_mass, (n_boats, 3))
+            cparams = params.collision.replace(
+                max_collision_iterations=config.max_collision_iterations)
+            phys_body, coll_stats = coll.resolve(phys_body, half, mass, com,
+                                                       params.obstacles, cparams,
+                                                       config.broad_phase, active=simulated)
+
+    with jax.named_scope("cheap_tiers"):
+        if config.lod:
+            cheap = ~simulated
+            xz_new, yaw_new = jax.vmap(drivers.fallback_move, in_axes=(s_axis, 0, 0, None))(
+                stats.npc, body, steer_xz, dt)
+            # Non-NPC boats in a cheap tier coast with their horizontal velocity.
+            coast = body.position[:, jnp.asarray([0, 2])] + body.velocity[:, jnp.asarray([0, 2])] * dt
+            xz_new = jnp.where(is_npc[:, None], xz_new, coast)
+            yaw_new = jnp.where(is_npc, yaw_new, wm.yaw_of(body.rotation))
+            mode = lod.align_mode(tier)
+            pos_new = jnp.stack([xz_new[:, 0], body.position[:, 1], xz_new[:, 1]], -1)
+            tri = jax.vmap(triangle_points, in_axes=(s_axis,))(stats.hull) if s_axis == 0 else \
+                triangle_points(stats.hull)
+            align_prev = _select(state.tier == 0, lod.init_align(body.position, body.rotation),
+                                 state.align)
+            align = jax.vmap(lod.simple_water_align,
+                             in_axes=(s_axis, 0, 0, 0, 0, l_axis, None, s_axis, None, None))(
+                stats.lod, mode, align_prev, pos_new, yaw_new, layers, t, tri,
+                config.sampling, dt)
+            pos_cheap = pos_new.at[:, 1].set(align.height)
+            vel_cheap = (pos_cheap - body.position) / dt
+            cheap_body = BodyState(position=pos_cheap, rotation=align.rotation,
+                                   velocity=vel_cheap, angular_velocity=jnp.zeros_like(vel_cheap))
+            body_out = _select(cheap, cheap_body, phys_body)
+            # A cheap boat's "last" result keeps its force memory but reads its fallback motion.
+            last_cheap = state.last.replace(velocity=vel_cheap,
+                                            angular_velocity=jnp.zeros_like(vel_cheap))
+            result_out = _select(cheap, last_cheap, result)
+            align = _select(cheap, align, lod.init_align(body_out.position, body_out.rotation))
+        else:
+            body_out = phys_body
+            result_out = result
+            align = state.align
+
+    with jax.named_scope("props"):
+        ms = jax.vmap(_max_speed, in_axes=(s_axis,))(stats) if s_axis == 0 else _max_speed(stats)
+        v_h = wm.safe_norm(wm.flatten_y(result_out.velocity))
+        v_all = wm.safe_norm(result_out.velocity)
+        prop_state = jax.vmap(props.prop_step, in_axes=(s_axis, 0, 0, 0, 0, 0, None))(
+            stats.props, state.props, dyn.throttle, dyn.turning, wm.safe_div(v_all, ms),
+            wm.safe_div(v_h, ms), dt)
+
+    new_state = FleetState(step=n + 1, body=body_out, forces=fstate, last=result_out,
+                           dynamics=dyn, npc=npc_state, tier=tier, align=align, props=prop_state,
+                           sea=sea_state, chase=chase, mjx=mjx_state)
+    shown_force = jnp.where(simulated[:, None], result_out.force, 0.0)
+    shown_torque = jnp.where(simulated[:, None], result_out.torque, 0.0)
+    outputs = {
+        "time": (n + 1).astype(fdt) * jnp.asarray(dt, fdt),
+        "position": body_out.position,
+        "rotation": body_out.rotation,
+        "velocity": body_out.velocity,
+        "angular_velocity": body_out.angular_velocity,
+        "submerged_ratio": jnp.where(simulated, result_out.submerged_ratio, 0.0),
+        "force": shown_force,
+        "torque": shown_torque,
+        "throttle": dyn.throttle,
+        "turning": dyn.turning,
+        "npc_state": npc_state.state,
+        "lod_tier": tier,
+        "prop_angle": prop_state.angle,
+        "amplitude": sea_state.active.amplitude_multiplier,
+        "tweener_phase": sea_state.phase,
+        "lod_overflow": jnp.asarray(lod_overflow, jnp.int32),
+        "collision_overflow": (coll_stats.overflow if coll_stats is not None
+                               else jnp.zeros((), jnp.int32)),
+    }
+    return new_state, outputs
+
+
+def _max_speed(st: boats.BoatStats) -> Array:
+    return dynamics.max_speed(st.hull, st.dynamics, st.forces.forward_drag, st.forces.drag_mode)
+
+
+def rollout(config: FleetConfig, params: FleetParams, state: FleetState, num_steps: int,
+            inputs: FleetInputs | None = None, outputs: tuple[str, ...] | None = None):
+    """Scan ``step`` for ``num_steps`` steps. ``inputs``: one FleetInputs used every step, or one
+    with a leading time axis ``[num_steps]``; default :func:`no_inputs`. ``outputs``: the output
+    names to stack (default all). Returns ``(final_state, {name: [T, ...]})``."""
+    n_boats = state.tier.shape[0]
+    if inputs is None:
+        inputs = no_inputs(n_boats, state.body.position.dtype)
+    per_step = jax.tree_util.tree_leaves(inputs.override)[0].ndim == 2
+
+    def body_fn(s, x):
+        inp = x if per_step else inputs
+        s, out = step(config, params, s, inp)
+        if outputs is not None:
+            out = {k: out[k] for k in outputs}
+        return s, out
+
+    xs = inputs if per_step else None
+    return jax.lax.scan(body_fn, state, xs, length=num_steps)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3), static_argnames=("outputs",))
+def rollout_jit(config: FleetConfig, params: FleetParams, state: FleetState, num_steps: int,
+                inputs: FleetInputs | None = None, outputs: tuple[str, ...] | None = None):
+    """``rollout`` under jit (``config`` and ``num_steps`` static)."""
+    return rollout(config, params, state, num_steps, inputs, outputs)
+
+
+step_jit = jax.jit(step, static_argnums=(0,))
+
+
+# ----------------------------------------------------------------------------- initial state
+
+
+def init_state(config: FleetConfig, params: FleetParams, bodies: BodyState, reference,
+               ring_size: int = forces.DEFAULT_RING_SIZE, chase=None, mjx_state=None,
+               tiers=None) -> FleetState:
+    """The state before step 0. ``bodies`` [N]; ``reference`` the sea's reference WaveProfile.
+
+    The initial ``last`` ForceResult is evaluated at the initial pose (water at t = 0, no pending
+    forces, filters applied, force-state not advanced), so step 0's dynamics read it too (SPEC §8).
+    """
+    n = bodies.position.shape[0]
+    fdt = bodies.position.dtype
+    stats, s_axis = _boat_axis(params.stats, n)
+    sea_state = sea.init_sea(reference, params.sea)
+    layers, l_axis = _layers_for(config, params, sea_state, bodies.position)
+    fs0 = forces.init_force_state(ring_size, fdt)
+    fstate = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), fs0)
+    zero_p = Pending.zeros((n,), fdt)
+
+    def first(st, lay, b, fs, pend):
+        res, _ = forces.compute_forces(st.hull, st.forces, st.filters, b, lay,
+                                       jnp.zeros((), fdt), fs, pend, config.dt, config.sampling,
+                                       params.env, config.features)
+        return res
+
+    last = jax.vmap(first, in_axes=(s_axis, l_axis, 0, 0, 0))(stats, layers, bodies, fstate,
+                                                               zero_p)
+    dyn = jax.vmap(dynamics.init_dynamics_state)(bodies)
+    npc = jax.vmap(drivers.init_npc_state)(params.route)
+    pst = jax.vmap(props.init_props, in_axes=(s_axis,))(stats.props) if s_axis == 0 else \
+        jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape),
+                               props.init_props(stats.props))
+    tier = jnp.zeros((n,), jnp.int32) if tiers is None else jnp.asarray(tiers, jnp.int32)
+    align = lod.init_align(bodies.position, bodies.rotation)
+    return FleetState(step=jnp.zeros((), jnp.int32), body=bodies, forces=fstate, last=last,
+                      dynamics=dyn, npc=npc, tier=tier, align=align, props=pst, sea=sea_state,
+                      chase=chase, mjx=mjx_state)
+
+
+__all__ = ["FleetConfig", "FleetParams", "FleetState", "FleetInputs", "InputTracks", "step",
+           "rollout", "rollout_jit", "step_jit", "init_state", "no_inputs", "triangle_points",
+           "DRIVER_INPUT", "DRIVER_NPC", "DRIVER_NONE"]

@@ -1,0 +1,590 @@
+"""Scenario files (SPEC §13) into ``(FleetConfig, FleetParams, FleetState)``.
+
+A scenario names a sea, boat types, routes, obstacles, influence areas and the boats. Paths are
+relative to the scenario file, else to the ``configs/`` folder that holds it. Every fault in the
+file (and in the files it names) is collected and reported with the file, the key and the rule.
+
+Choices where SPEC is silent (also in docs/scenarios.md):
+- ``driver`` defaults to ``npc`` when a boat has a ``route`` or a ``chase_target``, to ``input``
+  when it has ``inputs``, else ``none``.
+- ``count`` boats are spawned uniformly in the disk ``spawn: {center, radius}`` with a uniform
+  random yaw (unless ``yaw`` is given) from the scenario ``seed``; ``--boats N`` rescales the
+  ``count`` entries so the fleet has N boats (explicit boats are kept).
+- ``navigation`` (default on when there are obstacles and NPC routes): an occupancy grid over the
+  routes, obstacles and boats plus a margin, ``cell`` 4 m, obstacles inflated by the largest hull
+  half-diagonal + 1 m.
+- ``lod`` absent: every boat is full physics. ``lod.capacity`` (beyond the design): compact the
+  full-physics boats into a buffer of that many (see FleetConfig).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+from wavejax import boats, collisions, drivers, fleet, forces, navigation, sea, shapes, struct
+from wavejax import math as wm
+from wavejax import waves
+from wavejax.body import BodyState
+from wavejax.io import config as cfgio
+
+TOP_KEYS = {"dt", "steps", "seed", "sea", "boat_types", "routes", "obstacles", "applier",
+            "collisions", "collision", "lod", "boats", "navigation", "environment", "name",
+            "description", "sea_point", "player", "mjx"}
+SEA_SAMPLING_KEYS = {"profile", "height_mode", "height_iterations", "normal_mode",
+                     "normal_sample_offset", "influence_areas", "exact_iterations"}
+BOAT_KEYS = {"type", "position", "yaw", "rotation", "velocity", "angular_velocity", "driver",
+             "inputs", "overrides", "count", "spawn", "route", "chase_target", "name"}
+
+
+def _configs_root(path: str) -> str | None:
+    d = os.path.dirname(os.path.abspath(path))
+    while True:
+        if os.path.basename(d) == "configs":
+            return d
+        cand = os.path.join(d, "configs")
+        if os.path.isdir(cand):
+            return cand
+        parent = os.path.dirname(d)
+        if parent == d:
+            return None
+        d = parent
+
+
+def resolve_path(base_file: str, rel: str) -> str:
+    """``rel`` relative to ``base_file``'s folder, else to the enclosing ``configs/`` folder."""
+    if os.path.isabs(rel):
+        return rel
+    cand = os.path.join(os.path.dirname(os.path.abspath(base_file)), rel)
+    if os.path.exists(cand):
+        return cand
+    root = _configs_root(base_file)
+    if root is not None:
+        cand2 = os.path.join(root, rel)
+        if os.path.exists(cand2):
+            return cand2
+    return cand
+
+
+def _num(faults, key, v, rule="", allow_int_only=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        faults.add(key, f"must be a number, got {v!r}")
+        return None
+    if allow_int_only and not isinstance(v, int):
+        faults.add(key, f"must be a whole number, got {v!r}")
+        return None
+    if not math.isfinite(float(v)):
+        faults.add(key, f"must be finite, got {v!r}")
+        return None
+    bad = cfgio.check_rule(float(v), rule)
+    if bad:
+        faults.add(key, f"{bad} (got {v})")
+        return None
+    return v
+
+
+def _vec(faults, key, v, n, rule=""):
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        faults.add(key, f"must be a list of {n} numbers, got {v!r}")
+        return None
+    out = [_num(faults, f"{key}[{i}]", x, rule) for i, x in enumerate(v)]
+    return None if any(x is None for x in out) else [float(x) for x in out]
+
+
+def _rotation(faults, key, item):
+    if "rotation" in item and "yaw" in item:
+        faults.add(key, "give either yaw or rotation, not both")
+        return None
+    if "rotation" in item:
+        q = _vec(faults, f"{key}.rotation", item["rotation"], 4)
+        if q is None:
+            return None
+        nq = math.sqrt(sum(x * x for x in q))
+        if nq < 1e-6:
+            faults.add(f"{key}.rotation", "must be a non-zero quaternion [w, x, y, z]")
+            return None
+        return [x / nq for x in q]
+    yaw = _num(faults, f"{key}.yaw", item.get("yaw", 0.0))
+    if yaw is None:
+        return None
+    h = math.radians(float(yaw)) / 2
+    return [math.cos(h), 0.0, math.sin(h), 0.0]
+
+
+def _shapes(faults, key, raw, with_value=False):
+    """Obstacles / influence areas into dicts for ``shapes.make_shapes``."""
+    if raw is None:
+        return []
+    if not isinstance(raw, list):
+        faults.add(key, "must be a list of shapes")
+        return []
+    out = []
+    for i, it in enumerate(raw):
+        k = f"{key}[{i}]"
+        if not isinstance(it, dict) or "shape" not in it:
+            faults.add(k, "must be a map with a 'shape' (sphere, box or capsule)")
+            continue
+        shape = it["shape"]
+        extra_ok = {"shape", "name"} | ({"target_amplitude"} if with_value else set())
+        if shape == "sphere":
+            allowed = extra_ok | {"center", "radius"}
+        elif shape == "box":
+            allowed = extra_ok | {"center", "size", "yaw", "rotation"}
+        elif shape == "capsule":
+            allowed = extra_ok | {"a", "b", "radius"}
+        else:
+            faults.add(f"{k}.shape", f"must be sphere, box or capsule, got {shape!r}")
+            continue
+        for x in sorted(set(it) - allowed):
+            faults.add(f"{k}.{x}", f"unknown key for a {shape} (known: {', '.join(sorted(allowed))})")
+        d: dict[str, Any] = {"shape": shape}
+        if with_value:
+            if "target_amplitude" not in it:
+                faults.add(f"{k}.target_amplitude", "is required for an influence area")
+            else:
+                v = _num(faults, f"{k}.target_amplitude", it["target_amplitude"], ">=0")
+                d["value"] = v if v is not None else 0.0
+        if shape == "sphere":
+            d["center"] = _vec(faults, f"{k}.center", it.get("center"), 3)
+            d["radius"] = _num(faults, f"{k}.radius", it.get("radius"), ">0")
+        elif shape == "box":
+            d["center"] = _vec(faults, f"{k}.center", it.get("center"), 3)
+            size = _vec(faults, f"{k}.size", it.get("size"), 3, ">0")
+            d["half_extents"] = None if size is None else [0.5 * s for s in size]
+            d["rotation"] = _rotation(faults, k, it)
+        else:
+            d["a"] = _vec(faults, f"{k}.a", it.get("a"), 3)
+            d["b"] = _vec(faults, f"{k}.b", it.get("b"), 3)
+            d["radius"] = _num(faults, f"{k}.radius", it.get("radius"), ">0")
+        if all(v is not None for v in d.values()):
+            out.append(d)
+    return out
+
+
+def _track(faults, key, raw, dt):
+    """``[[t, v], ...]`` -> (start steps, values). A key holds from the first step n·dt ≥ t."""
+    if raw is None:
+        return [], []
+    if not isinstance(raw, list):
+        faults.add(key, "must be a list of [time, value] pairs")
+        return [], []
+    steps, vals, last_t = [], [], -math.inf
+    for i, kv in enumerate(raw):
+        if not isinstance(kv, (list, tuple)) or len(kv) != 2:
+            faults.add(f"{key}[{i}]", f"must be a [time, value] pair, got {kv!r}")
+            continue
+        t = _num(faults, f"{key}[{i}][0]", kv[0], ">=0")
+        v = _num(faults, f"{key}[{i}][1]", kv[1], "[-1,1]")
+        if t is None or v is None:
+            continue
+        if t < last_t:
+            faults.add(f"{key}[{i}]", "times must be non-decreasing")
+        last_t = t
+        steps.append(int(math.ceil(float(t) / dt - 1e-9)))
+        vals.append(float(v))
+    return steps, vals
+
+
+def load(path: str, boats_override: int | None = None, dtype=None):
+    """Load a scenario: returns ``(config, params, state, info)`` where ``info`` holds the
+    resolved config (JSON-able), ``steps``, ``seed`` and the boat names."""
+    path = str(path)
+    data = cfgio.read_yaml(path)
+    faults = cfgio.Faults(path)
+    for k in sorted(set(data) - TOP_KEYS):
+        faults.add(k, f"unknown key (known: {', '.join(sorted(TOP_KEYS))})")
+    dt = _num(faults, "dt", data.get("dt", 0.02), ">0") or 0.02
+    steps = _num(faults, "steps", data.get("steps", 1000), ">=1", allow_int_only=True) or 1
+    seed = _num(faults, "seed", data.get("seed", 0), ">=0", allow_int_only=True) or 0
+    fdt = dtype or jnp.zeros(()).dtype
+
+    # ---- sea
+    sea_raw = data.get("sea", {}) or {}
+    if not isinstance(sea_raw, dict):
+        faults.add("sea", "must be a map")
+        sea_raw = {}
+    sea_keys = set(cfgio.param_keys(sea.SeaParams)) | SEA_SAMPLING_KEYS
+    for k in sorted(set(sea_raw) - sea_keys):
+        faults.add(f"sea.{k}", f"unknown key (known: {', '.join(sorted(sea_keys))})")
+    prof = None
+    prof_path = sea_raw.get("profile", "waves/reference.yaml")
+    if prof_path in (None, "calm"):
+        prof = waves.calm_profile()
+    else:
+        ppath = resolve_path(path, str(prof_path))
+        try:
+            prof = cfgio.load_profile(ppath)
+        except cfgio.ConfigError as exc:
+            faults.items.extend(exc.faults)
+    sea_params, _ = cfgio.fill(sea.SeaParams, sea_raw, faults, prefix="sea.")
+    hm = sea_raw.get("height_mode", 0)
+    hm = {"iterate": 0, "exact": 1}.get(hm, hm)
+    nm = sea_raw.get("normal_mode", 0)
+    nm = {"finite_difference": 0, "analytic": 1}.get(nm, nm)
+    if hm not in (0, 1):
+        faults.add("sea.height_mode", f"must be iterate or exact (0 or 1), got {hm!r}")
+        hm = 0
+    if nm not in (0, 1):
+        faults.add("sea.normal_mode", f"must be finite_difference or analytic (0 or 1), got {nm!r}")
+        nm = 0
+    hi = _num(faults, "sea.height_iterations", sea_raw.get("height_iterations", 4), "[0,32]",
+              allow_int_only=True)
+    nso = _num(faults, "sea.normal_sample_offset", sea_raw.get("normal_sample_offset", 0.5), ">0")
+    ei = _num(faults, "sea.exact_iterations", sea_raw.get("exact_iterations", 12), "[1,64]",
+              allow_int_only=True)
+    sampling = waves.SamplingConfig(height_mode=int(hm), height_iterations=int(hi or 0),
+                                    normal_mode=int(nm), normal_sample_offset=float(nso or 0.5),
+                                    exact_iterations=int(ei or 12))
+    areas = _shapes(faults, "sea.influence_areas", sea_raw.get("influence_areas"), True)
+
+    # ---- boat types
+    types_raw = data.get("boat_types", {}) or {}
+    if not isinstance(types_raw, dict) or not types_raw:
+        faults.add("boat_types", "must map type names to boat files")
+        types_raw = {}
+    type_data: dict[str, dict] = {}
+    type_files: dict[str, str] = {}
+    for name, rel in types_raw.items():
+        tp = resolve_path(path, str(rel))
+        type_files[name] = tp
+        try:
+            type_data[name] = cfgio.read_yaml(tp)
+        except cfgio.ConfigError as exc:
+            faults.items.extend(exc.faults)
+
+    # ---- routes
+    routes_raw = data.get("routes", {}) or {}
+    routes: dict[str, tuple[list, bool]] = {}
+    if not isinstance(routes_raw, dict):
+        faults.add("routes", "must map route names to {waypoints, ping_pong}")
+        routes_raw = {}
+    for name, r in routes_raw.items():
+        k = f"routes.{name}"
+        if not isinstance(r, dict) or "waypoints" not in r:
+            faults.add(k, "must be a map with waypoints: [[x, z], ...]")
+            continue
+        for x in sorted(set(r) - {"waypoints", "ping_pong"}):
+            faults.add(f"{k}.{x}", "unknown key (known: waypoints, ping_pong)")
+        wps = r["waypoints"]
+        if not isinstance(wps, list) or not wps:
+            faults.add(f"{k}.waypoints", "must be a non-empty list of [x, z]")
+            continue
+        pts = [_vec(faults, f"{k}.waypoints[{i}]", w, 2) for i, w in enumerate(wps)]
+        pp = r.get("ping_pong", False)
+        if not isinstance(pp, bool):
+            faults.add(f"{k}.ping_pong", "must be true or false")
+            pp = False
+        if all(p is not None for p in pts):
+            routes[name] = (pts, pp)
+
+    obstacles = _shapes(faults, "obstacles", data.get("obstacles"))
+
+    applier_kind = data.get("applier", "manual")
+    if applier_kind not in (fleet.APPLIER_MANUAL, fleet.APPLIER_DYNAMIC):
+        faults.add("applier", f"must be manual or dynamic, got {applier_kind!r}")
+        applier_kind = "manual"
+    coll_on = data.get("collisions", False)
+    if not isinstance(coll_on, bool):
+        faults.add("collisions", "must be true or false")
+        coll_on = False
+    coll_raw = dict(data.get("collision", {}) or {})
+    cp_keys = set(cfgio.param_keys(collisions.CollisionParams)) | {
+        "max_collision_iterations", "cell_size", "cell_capacity", "max_neighbors"}
+    for k in sorted(set(coll_raw) - cp_keys):
+        faults.add(f"collision.{k}", f"unknown key (known: {', '.join(sorted(cp_keys))})")
+    cparams, _ = cfgio.fill(collisions.CollisionParams, coll_raw, faults, prefix="collision.")
+    mci = _num(faults, "collision.max_collision_iterations",
+               coll_raw.get("max_collision_iterations", 4), "[1,64]", allow_int_only=True) or 4
+
+    lod_raw = data.get("lod", None)
+    lod_on = lod_raw is not None
+    lod_ref, lod_cap, lod_d, lod_h = 0, 0, None, None
+    if lod_on:
+        if not isinstance(lod_raw, dict):
+            faults.add("lod", "must be a map {reference, distances, hysteresis}")
+            lod_raw = {}
+        for k in sorted(set(lod_raw) - {"reference", "distances", "hysteresis", "capacity"}):
+            faults.add(f"lod.{k}", "unknown key (known: capacity, distances, hysteresis, reference)")
+        lod_ref = _num(faults, "lod.reference", lod_raw.get("reference", 0), ">=0",
+                       allow_int_only=True) or 0
+        lod_cap = _num(faults, "lod.capacity", lod_raw.get("capacity", 0), ">=0",
+                       allow_int_only=True) or 0
+        if "distances" in lod_raw:
+            lod_d = _vec(faults, "lod.distances", lod_raw["distances"], 2, ">=0")
+            if lod_d is not None and lod_d[0] > lod_d[1]:
+                faults.add("lod.distances", "the first distance must not exceed the second")
+        if "hysteresis" in lod_raw:
+            lod_h = _num(faults, "lod.hysteresis", lod_raw["hysteresis"], ">=0")
+
+    env_raw = data.get("environment", {}) or {}
+    for k in sorted(set(env_raw) - {"current", "wind"}):
+        faults.add(f"environment.{k}", "unknown key (known: current, wind)")
+    current = _vec(faults, "environment.current", env_raw.get("current", [0, 0, 0]), 3)
+    wind = _vec(faults, "environment.wind", env_raw.get("wind", [0, 0, 0]), 3)
+
+    # ---- boats
+    boats_raw = data.get("boats", [])
+    if not isinstance(boats_raw, list) or not boats_raw:
+        faults.add("boats", "must be a non-empty list of boats")
+        boats_raw = []
+    entries = []
+    for i, b in enumerate(boats_raw):
+        k = f"boats[{i}]"
+        if not isinstance(b, dict):
+            faults.add(k, "must be a map")
+            continue
+        for x in sorted(set(b) - BOAT_KEYS):
+            faults.add(f"{k}.{x}", f"unknown key (known: {', '.join(sorted(BOAT_KEYS))})")
+        if b.get("type") not in type_data and b.get("type") not in types_raw:
+            faults.add(f"{k}.type", f"must name one of boat_types ({', '.join(types_raw)}), got "
+                                    f"{b.get('type')!r}")
+            continue
+        count = _num(faults, f"{k}.count", b.get("count", 1), ">=1", allow_int_only=True) or 1
+        if "route" in b and b["route"] not in routes and b["route"] not in routes_raw:
+            faults.add(f"{k}.route", f"must name one of routes ({', '.join(routes_raw)}), got "
+                                     f"{b['route']!r}")
+        driver = b.get("driver")
+        if driver is None:
+            driver = "npc" if ("route" in b or "chase_target" in b) else (
+                "input" if "inputs" in b else "none")
+        if driver not in fleet.DRIVER_NAMES:
+            faults.add(f"{k}.driver", f"must be input, npc or none, got {driver!r}")
+            driver = "none"
+        entries.append((i, b, int(count), driver))
+
+    # --boats N: rescale the count entries.
+    if boats_override is not None:
+        fixed = sum(c for _, b, c, _ in entries if "count" not in b)
+        scal = [e for e in entries if "count" in e[1]]
+        want = int(boats_override) - fixed
+        if want < len(scal) or (not scal and want != 0):
+            faults.add("boats", f"--boats {boats_override} cannot be met: {fixed} explicit boats and "
+                                f"{len(scal)} count entries")
+        elif scal:
+            tot = sum(e[2] for e in scal)
+            new = [max(1, int(round(e[2] * want / tot))) for e in scal]
+            new[-1] += want - sum(new)
+            if new[-1] < 1:
+                faults.add("boats", f"--boats {boats_override} is too small for the count entries")
+            else:
+                it = iter(new)
+                entries = [(i, b, next(it) if "count" in b else c, d) for i, b, c, d in entries]
+    faults.raise_if_any()
+
+    # ---- expand boats, types with overrides
+    rng = np.random.default_rng(int(seed))
+    kinds: dict[tuple, int] = {}
+    kind_stats: list[boats.BoatStats] = []
+    pos, rot, vel, avel, type_idx, drv, route_names, chase_t = [], [], [], [], [], [], [], []
+    tracks = []
+    for i, b, count, driver in entries:
+        k = f"boats[{i}]"
+        ov = b.get("overrides", {}) or {}
+        if not isinstance(ov, dict):
+            faults.add(f"{k}.overrides", "must be a map of boat keys")
+            ov = {}
+        key = (b["type"], tuple(sorted((kk, repr(vv)) for kk, vv in ov.items())))
+        if key not in kinds:
+            tdata = dict(type_data.get(b["type"], {}), **ov)
+            if "probes" not in tdata and "probe_preset" not in tdata:
+                tdata["probe_preset"] = "square8"
+            if lod_d is not None:
+                tdata["lod_distances"] = lod_d
+            if lod_h is not None:
+                tdata["lod_hysteresis"] = lod_h
+            tf = cfgio.Faults(type_files.get(b["type"], path) if not ov else f"{path} ({k}.overrides"
+                              f" on {type_files.get(b['type'])})")
+            st = boats.stats_from_dict(tdata, tf)
+            faults.extend(tf)
+            if st is None:
+                continue
+            kinds[key] = len(kind_stats)
+            kind_stats.append(st)
+        ti = kinds[key]
+        p0 = _vec(faults, f"{k}.position", b.get("position", [0, 0, 0]), 3)
+        v0 = _vec(faults, f"{k}.velocity", b.get("velocity", [0, 0, 0]), 3)
+        w0 = _vec(faults, f"{k}.angular_velocity", b.get("angular_velocity", [0, 0, 0]), 3)
+        q0 = _rotation(faults, k, b)
+        inputs = b.get("inputs", {}) or {}
+        for x in sorted(set(inputs) - {"throttle", "turning"}):
+            faults.add(f"{k}.inputs.{x}", "unknown track (known: throttle, turning)")
+        trk = (_track(faults, f"{k}.inputs.throttle", inputs.get("throttle"), dt),
+               _track(faults, f"{k}.inputs.turning", inputs.get("turning"), dt))
+        ct = b.get("chase_target", None)
+        if ct is not None and (not isinstance(ct, int) or isinstance(ct, bool) or ct < 0):
+            faults.add(f"{k}.chase_target", f"must be a boat index, got {ct!r}")
+            ct = None
+        spawn = b.get("spawn", None)
+        if count > 1 or spawn is not None:
+            spawn = spawn or {}
+            for x in sorted(set(spawn) - {"center", "radius"}):
+                faults.add(f"{k}.spawn.{x}", "unknown key (known: center, radius)")
+            c = _vec(faults, f"{k}.spawn.center", spawn.get("center", p0 or [0, 0, 0]), 3)
+            r = _num(faults, f"{k}.spawn.radius", spawn.get("radius", 0.0), ">=0")
+            if c is None or r is None:
+                continue
+            rr = float(r) * np.sqrt(rng.uniform(0, 1, count))
+            th = rng.uniform(0, 2 * np.pi, count)
+            yaws = (np.full(count, math.radians(float(b["yaw"]))) if "yaw" in b
+                    else rng.uniform(-np.pi, np.pi, count))
+            for j in range(count):
+                pos.append([c[0] + rr[j] * np.cos(th[j]), c[1], c[2] + rr[j] * np.sin(th[j])])
+                rot.append(q0 if "rotation" in b else
+                           [math.cos(yaws[j] / 2), 0.0, math.sin(yaws[j] / 2), 0.0])
+                vel.append(v0 or [0, 0, 0])
+                avel.append(w0 or [0, 0, 0])
+        else:
+            pos.append(p0 or [0, 0, 0])
+            rot.append(q0 or [1, 0, 0, 0])
+            vel.append(v0 or [0, 0, 0])
+            avel.append(w0 or [0, 0, 0])
+        for _ in range(count):
+            type_idx.append(ti)
+            drv.append(fleet.DRIVER_NAMES.index(driver))
+            route_names.append(b.get("route"))
+            chase_t.append(ct)
+            tracks.append(trk)
+    n = len(pos)
+    for i, ct in enumerate(chase_t):
+        if ct is not None and ct >= n:
+            faults.add("boats", f"chase_target {ct} is not a boat index (the fleet has {n} boats)")
+    if lod_on and lod_ref >= n:
+        faults.add("lod.reference", f"must be a boat index < {n}, got {lod_ref}")
+    player = data.get("player", None)
+    if player is not None and (not isinstance(player, int) or not 0 <= player < n):
+        faults.add("player", f"must be a boat index < {n}, got {player!r}")
+        player = None
+    faults.raise_if_any()
+
+    # ---- arrays
+    route_list = sorted(routes)
+    wcap = max([len(routes[r][0]) for r in route_list] + [1])
+    route_objs = {r: drivers.make_route(routes[r][0], routes[r][1], wcap, fdt) for r in route_list}
+    empty_route = drivers.make_route(np.zeros((0, 2)), False, wcap, fdt)
+    per_boat_routes = [route_objs[r] if r else empty_route for r in route_names]
+    route = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *per_boat_routes)
+    route_index = jnp.asarray([route_list.index(r) if r else 0 for r in route_names], jnp.int32)
+    chase_boats_list = sorted({c for c in chase_t if c is not None})
+    chase_slot = jnp.asarray([chase_boats_list.index(c) if c is not None else -1 for c in chase_t],
+                             jnp.int32)
+    chase_boats = jnp.asarray(chase_boats_list or [0], jnp.int32)
+
+    kk = max([len(t[0][0]) for t in tracks] + [len(t[1][0]) for t in tracks] + [1])
+    big = np.iinfo(np.int32).max
+
+    def pad_track(steps, vals):
+        return (steps + [big] * (kk - len(steps)), vals + [0.0] * (kk - len(vals)))
+
+    th = [pad_track(*t[0]) for t in tracks]
+    tu = [pad_track(*t[1]) for t in tracks]
+    input_tracks = fleet.InputTracks(
+        throttle_step=jnp.asarray([a for a, _ in th], jnp.int32),
+        throttle_value=jnp.asarray([b for _, b in th], fdt),
+        turning_step=jnp.asarray([a for a, _ in tu], jnp.int32),
+        turning_value=jnp.asarray([b for _, b in tu], fdt))
+
+    stats = boats.fleet_stats(kind_stats, type_idx, fdt)
+    ring = forces.DEFAULT_RING_SIZE
+    features = forces.features_for(stats.forces)
+    obstacle_shapes = shapes.make_shapes(obstacles)
+    area_shapes = shapes.make_shapes(areas)
+    obstacle_shapes = jax.tree_util.tree_map(lambda x: jnp.asarray(x, fdt)
+                                             if jnp.issubdtype(x.dtype, jnp.floating) else x,
+                                             obstacle_shapes)
+    area_shapes = jax.tree_util.tree_map(lambda x: jnp.asarray(x, fdt)
+                                         if jnp.issubdtype(x.dtype, jnp.floating) else x,
+                                         area_shapes)
+
+    # ---- navigation
+    nav_raw = data.get("navigation", None)
+    npc_routes = any(r for r, d in zip(route_names, drv) if d == fleet.DRIVER_NPC)
+    nav_on = bool(obstacles) and (npc_routes or chase_boats_list)
+    cell, inflate = 4.0, None
+    if nav_raw is not None:
+        if isinstance(nav_raw, bool):
+            nav_on = nav_on and nav_raw
+        elif isinstance(nav_raw, dict):
+            for x in sorted(set(nav_raw) - {"enabled", "cell", "inflate", "margin"}):
+                faults.add(f"navigation.{x}", "unknown key (known: cell, enabled, inflate, margin)")
+            if nav_raw.get("enabled", True) is False:
+                nav_on = False
+            cell = _num(faults, "navigation.cell", nav_raw.get("cell", 4.0), ">0") or 4.0
+            if "inflate" in nav_raw:
+                inflate = _num(faults, "navigation.inflate", nav_raw["inflate"], ">=0")
+        else:
+            faults.add("navigation", "must be true/false or a map {cell, inflate, margin}")
+    faults.raise_if_any()
+    grid = rfields = chase = None
+    if nav_on:
+        half_diag = max(float(np.linalg.norm(0.5 * np.asarray(s.hull.size, float)))
+                        for s in kind_stats)
+        if inflate is None:
+            inflate = half_diag + 1.0
+        margin = float((nav_raw or {}).get("margin", 40.0)) if isinstance(nav_raw, dict) else 40.0
+        pts = [np.asarray(p)[[0, 2]] for p in pos]
+        for r in route_list:
+            pts += [np.asarray(w) for w in routes[r][0]]
+        for o in obstacles:
+            for key in ("center", "a", "b"):
+                if key in o:
+                    pts.append(np.asarray(o[key])[[0, 2]])
+        pts = np.asarray(pts)
+        lo = pts.min(0) - margin
+        hi = pts.max(0) + margin
+        grid = navigation.build_grid(obstacle_shapes, (lo[0], lo[1], hi[0], hi[1]), cell,
+                                     inflate, dtype=fdt)
+        wp = jnp.stack([route_objs[r].waypoints for r in route_list]) if route_list else \
+            jnp.zeros((1, 1, 2), fdt)
+        rfields = jax.jit(navigation.route_fields)(grid, wp)
+    params = fleet.FleetParams(
+        stats=stats, driver=jnp.asarray(drv, jnp.int32), route=route, route_index=route_index,
+        chase_slot=chase_slot, chase_boats=chase_boats, tracks=input_tracks,
+        sea=struct.to_arrays(sea_params, fdt), areas=area_shapes, obstacles=obstacle_shapes,
+        collision=struct.to_arrays(cparams, fdt),
+        env=forces.Environment(current=jnp.asarray(current, fdt), wind=jnp.asarray(wind, fdt)),
+        nav_grid=grid, nav_route_fields=rfields,
+        sea_point=jnp.asarray(data.get("sea_point", [0.0, 0.0, 0.0]), fdt))
+    per_boat_amp = int(np.asarray(sea_params.amplitude_mode)) == sea.PER_BOAT
+    max_half = max(float(np.linalg.norm(0.5 * np.asarray(s.hull.size, float))) for s in kind_stats)
+    bp = collisions.BroadPhaseConfig(
+        cell_size=float(coll_raw.get("cell_size", max(10.0, 2.0 * max_half + 0.5))),
+        cell_capacity=int(coll_raw.get("cell_capacity", 8)),
+        max_neighbors=int(coll_raw.get("max_neighbors", 8)))
+    config = fleet.FleetConfig(
+        dt=float(dt), sampling=sampling, features=features, applier=applier_kind,
+        collisions=coll_on, broad_phase=bp, max_collision_iterations=int(mci),
+        navigation=grid is not None, lod=lod_on, lod_capacity=int(lod_cap),
+        per_boat_amplitude=per_boat_amp,
+        player=-1 if player is None else int(player), lod_reference=int(lod_ref))
+    bodies = BodyState(position=jnp.asarray(pos, fdt), rotation=wm.quat_normalize(
+        jnp.asarray(rot, fdt)), velocity=jnp.asarray(vel, fdt), angular_velocity=jnp.asarray(
+        avel, fdt))
+    if grid is not None and chase_boats_list:
+        tx = bodies.position[jnp.asarray(chase_boats_list)][:, jnp.asarray([0, 2])]
+        interval = jnp.asarray(stats.npc.chase_refresh_interval).reshape(-1)[0]
+        chase = jax.jit(navigation.init_chase_fields)(grid, tx, interval)
+    mjx_state = None
+    if applier_kind == fleet.APPLIER_DYNAMIC:
+        from wavejax import mjx_applier
+
+        mjx_cfg, mjx_state = mjx_applier.build(kind_stats, type_idx, bodies, obstacles, cparams,
+                                               float(dt))
+        config = config.replace(mjx=mjx_cfg)
+    state = fleet.init_state(config, params, bodies, prof.replace() if prof is not None else
+                             waves.reference_profile(), ring_size=ring, chase=chase,
+                             mjx_state=mjx_state)
+    info = {"steps": int(steps), "seed": int(seed), "dt": float(dt), "num_boats": n,
+            "config": data, "file": os.path.abspath(path), "types": list(type_data),
+            "type_index": type_idx}
+
+    return config, params, state, info
+
+
+def default_inputs(config, params, state):
+    return fleet.no_inputs(state.tier.shape[0], state.body.position.dtype)
