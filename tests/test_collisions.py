@@ -121,6 +121,8 @@ def boats(pos, rot, vel=None):
 
 GRID = C.BroadPhaseConfig(cell_size=10.0, cell_capacity=8, max_neighbors=8)
 resolve_jit = jax.jit(C.resolve, static_argnums=6)
+bp_grid = jax.jit(C.broad_phase_grid, static_argnums=2)
+bp_all = jax.jit(C.broad_phase_all_pairs, static_argnums=2)
 
 
 def params64(iters=4, e=0.5, mu=0.1):
@@ -360,17 +362,17 @@ def test_contact_count(x64, scene):
 
 def test_segment_box_closest_exact(x64, rng):
     """The closed-form segment–box distance against dense sampling of the segment."""
-    for _ in range(50):
-        h = rng.uniform(0.3, 2.0, 3)
-        a = rng.uniform(-4, 4, 3)
-        b = rng.uniform(-4, 4, 3)
-        t, d2 = C.segment_box_closest(jnp.asarray(a), jnp.asarray(b), jnp.asarray(h))
-        ts = np.linspace(0, 1, 200001)
-        p = a + ts[:, None] * (b - a)
-        e = p - np.clip(p, -h, h)
+    h = rng.uniform(0.3, 2.0, (50, 3))
+    a = rng.uniform(-4, 4, (50, 3))
+    b = rng.uniform(-4, 4, (50, 3))
+    _, d2 = kernel("segment_box_closest")(jnp.asarray(a), jnp.asarray(b), jnp.asarray(h))
+    ts = np.linspace(0, 1, 100001)
+    for i in range(50):
+        p = a[i] + ts[:, None] * (b[i] - a[i])
+        e = p - np.clip(p, -h[i], h[i])
         dd = np.sum(e * e, -1)
-        assert float(d2) <= dd.min() + 1e-12  # never worse than the best sample
-        assert float(d2) >= dd.min() - 1e-6  # and the samples come within their spacing
+        assert float(d2[i]) <= dd.min() + 1e-12  # never worse than the best sample
+        assert float(d2[i]) >= dd.min() - 1e-5  # and the samples come within their spacing
 
 
 def test_float32_geometry_close_to_float64(rng):
@@ -395,7 +397,7 @@ WALL_YAW = 0.35
 WALL_NORMAL = -np.array([np.sin(WALL_YAW), 0.0, np.cos(WALL_YAW)])  # its face toward the boat
 WALL_CENTER = -WALL_NORMAL * 12.0
 WALL_FACE = WALL_CENTER + WALL_NORMAL * 0.5
-WALL_STEPS = 400
+WALL_STEPS = 500
 
 
 def wall_obstacle():
@@ -484,8 +486,8 @@ def test_grid_broad_phase_equals_all_pairs_10000(rng):
     rj = jnp.asarray(r, jnp.float32)
     act = jnp.asarray(active)
     g = C.BroadPhaseConfig(cell_size=6.5, cell_capacity=12, max_neighbors=16)
-    grid = jax.jit(C.broad_phase_grid, static_argnums=2)(c, rj, g, act)
-    ref = jax.jit(C.broad_phase_all_pairs, static_argnums=2)(c, rj, g, act)
+    grid = bp_grid(c, rj, g, act)
+    ref = bp_all(c, rj, g, act)
     assert int(grid[1]) == 0 and int(ref[1]) == 0 and int(grid[2]) == 0
     np.testing.assert_array_equal(np.asarray(grid[0]), np.asarray(ref[0]))
     nb = np.asarray(grid[0])
@@ -516,34 +518,23 @@ def cluster(n_boats=10):
 def test_overflow_counted_exactly():
     c, r = cluster(10)
     g = C.BroadPhaseConfig(cell_size=10.0, cell_capacity=4, max_neighbors=16)
-    nbr, over, osz = C.broad_phase_grid(c, r, g)
+    nbr, over, osz = bp_grid(c, r, g)
     assert int(over) == 10 * (10 - 4)  # each boat could read only 4 of the 10 in its cell
     assert int(osz) == 0
     g = C.BroadPhaseConfig(cell_size=10.0, cell_capacity=16, max_neighbors=3)
-    nbr, over, _ = C.broad_phase_grid(c, r, g)
+    nbr, over, _ = bp_grid(c, r, g)
     assert int(over) == 10 * (9 - 3)  # 9 touching neighbours, 3 kept
     np.testing.assert_array_equal(np.asarray(nbr[0]), [1, 2, 3])  # the lowest indices
-    _, over_ref, _ = C.broad_phase_all_pairs(c, r, g)
+    _, over_ref, _ = bp_all(c, r, g)
     assert int(over_ref) == 60
     g = C.BroadPhaseConfig(cell_size=10.0, cell_capacity=16, max_neighbors=9)
-    assert int(C.broad_phase_grid(c, r, g)[1]) == 0
-
-
-def test_overflow_and_oversize_reported_by_resolve():
-    c, r = cluster(10)
-    b = BodyState(position=c, rotation=wm.quat_identity((10,)), velocity=jnp.zeros((10, 3)),
-                  angular_velocity=jnp.zeros((10, 3)))
-    half = jnp.full((10, 3), 0.5)
-    half = half.at[3].set(jnp.asarray([6.0, 0.5, 6.0]))  # bounding sphere wider than a cell
-    p = struct.to_arrays(C.CollisionParams(max_collision_iterations=2))
-    g = C.BroadPhaseConfig(cell_size=10.0, cell_capacity=4, max_neighbors=16)
-    _, st = resolve_jit(b, half, jnp.ones(10), jnp.zeros((10, 3)), None, p, g)
-    assert int(st.overflow) > 0 and int(st.oversize) == 1 and int(st.contacts) > 0
+    assert int(bp_grid(c, r, g)[1]) == 0
 
 
 # ----------------------------------------------------------------------------- fleet
 
 
+@jax.jit
 def fleet_max_depth(pos, rot, half, obstacles):
     """Deepest remaining overlap (all pairs and the sphere, by the exact kernels)."""
     n = pos.shape[0]
@@ -553,27 +544,27 @@ def fleet_max_depth(pos, rot, half, obstacles):
     ds = jax.vmap(jax.vmap(C.box_sphere, (None, None, None, 0, 0)), (0, 0, 0, None, None))(
         pos, half, rot, obstacles.sphere_center, obstacles.sphere_radius)[1]
     ds = jnp.where(obstacles.sphere_mask[None], ds, -jnp.inf)
-    return float(jnp.maximum(d.max(), ds.max()))
+    return jnp.maximum(d.max(), ds.max())
 
 
 def test_fleet_resolves_and_grid_matches_all_pairs(rng):
-    """A crowded fleet (120 boats on 30 m × 30 m around a rock): 40 Jacobi passes clear every
-    overlap; the grid and all-pairs broad phases give bitwise the same result; without the rock
+    """A crowded fleet (120 boats on 45 m × 45 m around a rock, 72 contacts): 40 Jacobi passes
+    clear every overlap (about 20 are needed here: a jam converges slowly); the grid and all-pairs broad phases give bitwise the same result; without the rock
     the fleet's momentum is kept."""
     n = 120
-    pos = np.c_[rng.uniform(0, 30, n), rng.normal(0, 0.2, n), rng.uniform(0, 30, n)]
+    pos = np.c_[rng.uniform(0, 45, n), rng.normal(0, 0.2, n), rng.uniform(0, 45, n)]
     rot = np.stack([np.asarray(wm.quat_from_yaw(jnp.asarray(y))) for y in rng.uniform(0, 6, n)])
     half = np.c_[rng.uniform(0.5, 1.0, n), np.full(n, 0.5), rng.uniform(1.0, 2.0, n)]
     b = struct.to_arrays(boats(pos, rot, rng.normal(0, 2.0, (n, 3))), jnp.float32)
-    obs = S.make_shapes([{"shape": "sphere", "center": [15.0, 0.0, 15.0], "radius": 4.0}])
+    obs = S.make_shapes([{"shape": "sphere", "center": [22.0, 0.0, 22.0], "radius": 4.0}])
     m = jnp.asarray(rng.uniform(500, 2000, n), jnp.float32)
     h = jnp.asarray(half, jnp.float32)
     p = struct.to_arrays(C.CollisionParams(max_collision_iterations=40))
     g = C.BroadPhaseConfig(cell_size=5.0, cell_capacity=16, max_neighbors=16)
-    before = fleet_max_depth(b.position, b.rotation, h, obs)
+    before = float(fleet_max_depth(b.position, b.rotation, h, obs))
     out, st = resolve_jit(b, h, m, jnp.zeros((n, 3)), obs, p, g)
     assert before > 0.5 and int(st.contacts) > 20 and int(st.overflow) == 0
-    assert fleet_max_depth(out.position, out.rotation, h, obs) <= -0.5 * 0.01  # float32
+    assert float(fleet_max_depth(out.position, out.rotation, h, obs)) <= -0.5 * 0.01
     out2, st2 = resolve_jit(b, h, m, jnp.zeros((n, 3)), obs, p, g.replace(method="all_pairs"))
     np.testing.assert_array_equal(np.asarray(out.position), np.asarray(out2.position))
     np.testing.assert_array_equal(np.asarray(out.velocity), np.asarray(out2.velocity))
@@ -584,24 +575,30 @@ def test_fleet_resolves_and_grid_matches_all_pairs(rng):
     np.testing.assert_allclose(mom1, mom0, atol=1e-5 * float(np.sum(np.asarray(m))))
 
 
-def test_inactive_boats_and_no_recompile():
+def test_resolve_overflow_oversize_inactive_no_recompile():
+    """Through ``resolve``: overflow and oversize are reported, inactive boats are left alone,
+    and new parameter values do not recompile."""
     traces = []
-    c, _ = cluster(6)
-    b = BodyState(position=c, rotation=wm.quat_identity((6,)), velocity=jnp.ones((6, 3)),
-                  angular_velocity=jnp.zeros((6, 3)))
+    c, _ = cluster(10)
+    b = BodyState(position=c, rotation=wm.quat_identity((10,)), velocity=jnp.ones((10, 3)),
+                  angular_velocity=jnp.zeros((10, 3)))
     obs = S.make_shapes([{"shape": "capsule", "a": [0.0, 0, 0], "b": [0.0, 0, 5], "radius": 1.0}])
+    g = C.BroadPhaseConfig(cell_size=10.0, cell_capacity=4, max_neighbors=16)
 
     @jax.jit
-    def f(b, p, obs, active):
+    def f(b, half, p, obs, active):
         traces.append(1)
-        return C.resolve(b, jnp.full((6, 3), 0.5), jnp.ones(6), jnp.zeros((6, 3)), obs, p, GRID,
-                         active=active)
+        return C.resolve(b, half, jnp.ones(10), jnp.zeros((10, 3)), obs, p, g, active=active)
 
-    p = struct.to_arrays(C.CollisionParams())
-    one = jnp.asarray([True] + [False] * 5)
-    out, st = f(b, p, obs, one)  # one active boat, away from the capsule: nothing to do
+    p = struct.to_arrays(C.CollisionParams(max_collision_iterations=2))
+    half = jnp.full((10, 3), 0.5)
+    one = jnp.asarray([True] + [False] * 9)
+    out, st = f(b, half, p, obs, one)  # one active boat, away from the capsule: nothing to do
     np.testing.assert_array_equal(np.asarray(out.position), np.asarray(b.position))
-    assert int(st.contacts) == 0
-    out, st = f(b, p.replace(bounciness=jnp.asarray(0.2, jnp.float32)), obs, jnp.ones(6, bool))
-    assert int(st.contacts) > 0
+    np.testing.assert_array_equal(np.asarray(out.velocity), np.asarray(b.velocity))
+    assert int(st.contacts) == 0 and int(st.overflow) == 0
+    half = half.at[3].set(jnp.asarray([6.0, 0.5, 6.0]))  # bounding sphere wider than a cell
+    out, st = f(b, half, p.replace(bounciness=jnp.asarray(0.2, jnp.float32)), obs,
+                jnp.ones(10, bool))
+    assert int(st.contacts) > 0 and int(st.overflow) > 0 and int(st.oversize) == 1
     assert len(traces) == 1

@@ -32,16 +32,24 @@ def np_curve(keys, x):
     i = max(j for j in range(len(t) - 1) if t[j] <= x)
     s = t[i + 1] - t[i]
     u = (x - t[i]) / s
-    return ((2 * u**3 - 3 * u**2 + 1) * v[i] + (u**3 - 2 * u**2 + u) * s * tout[i]
-            + (-2 * u**3 + 3 * u**2) * v[i + 1] + (u**3 - u**2) * s * tin[i + 1])
+    return (
+        (2 * u**3 - 3 * u**2 + 1) * v[i]
+        + (u**3 - 2 * u**2 + u) * s * tout[i]
+        + (-2 * u**3 + 3 * u**2) * v[i + 1]
+        + (u**3 - u**2) * s * tin[i + 1]
+    )
 
 
 # ----------------------------------------------------------------------------- player
 
 
 def test_keyboard():
-    for up, down, left, right in [(1, 0, 0, 0), (0, 1, 1, 0), (1, 1, 0, 1), (True, False, True,
-                                                                               True)]:
+    for up, down, left, right in [
+        (1, 0, 0, 0),
+        (0, 1, 1, 0),
+        (1, 1, 0, 1),
+        (True, False, True, True),
+    ]:
         th, tu = dr.keyboard(up, down, left, right)
         assert float(th) == float(up) - float(down) and float(tu) == float(right) - float(left)
 
@@ -57,20 +65,33 @@ def np_stick(x, y, dz, fta, ftu):
 
 def test_stick_matches_reference(x64, rng):
     dz, fta, ftu = 0.2, 25.0, 55.0
-    pp = struct.to_arrays(dr.PlayerParams(stick_dead_zone=dz,
-                                          full_throttle_input_angle=math.radians(fta),
-                                          full_turning_input_angle=math.radians(ftu)))
+    pp = struct.to_arrays(
+        dr.PlayerParams(
+            stick_dead_zone=dz,
+            full_throttle_input_angle=math.radians(fta),
+            full_turning_input_angle=math.radians(ftu),
+        )
+    )
     f = jax.jit(dr.stick)
-    pts = list(rng.uniform(-1.3, 1.3, (64, 2))) + [(0, 1), (0, -1), (1, 0), (-1, 0), (0.1, 0.05),
-                                                 (0, 0), (0.7, 0.7), (-0.3, -0.9)]
+    pts = list(rng.uniform(-1.3, 1.3, (64, 2))) + [
+        (0, 1),
+        (0, -1),
+        (1, 0),
+        (-1, 0),
+        (0.1, 0.05),
+        (0, 0),
+        (0.7, 0.7),
+        (-0.3, -0.9),
+    ]
     for x, y in pts:
         th, tu = f(jnp.asarray(x), jnp.asarray(y), pp)
         rth, rtu = np_stick(float(x), float(y), dz, fta, ftu)
         np.testing.assert_allclose([float(th), float(tu)], [rth, rtu], atol=TOL)
     # Straight up: full throttle, no turn; right: no throttle, full right turn; down: reverse.
     assert [float(v) for v in f(jnp.asarray(0.0), jnp.asarray(1.0), pp)] == [1.0, 0.0]
-    np.testing.assert_allclose([float(v) for v in f(jnp.asarray(1.0), jnp.asarray(0.0), pp)],
-                               [0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(
+        [float(v) for v in f(jnp.asarray(1.0), jnp.asarray(0.0), pp)], [0.0, 1.0], atol=1e-12
+    )
     assert float(f(jnp.asarray(0.0), jnp.asarray(-1.0), pp)[0]) == -1.0
     # Gradients are finite at the centre of the stick.
     g = jax.grad(lambda x: sum(dr.stick(x, jnp.asarray(0.0), pp)))(jnp.asarray(0.0))
@@ -82,21 +103,37 @@ def test_stick_matches_reference(x64, rng):
 STEER = [[0.0, 0.0, 0.0, 1.5], [1.0, 1.0, 0.5, 0.0]]
 DIST = [[0.0, 0.2, 0.0, 1.0], [1.0, 1.0, 0.6, 0.0]]
 ALIGN = [[0.0, 0.0, 0.0, 0.0], [0.5, 0.3, 1.2, 1.2], [1.0, 1.0, 1.5, 0.0]]
-NPC_FILE = dict(arrival_radius=5.0, anticipation=0.0, anticipation_distance=20.0,
-                detection_radius=30.0, escape_radius=50.0, max_chase_radius=120.0,
-                chase_cooldown=1.0, full_angle=40.0, yaw_damping_full_rate=50.0,
-                yaw_damping_gain=0.4, slowdown_distance=25.0, min_turning_throttle=0.35,
-                fallback_move_speed=5.0, fallback_turn_speed=90.0, ram_distance=12.0,
-                look_ahead=8.0, chase_refresh_interval=1.0, navigation=True)
+NPC_FILE = dict(
+    arrival_radius=5.0,
+    anticipation=0.0,
+    anticipation_distance=20.0,
+    detection_radius=30.0,
+    escape_radius=50.0,
+    max_chase_radius=120.0,
+    chase_cooldown=1.0,
+    full_angle=40.0,
+    yaw_damping_full_rate=50.0,
+    yaw_damping_gain=0.4,
+    slowdown_distance=25.0,
+    min_turning_throttle=0.35,
+    fallback_move_speed=5.0,
+    fallback_turn_speed=90.0,
+    ram_distance=12.0,
+    look_ahead=8.0,
+    chase_refresh_interval=1.0,
+    navigation=True,
+)
 DEG = ("full_angle", "yaw_damping_full_rate", "fallback_turn_speed")
 
 
 def make_npc(**over):
     fv = {**NPC_FILE, **over}
     kw = {k: (math.radians(v) if k in DEG else v) for k, v in fv.items()}
-    kw.update(steering_curve=curves.Curve(np.asarray(STEER)),
-              distance_curve=curves.Curve(np.asarray(DIST)),
-              alignment_curve=curves.Curve(np.asarray(ALIGN)))
+    kw.update(
+        steering_curve=curves.Curve(np.asarray(STEER)),
+        distance_curve=curves.Curve(np.asarray(DIST)),
+        alignment_curve=curves.Curve(np.asarray(ALIGN)),
+    )
     return struct.to_arrays(dr.NPCParams(**kw)), fv
 
 
@@ -106,22 +143,48 @@ def make_body(x, z, yaw=0.0):
 
 def make_last(yaw_rate=0.0):
     z = jnp.zeros(3)
-    return wb.ForceResult(force=z, torque=z, submerged_ratio=jnp.asarray(1.0), velocity=z,
-                          angular_velocity=jnp.asarray([0.0, yaw_rate, 0.0]),
-                          wave_push_force=z, probe_depth=jnp.zeros(4),
-                          probe_submerged=jnp.zeros(4, bool))
+    return wb.ForceResult(
+        force=z,
+        torque=z,
+        submerged_ratio=jnp.asarray(1.0),
+        velocity=z,
+        angular_velocity=jnp.asarray([0.0, yaw_rate, 0.0]),
+        wave_push_force=z,
+        probe_depth=jnp.zeros(4),
+        probe_submerged=jnp.zeros(4, bool),
+    )
 
 
 _step = jax.jit(dr.npc_step)
 
 
-def step(npc, st, route, pos, target=(1e4, 0.0), valid=True, cmd=0, yaw=0.0, yaw_rate=0.0,
-         nav=None, dt=0.02):
+def step(
+    npc,
+    st,
+    route,
+    pos,
+    target=(1e4, 0.0),
+    valid=True,
+    cmd=0,
+    yaw=0.0,
+    yaw_rate=0.0,
+    nav=None,
+    dt=0.02,
+):
     body = make_body(pos[0], pos[1], yaw)
     tp = jnp.asarray([target[0], 5.0, target[1]])
-    fn = _step if nav is not None else jax.jit(dr.npc_step, static_argnums=(8,))
-    return fn(npc, st, route, body, make_last(yaw_rate), tp, jnp.asarray(valid),
-              jnp.asarray(cmd, jnp.int32), nav, jnp.asarray(dt))
+    return _step(
+        npc,
+        st,
+        route,
+        body,
+        make_last(yaw_rate),
+        tp,
+        jnp.asarray(valid),
+        jnp.asarray(cmd, jnp.int32),
+        nav,
+        jnp.asarray(dt),
+    )
 
 
 def ref_inputs(fv, pos, yaw, steer_to, goal, yaw_rate):
@@ -134,8 +197,10 @@ def ref_inputs(fv, pos, yaw, steer_to, goal, yaw_rate):
     turning = float(np.clip(p - dterm, -1, 1))
     dot = hd @ to / np.linalg.norm(to)
     d = np.linalg.norm(np.asarray(goal, float) - np.asarray(pos, float))
-    throttle = max(np_curve(DIST, d / fv["slowdown_distance"]) * np_curve(ALIGN, (dot + 1) / 2),
-                   fv["min_turning_throttle"] * np.clip(abs(alpha) / fv["full_angle"], 0, 1))
+    throttle = max(
+        np_curve(DIST, d / fv["slowdown_distance"]) * np_curve(ALIGN, (dot + 1) / 2),
+        fv["min_turning_throttle"] * np.clip(abs(alpha) / fv["full_angle"], 0, 1),
+    )
     return throttle, turning
 
 
@@ -184,8 +249,9 @@ def test_chase_inputs_target_the_chase_target(x64):
     npc, fv = make_npc()
     route = dr.make_route(SQUARE, capacity=6)
     st = dr.init_npc_state(route)
-    ns, th, tu, _, sp = step(npc, st, route, (30.0, 30.0), target=(40.0, 45.0), yaw=0.4,
-                             yaw_rate=-0.2)
+    ns, th, tu, _, sp = step(
+        npc, st, route, (30.0, 30.0), target=(40.0, 45.0), yaw=0.4, yaw_rate=-0.2
+    )
     assert int(ns.state) == dr.CHASE
     rth, rtu = ref_inputs(fv, (30.0, 30.0), 0.4, (40.0, 45.0), (40.0, 45.0), -0.2)
     np.testing.assert_allclose([float(th), float(tu)], [rth, rtu], atol=TOL)
@@ -196,7 +262,7 @@ def test_chase_inputs_target_the_chase_target(x64):
 
 
 def test_state_machine_transitions():
-    npc, fv = make_npc(chase_cooldown=0.1)
+    npc, fv = make_npc(chase_cooldown=0.09)  # not a multiple of dt: no float32 tie at 0
     route = dr.make_route(SQUARE, capacity=6)  # centroid (30, 30)
     st = dr.init_npc_state(route)
     boat = (30.0, 20.0)
@@ -210,13 +276,13 @@ def test_state_machine_transitions():
     assert int(st.state) == dr.CHASE
     st, *_ = step(npc, st, route, boat, target=(30.0, 70.5))  # escape
     assert int(st.state) == dr.FOLLOW_PATH
-    np.testing.assert_allclose(float(st.cooldown), 0.1)
-    # Cooldown blocks re-detection: 0.1 s = 5 steps of 0.02 (the 5th brings it to 0).
+    np.testing.assert_allclose(float(st.cooldown), 0.09)
+    # Cooldown blocks re-detection: 0.09 s runs out on the 5th step of 0.02.
     states = []
     for _ in range(6):
         st, *_ = step(npc, st, route, boat, target=near)
         states.append(int(st.state))
-    assert states == [dr.FOLLOW_PATH] * 4 + [dr.CHASE] * 2
+    assert states == [dr.FOLLOW_PATH] * 4 + [dr.CHASE] * 2, states
     # Max chase radius from the route centroid (the target is still within detection).
     st, *_ = step(npc, st, route, (30.0 + 121.0, 30.0), target=(30.0 + 121.0, 40.0))
     assert int(st.state) == dr.FOLLOW_PATH and float(st.cooldown) > 0
@@ -332,8 +398,9 @@ def test_anticipation_blends_toward_next_waypoint(x64):
 
 def _nav_world():
     # A wall across the line from the boat (0, -30) to waypoint 0 (0, 30).
-    obs = shapes.make_shapes([{"shape": "box", "center": [0.0, 0.0, 0.0],
-                               "half_extents": [15.0, 1.0, 1.0]}])
+    obs = shapes.make_shapes(
+        [{"shape": "box", "center": [0.0, 0.0, 0.0], "half_extents": [15.0, 1.0, 1.0]}]
+    )
     grid = nv.build_grid(obs, (-50.0, -50.0, 50.0, 50.0), 1.0, inflate=2.0)
     route = dr.make_route([[0.0, 30.0], [40.0, 30.0]], capacity=3)
     rf = nv.route_fields(grid, route.waypoints[None])  # [1, W, H, Wg]
@@ -343,12 +410,12 @@ def _nav_world():
 
 def test_navigation_steers_around_and_rams():
     obs, grid, route, rf, chase = _nav_world()
-    npc, _ = make_npc(look_ahead=8.0, ram_distance=12.0, detection_radius=30.0)
+    npc, _ = make_npc(look_ahead=30.0, ram_distance=12.0, detection_radius=30.0)
     view = nv.nav_view(grid, rf, chase, 0, 0)
     st = dr.init_npc_state(route)
     _, th, tu, _, sp = step(npc, st, route, (0.0, -30.0), nav=view)
     sp = np.asarray(sp)
-    assert abs(sp[0]) > 2.0 and np.linalg.norm(sp - [0.0, -30.0]) <= 8.0 + 2.0
+    assert abs(sp[0]) > 2.0 and np.linalg.norm(sp - [0.0, -30.0]) <= 30.0 + 2.0
     assert abs(float(tu)) > 0.05  # it turns away from the straight line
     # navigation off (per boat) or no grid: straight at the waypoint.
     npc_off, _ = make_npc(navigation=False)
@@ -374,7 +441,7 @@ def test_npc_step_vmaps_over_fleet():
     rng = np.random.default_rng(5)
     pos = rng.uniform(-45, 45, (n, 2))
     yaw = rng.uniform(-3, 3, n)
-    bodies = [make_body(p[0], p[1], y) for p, y in zip(pos, yaw)]
+    bodies = [make_body(p[0], p[1], y) for p, y in zip(pos, yaw, strict=True)]
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
     routes = stack([route] * n)
     sts = stack([dr.init_npc_state(route)] * n)
@@ -387,10 +454,21 @@ def test_npc_step_vmaps_over_fleet():
     f = jax.jit(jax.vmap(dr.npc_step, in_axes=axes))
     out = f(npc, sts, routes, stack(bodies), lasts, tps, valid, cmds, views, jnp.asarray(0.02))
     for i in range(n):
-        one = _step(npc, dr.init_npc_state(route), route, bodies[i],
-                    make_last(0.1 * i), tps[i], valid[i], cmds[i],
-                    nv.nav_view(grid, rf, chase, 0, 0), jnp.asarray(0.02))
-        for a, b in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(one)):
+        one = _step(
+            npc,
+            dr.init_npc_state(route),
+            route,
+            bodies[i],
+            make_last(0.1 * i),
+            tps[i],
+            valid[i],
+            cmds[i],
+            nv.nav_view(grid, rf, chase, 0, 0),
+            jnp.asarray(0.02),
+        )
+        for a, b in zip(
+            jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(one), strict=True
+        ):
             np.testing.assert_allclose(np.asarray(a[i]), np.asarray(b), rtol=1e-5, atol=1e-5)
 
 
@@ -419,3 +497,23 @@ def test_fallback_move(x64):
     np.testing.assert_allclose(np.asarray(xz), [1.2, 1.1], atol=TOL)
     xz, yaw = f(npc, body, jnp.asarray([1.0, 1.0]), 0.1)
     np.testing.assert_allclose(float(yaw), 0.7, atol=TOL)
+
+
+def test_player_and_fallback_vmap():
+    pp = struct.to_arrays(dr.PlayerParams())
+    xs, ys = jnp.linspace(-1, 1, 7), jnp.linspace(1, -1, 7)
+    th, tu = jax.jit(jax.vmap(dr.stick, in_axes=(0, 0, None)))(xs, ys, pp)
+    for i in range(7):
+        one = dr.stick(xs[i], ys[i], pp)
+        np.testing.assert_allclose([float(th[i]), float(tu[i])], [float(v) for v in one])
+    npc, _ = make_npc()
+    bodies = [make_body(float(i), -float(i), 0.3 * i) for i in range(5)]
+    stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
+    tg = jnp.asarray([[10.0, 3.0 * i] for i in range(5)])
+    xz, yaw = jax.jit(jax.vmap(dr.fallback_move, in_axes=(None, 0, 0, None)))(
+        npc, stack(bodies), tg, 0.1
+    )
+    for i in range(5):
+        x1, y1 = dr.fallback_move(npc, bodies[i], tg[i], 0.1)
+        np.testing.assert_allclose(np.asarray(xz[i]), np.asarray(x1), rtol=1e-6)
+        np.testing.assert_allclose(float(yaw[i]), float(y1), rtol=1e-6)

@@ -46,11 +46,13 @@ def np_curve(keys, x):
 
 def np_rot(q, v):
     w, x, y, z = q
-    r = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    r = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
     return r @ np.asarray(v, np.float64)
 
 
@@ -95,25 +97,42 @@ def ref_step(h, p, s, u, b, last, dt, fd, mode):
     vh[1] = 0.0
     vmax = np_max_speed(h, p, fd, mode)
     n = np.linalg.norm(vh) / vmax if vmax > 0 else 0.0  # wavejax's choice: no thrust -> n = 0
-    thrust = (np.sign(th) * np_curve(p["throttle_curve"], abs(th)) * p["thrust_force"]
-              * (p["reverse_thrust"] if th < 0 else 1.0)
-              + np_curve(p["acceleration_boost_curve"], n) * p["acceleration_boost"] * max(th, 0.0)
-              + u["boost_thrust"]) * last["submerged_ratio"]
+    thrust = (
+        np.sign(th)
+        * np_curve(p["throttle_curve"], abs(th))
+        * p["thrust_force"]
+        * (p["reverse_thrust"] if th < 0 else 1.0)
+        + np_curve(p["acceleration_boost_curve"], n) * p["acceleration_boost"] * max(th, 0.0)
+        + u["boost_thrust"]
+    ) * last["submerged_ratio"]
     force = d * thrust
-    rud = (tue * p["rudder_torque"] * np_curve(p["rudder_curve"], n)
-           * (1 + p["throttle_turn_boost"] * abs(th)) * (1 - u["boost_torque_reduction"]) * mass)
+    rud = (
+        tue
+        * p["rudder_torque"]
+        * np_curve(p["rudder_curve"], n)
+        * (1 + p["throttle_turn_boost"] * abs(th))
+        * (1 - u["boost_torque_reduction"])
+        * mass
+    )
     torque = np.array([0.0, rud, 0.0])
     torque -= np_curve(p["planing_curve"], n) * p["planing_torque"] * mass * np_rot(q, [1.0, 0, 0])
     bank = s["bank"] + (tue * n * p["banking_torque"] - s["bank"]) * (
-        1 - math.exp(-p["banking_speed"] * dt))
+        1 - math.exp(-p["banking_speed"] * dt)
+    )
     torque -= bank * mass * np_rot(q, [0, 0, 1.0])
     if anchored:
         D = ap - np.asarray(b["position"], float)
         D[1] = 0.0
         dist = np.linalg.norm(D)
         if dist > p["anchor_slack"]:
-            force = force + (p["anchor_spring"] * (dist - p["anchor_slack"]) * D / dist
-                             - p["anchor_damper"] * vh) * m_scale
+            force = (
+                force
+                + (
+                    p["anchor_spring"] * (dist - p["anchor_slack"]) * D / dist
+                    - p["anchor_damper"] * vh
+                )
+                * m_scale
+            )
     st = dict(throttle=th, turning=tu, direction=d, bank=bank, anchored=anchored, anchor_point=ap)
     return st, force, torque
 
@@ -129,24 +148,56 @@ HUMP = [[0.0, 0.1, 0.0, 2.0], [0.6, 1.0, 0.0, 0.0], [1.0, 0.6, -1.0, 0.0]]
 
 CURVES = ("throttle_curve", "acceleration_boost_curve", "rudder_curve", "planing_curve")
 BASE = dict(  # every term off; a case turns on what it tests
-    thrust_force=0.0, reverse_thrust=1.0, throttle_curve=LIN, acceleration_boost=0.0,
-    acceleration_boost_curve=ONE, rudder_torque=0.0, rudder_curve=ONE, throttle_turn_boost=0.0,
-    planing_torque=0.0, planing_curve=ONE, banking_torque=0.0, banking_speed=0.0,
-    heading_speed=0.0, throttle_ramp_up=1e6, throttle_ramp_down=1e6, turning_ramp=1e6,
-    anchor_spring=0.0, anchor_slack=0.0, anchor_damper=0.0)
+    thrust_force=0.0,
+    reverse_thrust=1.0,
+    throttle_curve=LIN,
+    acceleration_boost=0.0,
+    acceleration_boost_curve=ONE,
+    rudder_torque=0.0,
+    rudder_curve=ONE,
+    throttle_turn_boost=0.0,
+    planing_torque=0.0,
+    planing_curve=ONE,
+    banking_torque=0.0,
+    banking_speed=0.0,
+    heading_speed=0.0,
+    throttle_ramp_up=1e6,
+    throttle_ramp_down=1e6,
+    turning_ramp=1e6,
+    anchor_spring=0.0,
+    anchor_slack=0.0,
+    anchor_damper=0.0,
+)
 FULL = dict(
-    thrust_force=5000.0, reverse_thrust=0.4, throttle_curve=BENT, acceleration_boost=2500.0,
-    acceleration_boost_curve=DOWN, rudder_torque=2.0, rudder_curve=HUMP, throttle_turn_boost=0.7,
-    planing_torque=0.3, planing_curve=HUMP, banking_torque=0.6, banking_speed=3.0,
-    heading_speed=4.0, throttle_ramp_up=1.5, throttle_ramp_down=3.0, turning_ramp=4.0,
-    anchor_spring=2.0, anchor_slack=3.0, anchor_damper=1.5)
+    thrust_force=5000.0,
+    reverse_thrust=0.4,
+    throttle_curve=BENT,
+    acceleration_boost=2500.0,
+    acceleration_boost_curve=DOWN,
+    rudder_torque=2.0,
+    rudder_curve=HUMP,
+    throttle_turn_boost=0.7,
+    planing_torque=0.3,
+    planing_curve=HUMP,
+    banking_torque=0.6,
+    banking_speed=3.0,
+    heading_speed=4.0,
+    throttle_ramp_up=1.5,
+    throttle_ramp_down=3.0,
+    turning_ramp=4.0,
+    anchor_spring=2.0,
+    anchor_slack=3.0,
+    anchor_damper=1.5,
+)
 HULL = dict(mass=900.0, scale=True)
 FD, MODE = 0.8, 0  # forward_drag, drag_mode
 
 
 def make_dp(p):
-    kw = {k: (curves.Curve(keys=np.asarray(v, np.float64)) if k in CURVES else v)
-          for k, v in p.items()}
+    kw = {
+        k: (curves.Curve(keys=np.asarray(v, np.float64)) if k in CURVES else v)
+        for k, v in p.items()
+    }
     return struct.to_arrays(dy.DynamicsParams(**kw))
 
 
@@ -161,10 +212,14 @@ def quat(yaw=0.0, pitch=0.0, roll=0.0):
     def mul(a, b):
         aw, ax_, ay, az = a
         bw, bx, by, bz = b
-        return np.array([aw * bw - ax_ * bx - ay * by - az * bz,
-                         aw * bx + ax_ * bw + ay * bz - az * by,
-                         aw * by - ax_ * bz + ay * bw + az * bx,
-                         aw * bz + ax_ * by - ay * bx + az * bw])
+        return np.array(
+            [
+                aw * bw - ax_ * bx - ay * by - az * bz,
+                aw * bx + ax_ * bw + ay * bz - az * by,
+                aw * by - ax_ * bz + ay * bw + az * bx,
+                aw * bz + ax_ * by - ay * bx + az * bw,
+            ]
+        )
 
     return mul(ax(yaw, [0, 1, 0]), mul(ax(pitch, [1, 0, 0]), ax(roll, [0, 0, 1])))
 
@@ -173,14 +228,32 @@ def make_case(rng, **over):
     q = quat(rng.uniform(-3, 3), rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3))
     d0 = np_heading(quat(rng.uniform(-3, 3)))
     c = dict(
-        s=dict(throttle=rng.uniform(-1, 1), turning=rng.uniform(-1, 1), direction=d0,
-               bank=rng.uniform(-0.5, 0.5), anchored=False, anchor_point=np.zeros(3)),
-        u=dict(throttle=rng.uniform(-1.2, 1.2), turning=rng.uniform(-1.2, 1.2),
-               boost_thrust=0.0, boost_torque_reduction=0.0, anchor=0),
-        b=dict(position=rng.uniform(-5, 5, 3), rotation=q, velocity=np.zeros(3),
-               angular_velocity=np.zeros(3)),
-        last=dict(velocity=rng.uniform(-4, 4, 3), angular_velocity=rng.uniform(-1, 1, 3),
-                  submerged_ratio=rng.uniform(0.2, 1.0)),
+        s=dict(
+            throttle=rng.uniform(-1, 1),
+            turning=rng.uniform(-1, 1),
+            direction=d0,
+            bank=rng.uniform(-0.5, 0.5),
+            anchored=False,
+            anchor_point=np.zeros(3),
+        ),
+        u=dict(
+            throttle=rng.uniform(-1.2, 1.2),
+            turning=rng.uniform(-1.2, 1.2),
+            boost_thrust=0.0,
+            boost_torque_reduction=0.0,
+            anchor=0,
+        ),
+        b=dict(
+            position=rng.uniform(-5, 5, 3),
+            rotation=q,
+            velocity=np.zeros(3),
+            angular_velocity=np.zeros(3),
+        ),
+        last=dict(
+            velocity=rng.uniform(-4, 4, 3),
+            angular_velocity=rng.uniform(-1, 1, 3),
+            submerged_ratio=rng.uniform(0.2, 1.0),
+        ),
     )
     for k, v in over.items():
         grp, key = k.split("__")
@@ -191,20 +264,37 @@ def make_case(rng, **over):
 def jax_args(c, dtype):
     s, u, b, last = c["s"], c["u"], c["b"], c["last"]
     a = lambda x: jnp.asarray(x, dtype)  # noqa: E731
-    st = dy.DynamicsState(throttle=a(s["throttle"]), turning=a(s["turning"]),
-                          direction=a(s["direction"]), bank=a(s["bank"]),
-                          anchored=jnp.asarray(s["anchored"]), anchor_point=a(s["anchor_point"]))
-    inp = dy.DynamicsInputs(throttle=a(u["throttle"]), turning=a(u["turning"]),
-                            boost_thrust=a(u["boost_thrust"]),
-                            boost_torque_reduction=a(u["boost_torque_reduction"]),
-                            anchor=jnp.asarray(u["anchor"], jnp.int32))
-    body = wb.BodyState(position=a(b["position"]), rotation=a(b["rotation"]),
-                        velocity=a(b["velocity"]), angular_velocity=a(b["angular_velocity"]))
-    fr = wb.ForceResult(force=a(np.zeros(3)), torque=a(np.zeros(3)),
-                        submerged_ratio=a(last["submerged_ratio"]), velocity=a(last["velocity"]),
-                        angular_velocity=a(last["angular_velocity"]),
-                        wave_push_force=a(np.zeros(3)), probe_depth=a(np.zeros(4)),
-                        probe_submerged=jnp.zeros(4, bool))
+    st = dy.DynamicsState(
+        throttle=a(s["throttle"]),
+        turning=a(s["turning"]),
+        direction=a(s["direction"]),
+        bank=a(s["bank"]),
+        anchored=jnp.asarray(s["anchored"]),
+        anchor_point=a(s["anchor_point"]),
+    )
+    inp = dy.DynamicsInputs(
+        throttle=a(u["throttle"]),
+        turning=a(u["turning"]),
+        boost_thrust=a(u["boost_thrust"]),
+        boost_torque_reduction=a(u["boost_torque_reduction"]),
+        anchor=jnp.asarray(u["anchor"], jnp.int32),
+    )
+    body = wb.BodyState(
+        position=a(b["position"]),
+        rotation=a(b["rotation"]),
+        velocity=a(b["velocity"]),
+        angular_velocity=a(b["angular_velocity"]),
+    )
+    fr = wb.ForceResult(
+        force=a(np.zeros(3)),
+        torque=a(np.zeros(3)),
+        submerged_ratio=a(last["submerged_ratio"]),
+        velocity=a(last["velocity"]),
+        angular_velocity=a(last["angular_velocity"]),
+        wave_push_force=a(np.zeros(3)),
+        probe_depth=a(np.zeros(4)),
+        probe_submerged=jnp.zeros(4, bool),
+    )
     return st, inp, body, fr
 
 
@@ -223,8 +313,9 @@ def check(p, c, h=HULL, fd=FD, mode=MODE, dt=0.02):
     np.testing.assert_allclose(np.asarray(pend.force), rf, rtol=RTOL64, atol=ATOL64)
     np.testing.assert_allclose(np.asarray(pend.torque), rt, rtol=RTOL64, atol=ATOL64)
     for k in ("throttle", "turning", "direction", "bank", "anchor_point"):
-        np.testing.assert_allclose(np.asarray(getattr(ns, k)), rs[k], rtol=RTOL64, atol=ATOL64,
-                                   err_msg=k)
+        np.testing.assert_allclose(
+            np.asarray(getattr(ns, k)), rs[k], rtol=RTOL64, atol=ATOL64, err_msg=k
+        )
     assert bool(ns.anchored) == rs["anchored"]
     return ns, pend, rs, rf, rt
 
@@ -237,34 +328,60 @@ def P(**kw):
 
 CASES = {
     "thrust_throttle_curve": (P(thrust_force=5000.0, throttle_curve=BENT), {}),
-    "reverse_thrust": (P(thrust_force=5000.0, reverse_thrust=0.35, throttle_curve=BENT),
-                       dict(s__throttle=-0.6, u__throttle=-0.6)),
-    "accel_boost": (P(thrust_force=3000.0, acceleration_boost=2000.0,
-                      acceleration_boost_curve=DOWN), dict(s__throttle=0.7, u__throttle=0.7)),
-    "accel_boost_not_reversing": (P(acceleration_boost=2000.0, acceleration_boost_curve=DOWN),
-                                  dict(s__throttle=-0.7, u__throttle=-0.7)),
-    "boost_input": (P(thrust_force=1000.0), dict(u__boost_thrust=750.0, u__throttle=0.0,
-                                                 s__throttle=0.0)),
-    "submersion_gating": (P(thrust_force=4000.0, acceleration_boost=900.0),
-                          dict(last__submerged_ratio=0.0, u__boost_thrust=300.0)),
-    "rudder": (P(rudder_torque=2.0, rudder_curve=HUMP, throttle_turn_boost=0.8),
-               dict(u__boost_torque_reduction=0.3)),
+    "reverse_thrust": (
+        P(thrust_force=5000.0, reverse_thrust=0.35, throttle_curve=BENT),
+        dict(s__throttle=-0.6, u__throttle=-0.6),
+    ),
+    "accel_boost": (
+        P(thrust_force=3000.0, acceleration_boost=2000.0, acceleration_boost_curve=DOWN),
+        dict(s__throttle=0.7, u__throttle=0.7),
+    ),
+    "accel_boost_not_reversing": (
+        P(acceleration_boost=2000.0, acceleration_boost_curve=DOWN),
+        dict(s__throttle=-0.7, u__throttle=-0.7),
+    ),
+    "boost_input": (
+        P(thrust_force=1000.0),
+        dict(u__boost_thrust=750.0, u__throttle=0.0, s__throttle=0.0),
+    ),
+    "submersion_gating": (
+        P(thrust_force=4000.0, acceleration_boost=900.0),
+        dict(last__submerged_ratio=0.0, u__boost_thrust=300.0),
+    ),
+    "rudder": (
+        P(rudder_torque=2.0, rudder_curve=HUMP, throttle_turn_boost=0.8),
+        dict(u__boost_torque_reduction=0.3),
+    ),
     "planing": (P(planing_torque=0.4, planing_curve=HUMP), {}),
     "banking": (P(banking_torque=0.6, banking_speed=2.5), {}),
-    "anchor_drop": (P(anchor_spring=2.0, anchor_slack=1.0, anchor_damper=1.0),
-                    dict(u__anchor=1)),
-    "anchor_pull": (P(anchor_spring=2.0, anchor_slack=1.5, anchor_damper=1.0),
-                    dict(s__anchored=True, s__anchor_point=np.array([12.0, 3.0, -9.0]))),
-    "anchor_slack": (P(anchor_spring=2.0, anchor_slack=50.0, anchor_damper=1.0),
-                     dict(s__anchored=True, s__anchor_point=np.array([12.0, 3.0, -9.0]))),
-    "anchor_raise": (P(anchor_spring=2.0, anchor_damper=1.0),
-                     dict(s__anchored=True, s__anchor_point=np.array([12.0, 0.0, -9.0]),
-                          u__anchor=2)),
+    "anchor_drop": (P(anchor_spring=2.0, anchor_slack=1.0, anchor_damper=1.0), dict(u__anchor=1)),
+    "anchor_pull": (
+        P(anchor_spring=2.0, anchor_slack=1.5, anchor_damper=1.0),
+        dict(s__anchored=True, s__anchor_point=np.array([12.0, 3.0, -9.0])),
+    ),
+    "anchor_slack": (
+        P(anchor_spring=2.0, anchor_slack=50.0, anchor_damper=1.0),
+        dict(s__anchored=True, s__anchor_point=np.array([12.0, 3.0, -9.0])),
+    ),
+    "anchor_raise": (
+        P(anchor_spring=2.0, anchor_damper=1.0),
+        dict(s__anchored=True, s__anchor_point=np.array([12.0, 0.0, -9.0]), u__anchor=2),
+    ),
     "direction_lag": (P(thrust_force=2000.0, heading_speed=3.0), {}),
-    "ramps": (P(thrust_force=2000.0, throttle_ramp_up=1.5, throttle_ramp_down=3.0,
-                turning_ramp=4.0, rudder_torque=1.0), {}),
-    "reverse_steering": (P(thrust_force=1000.0, rudder_torque=2.0, banking_torque=0.5,
-                           banking_speed=3.0), dict(s__throttle=-0.4, u__throttle=-0.4)),
+    "ramps": (
+        P(
+            thrust_force=2000.0,
+            throttle_ramp_up=1.5,
+            throttle_ramp_down=3.0,
+            turning_ramp=4.0,
+            rudder_torque=1.0,
+        ),
+        {},
+    ),
+    "reverse_steering": (
+        P(thrust_force=1000.0, rudder_torque=2.0, banking_torque=0.5, banking_speed=3.0),
+        dict(s__throttle=-0.4, u__throttle=-0.4),
+    ),
     "everything": (dict(FULL), {}),
 }
 
@@ -279,8 +396,11 @@ def test_matches_reference(x64, name):
 
 
 def test_matches_reference_quadratic_and_unscaled(x64, rng):
-    for h, mode in ((dict(mass=700.0, scale=False), 1), (dict(mass=1500.0, scale=True), 1),
-                    (dict(mass=1500.0, scale=False), 0)):
+    for h, mode in (
+        (dict(mass=700.0, scale=False), 1),
+        (dict(mass=1500.0, scale=True), 1),
+        (dict(mass=1500.0, scale=False), 0),
+    ):
         for _ in range(3):
             c = make_case(rng, s__anchored=True, s__anchor_point=np.array([20.0, 0.0, 4.0]))
             check(dict(FULL), c, h=h, fd=60.0 if not h["scale"] else FD, mode=mode)
@@ -325,9 +445,10 @@ def test_thrust_hand_values(x64):
     # Boost input alone, and nothing at all when dry.
     _, pend = run_jax(P(), _still(u__boost_thrust=321.0))
     np.testing.assert_allclose(np.asarray(pend.force), [0, 0, 321.0], atol=1e-9)
-    _, pend = run_jax(P(thrust_force=5000.0), _still(s__throttle=1.0, u__throttle=1.0,
-                                                      u__boost_thrust=321.0,
-                                                      last__submerged_ratio=0.0))
+    _, pend = run_jax(
+        P(thrust_force=5000.0),
+        _still(s__throttle=1.0, u__throttle=1.0, u__boost_thrust=321.0, last__submerged_ratio=0.0),
+    )
     np.testing.assert_allclose(np.asarray(pend.force), 0.0, atol=1e-12)
 
 
@@ -343,8 +464,13 @@ def test_accel_boost_hand_value(x64):
 def test_rudder_hand_value_and_sign(x64):
     # turning 0.5, curve ONE, throttle 0.5 with boost 0.8, reduction 0.25, mass 900.
     p = P(rudder_torque=2.0, throttle_turn_boost=0.8)
-    c = _still(s__throttle=0.5, u__throttle=0.5, s__turning=0.5, u__turning=0.5,
-               u__boost_torque_reduction=0.25)
+    c = _still(
+        s__throttle=0.5,
+        u__throttle=0.5,
+        s__turning=0.5,
+        u__turning=0.5,
+        u__boost_torque_reduction=0.25,
+    )
     _, pend = run_jax(p, c)
     want = 0.5 * 2.0 * 1.0 * (1 + 0.8 * 0.5) * 0.75 * 900.0
     np.testing.assert_allclose(np.asarray(pend.torque), [0, want, 0], atol=1e-9)
@@ -387,11 +513,15 @@ def test_anchor_slack_and_spring(x64):
     np.testing.assert_allclose(np.asarray(ns.anchor_point), [4.0, 1.0, -2.0])
     np.testing.assert_allclose(np.asarray(pend.force), 0.0, atol=1e-12)
     # 5 m away along +X (anchor at x = 5), moving 1 m/s in +X: beyond slack by 2.
-    c = _still(s__anchored=True, s__anchor_point=np.array([5.0, -2.0, 0.0]),
-               last__velocity=np.array([1.0, 3.0, 0.0]))
+    c = _still(
+        s__anchored=True,
+        s__anchor_point=np.array([5.0, -2.0, 0.0]),
+        last__velocity=np.array([1.0, 3.0, 0.0]),
+    )
     _, pend = run_jax(p, c)
-    np.testing.assert_allclose(np.asarray(pend.force), [(2.0 * 2.0 - 1.5 * 1.0) * 900, 0, 0],
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        np.asarray(pend.force), [(2.0 * 2.0 - 1.5 * 1.0) * 900, 0, 0], atol=1e-9
+    )
     # Within slack (2.9 m): nothing, even moving.
     c["s"]["anchor_point"] = np.array([2.9, 0.0, 0.0])
     _, pend = run_jax(p, c)
@@ -455,10 +585,20 @@ def test_throttle_and_turning_ramps(x64):
 def test_reverse_steering_negates_rudder_and_bank(x64):
     vmax = 1000.0 / (FD * 900.0)
     p = P(thrust_force=1000.0, rudder_torque=2.0, banking_torque=0.5, banking_speed=3.0)
-    fwd = _still(s__throttle=0.4, u__throttle=0.4, s__turning=0.5, u__turning=0.5,
-                 last__velocity=np.array([0, 0, 0.5 * vmax]))
-    rev = _still(s__throttle=-0.4, u__throttle=-0.4, s__turning=0.5, u__turning=0.5,
-                 last__velocity=np.array([0, 0, 0.5 * vmax]))
+    fwd = _still(
+        s__throttle=0.4,
+        u__throttle=0.4,
+        s__turning=0.5,
+        u__turning=0.5,
+        last__velocity=np.array([0, 0, 0.5 * vmax]),
+    )
+    rev = _still(
+        s__throttle=-0.4,
+        u__throttle=-0.4,
+        s__turning=0.5,
+        u__turning=0.5,
+        last__velocity=np.array([0, 0, 0.5 * vmax]),
+    )
     nf, pf = run_jax(p, fwd)
     nr, pr = run_jax(p, rev)
     assert float(pf.torque[1]) > 0 and float(pr.torque[1]) < 0
@@ -495,25 +635,39 @@ def test_max_speed_closed_form(x64, scale):
 
 def test_jit_vmap_over_fleet(rng):
     n = 6
-    cases = [make_case(rng, s__anchored=bool(i % 2), s__anchor_point=rng.uniform(-20, 20, 3),
-                       u__anchor=i % 3) for i in range(n)]
+    cases = [
+        make_case(
+            rng, s__anchored=bool(i % 2), s__anchor_point=rng.uniform(-20, 20, 3), u__anchor=i % 3
+        )
+        for i in range(n)
+    ]
     args = [jax_args(c, jnp.float32) for c in cases]
-    dps = [make_dp(dict(FULL, thrust_force=1000.0 * (i + 1), rudder_torque=0.5 * i))
-           for i in range(n)]
+    dps = [
+        make_dp(dict(FULL, thrust_force=1000.0 * (i + 1), rudder_torque=0.5 * i)) for i in range(n)
+    ]
     hulls = [make_hull(dict(mass=500.0 + 100 * i, scale=i % 2 == 0)) for i in range(n)]
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
     drag = dy.DragInfo(forward_drag=jnp.full((n,), 0.8), drag_mode=jnp.arange(n) % 2)
     batched = jax.jit(jax.vmap(dy.boat_dynamics, in_axes=(0, 0, 0, 0, 0, 0, 0, None)))
-    bs, bp = batched(stack(hulls), drag, stack(dps), stack([a[0] for a in args]),
-                     stack([a[1] for a in args]), stack([a[2] for a in args]),
-                     stack([a[3] for a in args]), jnp.asarray(0.02, jnp.float32))
+    bs, bp = batched(
+        stack(hulls),
+        drag,
+        stack(dps),
+        stack([a[0] for a in args]),
+        stack([a[1] for a in args]),
+        stack([a[2] for a in args]),
+        stack([a[3] for a in args]),
+        jnp.asarray(0.02, jnp.float32),
+    )
     for i in range(n):
         d_i = dy.DragInfo(forward_drag=drag.forward_drag[i], drag_mode=drag.drag_mode[i])
         s1, p1 = _step(hulls[i], d_i, dps[i], *args[i], jnp.asarray(0.02, jnp.float32))
-        np.testing.assert_allclose(np.asarray(bp.force[i]), np.asarray(p1.force), rtol=1e-5,
-                                   atol=1e-3)
-        np.testing.assert_allclose(np.asarray(bp.torque[i]), np.asarray(p1.torque), rtol=1e-5,
-                                   atol=1e-3)
+        np.testing.assert_allclose(
+            np.asarray(bp.force[i]), np.asarray(p1.force), rtol=1e-5, atol=1e-3
+        )
+        np.testing.assert_allclose(
+            np.asarray(bp.torque[i]), np.asarray(p1.torque), rtol=1e-5, atol=1e-3
+        )
         assert bool(bs.anchored[i]) == bool(s1.anchored)
 
 
@@ -529,13 +683,22 @@ def test_no_recompile_on_new_param_values(rng):
     st, inp, body, fr = jax_args(c, jnp.float32)
     drag = dy.DragInfo(forward_drag=jnp.asarray(0.8), drag_mode=jnp.asarray(0, jnp.int32))
     for thrust in (1000.0, 2000.0, 3000.0):
-        f(make_hull(HULL), drag, make_dp(dict(FULL, thrust_force=thrust)), st, inp, body, fr,
-          jnp.asarray(0.02))
+        f(
+            make_hull(HULL),
+            drag,
+            make_dp(dict(FULL, thrust_force=thrust)),
+            st,
+            inp,
+            body,
+            fr,
+            jnp.asarray(0.02),
+        )
     assert len(traces) == 1
 
 
 def test_gradients_finite(x64, rng):
     """d(outputs)/d(thrust_force, rudder_torque), at rest (zero speed, zero anchor offset) too."""
+
     def loss(tf, rt, c):
         p = make_dp(dict(FULL))
         p = p.replace(thrust_force=tf, rudder_torque=rt)
@@ -545,10 +708,77 @@ def test_gradients_finite(x64, rng):
         return jnp.sum(pend.force) + jnp.sum(pend.torque) + ns.bank
 
     g = jax.jit(jax.grad(loss, argnums=(0, 1)), static_argnums=())
-    rest = _still(s__throttle=0.5, u__throttle=1.0, s__turning=0.5, u__turning=1.0,
-                  s__anchored=True, s__anchor_point=np.zeros(3))
-    for c in (rest, make_case(rng), make_case(rng, s__anchored=True,
-                                             s__anchor_point=np.array([9.0, 0, 9.0]))):
+    rest = _still(
+        s__throttle=0.5,
+        u__throttle=1.0,
+        s__turning=0.5,
+        u__turning=1.0,
+        s__anchored=True,
+        s__anchor_point=np.zeros(3),
+    )
+    for c in (
+        rest,
+        make_case(rng),
+        make_case(rng, s__anchored=True, s__anchor_point=np.array([9.0, 0, 9.0])),
+    ):
         gt, gr = g(jnp.asarray(5000.0), jnp.asarray(2.0), c)
         assert np.isfinite(float(gt)) and np.isfinite(float(gr))
         assert float(gt) != 0.0 and float(gr) != 0.0
+
+
+# ------------------------------------------------------------------- settle (needs forces)
+
+
+def test_settles_at_max_speed_on_calm_water():
+    """SPEC §8: full throttle on calm water, accel boost 0 at n = 1, drag scaled with
+    submersion: the horizontal speed settles within 2 % of max_speed, for linear and quadratic
+    drag (two boats of one vmapped rollout). Composes this module with WaterForces and the
+    manual applier in the fleet step's order: dynamics, forces, integrate."""
+    forces = pytest.importorskip("wavejax.forces")
+    applier = pytest.importorskip("wavejax.applier")
+    filters = pytest.importorskip("wavejax.filters")
+    waves = pytest.importorskip("wavejax.waves")
+
+    hull = struct.to_arrays(wh.HullParams())
+    fps = [
+        struct.to_arrays(
+            forces.ForceParams(drag_mode=m, forward_drag=fd, scale_drag_with_submersion=True)
+        )
+        for m, fd in ((0, 0.5), (1, 0.05))
+    ]
+    fp = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *fps)
+    dp = struct.to_arrays(dy.DynamicsParams())  # default accel boost curve is 0 at n = 1
+    filt = struct.to_arrays(filters.FilterParams())
+    ap = struct.to_arrays(applier.ApplierParams())
+    layers = waves.effective_layers(struct.to_arrays(waves.calm_profile()))
+    feats = forces.ForceFeatures(
+        per_probe_push=False, center_of_mass_push=False, water_velocity=False
+    )
+    dt = jnp.asarray(0.02)
+    inputs = dy.neutral_inputs().replace(throttle=jnp.asarray(1.0))
+
+    def rollout(fp):
+        # Start afloat near the equilibrium draft (buoyancy 2 g per kg: half the hull depth).
+        body = wb.body_at_rest([0.0, -0.5, 0.0], 0.4)
+        fs = forces.init_force_state()
+        last, _ = forces.compute_forces(
+            hull, fp, filt, body, layers, 0.0, fs, wb.Pending.zeros(), dt, features=feats
+        )
+
+        def step(carry, k):
+            body, ds, fs, last = carry
+            ds, pend = dy.boat_dynamics(hull, fp, dp, ds, inputs, body, last, dt)
+            res, fs = forces.compute_forces(
+                hull, fp, filt, body, layers, k * dt, fs, pend, dt, features=feats
+            )
+            body = applier.integrate(hull, ap, body, res.force, res.torque, dt)
+            return (body, ds, fs, res), jnp.linalg.norm(body.velocity[jnp.array([0, 2])])
+
+        init = (body, dy.init_dynamics_state(body), fs, last)
+        speed = jax.lax.scan(step, init, jnp.arange(2000, dtype=dt.dtype))[1]
+        return speed, dy.max_speed(hull, dp, fp.forward_drag, fp.drag_mode)
+
+    speed, vmax = jax.jit(jax.vmap(rollout))(fp)
+    # The last 5 s (the time constant is ~2 s for the linear drag, shorter for the quadratic).
+    ratio = np.asarray(speed)[:, -250:] / np.asarray(vmax)[:, None]
+    assert np.all(np.abs(ratio - 1.0) < 0.02), (ratio.min(axis=1), ratio.max(axis=1))

@@ -95,6 +95,11 @@ def np_particle_velocity(L, xz, t, iters=ITERS):
 # ============================================================================= NumPy WaterForces
 
 
+def cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
 def np_heading(Rm):
     f = Rm @ [0.0, 0.0, 1.0]
     f[1] = 0.0
@@ -160,9 +165,28 @@ def ref_pipeline(f, st, raw_f, raw_t, hdg, dt):
     return st["push_force"], st["push_torque"], st
 
 
-def ref_boat(h, f, fl, b, L, t, st, pend, dt, env):
+def ref_water(h, b, L, t, dt):
+    """The water each boat of a fleet sees (vectorised over boats, for speed): per probe height,
+    normal and vertical velocity; the same at the centre of mass; the surface particle's
+    horizontal velocity above the centre of mass."""
+    Rm = np.stack([tfl.np_quat_matrix(q) for q in b["rotation"]])
+    wpts = b["position"][:, None, :] + np.einsum("nij,npj->npi", Rm, h["probe_position"])
+    com = b["position"] + np.einsum("nij,nj->ni", Rm, h["center_of_mass"])
+    n, P = wpts.shape[:2]
+    hs, ns, vws = np_sample(L, wpts[..., [0, 2]].reshape(-1, 2), t, dt)
+    hc, nc, vwc = np_sample(L, com[:, [0, 2]], t, dt)
+    pv = np_particle_velocity(L, com[:, [0, 2]], np.full(n, t))
+    return [{"h": hs.reshape(n, P)[i], "n": ns.reshape(n, P, 3)[i], "vw": vws.reshape(n, P)[i],
+             "com_n": nc[i], "com_vw": vwc[i], "com_pv": pv[i]} for i in range(n)]
+
+
+def ref_boat(h, f, fl, b, L, t, st, pend, dt, env, water=None):
     """One boat, one step. Returns a dict: ``terms`` (name → [force, torque]), the filtered
-    ``force``/``torque``, ``ratio``, ``depth``, ``sub``, ``wave_push_force``, ``state``."""
+    ``force``/``torque``, ``ratio``, ``depth``, ``sub``, ``wave_push_force``, ``state``.
+    ``water``: this boat's entry of :func:`ref_water` (computed here when absent)."""
+    if water is None:
+        one_boat = {k: np.asarray(v)[None] for k, v in h.items()}
+        water = ref_water(one_boat, {k: np.asarray(v)[None] for k, v in b.items()}, L, t, dt)[0]
     m = h["mass"]
     M = m if h["scale_forces_with_mass"] else 1.0
     Rm = tfl.np_quat_matrix(b["rotation"])
@@ -182,13 +206,13 @@ def ref_boat(h, f, fl, b, L, t, st, pend, dt, env):
     pos, wts = h["probe_position"], h["probe_weight"]
     P = len(wts)
     wpts = b["position"] + pos @ Rm.T
-    hs, ns, vws = np_sample(L, wpts[:, [0, 2]], t, dt)
+    hs, ns, vws = water["h"], water["n"], water["vw"]
     depth, ratio, uy = np.zeros(P), np.zeros(P), np.zeros(P)
     sub = np.zeros(P, bool)
     rs = wpts - com
     for i in range(P):
         r = rs[i]
-        u = v + np.cross(om, r)
+        u = v + cross(om, r)
         uy[i] = u[1]
         disp = wpts[i, 1] - hs[i] - h["draft"]
         if not (disp < 0 and wts[i] > 0):
@@ -200,7 +224,7 @@ def ref_boat(h, f, fl, b, L, t, st, pend, dt, env):
 
         def at(name, fy, r=r):
             fv = np.array([0.0, fy, 0.0])
-            add(name, fv, np.cross(r, fv))
+            add(name, fv, cross(r, fv))
 
         at("buoyancy", rat * h["buoyancy_force"] * w * M)
         at("vertical_drag", -u[1] * f["vertical_drag"] * w * M)
@@ -226,12 +250,11 @@ def ref_boat(h, f, fl, b, L, t, st, pend, dt, env):
 
     raw_f, raw_t = np.zeros(3), np.zeros(3)
     if f["wave_push_mode"] == 1 and any_sub:
-        _, nc, vwc = np_sample(L, com[None, [0, 2]], t, dt)
-        raw_f = raw(nc[0], vwc[0], v[1])
+        raw_f = raw(water["com_n"], water["com_vw"], v[1])
     elif f["wave_push_mode"] == 2:
         for i in np.nonzero(sub)[0]:
             p = raw(ns[i], vws[i], uy[i]) * wts[i]
-            raw_f, raw_t = raw_f + p, raw_t + np.cross(rs[i], p)
+            raw_f, raw_t = raw_f + p, raw_t + cross(rs[i], p)
     hdg = np_heading(Rm)
     # 4. pipeline
     pf, pt, st_new = ref_pipeline(f, st, raw_f, raw_t, hdg, dt)
@@ -243,7 +266,7 @@ def ref_boat(h, f, fl, b, L, t, st, pend, dt, env):
         if f["drag_reference"] >= 1:
             vref = vref + env["current"]
         if f["drag_reference"] == 2:
-            pv = np_particle_velocity(L, com[None, [0, 2]], t)[0]
+            pv = water["com_pv"]
             vref = vref + [pv[0], 0.0, pv[1]]
         vh = v - vref
         vh[1] = 0.0

@@ -1,5 +1,6 @@
 """LOD tiers, swing-twist and SimpleWaterAlign (SPEC §11) against float64 NumPy references."""
 
+import functools
 import math
 
 import jax
@@ -15,8 +16,10 @@ D1, D2, H = 100.0, 250.0, 10.0
 HX, HZ = 1.0, 2.0
 TRIANGLE = np.array([[0.0, 0.0, HZ], [-HX, 0.0, -HZ], [HX, 0.0, -HZ]])  # SPEC §4's preset
 NAIVE = waves.SamplingConfig(height_iterations=0)  # Y(xz, t): simple to write in NumPy
-LAYERS = [{"wavelength": 40.0, "amplitude": 0.8, "steepness": 0.5, "direction": 30.0},
-          {"wavelength": 25.0, "amplitude": 0.4, "steepness": 0.5, "direction": 120.0}]
+LAYERS = [
+    {"wavelength": 40.0, "amplitude": 0.8, "steepness": 0.5, "direction": 30.0},
+    {"wavelength": 25.0, "amplitude": 0.4, "steepness": 0.5, "direction": 120.0},
+]
 
 
 def _params(**kw):
@@ -29,8 +32,14 @@ def _params(**kw):
 def _np_qmul(a, b):
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
 
 
 def _np_rotate(q, v):
@@ -40,8 +49,12 @@ def _np_rotate(q, v):
 
 
 def _same_rotation(a, b, tol=1e-12):
-    return min(np.abs(np.asarray(a) - np.asarray(b)).max(),
-               np.abs(np.asarray(a) + np.asarray(b)).max()) < tol
+    return (
+        min(
+            np.abs(np.asarray(a) - np.asarray(b)).max(), np.abs(np.asarray(a) + np.asarray(b)).max()
+        )
+        < tol
+    )
 
 
 def test_swing_twist_recomposes_and_twists_about_the_axis(x64, rng):
@@ -55,7 +68,9 @@ def test_swing_twist_recomposes_and_twists_about_the_axis(x64, rng):
         assert _same_rotation(_np_qmul(swing[i], twist[i]), q[i])  # q = swing ⊗ twist
         assert np.linalg.norm(np.cross(twist[i, 1:], axis[i])) < 1e-12  # twist about the axis
         assert abs(np.dot(swing[i, 1:], axis[i])) < 1e-12  # swing has no part about it
-        assert abs(np.linalg.norm(twist[i]) - 1) < 1e-12 and abs(np.linalg.norm(swing[i]) - 1) < 1e-12
+        assert (
+            abs(np.linalg.norm(twist[i]) - 1) < 1e-12 and abs(np.linalg.norm(swing[i]) - 1) < 1e-12
+        )
 
 
 def test_swing_twist_keeps_yaw(x64, rng):
@@ -87,10 +102,13 @@ def test_update_tier_matches_numpy_over_a_fleet(rng):
     tier = np.zeros(n, np.int32)
     step = jax.jit(jax.vmap(lod.update_tier, in_axes=(0, 0, None)))
     for _ in range(200):
-        d = np.clip(d + rng.normal(0, 8, size=n) + rng.choice([0, 150, -150], size=n,
-                                                            p=[0.96, 0.02, 0.02]), 0, 500)
+        d = np.clip(
+            d + rng.normal(0, 8, size=n) + rng.choice([0, 150, -150], size=n, p=[0.96, 0.02, 0.02]),
+            0,
+            500,
+        )
         got = np.asarray(step(jnp.asarray(tier), jnp.asarray(d), p))
-        tier = np.array([_np_tier(t, x) for t, x in zip(tier, d)], np.int32)
+        tier = np.array([_np_tier(t, x) for t, x in zip(tier, d, strict=True)], np.int32)
         np.testing.assert_array_equal(got, tier)
 
 
@@ -122,7 +140,9 @@ def test_tier_crossings_and_jumps():
     assert down == [2, 1, 1, 0]
     assert run(0, [D2 + H + 1]) == [2]  # 0 -> 2 in one step
     assert run(2, [D1 - H - 1]) == [0]  # 2 -> 0 in one step
-    assert int(lod.align_mode(1)) == lod.ALIGN_TRIANGLE and int(lod.align_mode(2)) == lod.ALIGN_SINGLE
+    assert (
+        int(lod.align_mode(1)) == lod.ALIGN_TRIANGLE and int(lod.align_mode(2)) == lod.ALIGN_SINGLE
+    )
 
 
 # ----------------------------------------------------------------------------- SimpleWaterAlign
@@ -149,8 +169,13 @@ def _np_plane(position, yaw, t):
     return h, n
 
 
-def _layers():
+@functools.lru_cache(maxsize=None)
+def _layers_of(dtype):
     return waves.effective_layers(waves.make_profile(LAYERS))
+
+
+def _layers():
+    return _layers_of(jnp.zeros(()).dtype)  # built once per dtype
 
 
 # One jitted kernel for every float64 test (the sampler takes seconds to compile): always called
@@ -160,9 +185,21 @@ _ALIGN = jax.jit(lod.simple_water_align, static_argnums=(8,))
 
 def _align(p, mode, state, pos, yaw, t, dt=DT):
     f = jnp.float64
-    state = lod.AlignState(height=jnp.asarray(state.height, f), rotation=jnp.asarray(state.rotation, f))
-    return _ALIGN(p, jnp.asarray(mode, jnp.int32), state, jnp.asarray(pos, f), jnp.asarray(yaw, f),
-                  _layers(), jnp.asarray(t, f), jnp.asarray(TRIANGLE, f), NAIVE, jnp.asarray(dt, f))
+    state = lod.AlignState(
+        height=jnp.asarray(state.height, f), rotation=jnp.asarray(state.rotation, f)
+    )
+    return _ALIGN(
+        p,
+        jnp.asarray(mode, jnp.int32),
+        state,
+        jnp.asarray(pos, f),
+        jnp.asarray(yaw, f),
+        _layers(),
+        jnp.asarray(t, f),
+        jnp.asarray(TRIANGLE, f),
+        NAIVE,
+        jnp.asarray(dt, f),
+    )
 
 
 def _twist_is_yaw(q, yaw, tol):
@@ -207,8 +244,10 @@ def _np_slerp_swing(q0, n, a, yaw):
 def test_triangle_rotation_follows_by_the_blend_factor(x64):
     p = _params(align_speed=3.0)
     pos, yaw, t = np.array([-5.0, 0.0, 9.0]), -2.0, 0.4
-    start = wm.quat_mul(wm.quat_from_axis_angle(jnp.asarray([1.0, 0.0, 0.0]), 0.4),
-                        wm.quat_from_yaw(jnp.asarray(1.0)))
+    start = wm.quat_mul(
+        wm.quat_from_axis_angle(jnp.asarray([1.0, 0.0, 0.0]), 0.4),
+        wm.quat_from_yaw(jnp.asarray(1.0)),
+    )
     new = _align(p, lod.ALIGN_TRIANGLE, lod.AlignState(height=0.0, rotation=start), pos, yaw, t)
     _, n = _np_plane(pos, yaw, t)
     a = 1 - math.exp(-3.0 * DT)
@@ -223,8 +262,9 @@ def _bob(t):
 
 
 def test_single_point_height_and_bob(x64):
-    p = _params(align_speed=4.0, bob_amplitude=0.3, bob_frequency=0.25,
-                bob_phase=math.radians(40.0))
+    p = _params(
+        align_speed=4.0, bob_amplitude=0.3, bob_frequency=0.25, bob_phase=math.radians(40.0)
+    )
     pos, yaw = np.array([3.0, 0.0, 4.0]), 0.5
     state = lod.AlignState(height=-1.0, rotation=wm.quat_from_euler_deg(25.0, 70.0, -15.0))
     a = 1 - math.exp(-4.0 * DT)
@@ -237,7 +277,7 @@ def test_single_point_height_and_bob(x64):
         assert _twist_is_yaw(state.rotation, yaw, 1e-12)
     np.testing.assert_allclose(np.asarray(wm.up(state.rotation)), [0, 1, 0], atol=1e-12)  # upright
     # with an instant follow the height is exactly the water height plus the bob
-    fast = p.replace(align_speed=jnp.asarray(1e9))
+    fast = p.replace(align_speed=jnp.asarray(1e9, jnp.float64))
     for t in (0.0, 0.7, 2.9):
         s = _align(fast, lod.ALIGN_SINGLE, state, pos, yaw, t)
         assert float(s.height) == pytest.approx(_np_height(pos[[0, 2]], t) + _bob(t), abs=1e-12)
@@ -246,25 +286,39 @@ def test_single_point_height_and_bob(x64):
 def test_align_vmaps_over_a_mixed_fleet(rng):
     """float32, jitted, one vmap over boats with per-boat modes and params, against NumPy."""
     n = 6
-    p = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape),
-                               struct.to_arrays(lod.LODParams()))
+    p = jax.tree_util.tree_map(
+        lambda x: jnp.broadcast_to(x, (n,) + x.shape), struct.to_arrays(lod.LODParams())
+    )
     speeds = rng.uniform(1, 8, n)
-    p = p.replace(align_speed=jnp.asarray(speeds, jnp.float32),
-                  bob_amplitude=jnp.full(n, 0.3, jnp.float32),
-                  bob_frequency=jnp.full(n, 0.25, jnp.float32),
-                  bob_phase=jnp.full(n, math.radians(40.0), jnp.float32))
+    p = p.replace(
+        align_speed=jnp.asarray(speeds, jnp.float32),
+        bob_amplitude=jnp.full(n, 0.3, jnp.float32),
+        bob_frequency=jnp.full(n, 0.25, jnp.float32),
+        bob_phase=jnp.full(n, math.radians(40.0), jnp.float32),
+    )
     mode = np.array([0, 1, 0, 1, 1, 0])
     pos = rng.uniform(-50, 50, (n, 3))
     yaw = rng.uniform(-3, 3, n)
     rot = np.asarray(wm.quat_from_yaw(jnp.asarray(rng.uniform(-3, 3, n), jnp.float32)))
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     state = lod.init_align(f32(pos), f32(rot))
-    fleet = jax.jit(jax.vmap(lod.simple_water_align,
-                             in_axes=(0, 0, 0, 0, 0, None, None, None, None, None)),
-                    static_argnums=(8,))
+    fleet = jax.jit(
+        jax.vmap(lod.simple_water_align, in_axes=(0, 0, 0, 0, 0, None, None, None, None, None)),
+        static_argnums=(8,),
+    )
     t = 1.0
-    out = fleet(p, jnp.asarray(mode), state, f32(pos), f32(yaw), _layers(), f32(t), f32(TRIANGLE),
-                NAIVE, f32(DT))
+    out = fleet(
+        p,
+        jnp.asarray(mode),
+        state,
+        f32(pos),
+        f32(yaw),
+        _layers(),
+        f32(t),
+        f32(TRIANGLE),
+        NAIVE,
+        f32(DT),
+    )
     assert out.height.shape == (n,) and out.rotation.shape == (n, 4)
     assert out.height.dtype == jnp.float32
     for i in range(n):
@@ -274,10 +328,10 @@ def test_align_vmaps_over_a_mixed_fleet(rng):
         else:
             target, nrm = _np_plane(pos[i], yaw[i], t)
         # float32 heights of ~1 m at |x| ~ 50 m: a few ulps of the phase
-        assert float(out.height[i]) == pytest.approx(pos[i, 1] + (target - pos[i, 1]) * a,
-                                                     abs=2e-4)
-        assert _same_rotation(out.rotation[i], _np_slerp_swing(rot[i].astype(float), nrm, a,
-                                                               yaw[i]), 2e-5)
+        assert float(out.height[i]) == pytest.approx(pos[i, 1] + (target - pos[i, 1]) * a, abs=2e-4)
+        assert _same_rotation(
+            out.rotation[i], _np_slerp_swing(rot[i].astype(float), nrm, a, yaw[i]), 2e-5
+        )
     # tiers vmap too
     tiers = jax.vmap(lod.update_tier)(jnp.zeros(n, jnp.int32), jnp.linspace(0, 400, n), p)
     assert tiers.dtype == jnp.int32 and tiers.shape == (n,)

@@ -47,7 +47,8 @@ def dijkstra(blocked, goal_ij, cell):
                     continue
                 if di and dj:
                     if not (0 <= i + di < h and free[i + di, j]) or not (
-                            0 <= j + dj < w and free[i, j + dj]):
+                        0 <= j + dj < w and free[i, j + dj]
+                    ):
                         continue
                     cost = cell * SQ2
                 else:
@@ -99,11 +100,17 @@ def test_distance_field_float32_and_maze(rng):
 
 
 def test_build_grid_occupancy():
-    obs = shapes.make_shapes([
-        {"shape": "sphere", "center": [5.0, 3.0, -4.0], "radius": 3.0},
-        {"shape": "box", "center": [-8.0, 0.0, 6.0], "half_extents": [2.0, 1.0, 4.0],
-         "rotation": [math.cos(0.3), 0.0, math.sin(0.3), 0.0]},
-    ])
+    obs = shapes.make_shapes(
+        [
+            {"shape": "sphere", "center": [5.0, 3.0, -4.0], "radius": 3.0},
+            {
+                "shape": "box",
+                "center": [-8.0, 0.0, 6.0],
+                "half_extents": [2.0, 1.0, 4.0],
+                "rotation": [math.cos(0.3), 0.0, math.sin(0.3), 0.0],
+            },
+        ]
+    )
     g = nv.build_grid(obs, (-20.0, -15.0, 20.0, 16.0), 1.0, inflate=1.5)
     assert g.shape == (31, 40)
     xs = -20.0 + np.arange(40) + 0.5
@@ -128,8 +135,9 @@ def test_build_grid_occupancy():
 
 def _wall_grid():
     # A wall along z at x = 0 from z = -12 to 12; the straight line (-15,0)->(15,0) crosses it.
-    obs = shapes.make_shapes([{"shape": "box", "center": [0.0, 0.0, 0.0],
-                               "half_extents": [1.0, 1.0, 12.0]}])
+    obs = shapes.make_shapes(
+        [{"shape": "box", "center": [0.0, 0.0, 0.0], "half_extents": [1.0, 1.0, 12.0]}]
+    )
     return obs, nv.build_grid(obs, (-30.0, -30.0, 30.0, 30.0), 1.0, inflate=2.0)
 
 
@@ -138,22 +146,31 @@ def test_steer_point_goes_around_obstacle():
     start, goal = jnp.asarray([-15.0, 0.0]), jnp.asarray([15.0, 0.0])
     field = _field(grid, goal)
 
-    @jax.jit
-    def follow(pos):
-        def step(p, _):
-            sp = nv.steer_point(field, grid, p, 6.0)
-            return p + 1.0 * (sp - p) / jnp.maximum(jnp.linalg.norm(sp - p), 1.0), p
-        return jax.lax.scan(step, pos, None, length=120)
+    def follow(g):
+        @jax.jit
+        def run(pos):
+            def step(p, _):
+                sp = nv.steer_point(field, grid, p, 20.0, g)
+                return p + 1.0 * (sp - p) / jnp.maximum(jnp.linalg.norm(sp - p), 1.0), p
 
-    end, path = follow(start)
-    path = np.asarray(path)
-    sd = np.asarray(shapes.signed_distance_xz(obs, jnp.asarray(path)))
-    assert sd.min() > 1.0  # stays clear of the wall (inflated by 2 m, minus grid slack)
-    assert np.linalg.norm(np.asarray(end) - np.asarray(goal)) < 1.5
-    assert np.abs(path[:, 1]).max() > 12.0  # it went around an end of the wall
-    # The first steer point is off the straight line and about look_ahead of path away.
-    sp0 = np.asarray(_steer(field, grid, start, 6.0))
-    assert abs(sp0[1]) > 1.0 and 3.0 < np.linalg.norm(sp0 - np.asarray(start)) <= 6.0 + SQ2
+            return jax.lax.scan(step, pos, None, length=70)
+
+        return run(start)
+
+    for g in (goal, None):  # with the goal: ties toward it and a goal in sight is steered at
+        end, path = follow(g)
+        path = np.asarray(path)
+        sd = np.asarray(shapes.signed_distance_xz(obs, jnp.asarray(path)))
+        assert sd.min() > 1.5  # stays out of the 2 m margin but for the cell rounding
+        assert np.linalg.norm(np.asarray(end) - np.asarray(goal)) < 1.0
+        assert np.abs(path[:, 1]).max() > 12.0  # it went around an end of the wall
+        arrive = np.argmax(np.linalg.norm(path - np.asarray(goal), axis=1) < 1.0)
+        assert 0 < arrive < 52  # 1 m a step: about the shortest way round (~47 m)
+    # The first steer point is off the straight line, in sight, about the wall's corner.
+    sp0 = np.asarray(jax.jit(nv.steer_point)(field, grid, start, 20.0, goal))
+    assert abs(sp0[1]) > 12.0 and np.linalg.norm(sp0 - np.asarray(start)) <= 20.0 + SQ2
+    seg = np.asarray(start) + np.linspace(0, 1, 50)[:, None] * (sp0 - np.asarray(start))
+    assert float(shapes.signed_distance_xz(obs, jnp.asarray(seg)).min()) > 1.5
 
 
 def test_steer_point_open_water_and_goal():
@@ -163,6 +180,15 @@ def test_steer_point_open_water_and_goal():
     sp = np.asarray(_steer(field, grid, jnp.asarray([-10.5, -10.5]), 5.0))
     d = sp - np.array([-10.5, -10.5])
     assert np.isclose(np.linalg.norm(d), 4 * SQ2)  # four diagonal cells, the first past 5 m
+    # With the goal: in sight (within los_samples half cells) it is the steer point itself.
+    g = jax.jit(nv.steer_point)
+    np.testing.assert_allclose(
+        np.asarray(g(field, grid, jnp.asarray([0.0, 1.0]), 5.0, goal)), np.asarray(goal)
+    )
+    # Far (out of sight range), open water: a Bresenham walk along the line to the goal.
+    far = jnp.asarray([-19.5, 15.5])
+    sp = np.asarray(g(field, grid, far, 12.0, goal))
+    assert abs(sp[1] - 15.5) < 0.6 and 11.0 <= sp[0] - (-19.5) <= 12.5
     # Near the goal the walk stops in the goal's cell.
     point, stopped = _walk(field, grid, jnp.asarray([14.2, 13.9]), 10.0)
     assert bool(stopped)
@@ -209,6 +235,7 @@ def test_chase_fields_refresh_every_interval():
             refreshed.append(k)
             np.testing.assert_allclose(np.asarray(cf.goal), np.asarray(targets(k)))
             for t in range(2):
-                np.testing.assert_allclose(np.asarray(cf.fields[t]),
-                                           np.asarray(_field(grid, cf.goal[t])))
+                np.testing.assert_allclose(
+                    np.asarray(cf.fields[t]), np.asarray(_field(grid, cf.goal[t]))
+                )
     assert refreshed == [5, 10, 15, 20, 25]

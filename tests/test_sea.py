@@ -15,6 +15,13 @@ MIN = waves.MIN_AMPLITUDE
 TOL = 1e-10
 
 
+# Shared jitted kernels: every test calls them with the same argument kinds (areas padded to one
+# shape of each kind, dt a Python float), so each compiles once per dtype.
+_STEP = jax.jit(sea.sea_step)
+_IDW = jax.jit(sea.idw_amplitude)
+_AT = jax.jit(sea.amplitude_at)
+
+
 def _params(**kw):
     return struct.to_arrays(sea.SeaParams().replace(**kw))
 
@@ -24,10 +31,20 @@ def _areas():
     s = math.sin(math.radians(30.0) / 2)
     return [
         {"shape": "sphere", "center": [40.0, 0.0, 10.0], "radius": 6.0, "value": 0.2},
-        {"shape": "box", "center": [-30.0, 0.0, 25.0], "half_extents": [8.0, 3.0, 4.0],
-         "rotation": [c, 0.0, s, 0.0], "value": 0.4},  # yawed 30°
-        {"shape": "capsule", "a": [0.0, 0.0, -60.0], "b": [20.0, 0.0, -70.0], "radius": 3.0,
-         "value": 0.1},
+        {
+            "shape": "box",
+            "center": [-30.0, 0.0, 25.0],
+            "half_extents": [8.0, 3.0, 4.0],
+            "rotation": [c, 0.0, s, 0.0],
+            "value": 0.4,
+        },  # yawed 30°
+        {
+            "shape": "capsule",
+            "a": [0.0, 0.0, -60.0],
+            "b": [20.0, 0.0, -70.0],
+            "radius": 3.0,
+            "value": 0.1,
+        },
     ]
 
 
@@ -103,7 +120,12 @@ class RefTweener:
                 self._start(*req)
         elif self.phase == "crossfade":
             if req is not None:  # the interrupt starts; its u = 0 changes nothing
-                self.phase, self.ik, self.istart, self.queue = "interrupt", 0, self.amp[4:].copy(), req
+                self.phase, self.ik, self.istart, self.queue = (
+                    "interrupt",
+                    0,
+                    self.amp[4:].copy(),
+                    req,
+                )
             else:
                 self.k += 1
                 u = min(self.k * DT / self.D, 1.0)
@@ -123,16 +145,22 @@ class RefTweener:
 # ----------------------------------------------------------------------------- amplitude
 
 
-@pytest.mark.parametrize("point", [
-    [0.0, 0.0, 0.0], [37.0, 1.0, 12.0],  # near / inside the sphere
-    [-30.0, 0.0, 25.0], [-36.0, 2.0, 30.0],  # inside the box / near its rotated corner
-    [10.0, 0.0, -65.0], [12.0, 0.0, -60.0],  # inside / beside the capsule
-    [400.0, 0.0, 400.0],  # open ocean
-])
+@pytest.mark.parametrize(
+    "point",
+    [
+        [0.0, 0.0, 0.0],
+        [37.0, 1.0, 12.0],  # near / inside the sphere
+        [-30.0, 0.0, 25.0],
+        [-36.0, 2.0, 30.0],  # inside the box / near its rotated corner
+        [10.0, 0.0, -65.0],
+        [12.0, 0.0, -60.0],  # inside / beside the capsule
+        [400.0, 0.0, 400.0],  # open ocean
+    ],
+)
 def test_idw_amplitude_matches_numpy(x64, point):
     areas = _areas()
     p = _params(ocean_influence_radius=25.0, ocean_strength=0.7, ocean_max_amplitude=1.3)
-    got = float(sea.idw_amplitude(p, shapes.make_shapes(areas), jnp.asarray(point)))
+    got = float(_IDW(p, shapes.make_shapes(areas), jnp.asarray(point)))
     want = _np_idw(areas, point, 25.0, 0.7, 1.3)
     assert got == pytest.approx(want, abs=TOL)
 
@@ -141,7 +169,7 @@ def test_inside_an_area_counts_as_distance_zero(x64):
     areas = _areas()
     inside = [-28.0, 0.5, 24.0]
     assert _np_distance(areas[1], inside) == 0.0
-    got = float(sea.idw_amplitude(_params(), shapes.make_shapes(areas), jnp.asarray(inside)))
+    got = float(_IDW(_params(), shapes.make_shapes(areas), jnp.asarray(inside)))
     # w = 1 / 1e-4 for the box dominates the others and the ocean
     assert got == pytest.approx(_np_idw(areas, inside, 50.0, 1.0, 1.0), abs=TOL)
     assert abs(got - 0.4) < 2e-3
@@ -149,17 +177,18 @@ def test_inside_an_area_counts_as_distance_zero(x64):
 
 def test_idw_without_areas_is_the_ocean(x64):
     p = _params(ocean_max_amplitude=0.8)
-    assert float(sea.idw_amplitude(p, shapes.empty_shapes(), jnp.zeros(3))) == pytest.approx(0.8)
+    assert float(_IDW(p, shapes.empty_shapes(), jnp.zeros(3))) == pytest.approx(0.8)
     p0 = _params(ocean_max_amplitude=0.8, ocean_strength=0.0)
-    assert float(sea.idw_amplitude(p0, shapes.empty_shapes(), jnp.zeros(3))) == pytest.approx(0.8)
+    assert float(_IDW(p0, shapes.empty_shapes(), jnp.zeros(3))) == pytest.approx(0.8)
 
 
 def test_idw_gradient_is_finite_with_padding_and_inside(x64):
     areas = shapes.make_shapes(_areas()[:1], min_counts=(2, 2, 2))  # padding of every kind
     p = _params()
-    g = jax.grad(lambda x: sea.idw_amplitude(p, areas, x))(jnp.asarray([40.0, 0.0, 10.0]))
+    grad = jax.jit(jax.grad(lambda x: sea.idw_amplitude(p, areas, x)))
+    g = grad(jnp.asarray([40.0, 0.0, 10.0]))
     assert np.all(np.isfinite(np.asarray(g)))
-    g = jax.grad(lambda x: sea.idw_amplitude(p, areas, x))(jnp.asarray([0.0, 0.0, 0.0]))
+    g = grad(jnp.asarray([0.0, 0.0, 0.0]))
     assert np.all(np.isfinite(np.asarray(g))) and np.linalg.norm(np.asarray(g)) > 0
 
 
@@ -169,7 +198,7 @@ def test_blend_lock_unlock_match_numpy(x64):
     ref = waves.reference_profile()
     state = sea.init_sea(ref, p)
     shp = shapes.make_shapes(areas)
-    step = jax.jit(sea.sea_step)
+    step = _STEP
     cur, locked, lock_v = 1.0, False, 0.0
     for n in range(60):
         point = [40.0 - 2.0 * n, 0.0, 10.0]  # sails out of the sphere toward open water
@@ -196,7 +225,7 @@ def test_starting_amplitude_is_the_profiles_own_multiplier(x64):
     p = _params(amplitude_blend_speed=1.0)
     s = sea.init_sea(ref, p)
     assert float(s.active.amplitude_multiplier) == 0.25
-    s = sea.sea_step(p, s, sea.no_commands(), jnp.full(3, 1e4), shapes.empty_shapes(), DT)
+    s = _STEP(p, s, sea.no_commands(), jnp.asarray([1e4, 0.0, 1e4]), shapes.empty_shapes(), DT)
     assert float(s.amplitude) == pytest.approx(1.0 + (0.25 - 1.0) * math.exp(-DT), abs=TOL)
 
 
@@ -204,7 +233,7 @@ def test_wave_ramp_up(x64):
     p = _params(wave_ramp_duration=0.5, amplitude_blend_speed=0.0)
     s = sea.init_sea(waves.reference_profile(), p)
     assert float(s.active.amplitude_multiplier) == 0.0  # the initial ForceResult sees flat water
-    step = jax.jit(sea.sea_step)
+    step = _STEP
     for n in range(40):
         s = step(p, s, sea.no_commands(), jnp.zeros(3), shapes.empty_shapes(), DT)
         x = min(n * DT / 0.5, 1.0)  # step n applies t = n dt
@@ -218,8 +247,8 @@ def test_per_boat_amplitude(x64):
     p = _params(amplitude_mode=sea.PER_BOAT, amplitude_blend_speed=3.0)
     s = sea.init_sea(waves.reference_profile(), p)
     pts = np.array([[0.0, 0, 0], [40.0, 0, 10.0], [-30.0, 0, 25.0], [500.0, 0, 0]])
-    step = jax.jit(sea.sea_step)
-    at = jax.jit(sea.amplitude_at)
+    step = _STEP
+    at = _AT
     lam, lock_amp = 0.0, 0.0
     for n in range(30):
         kw = {"lock": 0.5} if n == 5 else ({"lock": 0.9} if n == 15 else {})
@@ -235,7 +264,7 @@ def test_per_boat_amplitude(x64):
         want = [(1 - lam) * _np_idw(areas, q, 50.0, 1.0, 1.0) + lam * lock_amp for q in pts]
         np.testing.assert_allclose(got, want, atol=TOL)
     # global mode: every boat gets the sea's one multiplier
-    g = sea.amplitude_at(p.replace(amplitude_mode=jnp.asarray(0)), s, shp, jnp.asarray(pts))
+    g = _AT(p.replace(amplitude_mode=jnp.asarray(0, jnp.int32)), s, shp, jnp.asarray(pts))
     np.testing.assert_allclose(np.asarray(g), float(s.active.amplitude_multiplier))
 
 
@@ -284,8 +313,9 @@ def test_random_profile_with_direction(x64, deg):
     d0 = float(prof.direction[0])
     assert math.isclose(math.cos(d0), math.cos(math.radians(deg)), abs_tol=1e-12)
     assert math.isclose(math.sin(d0), math.sin(math.radians(deg)), abs_tol=1e-12)
-    rel = np.mod(np.asarray(prof.direction) - np.asarray(ref.direction) - math.radians(deg),
-                 2 * np.pi)
+    rel = np.mod(
+        np.asarray(prof.direction) - np.asarray(ref.direction) - math.radians(deg), 2 * np.pi
+    )
     assert np.all(np.minimum(rel, 2 * np.pi - rel) < 1e-12)  # the same rotation for every layer
     # the same jitter as the plain random profile of that key
     rnd = sea.random_profile(key, ref, p)
@@ -295,9 +325,11 @@ def test_random_profile_with_direction(x64, deg):
 # ----------------------------------------------------------------------------- the tweener
 
 
-MANUAL = [{"wavelength": 40.0, "amplitude": 1.5, "steepness": 0.4, "direction": 10.0},
-          {"wavelength": 12.0, "amplitude": 0.5, "steepness": 0.3, "direction": 100.0},
-          {"wavelength": 5.0, "amplitude": 0.2, "steepness": 0.2, "direction": 250.0}]
+MANUAL = [
+    {"wavelength": 40.0, "amplitude": 1.5, "steepness": 0.4, "direction": 10.0},
+    {"wavelength": 12.0, "amplitude": 0.5, "steepness": 0.3, "direction": 100.0},
+    {"wavelength": 5.0, "amplitude": 0.2, "steepness": 0.2, "direction": 250.0},
+]
 
 
 def _schedule():
@@ -307,8 +339,7 @@ def _schedule():
         30: {"request": "reference", "duration": 0.6},  # while fading: the interrupt starts
         50: {"request": "manual", "duration": 0.4, "manual": MANUAL},  # during it: queue replaced
         # the interrupt ends at step 80 and the manual crossfade runs 80..100
-        110: {"request": "random_with_direction", "duration": 0.5, "direction_deg": 70.0,
-              "key": 5},
+        110: {"request": "random_with_direction", "duration": 0.5, "direction_deg": 70.0, "key": 5},
         120: {"request": "reference", "duration": 0.0},  # instant: cancels the fade
         125: {"request": "random", "duration": 0.3, "key": 2},
         145: {"request": "reference", "duration": 0.2},  # from idle again
@@ -319,8 +350,11 @@ def _targets(ref, p, kw):
     if kw["request"] == "random":
         return np.asarray(sea.random_profile(jax.random.PRNGKey(kw["key"]), ref, p).amplitude[:4])
     if kw["request"] == "random_with_direction":
-        return np.asarray(sea.random_profile_with_direction(
-            jax.random.PRNGKey(kw["key"]), ref, kw["direction_deg"], p).amplitude[:4])
+        return np.asarray(
+            sea.random_profile_with_direction(
+                jax.random.PRNGKey(kw["key"]), ref, kw["direction_deg"], p
+            ).amplitude[:4]
+        )
     if kw["request"] == "manual":
         return np.asarray([lay["amplitude"] for lay in MANUAL] + [0.0])
     return np.asarray(ref.amplitude[:4])
@@ -332,14 +366,16 @@ def _run_schedule(p, ref, steps, use_scan):
     s0 = sea.init_sea(ref, p)
     shp = shapes.empty_shapes()
     if use_scan:
+
         def body(s, c):
             s = sea.sea_step(p, s, c, jnp.zeros(3), shp, DT)
             return s, (s.active.amplitude, s.phase)
 
         _, (amps, phases) = jax.jit(lambda s, c: jax.lax.scan(body, s, c))(
-            s0, sea.stack_commands(cmds))
+            s0, sea.stack_commands(cmds)
+        )
         return np.asarray(amps), np.asarray(phases), None
-    step = jax.jit(sea.sea_step)
+    step = _STEP
     amps, phases, states = [], [], []
     s = s0
     for n, c in enumerate(cmds):
@@ -376,23 +412,30 @@ def test_tweener_matches_reference_state_machine(x64):
     # after the manual crossfade, 0–3 are the manual layers (direction, wavelength, enabled), 4–7
     # the same layers at MIN_AMPLITUDE
     act = states[100].active
-    np.testing.assert_allclose(np.asarray(act.direction[:3]),
-                               np.radians([lay["direction"] for lay in MANUAL]), atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(act.direction[:3]), np.radians([lay["direction"] for lay in MANUAL]), atol=1e-12
+    )
     np.testing.assert_array_equal(np.asarray(act.enabled[:4]), [True, True, True, False])
-    np.testing.assert_array_equal(np.asarray(act.wavelength[:3]),
-                                  [lay["wavelength"] for lay in MANUAL])
+    np.testing.assert_array_equal(
+        np.asarray(act.wavelength[:3]), [lay["wavelength"] for lay in MANUAL]
+    )
     np.testing.assert_array_equal(np.asarray(act.amplitude[4:]), MIN)
     np.testing.assert_array_equal(np.asarray(act.enabled[4:]), [True, True, True, False])
     # the instant reference request restored the reference layers exactly
     for f in ("amplitude", "direction", "wavelength", "steepness", "enabled"):
-        np.testing.assert_array_equal(np.asarray(getattr(states[120].active, f)),
-                                      np.asarray(getattr(ref, f)))
+        np.testing.assert_array_equal(
+            np.asarray(getattr(states[120].active, f)), np.asarray(getattr(ref, f))
+        )
     # the random crossfade from 125 ended at 140 on the random profile's layers
     rnd = sea.random_profile(jax.random.PRNGKey(2), ref, p)
-    np.testing.assert_allclose(np.asarray(states[140].active.direction),
-                               np.concatenate([rnd.direction[:4], rnd.direction[:4]]), atol=1e-12)
-    np.testing.assert_allclose(np.asarray(states[140].active.amplitude[:4]), rnd.amplitude[:4],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(states[140].active.direction),
+        np.concatenate([rnd.direction[:4], rnd.direction[:4]]),
+        atol=1e-12,
+    )
+    np.testing.assert_allclose(
+        np.asarray(states[140].active.amplitude[:4]), rnd.amplitude[:4], atol=1e-12
+    )
     # the reference profile is never modified
     np.testing.assert_array_equal(np.asarray(states[-1].reference.amplitude), ref.amplitude)
 
@@ -414,41 +457,84 @@ def test_tweener_under_scan_float32_matches_step_by_step():
 def test_custom_windows_and_interrupt_duration(x64):
     """Non-default fade windows (overlapping, one empty) and a 0.5 s interrupt."""
     ref = waves.reference_profile()
-    p = _params(fade_out_start=0.1, fade_out_end=0.5, fade_in_start=0.34, fade_in_end=0.34,
-                interrupt_duration=0.5)
+    p = _params(
+        fade_out_start=0.1,
+        fade_out_end=0.5,
+        fade_in_start=0.34,
+        fade_in_end=0.34,
+        interrupt_duration=0.5,
+    )
     shp = shapes.empty_shapes()
     s = sea.init_sea(ref, p)
-    step = jax.jit(sea.sea_step)
+    step = _STEP
     machine = RefTweener(np.asarray(ref.amplitude), fo=(0.1, 0.5), fi=(0.34, 0.34), interrupt=0.5)
     sched = {0: ("manual", 0.8), 20: ("reference", 0.4), 60: ("manual", 0.2)}
     for n in range(80):
         kw = sched.get(n)
-        c = sea.make_commands(request=kw[0], duration=kw[1], manual=MANUAL) if kw \
+        c = (
+            sea.make_commands(request=kw[0], duration=kw[1], manual=MANUAL)
+            if kw
             else sea.no_commands()
+        )
         s = step(p, s, c, jnp.zeros(3), shp, DT)
         if kw:
-            tgt = np.asarray([lay["amplitude"] for lay in MANUAL] + [0.0]) \
-                if kw[0] == "manual" else np.asarray(ref.amplitude[:4])
+            tgt = (
+                np.asarray([lay["amplitude"] for lay in MANUAL] + [0.0])
+                if kw[0] == "manual"
+                else np.asarray(ref.amplitude[:4])
+            )
             machine.step((tgt, kw[1]))
         else:
             machine.step()
-        np.testing.assert_allclose(np.asarray(s.active.amplitude), machine.amp, atol=TOL,
-                                   err_msg=f"step {n}")
+        np.testing.assert_allclose(
+            np.asarray(s.active.amplitude), machine.amp, atol=TOL, err_msg=f"step {n}"
+        )
 
 
 def test_sea_step_jits_once_for_new_params_and_commands():
     ref = waves.reference_profile()
-    step = jax.jit(sea.sea_step)
+    step = _STEP
     shp = shapes.make_shapes(_areas())
     p1, p2 = _params(), _params(ocean_strength=3.0, fade_out_end=0.6)
     s = sea.init_sea(ref, p1)
-    s = step(p1, s, sea.make_commands(request="random", duration=1.0, key=1), jnp.zeros(3), shp,
-             DT)
+    s = step(p1, s, sea.make_commands(request="random", duration=1.0, key=1), jnp.zeros(3), shp, DT)
     compiled = step._cache_size()  # (the cache is shared by every jit of sea_step)
     s = step(p2, s, sea.make_commands(lock=0.2), jnp.ones(3), shp, DT)
-    s = step(p2, s, sea.make_commands(request=2, duration=0.0, direction_deg=30.0), jnp.ones(3),
-             shp, DT)
+    s = step(
+        p2, s, sea.make_commands(request=2, duration=0.0, direction_deg=30.0), jnp.ones(3), shp, DT
+    )
     assert step._cache_size() == compiled
     leaves = jax.tree_util.tree_leaves(s)
-    assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves if
-               np.issubdtype(np.asarray(x).dtype, np.floating))
+    assert all(
+        np.all(np.isfinite(np.asarray(x)))
+        for x in leaves
+        if np.issubdtype(np.asarray(x).dtype, np.floating)
+    )
+
+
+def test_gradients_through_a_sea_rollout_are_finite(x64):
+    """d(amplitudes)/d(params, reference point) over a crossfade with an interrupt."""
+    ref = waves.reference_profile()
+    shp = shapes.make_shapes(_areas())
+    sched = {
+        0: {"request": "random", "duration": 0.2, "key": 1},
+        4: {"request": "reference", "duration": 0.1},
+    }
+    cmds = sea.stack_commands([sea.make_commands(**sched.get(n, {})) for n in range(30)])
+
+    def loss(p, point):
+        def body(s, c):
+            s = sea.sea_step(p, s, c, point, shp, DT)
+            return s, jnp.sum(s.active.amplitude) * s.active.amplitude_multiplier
+
+        _, out = jax.lax.scan(body, sea.init_sea(ref, p), cmds)
+        return jnp.sum(out)
+
+    p = _params(interrupt_duration=0.3)
+    gp, gx = jax.jit(jax.grad(loss, argnums=(0, 1), allow_int=True))(
+        p, jnp.asarray([35.0, 0.0, 12.0])
+    )
+    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(gp)] + [np.asarray(gx)]
+    assert all(np.all(np.isfinite(x)) for x in leaves if np.issubdtype(x.dtype, np.floating))
+    assert float(gp.ocean_max_amplitude) > 0 and np.linalg.norm(np.asarray(gx)) > 0
+    assert float(gp.fade_out_end) != 0.0  # the crossfade's shape is differentiable

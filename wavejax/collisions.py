@@ -48,6 +48,7 @@ __all__ = [
     "broad_phase",
     "broad_phase_grid",
     "broad_phase_all_pairs",
+    "pair_list",
     "resolve",
 ]
 
@@ -77,23 +78,27 @@ class BroadPhaseConfig:
     ``cell_size`` (m): grid cell edge on the water plane; it must be at least the largest
     bounding-sphere diameter ``2 |half_extents|`` (a larger boat is counted in
     ``CollisionStats.oversize`` and may miss pairs). ``cell_capacity``: boats read per cell and
-    query (9 queries per boat). ``max_neighbors``: candidate boats kept per boat (the narrow phase
-    runs on ``N × max_neighbors`` pairs). ``method``: ``"grid"`` or ``"all_pairs"`` (O(N²)
-    reference, chunked by ``all_pairs_block`` rows).
+    query (9 queries per boat). ``max_neighbors``: candidate boats kept per boat. ``max_pairs``:
+    candidate pairs (bounding spheres touching, each pair once) the narrow phase examines per
+    pass (``None``: ``2 N``); the narrow phase costs ``max_pairs`` box–box tests. ``method``:
+    ``"grid"`` or ``"all_pairs"`` (O(N²) reference, chunked by ``all_pairs_block`` rows).
+    Everything that does not fit one of the capacities is counted in ``CollisionStats.overflow``.
     """
 
     cell_size: float = struct.field(static=True, default=10.0)
     cell_capacity: int = struct.field(static=True, default=8)
     max_neighbors: int = struct.field(static=True, default=8)
+    max_pairs: int | None = struct.field(static=True, default=None)
     method: str = struct.field(static=True, default="grid")
     all_pairs_block: int = struct.field(static=True, default=256)
 
 
 @struct.dataclass
 class CollisionStats:
-    """``overflow`` (int32): candidate boats that were not examined because a cell held more than
-    ``cell_capacity`` boats or a boat had more than ``max_neighbors`` touching bounding spheres
-    (the largest count of any pass; 0 means no pair can have been missed); ``contacts`` (int32):
+    """``overflow`` (int32): candidates that were not examined because a cell held more than
+    ``cell_capacity`` boats, a boat had more than ``max_neighbors`` touching bounding spheres or
+    the fleet more than ``max_pairs`` candidate pairs (the largest count of any pass; 0 means no
+    pair can have been missed); ``contacts`` (int32):
     contacts found in the first pass (boat–obstacle contacts plus boat–boat pairs, each pair
     once); ``oversize`` (int32): active boats whose bounding sphere is wider than
     ``cell_size``."""
@@ -104,6 +109,28 @@ class CollisionStats:
 
 
 # ------------------------------------------------------------------------------ geometry
+
+
+def _sum3(x: Array) -> Array:
+    """Sum over a trailing axis of length 3 as two adds. (XLA on CPU hands ``reduce`` over tiny
+    axes to a library fusion that runs these kernels about 5× slower under vmap.)"""
+    return x[..., 0] + x[..., 1] + x[..., 2]
+
+
+def _dot3(a: Array, b: Array) -> Array:
+    return _sum3(a * b)
+
+
+def _norm3(x: Array) -> Array:
+    s = _dot3(x, x)
+    ok = s > 0.0
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, s, 1.0)), 0.0)
+
+
+def _normalize3(x: Array) -> Array:
+    s = _dot3(x, x)
+    ok = s > 0.0
+    return x * jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, s, 1.0)), 0.0)[..., None]
 
 
 def _axis_eps(dtype) -> float:
@@ -121,10 +148,10 @@ def box_sphere(center: Array, half: Array, rot: Array, sphere_center: Array,
     p = wm.rotate_inv(rot, sphere_center - center)
     q = jnp.clip(p, -half, half)
     delta = p - q
-    dist = wm.safe_norm(delta)
+    dist = _norm3(delta)
     inside = jnp.all(jnp.abs(p) <= half) | (dist <= 0.0)
     # outside: move the box away from the sphere centre
-    n_out = -wm.safe_normalize(delta)
+    n_out = -_normalize3(delta)
     # inside: the nearest face
     face_gap = half - jnp.abs(p)
     k = jnp.argmin(face_gap)
@@ -154,7 +181,7 @@ def _sat(axes: Array, valid: Array, lo_a: Array, hi_a: Array, lo_b: Array,
 
 
 def _normalize_axes(raw: Array) -> tuple[Array, Array]:
-    s = jnp.sum(raw * raw, axis=-1)
+    s = _dot3(raw, raw)
     valid = s > _axis_eps(raw.dtype)
     inv = jnp.where(valid, 1.0 / jnp.sqrt(jnp.where(valid, s, 1.0)), 0.0)
     return raw * inv[:, None], valid
@@ -169,52 +196,55 @@ def box_box(ca: Array, ha: Array, qa: Array, cb: Array, hb: Array,
     is the penetration depth and its axis the direction. Edge axes of (nearly) parallel edges are
     skipped: their direction is a face normal's.
     """
-    ra = wm.quat_to_matrix(qa)  # columns: A's axes in world
-    rb = wm.quat_to_matrix(qb)
-    a_ax = ra.T  # [3, 3] rows
-    b_ax = rb.T
+    a_ax = wm.quat_to_matrix(qa).swapaxes(-1, -2)  # rows: A's axes in world
+    b_ax = wm.quat_to_matrix(qb).swapaxes(-1, -2)
     cross = jnp.cross(a_ax[:, None, :], b_ax[None, :, :]).reshape(9, 3)
     raw = jnp.concatenate([a_ax, b_ax, cross], axis=0)  # [15, 3]
     axes, valid = _normalize_axes(raw)
     valid = valid.at[:6].set(True)
-    rad_a = jnp.sum(ha[None, :] * jnp.abs(axes @ ra), axis=-1)
-    rad_b = jnp.sum(hb[None, :] * jnp.abs(axes @ rb), axis=-1)
-    pa = axes @ ca
-    pb = axes @ cb
-    return _sat(axes, valid, pa - rad_a, pa + rad_a, pb - rad_b, pb + rad_b)
+    rad_a = _sum3(ha * jnp.abs(_sum3(axes[:, None, :] * a_ax[None, :, :])))
+    rad_b = _sum3(hb * jnp.abs(_sum3(axes[:, None, :] * b_ax[None, :, :])))
+    t = _dot3(axes, ca - cb)  # A's centre relative to B's, on each axis
+    overlap = rad_a + rad_b - jnp.abs(t)
+    big = jnp.asarray(jnp.finfo(overlap.dtype).max, overlap.dtype)
+    overlap = jnp.where(valid, overlap, big)
+    k = jnp.argmin(overlap)
+    sign = jnp.where(t[k] >= 0.0, 1.0, -1.0).astype(axes.dtype)
+    return sign * axes[k], overlap[k]
 
 
 def segment_box_closest(a: Array, b: Array, half: Array) -> tuple[Array, Array]:
     """Closest points of the segment ``a→b`` and the axis-aligned box ``[−half, half]`` (local
     frame). Returns ``(t, squared distance)`` with ``a + t (b − a)`` the closest segment point.
 
-    Exact: the squared distance along the segment is a convex piecewise quadratic whose pieces
-    change where the segment crosses a slab plane ``x_k = ±h_k``; it is minimised in closed form
-    on each of the (at most 7) pieces and the smallest is taken.
+    Exact and sort-free: the squared distance ``f(t)`` along the segment is convex, continuously
+    differentiable and quadratic between the knots where the segment crosses a slab plane
+    ``x_k = ±h_k`` (and the ends 0, 1). The minimiser lies between the last knot where
+    ``f' ≤ 0`` and the first where ``f' ≥ 0``; no knot lies between them, so ``f`` is one
+    quadratic there and its minimiser is closed-form.
     """
     d = b - a
     dtype = a.dtype
 
-    def f2(t):
-        p = a[None, :] + t[:, None] * d[None, :]
-        e = p - jnp.clip(p, -half, half)
-        return jnp.sum(e * e, axis=-1)
+    def resid(t):
+        p = a + t[..., None] * d
+        return p - jnp.clip(p, -half, half)
 
     brk = jnp.concatenate([wm.safe_div(-half - a, d, 0.0), wm.safe_div(half - a, d, 0.0)])
-    brk = jnp.clip(brk, 0.0, 1.0)
-    knots = jnp.sort(jnp.concatenate([jnp.zeros((1,), dtype), jnp.ones((1,), dtype), brk]))
-    lo, hi = knots[:-1], knots[1:]
-    mid = 0.5 * (lo + hi)
-    pm = a[None, :] + mid[:, None] * d[None, :]  # [7, 3]
-    c = jnp.where(pm > half, half, jnp.where(pm < -half, -half, pm))
+    knots = jnp.concatenate([jnp.asarray([0.0, 1.0], dtype), jnp.clip(brk, 0.0, 1.0)])  # [8]
+    slope = _dot3(resid(knots), d)  # f'(t) / 2 at each knot
+    t_lo = jnp.max(jnp.where(slope <= 0.0, knots, 0.0))
+    t_hi = jnp.min(jnp.where(slope >= 0.0, knots, 1.0))
+    lo, hi = jnp.minimum(t_lo, t_hi), jnp.maximum(t_lo, t_hi)
+    pm = a + 0.5 * (lo + hi) * d
     out = (pm > half) | (pm < -half)
-    num = -jnp.sum(jnp.where(out, (a[None, :] - c) * d[None, :], 0.0), axis=-1)
-    den = jnp.sum(jnp.where(out, d[None, :] * d[None, :], 0.0), axis=-1)
-    tstar = jnp.clip(wm.safe_div(num, den, 0.0), lo, hi)
-    cand = jnp.concatenate([knots, tstar])
-    vals = f2(cand)
-    k = jnp.argmin(vals)
-    return cand[k], vals[k]
+    c = jnp.where(pm > half, half, -half)
+    num = -_sum3(jnp.where(out, (a - c) * d, 0.0))
+    den = _sum3(jnp.where(out, d * d, 0.0))
+    t = jnp.clip(wm.safe_div(num, den, 0.0), lo, hi)
+    t = jnp.where(den > 0.0, t, lo)
+    e = resid(t)
+    return t, _dot3(e, e)
 
 
 def box_capsule(center: Array, half: Array, rot: Array, cap_a: Array, cap_b: Array,
@@ -232,15 +262,15 @@ def box_capsule(center: Array, half: Array, rot: Array, cap_a: Array, cap_b: Arr
     raw = jnp.concatenate([eye, jnp.cross(eye, s[None, :])], axis=0)  # [6, 3] local
     axes, valid = _normalize_axes(raw)
     valid = valid.at[:3].set(True)
-    rad_box = jnp.sum(half[None, :] * jnp.abs(axes), axis=-1)
-    pa, pb = axes @ a, axes @ b
+    rad_box = _sum3(half[None, :] * jnp.abs(axes))
+    pa, pb = _dot3(axes, a), _dot3(axes, b)
     seg_lo, seg_hi = jnp.minimum(pa, pb), jnp.maximum(pa, pb)
     n_sat, d_sat = _sat(axes, valid, -rad_box, rad_box, seg_lo, seg_hi)  # segment only
     t, d2 = segment_box_closest(a, b, half)
     ps = a + t * s
     qb = jnp.clip(ps, -half, half)
-    dist = wm.safe_norm(qb - ps)
-    n_out = wm.safe_normalize(qb - ps)
+    dist = _norm3(qb - ps)
+    n_out = _normalize3(qb - ps)
     meets = (d_sat > 0.0) | (d2 <= 0.0)
     n_local = jnp.where(meets, n_sat, n_out)
     depth = jnp.where(meets, d_sat + radius, radius - dist)
@@ -266,19 +296,23 @@ def _pack(ix: Array, iz: Array) -> Array:
 def _touching(ci: Array, ri: Array, cj: Array, rj: Array) -> Array:
     d = ci - cj
     rr = ri + rj
-    return jnp.sum(d * d, axis=-1) <= rr * rr
+    return _dot3(d, d) <= rr * rr
 
 
 def _compact(idx: Array, mask: Array, k: int, n: int) -> tuple[Array, Array]:
-    """The ``k`` smallest masked indices per row (``n`` pads), and how many masked did not fit."""
-    key = jnp.where(mask, idx, n)
-    kk = min(k, key.shape[-1])
-    neg, _ = jax.lax.top_k(-key, kk)
-    nbr = -neg
-    if kk < k:
-        nbr = jnp.concatenate([nbr, jnp.full(nbr.shape[:-1] + (k - kk,), n, nbr.dtype)], -1)
-    over = jnp.maximum(jnp.sum(mask, axis=-1) - k, 0)
-    return nbr.astype(jnp.int32), over.astype(jnp.int32)
+    """Per row, the first ``k`` masked entries of ``idx`` (in row order), sorted ascending and
+    padded with ``n``; and how many masked entries did not fit.
+
+    Sort-free selection: the r-th masked entry is where the running count first reaches r
+    (a binary search in the row's cumulative count); only the ``k`` kept values are sorted.
+    """
+    m = idx.shape[-1]
+    cs = jnp.cumsum(mask, axis=-1, dtype=jnp.int32)
+    ranks = jnp.arange(1, k + 1, dtype=jnp.int32)
+    pos = jax.vmap(lambda c: jnp.searchsorted(c, ranks, side="left"))(cs).astype(jnp.int32)
+    nbr = jnp.where(pos < m, jnp.take_along_axis(idx, jnp.minimum(pos, m - 1), -1), n)
+    nbr = jnp.sort(nbr.astype(jnp.int32), axis=-1)
+    return nbr, jnp.maximum(cs[:, -1] - k, 0).astype(jnp.int32)
 
 
 def broad_phase_grid(centers: Array, radii: Array, grid: BroadPhaseConfig,
@@ -339,7 +373,7 @@ def broad_phase_all_pairs(centers: Array, radii: Array, grid: BroadPhaseConfig,
     def block(r):
         m = _touching(cpad[r][:, None, :], rpad[r][:, None], centers[None, :, :], radii[None, :])
         m = m & (jall[None, :] != r[:, None]) & apad[r][:, None] & active[None, :]
-        return _compact(jnp.broadcast_to(jall, m.shape), m, k, n)
+        return _compact(jnp.broadcast_to(jall, m.shape), m, k, n)  # the k lowest indices
 
     nbr, over = jax.lax.map(block, rows)
     nbr = nbr.reshape(nb * blk, k)[:n]
@@ -362,13 +396,12 @@ def broad_phase(centers: Array, radii: Array, grid: BroadPhaseConfig,
 
 def _static_response(v: Array, n: Array, e: Array, mu: Array) -> Array:
     """Velocity after a contact with a static obstacle (``n``: unit, away from it)."""
-    vn = jnp.dot(v, n)
+    vn = _dot3(v, n)
     into = vn < 0.0
     jn = jnp.where(into, -(1.0 + e) * vn, 0.0)  # normal velocity change (≥ 0)
     vt = v - vn * n
-    vt_len = wm.safe_norm(vt)
-    x = jnp.minimum(mu * jn, vt_len)  # Coulomb: never reverses the sliding
-    return v + jn * n - wm.safe_normalize(vt) * x
+    x = jnp.minimum(mu * jn, _norm3(vt))  # Coulomb: never reverses the sliding
+    return v + jn * n - _normalize3(vt) * x
 
 
 def _resolve_static_one(pos: Array, vel: Array, rot: Array, half: Array, obstacles: Shapes,
@@ -408,40 +441,49 @@ def _resolve_static_one(pos: Array, vel: Array, rot: Array, half: Array, obstacl
     return carry
 
 
-def _resolve_boats(pos, vel, rot, half, mass, nbr, skin, e, mu):
-    """One Jacobi pass of every boat against its candidate boats.
+def pair_list(nbr: Array, max_pairs: int) -> tuple[Array, Array, Array, Array]:
+    """The boat pairs ``(i, j)``, ``i < j``, of the neighbour lists ``nbr [N, K]``, compacted
+    into ``max_pairs`` slots: ``(i [M], j [M], valid [M], overflow)`` (pairs beyond ``M``)."""
+    n, k = nbr.shape
+    ii = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], nbr.shape)
+    mask = ((nbr < n) & (ii < nbr)).reshape(-1)
+    cs = jnp.cumsum(mask, dtype=jnp.int32)
+    pos = jnp.searchsorted(cs, jnp.arange(1, max_pairs + 1, dtype=jnp.int32), side="left")
+    valid = pos < n * k
+    pos = jnp.minimum(pos, n * k - 1).astype(jnp.int32)
+    i = jnp.where(valid, pos // k, 0).astype(jnp.int32)
+    j = jnp.where(valid, nbr.reshape(-1)[pos], 0).astype(jnp.int32)
+    return i, j, valid, jnp.maximum(cs[-1] - max_pairs, 0).astype(jnp.int32)
 
-    Each pair is evaluated in a canonical order (lower index first), so both boats see the same
-    normal and depth with opposite signs: the pushes split ``depth + skin`` by the mass ratio
-    (``m_j / (m_i + m_j)`` for boat i) and the impulses are equal and opposite.
+
+def _resolve_boats(pos, vel, rot, half, mass, pi, pj, valid, skin, e, mu):
+    """One Jacobi pass over the boat pairs ``(pi, pj)`` (``pi < pj``), all at once.
+
+    Each pair is evaluated once, lower index first, so both boats see the same normal and depth:
+    the pushes split ``depth + skin`` by the mass ratio (``m_j / (m_i + m_j)`` for boat i) and the
+    impulses are equal and opposite. Per-boat sums are scatter-adds.
     """
-    n = pos.shape[0]
-    i = jnp.arange(n, dtype=jnp.int32)[:, None]
-    valid = nbr < n
-    j = jnp.where(valid, nbr, 0)
-    ii = jnp.broadcast_to(i, j.shape)
-    lo, hi = jnp.minimum(ii, j), jnp.maximum(ii, j)
-    f = jax.vmap(jax.vmap(box_box))
-    nrm, depth = f(pos[lo], half[lo], rot[lo], pos[hi], half[hi], rot[hi])
-    sgn = jnp.where(ii == lo, 1.0, -1.0).astype(pos.dtype)
-    nrm = nrm * sgn[..., None]  # direction to move boat i
-    sk = jnp.maximum(skin[:, None], skin[j])
+    nrm, depth = jax.vmap(box_box)(pos[pi], half[pi], rot[pi], pos[pj], half[pj], rot[pj])
+    sk = jnp.maximum(skin[pi], skin[pj])
     hit = valid & (depth + sk > 0.0)
-    mi, mj = mass[:, None], mass[j]
-    share = mj / (mi + mj)
-    ee = jnp.maximum(e[:, None], e[j])
-    mm = jnp.minimum(mu[:, None], mu[j])
-    dpos = jnp.sum(jnp.where(hit, (depth + sk) * share, 0.0)[..., None] * nrm, axis=1)
-    vrel = vel[:, None, :] - vel[j]
-    vn = jnp.sum(vrel * nrm, axis=-1)
+    mi, mj = mass[pi], mass[pj]
+    share_i = mj / (mi + mj)
+    share_j = mi / (mi + mj)
+    ee = jnp.maximum(e[pi], e[pj])
+    mm = jnp.minimum(mu[pi], mu[pj])
+    push = jnp.where(hit, depth + sk, 0.0)[:, None] * nrm  # total separation, along i's normal
+    vrel = vel[pi] - vel[pj]
+    vn = _dot3(vrel, nrm)
     into = hit & (vn < 0.0)
     jn = jnp.where(into, -(1.0 + ee) * vn, 0.0)  # change of the relative normal velocity
-    vt = vrel - vn[..., None] * nrm
-    x = jnp.minimum(mm * jn, wm.safe_norm(vt))
-    dv_rel = jn[..., None] * nrm - wm.safe_normalize(vt) * x[..., None]
-    dvel = jnp.sum(share[..., None] * dv_rel, axis=1)
-    pairs = jnp.sum(hit & (ii < j)).astype(jnp.int32)
-    return pos + dpos, vel + dvel, pairs
+    vt = vrel - vn[:, None] * nrm
+    x = jnp.minimum(mm * jn, _norm3(vt))
+    dv_rel = jn[:, None] * nrm - _normalize3(vt) * x[:, None]
+    dpos = jnp.zeros_like(pos).at[pi].add(share_i[:, None] * push)
+    dpos = dpos.at[pj].add(-share_j[:, None] * push)
+    dvel = jnp.zeros_like(vel).at[pi].add(share_i[:, None] * dv_rel)
+    dvel = dvel.at[pj].add(-share_j[:, None] * dv_rel)
+    return pos + dpos, vel + dvel, jnp.sum(hit).astype(jnp.int32)
 
 
 def resolve(
@@ -478,14 +520,18 @@ def resolve(
     mu = jnp.broadcast_to(jnp.asarray(params.friction, dtype), (n,))
     half = jnp.asarray(half_extents, dtype)
     mass = jnp.asarray(masses, dtype)
-    radii = wm.safe_norm(half)
+    radii = _norm3(half)
+    max_pairs = grid.max_pairs if grid.max_pairs is not None else 2 * n
+    max_pairs = max(1, min(max_pairs, n * grid.max_neighbors))
     rot = bodies.rotation
     static_pass = jax.vmap(_resolve_static_one, in_axes=(0, 0, 0, 0, None, 0, 0, 0, 0))
 
     def one_pass(it, carry):
         pos, vel, overflow, contacts, oversize = carry
         nbr, ovf, osz = broad_phase(pos, radii, grid, active)
-        pos, vel, pairs = _resolve_boats(pos, vel, rot, half, mass, nbr, skin, e, mu)
+        pi, pj, pvalid, povf = pair_list(nbr, max_pairs)
+        pos, vel, pairs = _resolve_boats(pos, vel, rot, half, mass, pi, pj, pvalid, skin, e, mu)
+        ovf = ovf + povf
         pos = jnp.where(active[:, None], pos, bodies.position)
         vel = jnp.where(active[:, None], vel, bodies.velocity)
         nst = jnp.zeros((), jnp.int32)

@@ -31,10 +31,27 @@ IDLE, FOLLOW_PATH, CHASE, ANCHOR = 0, 1, 2, 3
 CMD_NONE, CMD_ANCHOR, CMD_RESUME = 0, 1, 2
 
 __all__ = [
-    "IDLE", "FOLLOW_PATH", "CHASE", "ANCHOR", "CMD_NONE", "CMD_ANCHOR", "CMD_RESUME",
-    "PlayerParams", "keyboard", "stick",
-    "NPCParams", "Route", "NPCState", "make_route", "route_centroid", "next_waypoint",
-    "init_npc_state", "steering", "throttle_law", "npc_step", "fallback_move",
+    "IDLE",
+    "FOLLOW_PATH",
+    "CHASE",
+    "ANCHOR",
+    "CMD_NONE",
+    "CMD_ANCHOR",
+    "CMD_RESUME",
+    "PlayerParams",
+    "keyboard",
+    "stick",
+    "NPCParams",
+    "Route",
+    "NPCState",
+    "make_route",
+    "route_centroid",
+    "next_waypoint",
+    "init_npc_state",
+    "steering",
+    "throttle_law",
+    "npc_step",
+    "fallback_move",
 ]
 
 
@@ -47,9 +64,11 @@ class PlayerParams:
 
     stick_dead_zone: Array = param(0.15, rule="[0,1)", doc="stick magnitude below which input is 0")
     full_throttle_input_angle: Array = param(
-        30.0, unit="deg", rule="[0,90)", doc="within this angle of straight up: full throttle")
+        30.0, unit="deg", rule="[0,90)", doc="within this angle of straight up: full throttle"
+    )
     full_turning_input_angle: Array = param(
-        60.0, unit="deg", rule="(0,90]", doc="this far from the vertical axis: full turning")
+        60.0, unit="deg", rule="(0,90]", doc="this far from the vertical axis: full turning"
+    )
 
 
 def keyboard(up, down, left, right) -> tuple[Array, Array]:
@@ -73,8 +92,13 @@ def stick(x: Array, y: Array, pp: PlayerParams) -> tuple[Array, Array]:
     a = jnp.abs(jnp.arctan2(jnp.where(nz, x, 0.0), jnp.where(nz, y, 1.0)))
     half = 0.5 * math.pi
     th = m * jnp.clip(wm.safe_div(half - a, half - pp.full_throttle_input_angle, 1.0), -1.0, 1.0)
-    tu = jnp.sign(x) * m * jnp.clip(
-        wm.safe_div(jnp.minimum(a, math.pi - a), pp.full_turning_input_angle, 1.0), 0.0, 1.0)
+    tu = (
+        jnp.sign(x)
+        * m
+        * jnp.clip(
+            wm.safe_div(jnp.minimum(a, math.pi - a), pp.full_turning_input_angle, 1.0), 0.0, 1.0
+        )
+    )
     return th, tu
 
 
@@ -94,8 +118,7 @@ class NPCParams:
     anticipation_distance: Array = param(30.0, unit="m", rule=">0")
     detection_radius: Array = param(60.0, unit="m", rule=">=0")
     escape_radius: Array = param(100.0, unit="m", rule=">=0")
-    max_chase_radius: Array = param(250.0, unit="m", rule=">=0",
-                                    doc="from the route's centroid")
+    max_chase_radius: Array = param(250.0, unit="m", rule=">=0", doc="from the route's centroid")
     chase_cooldown: Array = param(5.0, unit="s", rule=">=0")
     full_angle: Array = param(45.0, unit="deg", rule=">0")
     steering_curve: curves.Curve = param([[0.0, 0.0], [1.0, 1.0]], kind="curve")
@@ -107,11 +130,15 @@ class NPCParams:
     min_turning_throttle: Array = param(0.3, rule="[0,1]")
     fallback_move_speed: Array = param(6.0, unit="m/s", rule=">=0")
     fallback_turn_speed: Array = param(90.0, unit="deg/s", rule=">=0")
-    ram_distance: Array = param(20.0, unit="m", rule=">=0",
-                                doc="within it a chaser beelines (no navigation)")
-    look_ahead: Array = param(15.0, unit="m", rule=">0", doc="steer point distance on the field")
-    chase_refresh_interval: Array = param(1.0, unit="s", rule=">0",
-                                          doc="chase field rebuild period")
+    ram_distance: Array = param(
+        20.0, unit="m", rule=">=0", doc="within it a chaser beelines (no navigation)"
+    )
+    look_ahead: Array = param(
+        30.0, unit="m", rule=">0", doc="how far down the field the steer point is looked for"
+    )
+    chase_refresh_interval: Array = param(
+        1.0, unit="s", rule=">0", doc="chase field rebuild period"
+    )
     navigation: Array = param(True, kind="bool", doc="use the distance fields when present")
 
 
@@ -135,8 +162,9 @@ class NPCState:
     cooldown: Array
 
 
-def make_route(waypoints, ping_pong: bool = False, capacity: int | None = None,
-               dtype=None) -> Route:
+def make_route(
+    waypoints, ping_pong: bool = False, capacity: int | None = None, dtype=None
+) -> Route:
     """A route padded to ``capacity`` (default: its length, at least 1) with its last point."""
     pts = np.asarray(waypoints, np.float64).reshape((-1, 2))
     n = pts.shape[0]
@@ -145,8 +173,11 @@ def make_route(waypoints, ping_pong: bool = False, capacity: int | None = None,
         raise ValueError(f"route has {n} waypoints, more than the capacity {cap}")
     pad = np.repeat(pts[-1:] if n else np.zeros((1, 2)), cap - n, axis=0)
     fdt = dtype or jnp.zeros(()).dtype
-    return Route(waypoints=jnp.asarray(np.concatenate([pts, pad]), fdt),
-                 count=jnp.asarray(n, jnp.int32), ping_pong=jnp.asarray(bool(ping_pong)))
+    return Route(
+        waypoints=jnp.asarray(np.concatenate([pts, pad]), fdt),
+        count=jnp.asarray(n, jnp.int32),
+        ping_pong=jnp.asarray(bool(ping_pong)),
+    )
 
 
 def route_centroid(route: Route) -> Array:
@@ -175,9 +206,12 @@ def init_npc_state(route: Route, dtype=None) -> NPCState:
     """follow_path at waypoint 0 going forward when the route has waypoints, else idle."""
     fdt = dtype or route.waypoints.dtype
     has = route.count > 0
-    return NPCState(state=jnp.where(has, FOLLOW_PATH, IDLE).astype(jnp.int32),
-                    waypoint=jnp.zeros((), jnp.int32), direction=jnp.ones((), jnp.int32),
-                    cooldown=jnp.zeros((), fdt))
+    return NPCState(
+        state=jnp.where(has, FOLLOW_PATH, IDLE).astype(jnp.int32),
+        waypoint=jnp.zeros((), jnp.int32),
+        direction=jnp.ones((), jnp.int32),
+        cooldown=jnp.zeros((), fdt),
+    )
 
 
 def _xz(v: Array) -> Array:
@@ -208,8 +242,9 @@ def steering(npc: NPCParams, alpha: Array, yaw_rate: Array) -> Array:
 def throttle_law(npc: NPCParams, distance: Array, alignment: Array, alpha: Array) -> Array:
     """Throttle (SPEC §9): ``max(distance_curve(d / slowdown_distance) · alignment_curve((dot +
     1) / 2), min_turning_throttle · clamp(|α| / full_angle, 0, 1))``."""
-    a = (curves.evaluate(npc.distance_curve, distance / npc.slowdown_distance)
-         * curves.evaluate(npc.alignment_curve, 0.5 * (alignment + 1.0)))
+    a = curves.evaluate(npc.distance_curve, distance / npc.slowdown_distance) * curves.evaluate(
+        npc.alignment_curve, 0.5 * (alignment + 1.0)
+    )
     b = npc.min_turning_throttle * jnp.clip(jnp.abs(alpha) / npc.full_angle, 0.0, 1.0)
     return jnp.maximum(a, b)
 
@@ -256,8 +291,9 @@ def npc_step(
     detect = valid & (d_target <= npc.detection_radius) & (cooldown <= 0.0)
     s_detect = ((s == IDLE) | (s == FOLLOW_PATH)) & detect
     from_home = wm.safe_norm(pos - route_centroid(route))
-    escape = (~valid) | (d_target > npc.escape_radius) | (
-        has_route & (from_home > npc.max_chase_radius))
+    escape = (
+        (~valid) | (d_target > npc.escape_radius) | (has_route & (from_home > npc.max_chase_radius))
+    )
     s_escape = (s == CHASE) & escape
     cooldown = jnp.where(s_escape, npc.chase_cooldown, cooldown)
     s = jnp.where(s_detect, CHASE, s)
@@ -280,30 +316,27 @@ def npc_step(
     d_wp = wm.safe_norm(wp - pos)
     blend = jnp.where(
         (npc.anticipation > 0) & (d_wp <= npc.anticipation_distance),
-        jnp.clip(npc.anticipation * (1.0 - d_wp / npc.anticipation_distance), 0.0, 1.0), 0.0)
+        jnp.clip(npc.anticipation * (1.0 - d_wp / npc.anticipation_distance), 0.0, 1.0),
+        0.0,
+    )
     path_goal = wm.lerp(wp, wp2, blend)
     chasing = s == CHASE
     goal = jnp.where(chasing, tgt, path_goal)
 
     steer_to = goal
     if nav is not None:
-        grid = nav.grid
-        la = npc.look_ahead
-
-        def field_target(lookup, g):
-            point, reached = nav_.walk(lookup, grid, pos, la)
-            return jnp.where(reached, g, point)
-
-        rf = nav.route_fields
-        ri = nav.route_index
-        sp1 = field_target(lambda i, j: rf[ri, wi, i, j], wp)
-        sp2 = field_target(lambda i, j: rf[ri, wnext, i, j], wp2)
-        sp_path = wm.lerp(sp1, sp2, blend)
+        # One walk per boat: on the chase field while chasing, else on the current waypoint's
+        # field; ties, sight and arrival use the goal (the target where it is now, or the
+        # waypoint blended toward the next by anticipation).
+        rf, ri = nav.route_fields, nav.route_index
         cf, ci = nav.chase_fields, nav.chase_index
-        sp_chase = field_target(lambda i, j: cf[ci, i, j], nav.chase_goal[ci])
-        beeline = d_target <= npc.ram_distance
-        sp_chase = jnp.where(beeline, tgt, sp_chase)
-        nav_target = jnp.where(chasing, sp_chase, sp_path)
+
+        def lookup(i, j):
+            return jnp.where(chasing, cf[ci, i, j], rf[ri, wi, i, j])
+
+        point, reached = nav_.walk(lookup, nav.grid, pos, npc.look_ahead, goal)
+        nav_target = jnp.where(reached, goal, point)
+        nav_target = jnp.where(chasing & (d_target <= npc.ram_distance), tgt, nav_target)
         steer_to = jnp.where(npc.navigation, nav_target, goal)
 
     hd = _heading_xz(body.rotation)
@@ -318,15 +351,20 @@ def npc_step(
     drive = (s == FOLLOW_PATH) | (s == CHASE)
     throttle = jnp.where(drive, throttle, 0.0)
     turning = jnp.where(drive, turning, 0.0)
-    anchor_cmd = jnp.where((s == ANCHOR) & (prev != ANCHOR), ANCHOR_DROP,
-                           jnp.where((prev == ANCHOR) & (s != ANCHOR), ANCHOR_RAISE, ANCHOR_KEEP))
-    new = NPCState(state=s, waypoint=wi.astype(jnp.int32), direction=wdir.astype(jnp.int32),
-                   cooldown=cooldown)
+    anchor_cmd = jnp.where(
+        (s == ANCHOR) & (prev != ANCHOR),
+        ANCHOR_DROP,
+        jnp.where((prev == ANCHOR) & (s != ANCHOR), ANCHOR_RAISE, ANCHOR_KEEP),
+    )
+    new = NPCState(
+        state=s, waypoint=wi.astype(jnp.int32), direction=wdir.astype(jnp.int32), cooldown=cooldown
+    )
     return new, throttle, turning, anchor_cmd.astype(jnp.int32), steer_to
 
 
-def fallback_move(npc: NPCParams, body: BodyState, target_xz: Array,
-                  dt: Array) -> tuple[Array, Array]:
+def fallback_move(
+    npc: NPCParams, body: BodyState, target_xz: Array, dt: Array
+) -> tuple[Array, Array]:
     """The NPC's move when its physics is off (LOD): ``move_towards`` on (x, z) toward
     ``target_xz`` at ``fallback_move_speed``, and the yaw turned toward the target by at most
     ``fallback_turn_speed · dt`` along the shorter way (kept when the target is reached).

@@ -35,9 +35,20 @@ ANCHOR_KEEP, ANCHOR_DROP, ANCHOR_RAISE = 0, 1, 2
 DRAG_LINEAR, DRAG_QUADRATIC = 0, 1
 
 __all__ = [
-    "ANCHOR_KEEP", "ANCHOR_DROP", "ANCHOR_RAISE", "DRAG_LINEAR", "DRAG_QUADRATIC",
-    "DynamicsParams", "DynamicsInputs", "DynamicsState", "DragInfo",
-    "init_dynamics_state", "neutral_inputs", "max_speed", "smooth_throttle", "boat_dynamics",
+    "ANCHOR_KEEP",
+    "ANCHOR_DROP",
+    "ANCHOR_RAISE",
+    "DRAG_LINEAR",
+    "DRAG_QUADRATIC",
+    "DynamicsParams",
+    "DynamicsInputs",
+    "DynamicsState",
+    "DragInfo",
+    "init_dynamics_state",
+    "neutral_inputs",
+    "max_speed",
+    "smooth_throttle",
+    "boat_dynamics",
 ]
 
 
@@ -52,26 +63,33 @@ class DynamicsParams:
     ``throttle_curve`` (at |throttle|).
     """
 
-    thrust_force: Array = param(6000.0, unit="N", rule=">=0",
-                                doc="thrust at full throttle (before throttle_curve)")
+    thrust_force: Array = param(
+        6000.0, unit="N", rule=">=0", doc="thrust at full throttle (before throttle_curve)"
+    )
     reverse_thrust: Array = param(0.4, rule=">=0", doc="thrust multiplier when reversing")
-    throttle_curve: curves.Curve = param([[0.0, 0.0], [1.0, 1.0]], kind="curve",
-                                         doc="thrust fraction over |throttle|")
-    acceleration_boost: Array = param(3000.0, unit="N", rule=">=0",
-                                      doc="extra forward thrust at low speed")
+    throttle_curve: curves.Curve = param(
+        [[0.0, 0.0], [1.0, 1.0]], kind="curve", doc="thrust fraction over |throttle|"
+    )
+    acceleration_boost: Array = param(
+        3000.0, unit="N", rule=">=0", doc="extra forward thrust at low speed"
+    )
     acceleration_boost_curve: curves.Curve = param(
-        [[0.0, 1.0], [0.5, 0.3], [1.0, 0.0]], kind="curve", doc="boost fraction over n")
+        [[0.0, 1.0], [0.5, 0.3], [1.0, 0.0]], kind="curve", doc="boost fraction over n"
+    )
     rudder_torque: Array = param(2.0, unit="N*m/kg", rule=">=0", doc="yaw torque per kg")
-    rudder_curve: curves.Curve = param([[0.0, 0.3], [0.3, 1.0], [1.0, 1.0]], kind="curve",
-                                       doc="rudder effectiveness over n")
+    rudder_curve: curves.Curve = param(
+        [[0.0, 0.3], [0.3, 1.0], [1.0, 1.0]], kind="curve", doc="rudder effectiveness over n"
+    )
     throttle_turn_boost: Array = param(0.5, rule=">=0", doc="rudder × (1 + boost · |throttle|)")
     planing_torque: Array = param(0.3, unit="N*m/kg", rule=">=0", doc="bow-up torque per kg")
-    planing_curve: curves.Curve = param([[0.0, 0.0], [0.6, 1.0], [1.0, 0.6]], kind="curve",
-                                        doc="planing fraction over n")
+    planing_curve: curves.Curve = param(
+        [[0.0, 0.0], [0.6, 1.0], [1.0, 0.6]], kind="curve", doc="planing fraction over n"
+    )
     banking_torque: Array = param(0.5, unit="N*m/kg", rule=">=0", doc="roll torque per kg")
     banking_speed: Array = param(3.0, unit="1/s", rule=">=0", doc="bank smoothing rate")
-    heading_speed: Array = param(4.0, unit="1/s", rule=">=0",
-                                 doc="rate at which the thrust direction follows the heading")
+    heading_speed: Array = param(
+        4.0, unit="1/s", rule=">=0", doc="rate at which the thrust direction follows the heading"
+    )
     throttle_ramp_up: Array = param(1.5, unit="1/s", rule=">=0")
     throttle_ramp_down: Array = param(3.0, unit="1/s", rule=">=0")
     turning_ramp: Array = param(4.0, unit="1/s", rule=">=0")
@@ -134,8 +152,13 @@ def neutral_inputs(dtype=None) -> DynamicsInputs:
     """All-zero inputs with anchor ``keep``."""
     dtype = dtype or jnp.zeros(()).dtype
     z = jnp.zeros((), dtype)
-    return DynamicsInputs(throttle=z, turning=z, boost_thrust=z, boost_torque_reduction=z,
-                          anchor=jnp.zeros((), jnp.int32))
+    return DynamicsInputs(
+        throttle=z,
+        turning=z,
+        boost_thrust=z,
+        boost_torque_reduction=z,
+        anchor=jnp.zeros((), jnp.int32),
+    )
 
 
 def _force_scale(hull: HullParams) -> Array:
@@ -159,8 +182,9 @@ def max_speed(hull: HullParams, dp: DynamicsParams, forward_drag: Array, drag_mo
     return jnp.where(drag_mode == DRAG_QUADRATIC, root, ratio)
 
 
-def smooth_throttle(current: Array, target: Array, up_rate: Array, down_rate: Array,
-                    dt: Array) -> Array:
+def smooth_throttle(
+    current: Array, target: Array, up_rate: Array, down_rate: Array, dt: Array
+) -> Array:
     """``move_towards`` with ``up_rate`` when |target| > |current| or the signs are strictly
     opposite, else ``down_rate`` (SPEC §8)."""
     ramp_up = (jnp.abs(target) > jnp.abs(current)) | (target * current < 0)
@@ -220,21 +244,31 @@ def boat_dynamics(
     abs_th = jnp.abs(th)
     curved = jnp.sign(th) * curves.evaluate(dp.throttle_curve, abs_th) * dp.thrust_force
     curved = curved * jnp.where(th < 0, dp.reverse_thrust, 1.0)
-    accel_boost = (curves.evaluate(dp.acceleration_boost_curve, n) * dp.acceleration_boost
-                   * jnp.maximum(th, 0.0))
+    accel_boost = (
+        curves.evaluate(dp.acceleration_boost_curve, n)
+        * dp.acceleration_boost
+        * jnp.maximum(th, 0.0)
+    )
     boost_thrust = jnp.maximum(inputs.boost_thrust, 0.0)
     thrust_mag = (curved + accel_boost + boost_thrust) * last.submerged_ratio
     thrust = direction * thrust_mag
 
     btr = jnp.clip(inputs.boost_torque_reduction, 0.0, 1.0)
-    rudder = (tu_eff * dp.rudder_torque * curves.evaluate(dp.rudder_curve, n)
-              * (1.0 + dp.throttle_turn_boost * abs_th) * (1.0 - btr) * mass)
+    rudder = (
+        tu_eff
+        * dp.rudder_torque
+        * curves.evaluate(dp.rudder_curve, n)
+        * (1.0 + dp.throttle_turn_boost * abs_th)
+        * (1.0 - btr)
+        * mass
+    )
     rudder_tau = jnp.stack([jnp.zeros_like(rudder), rudder, jnp.zeros_like(rudder)])
 
     planing_tau = -(curves.evaluate(dp.planing_curve, n) * dp.planing_torque * mass) * wm.right(q)
 
     bank = state.bank + (tu_eff * n * dp.banking_torque - state.bank) * wm.exp_blend(
-        dt, dp.banking_speed)
+        dt, dp.banking_speed
+    )
     banking_tau = -(bank * mass) * wm.forward(q)
 
     offset = wm.flatten_y(anchor_point - body.position)
@@ -243,8 +277,14 @@ def boat_dynamics(
     spring = dp.anchor_spring * (dist - dp.anchor_slack) * wm.safe_normalize(offset)
     anchor_f = jnp.where(beyond, (spring - dp.anchor_damper * v_h) * scale_m, 0.0)
 
-    new_state = DynamicsState(throttle=th, turning=tu, direction=direction, bank=bank,
-                              anchored=anchored, anchor_point=anchor_point)
+    new_state = DynamicsState(
+        throttle=th,
+        turning=tu,
+        direction=direction,
+        bank=bank,
+        anchored=anchored,
+        anchor_point=anchor_point,
+    )
     if pending is None:
         pending = Pending.zeros(dtype=fdt)
     pending = pending.add_force(thrust + anchor_f)

@@ -507,8 +507,9 @@ def init_state(config: FleetConfig, params: FleetParams, bodies: BodyState, refe
                                        params.env, config.features)
         return res
 
-    last = jax.vmap(first, in_axes=(s_axis, l_axis, 0, 0, 0))(stats, layers, bodies, fstate,
-                                                               zero_p)
+    # Jitted: op-by-op dispatch of the vmapped force computation is very slow on the host.
+    last = jax.jit(jax.vmap(first, in_axes=(s_axis, l_axis, 0, 0, 0)))(stats, layers, bodies,
+                                                                        fstate, zero_p)
     dyn = jax.vmap(dynamics.init_dynamics_state)(bodies)
     npc = jax.vmap(drivers.init_npc_state)(params.route)
     pst = jax.vmap(props.init_props, in_axes=(s_axis,))(stats.props) if s_axis == 0 else \

@@ -487,12 +487,22 @@ def compute_forces(hull: HullParams, fp: ForceParams, filt: wf.FilterParams, bod
     with jax.named_scope("probe_sampling"):
         w_all = body.position + wm.rotate(q, pos)
         xz = w_all[:, jnp.asarray([0, 2])]
+        com_xz = com[jnp.asarray([0, 2])]
+        n_p = pos.shape[0]
+        com_sample = None
         if features.per_probe_push:
-            ps = waves.sample(layers, xz, t, cfg, dt)
-            heights, p_normal, p_vw = ps.height, ps.normal, ps.vertical_velocity
+            # one batched query: the probes, plus the centre of mass when its push is needed
+            pts = jnp.concatenate([xz, com_xz[None]]) if features.center_of_mass_push else xz
+            s = waves.sample(layers, pts, t, cfg, dt)
+            heights, p_normal, p_vw = s.height[:n_p], s.normal[:n_p], s.vertical_velocity[:n_p]
+            if features.center_of_mass_push:
+                com_sample = (s.normal[n_p], s.vertical_velocity[n_p])
         else:
             heights = waves.height(layers, xz, t, cfg)
             p_normal = p_vw = None
+            if features.center_of_mass_push:
+                s = waves.sample(layers, com_xz, t, cfg, dt)
+                com_sample = (s.normal, s.vertical_velocity)
 
     with jax.named_scope("probe_forces"):
         per_probe = jax.vmap(_probe_vertical,
@@ -515,9 +525,8 @@ def compute_forces(hull: HullParams, fp: ForceParams, filt: wf.FilterParams, bod
             on = fp.wave_push_mode == PER_PROBE
             raw_f = jnp.where(on, jnp.sum(pp, axis=0), raw_f)
             raw_t = jnp.where(on, pp_t, raw_t)
-        if features.center_of_mass_push:
-            cs = waves.sample(layers, com[jnp.asarray([0, 2])], t, cfg, dt)
-            cp = _raw_push(fp, m_scale, cs.normal, cs.vertical_velocity, v[1])
+        if com_sample is not None:
+            cp = _raw_push(fp, m_scale, com_sample[0], com_sample[1], v[1])
             on = (fp.wave_push_mode == CENTER_OF_MASS) & any_sub
             raw_f = jnp.where(on, cp, raw_f)
         hdg = wm.heading(q)
@@ -528,7 +537,7 @@ def compute_forces(hull: HullParams, fp: ForceParams, filt: wf.FilterParams, bod
     with jax.named_scope("horizontal_drag"):
         v_ref = jnp.where(fp.drag_reference == DRAG_WORLD, 0.0, 1.0) * current
         if features.water_velocity:
-            p = waves.surface_point(layers, com[jnp.asarray([0, 2])], t, cfg)
+            p = waves.surface_point(layers, com_xz, t, cfg)
             dxdt, _ = waves.gerstner_velocity(layers, p, t)
             wv = dxdt + layers.offset_velocity
             orbital = jnp.stack([wv[0], jnp.zeros_like(wv[0]), wv[1]])

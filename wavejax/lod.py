@@ -17,9 +17,20 @@ from wavejax.struct import param
 
 Array = jnp.ndarray
 
-__all__ = ["FULL_PHYSICS", "TRIANGLE_SAMPLE", "SINGLE_POINT", "ALIGN_TRIANGLE", "ALIGN_SINGLE",
-           "LODParams", "AlignState", "update_tier", "align_mode", "init_align",
-           "simple_water_align", "align_targets"]
+__all__ = [
+    "FULL_PHYSICS",
+    "TRIANGLE_SAMPLE",
+    "SINGLE_POINT",
+    "ALIGN_TRIANGLE",
+    "ALIGN_SINGLE",
+    "LODParams",
+    "AlignState",
+    "update_tier",
+    "align_mode",
+    "init_align",
+    "simple_water_align",
+    "align_targets",
+]
 
 FULL_PHYSICS, TRIANGLE_SAMPLE, SINGLE_POINT = 0, 1, 2
 ALIGN_TRIANGLE, ALIGN_SINGLE = 0, 1
@@ -83,9 +94,16 @@ def init_align(position: Array, rotation: Array) -> AlignState:
     return AlignState(height=position[..., 1], rotation=jnp.asarray(rotation, position.dtype))
 
 
-def align_targets(params: LODParams, mode: Array, position: Array, yaw: Array,
-                  layers: waves.Layers, t: Array, triangle_points: Array,
-                  cfg: waves.SamplingConfig) -> tuple[Array, Array]:
+def align_targets(
+    params: LODParams,
+    mode: Array,
+    position: Array,
+    yaw: Array,
+    layers: waves.Layers,
+    t: Array,
+    triangle_points: Array,
+    cfg: waves.SamplingConfig,
+) -> tuple[Array, Array]:
     """The unsmoothed targets ``(height, swing [4])`` of :func:`simple_water_align`.
 
     Triangle: the three ``triangle_points [3, 3]`` (boat frame; their y is ignored) are placed by
@@ -110,17 +128,25 @@ def align_targets(params: LODParams, mode: Array, position: Array, yaw: Array,
     plane_h = p[0, 1] - (n[0] * (position[0] - p[0, 0]) + n[2] * (position[2] - p[0, 2])) / ny
     plane_h = jnp.where(n[1] > 1e-6, plane_h, jnp.mean(h[:3]))
     swing_tri = wm.rotation_between(up, n)
-    bob = params.bob_amplitude * jnp.sin(2.0 * jnp.pi * params.bob_frequency * t
-                                         + params.bob_phase)
+    bob = params.bob_amplitude * jnp.sin(2.0 * jnp.pi * params.bob_frequency * t + params.bob_phase)
     single = jnp.asarray(mode) == ALIGN_SINGLE
     target_h = jnp.where(single, h[3] + bob, plane_h)
     target_swing = jnp.where(single, wm.quat_identity(dtype=dtype), swing_tri)
     return target_h.astype(dtype), target_swing.astype(dtype)
 
 
-def simple_water_align(params: LODParams, mode: Array, align_state: AlignState, position: Array,
-                       yaw: Array, layers: waves.Layers, t: Array, triangle_points: Array,
-                       cfg: waves.SamplingConfig, dt: Array) -> AlignState:
+def simple_water_align(
+    params: LODParams,
+    mode: Array,
+    align_state: AlignState,
+    position: Array,
+    yaw: Array,
+    layers: waves.Layers,
+    t: Array,
+    triangle_points: Array,
+    cfg: waves.SamplingConfig,
+    dt: Array,
+) -> AlignState:
     """One step of SimpleWaterAlign for one boat (``mode``: triangle 0, single 1).
 
     ``position [3]`` (m, the origin; only x, z are read), ``yaw`` (rad, the heading to keep),
@@ -130,8 +156,9 @@ def simple_water_align(params: LODParams, mode: Array, align_state: AlignState, 
     about +Y) slerps toward the target swing by ``a`` and the twist is replaced by ``yaw``, so the
     result's twist about +Y is exactly the given yaw.
     """
-    target_h, target_swing = align_targets(params, mode, position, yaw, layers, t,
-                                           triangle_points, cfg)
+    target_h, target_swing = align_targets(
+        params, mode, position, yaw, layers, t, triangle_points, cfg
+    )
     dtype = target_h.dtype
     a = wm.exp_blend(jnp.asarray(dt, dtype), params.align_speed)
     height = align_state.height + (target_h - align_state.height) * a

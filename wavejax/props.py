@@ -27,8 +27,19 @@ from wavejax.struct import param
 
 Array = jnp.ndarray
 
-__all__ = ["THROTTLE", "TURNING", "SPEED", "HORIZONTAL_SPEED", "CONTINUOUS_SPIN", "TARGET_ANGLE",
-           "PropParams", "PropState", "init_props", "prop_step", "NO_THROTTLE"]
+__all__ = [
+    "THROTTLE",
+    "TURNING",
+    "SPEED",
+    "HORIZONTAL_SPEED",
+    "CONTINUOUS_SPIN",
+    "TARGET_ANGLE",
+    "PropParams",
+    "PropState",
+    "init_props",
+    "prop_step",
+    "NO_THROTTLE",
+]
 
 THROTTLE, TURNING, SPEED, HORIZONTAL_SPEED = 0, 1, 2, 3
 CONTINUOUS_SPIN, TARGET_ANGLE = 0, 1
@@ -46,8 +57,9 @@ class PropParams:
     of spin_speed), ``max_angle`` (rad; deg in files), ``angle_speed`` (1/s).
     """
 
-    input: Array = param((THROTTLE,), kind="list", enum=("throttle", "turning", "speed",
-                                                         "horizontal_speed"))
+    input: Array = param(
+        (THROTTLE,), kind="list", enum=("throttle", "turning", "speed", "horizontal_speed")
+    )
     mode: Array = param((CONTINUOUS_SPIN,), kind="list", enum=("continuous_spin", "target_angle"))
     spin_speed: Array = param((1080.0,), kind="list", unit="deg/s")
     spin_ramp_up: Array = param((2.0,), kind="list", unit="1/s", rule=">=0")
@@ -76,17 +88,27 @@ def init_props(pp: PropParams, dtype=None) -> PropState:
     return PropState(spin=z, angle=z)
 
 
-def prop_step(pp: PropParams, state: PropState, throttle: Array, turning: Array,
-              speed_norm: Array, hspeed_norm: Array, dt: Array) -> PropState:
+def prop_step(
+    pp: PropParams,
+    state: PropState,
+    throttle: Array,
+    turning: Array,
+    speed_norm: Array,
+    hspeed_norm: Array,
+    dt: Array,
+) -> PropState:
     """One step of every prop of one boat (the four inputs are scalars)."""
     dtype = state.angle.dtype
     code = jnp.asarray(pp.input).astype(jnp.int32)
     mode = jnp.asarray(pp.mode).astype(jnp.int32)
     throttle, turning, speed_norm, hspeed_norm, dt = (
-        jnp.asarray(x, dtype) for x in (throttle, turning, speed_norm, hspeed_norm, dt))
-    inp = jnp.where(code == THROTTLE, throttle,
-                    jnp.where(code == TURNING, turning,
-                              jnp.where(code == SPEED, speed_norm, hspeed_norm)))
+        jnp.asarray(x, dtype) for x in (throttle, turning, speed_norm, hspeed_norm, dt)
+    )
+    inp = jnp.where(
+        code == THROTTLE,
+        throttle,
+        jnp.where(code == TURNING, turning, jnp.where(code == SPEED, speed_norm, hspeed_norm)),
+    )
     # continuous spin
     idle_turn = jnp.asarray(pp.idle_turn_spin, dtype) * jnp.abs(turning)
     use_idle = (code != TURNING) & (jnp.abs(throttle) < NO_THROTTLE)
@@ -102,5 +124,7 @@ def prop_step(pp: PropParams, state: PropState, throttle: Array, turning: Array,
     a = wm.exp_blend(dt, jnp.asarray(pp.angle_speed, dtype))
     angle_target = state.angle + (inp * pp.max_angle - state.angle) * a
     is_target = mode == TARGET_ANGLE
-    return PropState(spin=jnp.where(is_target, 0.0, spin).astype(dtype),
-                     angle=jnp.where(is_target, angle_target, angle_spin).astype(dtype))
+    return PropState(
+        spin=jnp.where(is_target, 0.0, spin).astype(dtype),
+        angle=jnp.where(is_target, angle_target, angle_spin).astype(dtype),
+    )

@@ -38,20 +38,50 @@ from wavejax.waves import MIN_AMPLITUDE, NUM_LAYERS, WaveProfile
 Array = jnp.ndarray
 
 __all__ = [
-    "GLOBAL", "PER_BOAT", "IDLE", "CROSSFADE", "INTERRUPT",
-    "REQUEST_NONE", "REQUEST_RANDOM", "REQUEST_RANDOM_WITH_DIRECTION", "REQUEST_REFERENCE",
-    "REQUEST_MANUAL", "LOCK_KEEP", "LOCK", "UNLOCK", "IDW_EPSILON", "SET_SIZE",
-    "LayerSet", "SeaParams", "SeaState", "SeaCommands",
-    "make_layer_set", "layer_set", "write_layer_set", "make_commands", "no_commands",
-    "stack_commands", "init_sea", "sea_step", "idw_amplitude", "amplitude_at", "ramp_factor",
-    "random_profile", "random_profile_with_direction",
+    "GLOBAL",
+    "PER_BOAT",
+    "IDLE",
+    "CROSSFADE",
+    "INTERRUPT",
+    "REQUEST_NONE",
+    "REQUEST_RANDOM",
+    "REQUEST_RANDOM_WITH_DIRECTION",
+    "REQUEST_REFERENCE",
+    "REQUEST_MANUAL",
+    "LOCK_KEEP",
+    "LOCK",
+    "UNLOCK",
+    "IDW_EPSILON",
+    "SET_SIZE",
+    "LayerSet",
+    "SeaParams",
+    "SeaState",
+    "SeaCommands",
+    "make_layer_set",
+    "layer_set",
+    "write_layer_set",
+    "make_commands",
+    "no_commands",
+    "stack_commands",
+    "init_sea",
+    "sea_step",
+    "idw_amplitude",
+    "amplitude_at",
+    "ramp_factor",
+    "random_profile",
+    "random_profile_with_direction",
 ]
 
 # Enum codes.
 GLOBAL, PER_BOAT = 0, 1  # amplitude_mode
 IDLE, CROSSFADE, INTERRUPT = 0, 1, 2  # tweener phase
 REQUEST_NONE, REQUEST_RANDOM, REQUEST_RANDOM_WITH_DIRECTION, REQUEST_REFERENCE, REQUEST_MANUAL = (
-    0, 1, 2, 3, 4)
+    0,
+    1,
+    2,
+    3,
+    4,
+)
 REQUEST_NAMES = ("none", "random", "random_with_direction", "reference", "manual")
 LOCK_KEEP, LOCK, UNLOCK = 0, 1, 2  # lock command
 
@@ -61,8 +91,10 @@ SET_SIZE = NUM_LAYERS // 2  # layers 0–3 current, 4–7 incoming
 # is a float sum of dt, and 50 · 0.02 in float32 may land a hair below 1.0.
 _DONE_TOLERANCE = 1e-3
 
-_EASE_IN_OUT = [{"time": 0.0, "value": 0.0, "in": 0.0, "out": 0.0},
-                {"time": 1.0, "value": 1.0, "in": 0.0, "out": 0.0}]
+_EASE_IN_OUT = [
+    {"time": 0.0, "value": 0.0, "in": 0.0, "out": 0.0},
+    {"time": 1.0, "value": 1.0, "in": 0.0, "out": 0.0},
+]
 
 
 # ----------------------------------------------------------------------------- layer sets
@@ -94,8 +126,15 @@ def make_layer_set(layers: list[dict] | None = None, dtype=None) -> LayerSet:
     layers = list(layers or [])
     if len(layers) > SET_SIZE:
         raise ValueError(f"a manual profile has at most {SET_SIZE} layers, got {len(layers)}")
-    pad = {"wavelength": 1.0, "amplitude": 0.0, "steepness": 0.0, "direction": 0.0, "mode": 0,
-           "origin": (0.0, 0.0), "enabled": False}
+    pad = {
+        "wavelength": 1.0,
+        "amplitude": 0.0,
+        "steepness": 0.0,
+        "direction": 0.0,
+        "mode": 0,
+        "origin": (0.0, 0.0),
+        "enabled": False,
+    }
     full = [dict(pad, enabled=True, **lay) for lay in layers] + [pad] * (SET_SIZE - len(layers))
     ls = LayerSet(
         wavelength=[float(x["wavelength"]) for x in full],
@@ -119,9 +158,14 @@ def write_layer_set(profile: WaveProfile, start: int, ls: LayerSet) -> WaveProfi
     """The profile with layers ``start .. start + 3`` replaced by ``ls`` (WaveProfileUtility
     CopyWaveData, functional)."""
     sl = slice(start, start + SET_SIZE)
-    return profile.replace(**{
-        f: getattr(profile, f).at[sl].set(jnp.asarray(getattr(ls, f), getattr(profile, f).dtype))
-        for f in _LAYER_FIELDS})
+    return profile.replace(
+        **{
+            f: getattr(profile, f)
+            .at[sl]
+            .set(jnp.asarray(getattr(ls, f), getattr(profile, f).dtype))
+            for f in _LAYER_FIELDS
+        }
+    )
 
 
 def _select(cond: Array, a, b):
@@ -176,8 +220,8 @@ class SeaState:
     locked) and ``lock_amplitude`` (blends toward ``lock_value``); ``ramp`` (the ramp-up factor this
     step applied). Tweener: ``phase`` (int32: idle 0, crossfade 1, interrupt 2), ``progress`` (s in
     the current phase), ``duration`` (s, of the crossfade), ``start_amplitude [4]`` (layers 0–3 at
-    the crossfade's start), ``target`` (the crossfade's target layers, LayerSet), ``interrupt_
-    amplitude [4]`` (layers 4–7 when the interrupt began), ``queued`` (LayerSet) and
+    the crossfade's start), ``target`` (the crossfade's target layers, LayerSet),
+    ``interrupt_amplitude [4]`` (layers 4–7 when the interrupt began), ``queued`` (LayerSet) and
     ``queued_duration`` (s): the request the interrupt will start. ``time`` (s): steps done × dt.
     """
 
@@ -221,9 +265,17 @@ class SeaCommands:
     key: Array
 
 
-def make_commands(*, lock: float | None = None, unlock: bool = False, request: int | str = 0,
-                  duration: float = 0.0, direction_deg: float = 0.0,
-                  manual: list[dict] | None = None, key=None, dtype=None) -> SeaCommands:
+def make_commands(
+    *,
+    lock: float | None = None,
+    unlock: bool = False,
+    request: int | str = 0,
+    duration: float = 0.0,
+    direction_deg: float = 0.0,
+    manual: list[dict] | None = None,
+    key=None,
+    dtype=None,
+) -> SeaCommands:
     """Host-side constructor: ``lock=value`` locks, ``unlock=True`` unlocks; ``request`` by code or
     name; ``direction_deg`` in degrees (stored in radians); ``manual`` layer dicts (file units);
     ``key`` a PRNG key or an int seed."""
@@ -293,8 +345,7 @@ def idw_amplitude(params: SeaParams, areas: shapes.Shapes, point: Array) -> Arra
     return wm.safe_div(num, den, 0.0) + jnp.where(den > 0, 0.0, params.ocean_max_amplitude)
 
 
-def amplitude_at(params: SeaParams, state: SeaState, areas: shapes.Shapes,
-                 points: Array) -> Array:
+def amplitude_at(params: SeaParams, state: SeaState, areas: shapes.Shapes, points: Array) -> Array:
     """The amplitude multiplier each of ``points [N, 3]`` should sample with, ``[N]``.
 
     ``global`` mode: the active profile's ``amplitude_multiplier`` for every point (what
@@ -311,8 +362,14 @@ def amplitude_at(params: SeaParams, state: SeaState, areas: shapes.Shapes,
     return jnp.where(jnp.asarray(params.amplitude_mode) == PER_BOAT, per_boat, glob)
 
 
-def _amplitude_step(params: SeaParams, state: SeaState, cmd: SeaCommands,
-                    reference_point: Array, areas: shapes.Shapes, dt: Array) -> SeaState:
+def _amplitude_step(
+    params: SeaParams,
+    state: SeaState,
+    cmd: SeaCommands,
+    reference_point: Array,
+    areas: shapes.Shapes,
+    dt: Array,
+) -> SeaState:
     lock_cmd = jnp.asarray(cmd.lock)
     newly_locked = (lock_cmd == LOCK) & ~state.locked
     locked = jnp.where(lock_cmd == LOCK, True, jnp.where(lock_cmd == UNLOCK, False, state.locked))
@@ -323,8 +380,9 @@ def _amplitude_step(params: SeaParams, state: SeaState, cmd: SeaCommands,
     # per_boat bookkeeping: the lock's weight and value blend like the global amplitude.
     w_target = jnp.where(locked, 1.0, 0.0)
     lock_weight = w_target + (state.lock_weight - w_target) * decay
-    lock_amp = jnp.where(newly_locked, lock_value,
-                         lock_value + (state.lock_amplitude - lock_value) * decay)
+    lock_amp = jnp.where(
+        newly_locked, lock_value, lock_value + (state.lock_amplitude - lock_value) * decay
+    )
     lock_amp = jnp.where(locked, lock_amp, state.lock_amplitude)
     ramp = ramp_factor(params, state.time)
     dtype = state.amplitude.dtype
@@ -343,8 +401,9 @@ def _amplitude_step(params: SeaParams, state: SeaState, cmd: SeaCommands,
 # ----------------------------------------------------------------------------- profiles
 
 
-def _jittered_rotated(key: Array, reference: WaveProfile, angle: Array,
-                      params: SeaParams) -> WaveProfile:
+def _jittered_rotated(
+    key: Array, reference: WaveProfile, angle: Array, params: SeaParams
+) -> WaveProfile:
     dtype = reference.amplitude.dtype
     pct = jnp.asarray(params.amplitude_change_percentage, dtype) / 100.0
     u = jax.random.uniform(key, (NUM_LAYERS,), dtype=dtype, minval=-1.0, maxval=1.0)
@@ -367,14 +426,16 @@ def random_profile(key: Array, reference: WaveProfile, params: SeaParams) -> Wav
     return _jittered_rotated(k_amp, reference, angle, params)
 
 
-def _random_with_direction_rad(key: Array, reference: WaveProfile, direction: Array,
-                               params: SeaParams) -> WaveProfile:
+def _random_with_direction_rad(
+    key: Array, reference: WaveProfile, direction: Array, params: SeaParams
+) -> WaveProfile:
     _, k_amp = jax.random.split(key)
     return _jittered_rotated(k_amp, reference, direction - reference.direction[0], params)
 
 
-def random_profile_with_direction(key: Array, reference: WaveProfile, deg: Array,
-                                  params: SeaParams) -> WaveProfile:
+def random_profile_with_direction(
+    key: Array, reference: WaveProfile, deg: Array, params: SeaParams
+) -> WaveProfile:
     """SetToRandomWaveProfileWithDirection: as :func:`random_profile`, with the rotation chosen so
     that layer 0 points at ``deg`` (degrees)."""
     rad = jnp.deg2rad(jnp.asarray(deg, reference.direction.dtype))
@@ -444,23 +505,27 @@ def _tweener_step(params: SeaParams, state: SeaState, cmd: SeaCommands, dt: Arra
     start_cf = start_from_request | start_from_queue
     in_cf = start_cf | (fading & ~has_req)
     cf_target = _select(start_from_request, new, _select(start_from_queue, queued, state.target))
-    cf_dur = jnp.where(start_from_request, cmd.duration,
-                       jnp.where(start_from_queue, q_dur, state.duration))
+    cf_dur = jnp.where(
+        start_from_request, cmd.duration, jnp.where(start_from_queue, q_dur, state.duration)
+    )
     cf_start = jnp.where(start_cf, lo.amplitude, state.start_amplitude)
     cf_prog = jnp.where(start_cf, 0.0, state.progress + dt)
     u, cf_done = _fraction(cf_prog, cf_dur, dt)
-    f_out = curves.evaluate(params.fade_out_curve, _window(u, params.fade_out_start,
-                                                           params.fade_out_end))
-    f_in = curves.evaluate(params.fade_in_curve, _window(u, params.fade_in_start,
-                                                         params.fade_in_end))
+    f_out = curves.evaluate(
+        params.fade_out_curve, _window(u, params.fade_out_start, params.fade_out_end)
+    )
+    f_in = curves.evaluate(
+        params.fade_in_curve, _window(u, params.fade_in_start, params.fade_in_end)
+    )
     lo_cf_amp = wm.lerp(cf_start, min_amp, f_out)
     hi_cf_amp = wm.lerp(min_amp, cf_target.amplitude, f_in)
 
     # The layers each case leaves, most specific last.
     hi_incoming = cf_target.replace(amplitude=hi_cf_amp)
     cf_lo = _select(cf_done, hi_incoming, lo.replace(amplitude=lo_cf_amp))
-    cf_hi = _select(cf_done, cf_target.replace(amplitude=jnp.full_like(hi_cf_amp, min_amp)),
-                    hi_incoming)
+    cf_hi = _select(
+        cf_done, cf_target.replace(amplitude=jnp.full_like(hi_cf_amp, min_amp)), hi_incoming
+    )
     new_lo = lo
     new_hi = _select(in_interrupt, hi.replace(amplitude=hi_interrupt), hi)
     new_lo = _select(in_cf, cf_lo, new_lo)
@@ -523,8 +588,14 @@ def init_sea(reference: WaveProfile, params: SeaParams) -> SeaState:
     )
 
 
-def sea_step(params: SeaParams, state: SeaState, commands: SeaCommands, reference_point: Array,
-             areas: shapes.Shapes, dt: Array) -> SeaState:
+def sea_step(
+    params: SeaParams,
+    state: SeaState,
+    commands: SeaCommands,
+    reference_point: Array,
+    areas: shapes.Shapes,
+    dt: Array,
+) -> SeaState:
     """One fixed step of the sea: the amplitude (lock, IDW at ``reference_point [3]``, blend,
     written to the active profile), then the tweener; ``time`` advances by ``dt``.
 

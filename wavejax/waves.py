@@ -615,23 +615,38 @@ def _solve2(a00, a01, a10, a11, b0, b1):
     return (a11 * b0 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det
 
 
-def _fixed_point(c, q, iterations, radial, sx=None, sz=None):
-    """``s ← r − Σ Q A d cos φ(s)`` from ``s = r`` (SPEC §3.3), in the tile frame."""
-    sx = q.rx if sx is None else sx
-    sz = q.rz if sz is None else sz
-    for _ in range(iterations):
-        e = _eval(c, q, sx, sz, disp=True, radial=radial)
-        sx, sz = q.rx - e.dx, q.rz - e.dz
-    return sx, sz
+_UNROLL = False
+
+
+def _loop(n, body, init):
+    if _UNROLL:
+        for i in range(n):
+            init = body(i, init)
+        return init
+    return jax.lax.fori_loop(0, n, body, init)
+
+
+def _fixed_point(c, q, iterations, radial):
+    """``s ← r − Σ Q A d cos φ(s)`` from ``s = r`` (SPEC §3.3), in the tile frame.
+
+    The rounds run in a ``fori_loop`` (one compiled body: the unrolled rounds of 8 unrolled
+    layers took many seconds to compile)."""
+
+    def body(_, s):
+        e = _eval(c, q, s[0], s[1], disp=True, radial=radial)
+        return q.rx - e.dx, q.rz - e.dz
+
+    return _loop(iterations, body, (q.rx, q.rz))
 
 
 def _newton_raw(c, q, iterations, radial):
-    sx, sz = _fixed_point(c, q, 2, radial)
-    for _ in range(iterations):
+    def body(_, s):
+        sx, sz = s
         e = _eval(c, q, sx, sz, disp=True, deriv=True, radial=radial)
         ux, uz = _solve2(e.jxx, e.jxz, e.jzx, e.jzz, sx + e.dx - q.rx, sz + e.dz - q.rz)
-        sx, sz = sx - ux, sz - uz
-    return sx, sz
+        return sx - ux, sz - uz
+
+    return _loop(iterations, body, _fixed_point(c, q, 2, radial))
 
 
 def _invert_exact(c, q, iterations, radial):

@@ -195,7 +195,13 @@ def load(path: str, boats_override: int | None = None, dtype=None):
     """Load a scenario: returns ``(config, params, state, info)`` where ``info`` holds the
     resolved config (JSON-able), ``steps``, ``seed`` and the boat names."""
     path = str(path)
-    data = cfgio.read_yaml(path)
+    return load_data(cfgio.read_yaml(path), path, boats_override, dtype)
+
+
+def load_data(data: dict, path: str, boats_override: int | None = None, dtype=None):
+    """:func:`load` for a scenario mapping already read (``path`` names it in errors and
+    anchors relative paths), so programs can build variants of a scenario."""
+    path = str(path)
     faults = cfgio.Faults(path)
     for k in sorted(set(data) - TOP_KEYS):
         faults.add(k, f"unknown key (known: {', '.join(sorted(TOP_KEYS))})")

@@ -1,0 +1,135 @@
+"""The fleet step (SPEC §12) and `wavejax run` (SPEC §13): one program, traced once; no NaN over
+a long rollout; save and resume bit-exact; every trajectory array with its shape."""
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wavejax import cli, fleet
+from wavejax.io import scenario, trajectory
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIGS = os.path.join(ROOT, "configs")
+
+SMALL = """
+dt: 0.02
+steps: 100
+seed: 3
+sea: {{profile: {configs}/waves/reference.yaml, height_iterations: 3}}
+boat_types: {{player: {configs}/boats/player.yaml, npc: {configs}/boats/npc.yaml}}
+routes:
+  loop: {{waypoints: [[-40, -40], [40, -40], [40, 40]], ping_pong: false}}
+obstacles:
+  - {{shape: sphere, center: [0, 0, 60], radius: 6}}
+collisions: true
+lod: {{reference: 0, distances: [40, 80], hysteresis: 5}}
+player: 0
+boats:
+  - type: player
+    position: [0, 0, 0]
+    inputs: {{throttle: [[0, 1.0]], turning: [[0, 0.0], [0.5, 0.5]]}}
+  - type: npc
+    count: 11
+    spawn: {{center: [0, 0, 0], radius: 60}}
+    route: loop
+    chase_target: 0
+  - type: npc
+    position: [20, 0, 20]
+    overrides: {{mass: 700}}
+    route: loop
+"""
+
+
+@pytest.fixture(scope="module")
+def small_scenario(tmp_path_factory):
+    d = tmp_path_factory.mktemp("scn")
+    p = d / "small.yaml"
+    p.write_text(SMALL.format(configs=CONFIGS))
+    return str(p)
+
+
+def test_mixed_fleet_step_traced_once(small_scenario):
+    config, params, state, _ = scenario.load(small_scenario)
+    # A mixed fleet: per-boat stats with a leading axis of N (three kinds: player, npc, npc+mass).
+    assert params.stats.hull.mass.shape == (13,)
+    assert len(set(np.asarray(params.stats.hull.mass).tolist())) == 3
+    traces = {"n": 0}
+
+    def f(p, s, i):
+        traces["n"] += 1
+        return fleet.step(config, p, s, i)
+
+    jf = jax.jit(f)
+    inp = fleet.no_inputs(13)
+    s1, out1 = jf(params, state, inp)
+    s2, _ = jf(params, s1, inp)
+    heavier = params.replace(stats=params.stats.replace(
+        hull=params.stats.hull.replace(mass=params.stats.hull.mass * 1.1)))
+    s3, out3 = jf(heavier, s2, inp)
+    jax.block_until_ready(s3)
+    assert traces["n"] == 1
+    # The carry keeps its tree, shapes and dtypes from step to step.
+    assert jax.tree_util.tree_structure(s1) == jax.tree_util.tree_structure(state)
+    for a, b in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(state)):
+        assert a.shape == b.shape and a.dtype == b.dtype
+    assert int(s3.step) == 3
+    assert np.all(np.isfinite(np.asarray(out3["position"])))
+
+
+def test_rollout_1000_boats_1000_steps_no_nan():
+    config, params, state, info = scenario.load(
+        os.path.join(CONFIGS, "scenarios", "npc_fleet.yaml"), boats_override=1000)
+    assert state.tier.shape == (1000,)
+    run = jax.jit(lambda p, s: fleet.rollout(config, p, s, 1000,
+                                             outputs=("position", "velocity", "lod_tier",
+                                                      "npc_state")))
+    final, out = run(params, state)
+    pos = np.asarray(out["position"])
+    assert pos.shape == (1000, 1000, 3)
+    assert np.all(np.isfinite(pos)) and np.all(np.isfinite(np.asarray(out["velocity"])))
+    for leaf in jax.tree_util.tree_leaves(final):
+        if jnp.issubdtype(leaf.dtype, jnp.floating):
+            assert np.all(np.isfinite(np.asarray(leaf)))
+    # The fleet actually did things: boats moved, LOD tiers and NPC states vary.
+    moved = np.linalg.norm(pos[-1, :, [0, 2]] - pos[0, :, [0, 2]], axis=0)
+    assert np.median(moved) > 20.0
+    assert len(np.unique(np.asarray(out["lod_tier"]))) >= 2
+
+
+def test_run_save_resume_bit_exact(small_scenario, tmp_path):
+    full = tmp_path / "full.npz"
+    st_full = tmp_path / "full_state.npz"
+    cli.run_scenario(small_scenario, steps=1000, out=str(full), save_state=str(st_full),
+                     chunk=100, progress=False, quiet=True)
+    half = tmp_path / "half_state.npz"
+    cli.run_scenario(small_scenario, steps=500, save_state=str(half), chunk=100,
+                     progress=False, quiet=True)
+    st_res = tmp_path / "resumed_state.npz"
+    cli.run_scenario(small_scenario, steps=500, resume=str(half), save_state=str(st_res),
+                     chunk=100, progress=False, quiet=True)
+    a, b = np.load(st_full), np.load(st_res)
+    leaves = [k for k in a.files if k.startswith("leaf_")]
+    assert leaves and set(leaves) == {k for k in b.files if k.startswith("leaf_")}
+    for k in leaves:
+        assert a[k].dtype == b[k].dtype
+        assert np.array_equal(a[k], b[k]), k
+    # The trajectory has every SPEC §13 array with its shape.
+    arrays, cfg = trajectory.load_trajectory(str(full))
+    n = 13
+    shapes = {"time": (1000,), "position": (1000, n, 3), "rotation": (1000, n, 4),
+              "velocity": (1000, n, 3), "angular_velocity": (1000, n, 3),
+              "submerged_ratio": (1000, n), "force": (1000, n, 3), "torque": (1000, n, 3),
+              "throttle": (1000, n), "turning": (1000, n), "npc_state": (1000, n),
+              "lod_tier": (1000, n)}
+    for k, shp in shapes.items():
+        assert arrays[k].shape == shp, k
+    np.testing.assert_allclose(arrays["time"][:3], [0.02, 0.04, 0.06], rtol=1e-6)
+    assert cfg["resolved"]["boats"] == n
+
+
+def test_boats_override_rescales_counts(small_scenario):
+    _, _, state, _ = scenario.load(small_scenario, boats_override=40)
+    assert state.tier.shape == (40,)
