@@ -22,21 +22,25 @@ DT = 0.02
 def np_qmul(a, b):
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return np.array([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ])
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
 
 
 def np_mat(q):
     w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def np_exp(r):
@@ -71,16 +75,25 @@ def make_hull(mass=800.0, inertia=(1.2, 2.0, 0.5), com=(0.1, -0.2, 0.3)):
 
 
 def make_ap(mode=0, eps=0.5, mp=(True, True, True), mr=(True, True, True)):
-    return struct.to_arrays(A.ApplierParams(damping_mode=mode, damping_epsilon=eps,
-                                            apply_position=mp, apply_rotation=mr))
+    return struct.to_arrays(
+        A.ApplierParams(
+            damping_mode=mode, damping_epsilon=eps, apply_position=mp, apply_rotation=mr
+        )
+    )
 
 
 def body0(rng, dtype=None):
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)
-    return struct.to_arrays(BodyState(position=rng.normal(size=3), rotation=q,
-                                      velocity=rng.normal(size=3),
-                                      angular_velocity=0.5 * rng.normal(size=3)), dtype)
+    return struct.to_arrays(
+        BodyState(
+            position=rng.normal(size=3),
+            rotation=q,
+            velocity=rng.normal(size=3),
+            angular_velocity=0.5 * rng.normal(size=3),
+        ),
+        dtype,
+    )
 
 
 def rollout(hull, ap, body, force, torque, steps=STEPS, **kw):
@@ -114,44 +127,73 @@ def test_integrator_matches_numpy_reference(x64, rng, mode, masks):
     traj = rollout(hull, ap, b0, force, torque)
 
     h = {"mass": 800.0, "inertia": np.array([1.2, 2.0, 0.5]), "com": np.array([0.1, -0.2, 0.3])}
-    s = tuple(np.asarray(x, np.float64) for x in (b0.position, b0.rotation, b0.velocity,
-                                                  b0.angular_velocity))
+    s = tuple(
+        np.asarray(x, np.float64)
+        for x in (b0.position, b0.rotation, b0.velocity, b0.angular_velocity)
+    )
     ref = []
     for _ in range(STEPS):
-        s = np_step(h, mode, 0.5, np.array(mp, float), np.array(mr, float), s,
-                    np.asarray(force), np.asarray(torque), DT)
+        s = np_step(
+            h,
+            mode,
+            0.5,
+            np.array(mp, float),
+            np.array(mr, float),
+            s,
+            np.asarray(force),
+            np.asarray(torque),
+            DT,
+        )
         ref.append(s)
     ref = [np.stack([r[i] for r in ref]) for i in range(4)]
-    got = [np.asarray(traj.position), np.asarray(traj.rotation), np.asarray(traj.velocity),
-           np.asarray(traj.angular_velocity)]
+    got = [
+        np.asarray(traj.position),
+        np.asarray(traj.rotation),
+        np.asarray(traj.velocity),
+        np.asarray(traj.angular_velocity),
+    ]
     # float64 against float64, same formulas in a different order: rounding only (~1e-16 per
     # step, grown by the rotation coupling over 500 steps; measured ≤ 1e-13 relative to the
     # scale), so 1e-11.
-    for g, r, name in zip(got, ref, ["position", "rotation", "velocity", "angular_velocity"]):
+    names = ["position", "rotation", "velocity", "angular_velocity"]
+    for g, r, name in zip(got, ref, names, strict=True):
         scale = max(1.0, np.abs(r).max())
         np.testing.assert_allclose(g, r, rtol=0, atol=1e-11 * scale, err_msg=name)
     # masked axes stay exactly zero
     v, w = got[2], got[3]
     assert np.all(v[:, ~np.array(mp)] == 0.0) and np.all(w[:, ~np.array(mr)] == 0.0)
     # the two damping modes differ measurably at this epsilon (so the test sees the mode)
-    other = np_step(h, 1 - mode, 0.5, np.array(mp, float), np.array(mr, float), ref_first(b0),
-                    np.asarray(force), np.asarray(torque), DT)
+    other = np_step(
+        h,
+        1 - mode,
+        0.5,
+        np.array(mp, float),
+        np.array(mr, float),
+        ref_first(b0),
+        np.asarray(force),
+        np.asarray(torque),
+        DT,
+    )
     assert np.abs(other[2] - got[2][0]).max() > 1e-7
 
 
 def ref_first(b0):
-    return tuple(np.asarray(x, np.float64) for x in (b0.position, b0.rotation, b0.velocity,
-                                                     b0.angular_velocity))
+    return tuple(
+        np.asarray(x, np.float64)
+        for x in (b0.position, b0.rotation, b0.velocity, b0.angular_velocity)
+    )
 
 
 def test_masked_axis_freezes_com_motion(x64, rng):
     hull = make_hull()
     ap = make_ap(0, 0.0, (True, False, True), (True, True, True))
     b0 = body0(rng).replace(velocity=jnp.asarray([1.0, 0.0, -2.0]))
-    traj = rollout(hull, ap, b0, jnp.asarray([10.0, -5000.0, 3.0]), jnp.asarray([50.0, 20, 10]),
-                   steps=100)
+    traj = rollout(
+        hull, ap, b0, jnp.asarray([10.0, -5000.0, 3.0]), jnp.asarray([50.0, 20, 10]), steps=100
+    )
     com = np.asarray(traj.position) + np.asarray(
-        jax.vmap(wm.rotate, (0, None))(traj.rotation, hull.center_of_mass))
+        jax.vmap(wm.rotate, (0, None))(traj.rotation, hull.center_of_mass)
+    )
     com0 = np.asarray(b0.com(hull.center_of_mass))
     np.testing.assert_allclose(com[:, 1], com0[1], atol=1e-12)  # no vertical motion of the COM
     assert np.abs(com[-1, 0] - com0[0]) > 1.0
@@ -161,8 +203,9 @@ def test_rotation_stays_unit_float32(rng):
     hull = make_hull()
     ap = make_ap(0, 0.001)
     b0 = body0(rng, jnp.float32)
-    traj = rollout(hull, ap, b0, jnp.zeros(3), jnp.asarray([300.0, -500.0, 200.0], jnp.float32),
-                   steps=2000)
+    traj = rollout(
+        hull, ap, b0, jnp.zeros(3), jnp.asarray([300.0, -500.0, 200.0], jnp.float32), steps=2000
+    )
     n = np.linalg.norm(np.asarray(traj.rotation, np.float64), axis=-1)
     assert np.abs(n - 1.0).max() < 1e-6  # renormalised every step: float32 rounding only
     assert np.abs(np.asarray(traj.angular_velocity)).max() > 5.0  # it really spun
@@ -197,8 +240,11 @@ def test_torque_free_general_spin(x64, rng):
     L0 = np.asarray(A.angular_momentum(hull, b0))
 
     spec = rollout(hull, ap, b0, jnp.zeros(3), jnp.zeros(3))
-    np.testing.assert_allclose(np.asarray(spec.angular_velocity), np.broadcast_to(
-        np.asarray(b0.angular_velocity), (STEPS, 3)), atol=1e-13)
+    np.testing.assert_allclose(
+        np.asarray(spec.angular_velocity),
+        np.broadcast_to(np.asarray(b0.angular_velocity), (STEPS, 3)),
+        atol=1e-13,
+    )
     Ls = np.asarray(jax.vmap(A.angular_momentum, (None, 0))(hull, spec))
     assert np.abs(Ls - L0).max() > 0.05 * np.linalg.norm(L0)
 
@@ -220,8 +266,14 @@ def test_torque_free_general_spin(x64, rng):
     hull32 = struct.to_arrays(hull, jnp.float32)
     b32 = struct.to_arrays(b0, jnp.float32)
     ap32 = struct.to_arrays(ap, jnp.float32)
-    c32 = rollout(hull32, ap32, b32, jnp.zeros(3, jnp.float32), jnp.zeros(3, jnp.float32),
-                  conserve_angular_momentum=True)
+    c32 = rollout(
+        hull32,
+        ap32,
+        b32,
+        jnp.zeros(3, jnp.float32),
+        jnp.zeros(3, jnp.float32),
+        conserve_angular_momentum=True,
+    )
     L32 = np.asarray(jax.vmap(A.angular_momentum, (None, 0))(hull32, c32), np.float64)
     # float32: every step re-expresses the momentum through two rotations (~1e-7 relative each,
     # a random walk over 500 steps; measured 2e-5)
@@ -232,35 +284,48 @@ def test_free_flight_closed_form(x64):
     """Constant force, no damping, no spin: v_n = v0 + a n dt, com_n = com0 + dt Σ v_k."""
     hull = make_hull()
     ap = make_ap(0, 0.0)
-    b0 = struct.to_arrays(BodyState(position=np.zeros(3), rotation=np.array([1.0, 0, 0, 0]),
-                                    velocity=np.array([1.0, 2.0, 0.0]),
-                                    angular_velocity=np.zeros(3)))
+    b0 = struct.to_arrays(
+        BodyState(
+            position=np.zeros(3),
+            rotation=np.array([1.0, 0, 0, 0]),
+            velocity=np.array([1.0, 2.0, 0.0]),
+            angular_velocity=np.zeros(3),
+        )
+    )
     f = jnp.asarray([0.0, -800.0 * 9.81, 400.0])
     traj = rollout(hull, ap, b0, f, jnp.zeros(3), steps=50)
     n = np.arange(1, 51)[:, None]
     a = np.asarray(f) / 800.0
     v = np.array([1.0, 2.0, 0.0]) + a * n * DT
-    com = np.asarray(hull.center_of_mass) + DT * (np.array([1.0, 2.0, 0.0]) * n
-                                                  + a * DT * n * (n + 1) / 2)
+    com = np.asarray(hull.center_of_mass) + DT * (
+        np.array([1.0, 2.0, 0.0]) * n + a * DT * n * (n + 1) / 2
+    )
     np.testing.assert_allclose(np.asarray(traj.velocity), v, atol=1e-12)
-    np.testing.assert_allclose(np.asarray(traj.position) + np.asarray(hull.center_of_mass), com,
-                               atol=1e-11)
+    np.testing.assert_allclose(
+        np.asarray(traj.position) + np.asarray(hull.center_of_mass), com, atol=1e-11
+    )
 
 
 def test_fleet_vmap_mixed_modes_no_recompile(rng):
     hull = make_hull()
     n = 4
-    aps = struct.to_arrays(A.ApplierParams(
-        damping_mode=np.array([0, 1, 0, 1]), damping_epsilon=np.array([0.0, 0.5, 0.5, 2.0]),
-        apply_position=np.ones((n, 3), bool), apply_rotation=np.ones((n, 3), bool)))
+    aps = struct.to_arrays(
+        A.ApplierParams(
+            damping_mode=np.array([0, 1, 0, 1]),
+            damping_epsilon=np.array([0.0, 0.5, 0.5, 2.0]),
+            apply_position=np.ones((n, 3), bool),
+            apply_rotation=np.ones((n, 3), bool),
+        )
+    )
     bodies = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[body0(rng) for _ in range(n)])
     traces = []
 
     @jax.jit
     def step(aps, bodies, f):
         traces.append(1)
-        return jax.vmap(A.integrate, (None, 0, 0, 0, None, None))(hull, aps, bodies, f,
-                                                                   jnp.zeros(3), DT)
+        return jax.vmap(A.integrate, (None, 0, 0, 0, None, None))(
+            hull, aps, bodies, f, jnp.zeros(3), DT
+        )
 
     f = jnp.ones((n, 3))
     out = step(aps, bodies, f)
@@ -268,8 +333,7 @@ def test_fleet_vmap_mixed_modes_no_recompile(rng):
         api = jax.tree_util.tree_map(lambda x, i=i: x[i], aps)
         bi = jax.tree_util.tree_map(lambda x, i=i: x[i], bodies)
         oi = A.integrate(hull, api, bi, f[i], jnp.zeros(3), DT)
-        np.testing.assert_allclose(np.asarray(out.velocity[i]), np.asarray(oi.velocity),
-                                   rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(out.velocity[i]), np.asarray(oi.velocity), rtol=1e-6)
     step(aps.replace(damping_epsilon=aps.damping_epsilon * 2), bodies, f + 1)
     assert len(traces) == 1
 
@@ -281,7 +345,7 @@ def test_commands_none_is_identity(rng):
     hull = make_hull()
     b = body0(rng, jnp.float32)
     out = A.apply_commands(hull, b, A.Commands.none(jnp.float32))
-    for x, y in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(b)):
+    for x, y in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
@@ -296,11 +360,13 @@ def test_teleport(rng, reset):
     np.testing.assert_allclose(np.asarray(out.rotation), rot / np.linalg.norm(rot), rtol=1e-6)
     if reset:
         assert np.all(np.asarray(out.velocity) == 0) and np.all(
-            np.asarray(out.angular_velocity) == 0)
+            np.asarray(out.angular_velocity) == 0
+        )
     else:
         np.testing.assert_array_equal(np.asarray(out.velocity), np.asarray(b.velocity))
-        np.testing.assert_array_equal(np.asarray(out.angular_velocity),
-                                      np.asarray(b.angular_velocity))
+        np.testing.assert_array_equal(
+            np.asarray(out.angular_velocity), np.asarray(b.angular_velocity)
+        )
 
 
 def test_reset_momentum_without_teleport_does_nothing(rng):
@@ -317,8 +383,7 @@ def test_add_impulse_is_a_velocity_change_not_masked(rng):
     dv = np.array([0.0, 3.0, -1.0], np.float32)
     cmd = A.Commands.none(jnp.float32).with_impulse(dv).with_impulse(dv)
     out = A.apply_commands(hull, b, cmd)
-    np.testing.assert_allclose(np.asarray(out.velocity), np.asarray(b.velocity) + 2 * dv,
-                               rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(out.velocity), np.asarray(b.velocity) + 2 * dv, rtol=1e-6)
     # teleport with reset, then impulse: the impulse survives the reset
     cmd2 = A.Commands.none(jnp.float32).with_teleport([0, 0, 0], [1, 0, 0, 0], True)
     out2 = A.apply_commands(hull, b, cmd2.with_impulse(dv))
@@ -326,21 +391,26 @@ def test_add_impulse_is_a_velocity_change_not_masked(rng):
     # integrate with a y-masked applier: the impulse is in the command's result (not masked), the
     # next integration step then zeroes the masked axis, as SPEC §7 says
     ap = make_ap(0, 0.0, (True, False, True))
-    nxt = A.integrate(hull, struct.to_arrays(ap, jnp.float32), out2, jnp.zeros(3), jnp.zeros(3),
-                      DT)
+    nxt = A.integrate(hull, struct.to_arrays(ap, jnp.float32), out2, jnp.zeros(3), jnp.zeros(3), DT)
     assert float(nxt.velocity[1]) == 0.0 and float(nxt.velocity[2]) == pytest.approx(-1.0)
 
 
 def test_commands_vmap_per_boat():
     hull = make_hull()
     n = 3
-    bodies = BodyState(position=jnp.zeros((n, 3)), rotation=wm.quat_identity((n,)),
-                       velocity=jnp.ones((n, 3)), angular_velocity=jnp.ones((n, 3)))
+    bodies = BodyState(
+        position=jnp.zeros((n, 3)),
+        rotation=wm.quat_identity((n,)),
+        velocity=jnp.ones((n, 3)),
+        angular_velocity=jnp.ones((n, 3)),
+    )
     none = A.Commands.none()
     cmds = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), none)
-    cmds = cmds.replace(teleport=jnp.array([False, True, True]),
-                        reset_momentum=jnp.array([True, False, True]),
-                        teleport_position=jnp.full((n, 3), 7.0))
+    cmds = cmds.replace(
+        teleport=jnp.array([False, True, True]),
+        reset_momentum=jnp.array([True, False, True]),
+        teleport_position=jnp.full((n, 3), 7.0),
+    )
     out = jax.vmap(A.apply_commands, (None, 0, 0))(hull, bodies, cmds)
     np.testing.assert_allclose(np.asarray(out.position[:, 0]), [0.0, 7.0, 7.0])
     np.testing.assert_allclose(np.asarray(out.velocity[:, 0]), [1.0, 1.0, 0.0])
@@ -352,21 +422,33 @@ def test_commands_vmap_per_boat():
 def test_interpolate(x64):
     q0 = wm.quat_from_yaw(jnp.asarray(0.0))
     q1 = wm.quat_from_yaw(jnp.asarray(1.2))
-    prev = BodyState(position=jnp.asarray([0.0, 1.0, 2.0]), rotation=q0,
-                     velocity=jnp.zeros(3), angular_velocity=jnp.zeros(3))
-    cur = BodyState(position=jnp.asarray([2.0, 3.0, -2.0]), rotation=q1,
-                    velocity=jnp.ones(3), angular_velocity=jnp.asarray([0.0, 2.0, 0.0]))
+    prev = BodyState(
+        position=jnp.asarray([0.0, 1.0, 2.0]),
+        rotation=q0,
+        velocity=jnp.zeros(3),
+        angular_velocity=jnp.zeros(3),
+    )
+    cur = BodyState(
+        position=jnp.asarray([2.0, 3.0, -2.0]),
+        rotation=q1,
+        velocity=jnp.ones(3),
+        angular_velocity=jnp.asarray([0.0, 2.0, 0.0]),
+    )
     for a in (0.0, 0.25, 0.5, 1.0):
         out = A.interpolate(prev, cur, a)
-        np.testing.assert_allclose(np.asarray(out.position),
-                                   np.array([0.0, 1.0, 2.0]) * (1 - a)
-                                   + np.array([2.0, 3.0, -2.0]) * a, atol=1e-12)
-        np.testing.assert_allclose(np.asarray(out.rotation),
-                                   np.asarray(wm.quat_from_yaw(jnp.asarray(1.2 * a))),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            np.asarray(out.position),
+            np.array([0.0, 1.0, 2.0]) * (1 - a) + np.array([2.0, 3.0, -2.0]) * a,
+            atol=1e-12,
+        )
+        np.testing.assert_allclose(
+            np.asarray(out.rotation), np.asarray(wm.quat_from_yaw(jnp.asarray(1.2 * a))), atol=1e-12
+        )
         np.testing.assert_allclose(np.asarray(out.velocity), np.full(3, a), atol=1e-12)
     # the shorter arc: q and −q are the same rotation
     out = A.interpolate(prev, cur.replace(rotation=-q1), 0.5)
-    np.testing.assert_allclose(np.abs(np.asarray(out.rotation)),
-                               np.abs(np.asarray(wm.quat_from_yaw(jnp.asarray(0.6)))),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        np.abs(np.asarray(out.rotation)),
+        np.abs(np.asarray(wm.quat_from_yaw(jnp.asarray(0.6)))),
+        atol=1e-12,
+    )

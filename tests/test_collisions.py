@@ -34,11 +34,13 @@ CORNERS = np.array(list(itertools.product([-1.0, 1.0], repeat=3)))
 
 def np_mat(q):
     w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def box_vertices(c, h, q):
@@ -62,8 +64,9 @@ def _origin_triangle_dist(tri):
     for u, v in ((a, b), (b, c), (c, a)):
         inside &= np.sum(np.cross(v - u, p - u) * n, -1) >= 0.0
     d_plane = np.linalg.norm(p, axis=-1)
-    d_edge = np.minimum(np.minimum(_point_segment_dist(a, b), _point_segment_dist(b, c)),
-                        _point_segment_dist(c, a))
+    d_edge = np.minimum(
+        np.minimum(_point_segment_dist(a, b), _point_segment_dist(b, c)), _point_segment_dist(c, a)
+    )
     return np.where(inside, d_plane, d_edge)
 
 
@@ -113,10 +116,14 @@ def stack(trees):
 
 def boats(pos, rot, vel=None):
     n = len(pos)
-    return struct.to_arrays(BodyState(
-        position=np.asarray(pos, float), rotation=np.asarray(rot, float),
-        velocity=np.zeros((n, 3)) if vel is None else np.asarray(vel, float),
-        angular_velocity=np.zeros((n, 3))))
+    return struct.to_arrays(
+        BodyState(
+            position=np.asarray(pos, float),
+            rotation=np.asarray(rot, float),
+            velocity=np.zeros((n, 3)) if vel is None else np.asarray(vel, float),
+            angular_velocity=np.zeros((n, 3)),
+        )
+    )
 
 
 GRID = C.BroadPhaseConfig(cell_size=10.0, cell_capacity=8, max_neighbors=8)
@@ -126,8 +133,11 @@ bp_all = jax.jit(C.broad_phase_all_pairs, static_argnums=2)
 
 
 def params64(iters=4, e=0.5, mu=0.1):
-    return struct.to_arrays(C.CollisionParams(skin_width=SKIN, bounciness=e, friction=mu,
-                                              max_collision_iterations=iters))
+    return struct.to_arrays(
+        C.CollisionParams(
+            skin_width=SKIN, bounciness=e, friction=mu, max_collision_iterations=iters
+        )
+    )
 
 
 # ----------------------------------------------------------------------------- one scene
@@ -160,8 +170,12 @@ def _scene(rng):
         cases.append(("sphere", boat(c, q, h), (sc, sc, r)))
     for _ in range(60):  # box vs oriented box
         o = origin()
-        ha, hb, qa, qb = rng.uniform(0.3, 2.0, 3), rng.uniform(0.3, 2.0, 3), random_quat(rng), \
-            random_quat(rng)
+        ha, hb, qa, qb = (
+            rng.uniform(0.3, 2.0, 3),
+            rng.uniform(0.3, 2.0, 3),
+            random_quat(rng),
+            random_quat(rng),
+        )
         cb = o + random_dir(rng) * rng.uniform(0.0, np.linalg.norm(ha) + np.linalg.norm(hb))
         items.append({"shape": "box", "center": cb, "half_extents": hb, "rotation": qb})
         cases.append(("box", boat(o, qa, ha), (cb, hb, qb)))
@@ -177,10 +191,13 @@ def _scene(rng):
         cases.append(("capsule", boat(c, q, h), (a, b, r)))
     for _ in range(60):  # boat vs boat, random orientations and masses
         o = origin()
-        ha, hb, qa, qb = rng.uniform(0.3, 2.0, 3), rng.uniform(0.3, 2.0, 3), random_quat(rng), \
-            random_quat(rng)
-        cb = o + random_dir(rng) * rng.uniform(0.0, 0.8 * (np.linalg.norm(ha)
-                                                           + np.linalg.norm(hb)))
+        ha, hb, qa, qb = (
+            rng.uniform(0.3, 2.0, 3),
+            rng.uniform(0.3, 2.0, 3),
+            random_quat(rng),
+            random_quat(rng),
+        )
+        cb = o + random_dir(rng) * rng.uniform(0.0, 0.8 * (np.linalg.norm(ha) + np.linalg.norm(hb)))
         ia = boat(o, qa, ha, rng.uniform(100.0, 5000.0))
         ib = boat(cb, qb, hb, rng.uniform(100.0, 5000.0))
         cases.append(("boats", (ia, ib), None))
@@ -194,8 +211,11 @@ def _scene(rng):
     ia = boat(o, [1.0, 0, 0, 0], [1.0, 0.5, 2.0], 1.0, (-1.0, 0.0, 0.0))
     ib = boat(o + [1.8, 0, 0], [1.0, 0, 0, 0], [1.0, 0.5, 2.0], 1.0, (1.0, 0.0, 0.0))
     cases.append(("apart", (ia, ib), None))
-    return cases, items, (np.array(pos), np.array(rot), np.array(half), np.array(mass),
-                          np.array(vel, float))
+    return (
+        cases,
+        items,
+        (np.array(pos), np.array(rot), np.array(half), np.array(mass), np.array(vel, float)),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -205,11 +225,20 @@ def scene():
         cases, items, (pos, rot, half, mass, vel) = _scene(rng)
         obs = S.make_shapes(items)
         b = boats(pos, rot, vel)
-        out, st = resolve_jit(b, jnp.asarray(half), jnp.asarray(mass), jnp.zeros_like(half),
-                              obs, params64(), GRID)
-        return dict(cases=cases, pos=pos, rot=rot, half=half, mass=mass, vel=vel,
-                    out_pos=np.asarray(out.position), out_vel=np.asarray(out.velocity),
-                    stats=jax.tree_util.tree_map(int, st))
+        out, st = resolve_jit(
+            b, jnp.asarray(half), jnp.asarray(mass), jnp.zeros_like(half), obs, params64(), GRID
+        )
+        return dict(
+            cases=cases,
+            pos=pos,
+            rot=rot,
+            half=half,
+            mass=mass,
+            vel=vel,
+            out_pos=np.asarray(out.position),
+            out_vel=np.asarray(out.velocity),
+            stats=jax.tree_util.tree_map(int, st),
+        )
 
 
 @functools.lru_cache(maxsize=None)
@@ -224,7 +253,7 @@ def _check_exact(kind, fn, ref_fn, scene):
     """Exact depth (overlapping: penetration; apart: −distance), and the resolved position."""
     cs = [c for c in scene["cases"] if c[0] == kind]
     idx = np.array([c[1] for c in cs])
-    data = [np.stack(x) for x in zip(*[c[2] for c in cs])]
+    data = [np.stack(x) for x in zip(*[c[2] for c in cs], strict=True)]
     p, q, h = scene["pos"][idx], scene["rot"][idx], scene["half"][idx]
     n, d = fn(p, h, q, *data)
     d = np.asarray(d)
@@ -236,12 +265,16 @@ def _check_exact(kind, fn, ref_fn, scene):
 def test_box_sphere_and_capsule_msv_exact_and_resolved(x64, scene, kind):
     fn = kernel("box_sphere") if kind == "sphere" else kernel("box_capsule")
     if kind == "sphere":
+
         def call(p, h, q, a, b, r):
-            return fn(jnp.asarray(p), jnp.asarray(h), jnp.asarray(q), jnp.asarray(a),
-                      jnp.asarray(r))
+            return fn(
+                jnp.asarray(p), jnp.asarray(h), jnp.asarray(q), jnp.asarray(a), jnp.asarray(r)
+            )
     else:
+
         def call(p, h, q, a, b, r):
             return fn(*(jnp.asarray(x) for x in (p, h, q, a, b, r)))
+
     idx, (a, b, r), p, q, h, n, d, ref = _check_exact(kind, call, ref_box_capsule, scene)
     hit = ref > 0
     assert hit.sum() > 50 and (~hit).sum() > 10
@@ -290,7 +323,7 @@ def test_box_box_random_pairs_more(x64, rng):
         qa, qb = random_quat(rng), random_quat(rng)
         cb = random_dir(rng) * rng.uniform(0.0, 0.9 * (np.linalg.norm(ha) + np.linalg.norm(hb)))
         cases.append((np.zeros(3), ha, qa, cb, hb, qb))
-    arrs = [jnp.asarray(np.stack(x)) for x in zip(*cases)]
+    arrs = [jnp.asarray(np.stack(x)) for x in zip(*cases, strict=True)]
     n, d = kernel("box_box")(*arrs)
     n, d = np.asarray(n), np.asarray(d)
     ref = np.array([ref_box_box(*c) for c in cases])
@@ -324,18 +357,19 @@ def test_boat_boat_pairs_resolved_random_orientations(x64, scene):
 
 
 def test_boat_boat_mass_ratio_bounce_friction(x64, scene):
-    (ia, ib), = [c[1] for c in scene["cases"] if c[0] == "crafted"]
+    ((ia, ib),) = [c[1] for c in scene["cases"] if c[0] == "crafted"]
     p, v, p0 = scene["out_pos"], scene["out_vel"], scene["pos"]
     push = 0.2 + SKIN
     np.testing.assert_allclose(p[ia] - p0[ia], [-0.75 * push, 0, 0], atol=1e-12)
     np.testing.assert_allclose(p[ib] - p0[ib], [0.25 * push, 0, 0], atol=1e-12)
     # relative normal velocity: −e × before (3 m/s closing); momentum kept
     np.testing.assert_allclose(v[ia, 0] - v[ib, 0], -0.5 * 3.0, atol=1e-12)
-    np.testing.assert_allclose(1000 * v[ia] + 3000 * v[ib], [1000 * 2.0 - 3000.0, 0.0, 500.0],
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        1000 * v[ia] + 3000 * v[ib], [1000 * 2.0 - 3000.0, 0.0, 500.0], atol=1e-9
+    )
     # friction: the relative tangential velocity (0.5 m/s) drops by μ (1 + e) 3 = 0.45 m/s
     np.testing.assert_allclose(v[ia, 2] - v[ib, 2], 0.5 - 0.45, atol=1e-12)
-    (ja, jb), = [c[1] for c in scene["cases"] if c[0] == "apart"]
+    ((ja, jb),) = [c[1] for c in scene["cases"] if c[0] == "apart"]
     np.testing.assert_array_equal(v[[ja, jb]], scene["vel"][[ja, jb]])  # separating: untouched
     assert scene["stats"].overflow == 0 and scene["stats"].oversize == 0
 
@@ -355,7 +389,7 @@ def test_contact_count(x64, scene):
         else:
             ia, ib = i
             boxes.append((pos[ia], half[ia], rot[ia], pos[ib], half[ib], rot[ib]))
-    _, d = kernel("box_box")(*(jnp.asarray(np.stack(x)) for x in zip(*boxes)))
+    _, d = kernel("box_box")(*(jnp.asarray(np.stack(x)) for x in zip(*boxes, strict=True)))
     expect += int(np.sum(np.asarray(d) > -SKIN))
     assert scene["stats"].contacts == expect
 
@@ -383,7 +417,7 @@ def test_float32_geometry_close_to_float64(rng):
         qa, qb = random_quat(rng), random_quat(rng)
         cb = random_dir(rng) * rng.uniform(0.0, np.linalg.norm(ha) + np.linalg.norm(hb))
         cases.append((np.zeros(3), ha, qa, cb, hb, qb))
-    arrs = [np.stack(x) for x in zip(*cases)]
+    arrs = [np.stack(x) for x in zip(*cases, strict=True)]
     _, d = jax.vmap(C.box_box)(*(jnp.asarray(x, jnp.float32) for x in arrs))
     ref = np.array([ref_box_box(*c) for c in cases])
     hit = ref > 0
@@ -402,8 +436,9 @@ WALL_STEPS = 500
 
 def wall_obstacle():
     qw = np.asarray(wm.quat_from_yaw(jnp.asarray(WALL_YAW)), np.float64)
-    return S.make_shapes([{"shape": "box", "center": WALL_CENTER,
-                           "half_extents": [30.0, 5.0, 0.5], "rotation": qw}])
+    return S.make_shapes(
+        [{"shape": "box", "center": WALL_CENTER, "half_extents": [30.0, 5.0, 0.5], "rotation": qw}]
+    )
 
 
 @jax.jit
@@ -414,8 +449,9 @@ def wall_rollout(b, force, cp, obs):
     half = hull.size[None] / 2
 
     def f(b, _):
-        b = jax.vmap(A.integrate, (None, None, 0, None, None, None))(hull, ap, b, force,
-                                                                     jnp.zeros(3), 0.02)
+        b = jax.vmap(A.integrate, (None, None, 0, None, None, None))(
+            hull, ap, b, force, jnp.zeros(3), 0.02
+        )
         b, st = C.resolve(b, half, hull.mass[None], jnp.zeros((1, 3)), obs, cp, GRID)
         return b, (b, st.contacts)
 
@@ -424,9 +460,22 @@ def wall_rollout(b, force, cp, obs):
 
 def wall_gaps(traj):
     half = np.asarray(HullParams().size) / 2
-    return np.array([float(np.min((box_vertices(np.asarray(traj.position[k, 0]), half,
-                                                np.asarray(traj.rotation[k, 0])) - WALL_FACE)
-                                  @ WALL_NORMAL)) for k in range(traj.position.shape[0])])
+    return np.array(
+        [
+            float(
+                np.min(
+                    (
+                        box_vertices(
+                            np.asarray(traj.position[k, 0]), half, np.asarray(traj.rotation[k, 0])
+                        )
+                        - WALL_FACE
+                    )
+                    @ WALL_NORMAL
+                )
+            )
+            for k in range(traj.position.shape[0])
+        ]
+    )
 
 
 @pytest.mark.parametrize("mu", [0.0, 0.1])
@@ -456,8 +505,9 @@ def test_boat_driven_into_wall_stops_at_it(x64):
     then at rest against the wall (skin away, moving less than a step's acceleration)."""
     m = float(HullParams().mass)
     force = jnp.asarray(-WALL_NORMAL * m * 3.0)
-    traj, contacts = wall_rollout(boats([[0.0, 0.0, 0.0]], [[1.0, 0, 0, 0]]), force, params64(),
-                                  wall_obstacle())
+    traj, contacts = wall_rollout(
+        boats([[0.0, 0.0, 0.0]], [[1.0, 0, 0, 0]]), force, params64(), wall_obstacle()
+    )
     gaps = wall_gaps(traj)
     vn = np.asarray(traj.velocity[:, 0]) @ WALL_NORMAL
     assert gaps.min() >= SKIN - 1e-9
@@ -492,7 +542,7 @@ def test_grid_broad_phase_equals_all_pairs_10000(rng):
     np.testing.assert_array_equal(np.asarray(grid[0]), np.asarray(ref[0]))
     nb = np.asarray(grid[0])
     rows, cols = np.nonzero(nb < n)
-    found = set(zip(rows.tolist(), nb[rows, cols].tolist()))
+    found = set(zip(rows.tolist(), nb[rows, cols].tolist(), strict=True))
     assert all((j, i) in found for (i, j) in found)  # symmetric
     assert len(found) // 2 > 3000
     # the reference itself against a k-d tree in float64 (pairs within float32 rounding of the
@@ -542,15 +592,17 @@ def fleet_max_depth(pos, rot, half, obstacles):
     _, d = f(pos, half, rot, pos, half, rot)
     d = jnp.where(jnp.eye(n, dtype=bool), -jnp.inf, d)
     ds = jax.vmap(jax.vmap(C.box_sphere, (None, None, None, 0, 0)), (0, 0, 0, None, None))(
-        pos, half, rot, obstacles.sphere_center, obstacles.sphere_radius)[1]
+        pos, half, rot, obstacles.sphere_center, obstacles.sphere_radius
+    )[1]
     ds = jnp.where(obstacles.sphere_mask[None], ds, -jnp.inf)
     return jnp.maximum(d.max(), ds.max())
 
 
 def test_fleet_resolves_and_grid_matches_all_pairs(rng):
     """A crowded fleet (120 boats on 45 m × 45 m around a rock, 72 contacts): 40 Jacobi passes
-    clear every overlap (about 20 are needed here: a jam converges slowly); the grid and all-pairs broad phases give bitwise the same result; without the rock
-    the fleet's momentum is kept."""
+    clear every overlap (about 20 are needed here: a jam converges slowly); the grid and
+    all-pairs broad phases give bitwise the same result; without the rock the fleet's momentum
+    is kept."""
     n = 120
     pos = np.c_[rng.uniform(0, 45, n), rng.normal(0, 0.2, n), rng.uniform(0, 45, n)]
     rot = np.stack([np.asarray(wm.quat_from_yaw(jnp.asarray(y))) for y in rng.uniform(0, 6, n)])
@@ -580,8 +632,12 @@ def test_resolve_overflow_oversize_inactive_no_recompile():
     and new parameter values do not recompile."""
     traces = []
     c, _ = cluster(10)
-    b = BodyState(position=c, rotation=wm.quat_identity((10,)), velocity=jnp.ones((10, 3)),
-                  angular_velocity=jnp.zeros((10, 3)))
+    b = BodyState(
+        position=c,
+        rotation=wm.quat_identity((10,)),
+        velocity=jnp.ones((10, 3)),
+        angular_velocity=jnp.zeros((10, 3)),
+    )
     obs = S.make_shapes([{"shape": "capsule", "a": [0.0, 0, 0], "b": [0.0, 0, 5], "radius": 1.0}])
     g = C.BroadPhaseConfig(cell_size=10.0, cell_capacity=4, max_neighbors=16)
 
@@ -598,7 +654,8 @@ def test_resolve_overflow_oversize_inactive_no_recompile():
     np.testing.assert_array_equal(np.asarray(out.velocity), np.asarray(b.velocity))
     assert int(st.contacts) == 0 and int(st.overflow) == 0
     half = half.at[3].set(jnp.asarray([6.0, 0.5, 6.0]))  # bounding sphere wider than a cell
-    out, st = f(b, half, p.replace(bounciness=jnp.asarray(0.2, jnp.float32)), obs,
-                jnp.ones(10, bool))
+    out, st = f(
+        b, half, p.replace(bounciness=jnp.asarray(0.2, jnp.float32)), obs, jnp.ones(10, bool)
+    )
     assert int(st.contacts) > 0 and int(st.overflow) > 0 and int(st.oversize) == 1
     assert len(traces) == 1

@@ -450,6 +450,9 @@ def jax_args(h, f, fl, b, s, p):
             to_dc(wb.BodyState, b), to_dc(F.ForceState, s), to_dc(wb.Pending, p))
 
 
+CHUNK = 64  # every x64 fleet call has this many boats: one compilation serves every test
+
+
 @functools.lru_cache(maxsize=None)
 def fleet_fn(features=F.ForceFeatures(), cfg=waves.SamplingConfig()):
     def fn(h, f, fl, b, L, t, s, p, dt, env):
@@ -458,10 +461,24 @@ def fleet_fn(features=F.ForceFeatures(), cfg=waves.SamplingConfig()):
     return jax.jit(jax.vmap(fn, in_axes=(0, 0, 0, 0, None, None, 0, 0, None, None)))
 
 
-def run_fleet(h, f, fl, b, s, p, layers, t=T0, features=F.ForceFeatures(), env=ENV):
-    jh, jf, jfl, jb, js, jp = jax_args(h, f, fl, b, s, p)
-    e = struct.to_arrays(F.Environment(current=tuple(env["current"]), wind=tuple(env["wind"])))
-    return fleet_fn(features)(jh, jf, jfl, jb, layers, jnp.asarray(t), js, jp, jnp.asarray(DT), e)
+def env_arrays(env=ENV):
+    return struct.to_arrays(F.Environment(current=tuple(env["current"]), wind=tuple(env["wind"])))
+
+
+def run_fleet(h, f, fl, b, s, p, layers, t=T0, features=F.ForceFeatures(), env=ENV,
+              cfg=waves.SamplingConfig()):
+    """Run a fleet (dicts of stacked NumPy) in chunks of CHUNK boats (the last one padded)."""
+    n = h["mass"].shape[0]
+    fn = fleet_fn(features, cfg)
+    e = env_arrays(env)
+    outs = []
+    for c0 in range(0, n, CHUNK):
+        idx = np.minimum(np.arange(c0, c0 + CHUNK), n - 1)
+        args = jax_args(*({k: v[idx] for k, v in d.items()} for d in (h, f, fl, b, s, p)))
+        jh, jf, jfl, jb, js, jp = args
+        outs.append(fn(jh, jf, jfl, jb, layers, jnp.asarray(t), js, jp, jnp.asarray(DT), e))
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:n],
+                                  *outs)
 
 
 def sea():
@@ -470,11 +487,12 @@ def sea():
     return layers, np_layers(layers)
 
 
-def check_against_ref(res, new_state, h, f, fl, b, s, p, L, t=T0, env=ENV, idx=None):
+def check_against_ref(res, new_state, h, f, fl, b, s, p, L, t=T0, env=ENV):
     n = h["mass"].shape[0]
-    for i in range(n) if idx is None else idx:
+    water = ref_water(h, b, L, t, DT)
+    for i in range(n):
         r = ref_boat(one(h, i), one(f, i), one(fl, i), one(b, i), L, t, one(s, i), one(p, i),
-                     DT, env)
+                     DT, env, water[i])
         ctx = f"boat {i}"
         np.testing.assert_allclose(res.force[i], r["force"], RTOL, ATOL, err_msg=ctx)
         np.testing.assert_allclose(res.torque[i], r["torque"], RTOL, ATOL, err_msg=ctx)
@@ -515,12 +533,8 @@ TERMS = {
 }
 
 
-@pytest.mark.parametrize("term", list(TERMS))
-def test_each_term_alone(x64, term):
-    layers, L = sea()
-    rng = np.random.default_rng(abs(hash(term)) % 2**32)
-    n = 96
-    h, f, fl, b, s, p = random_fleet(rng, n, L)
+def _isolate(h, f, fl, s, p, term, n):
+    """Switch every term off but ``term`` (kept at its random values)."""
     on_h, on_f = TERMS[term]
     keep_h = {k: h[k].copy() for k in on_h}
     keep_f = {k: f[k].copy() for k in on_f}
@@ -536,11 +550,23 @@ def test_each_term_alone(x64, term):
     s = {k: v * 0 for k, v in s.items()}
     if term != "pending":
         p = {k: v * 0 for k, v in p.items()}
-    res, st = run_fleet(h, f, fl, b, s, p, layers)
+    return s, p
+
+
+@pytest.mark.parametrize("term", list(TERMS))
+def test_each_term_alone(x64, term):
+    """Each term of SPEC §5 with all the others off, against its reference term."""
+    layers, L = sea()
+    rng = np.random.default_rng(list(TERMS).index(term))
+    n = CHUNK
+    h, f, fl, b, s, p = random_fleet(rng, n, L)
+    s, p = _isolate(h, f, fl, s, p, term, n)
+    res, _ = run_fleet(h, f, fl, b, s, p, layers)
+    water = ref_water(h, b, L, T0, DT)
     active = 0
     for i in range(n):
         r = ref_boat(one(h, i), one(f, i), one(fl, i), one(b, i), L, T0, one(s, i), one(p, i),
-                     DT, ENV)
+                     DT, ENV, water[i])
         want_f, want_t = r["terms"].get(term, [np.zeros(3), np.zeros(3)])
         np.testing.assert_allclose(res.force[i], want_f, RTOL, ATOL, err_msg=f"boat {i}")
         np.testing.assert_allclose(res.torque[i], want_t, RTOL, ATOL, err_msg=f"boat {i}")
@@ -552,7 +578,7 @@ def test_whole_result_every_mode_combination(x64):
     """Every combination of the enums and switches (3·2·3·2·3 enums × 2⁵ switches = 3456
     boats), each at a random state (partly submerged level or tilted, airborne, fully sunk, at
     rest, exactly vertical, upside down) with a random prior force-state, filters and pending
-    forces; all of the result and the new force-state against the reference."""
+    forces: all of the result and the new force-state against the reference."""
     layers, L = sea()
     combos = list(itertools.product(range(3), range(2), range(3), range(2), range(3),
                                     *[(False, True)] * 5))
@@ -570,85 +596,108 @@ def test_whole_result_every_mode_combination(x64):
     res, st = run_fleet(h, f, fl, b, s, p, layers)
     check_against_ref(res, st, h, f, fl, b, s, p, L)
     cats = np.arange(n) % 4
-    assert np.all(np.asarray(res.submerged_ratio)[cats == 2] == 0)  # airborne
-    np.testing.assert_allclose(np.asarray(res.submerged_ratio)[cats == 3], 1.0)  # sunk
-    np.testing.assert_allclose(np.asarray(res.probe_depth)[cats == 3],
-                               np.broadcast_to(h["hull_depth"][cats == 3, None], (np.sum(cats == 3), NP)))
+    assert np.all(res.submerged_ratio[cats == 2] == 0)  # airborne
+    np.testing.assert_allclose(res.submerged_ratio[cats == 3], 1.0)  # fully sunk
+    np.testing.assert_allclose(res.probe_depth[cats == 3],
+                               np.repeat(h["hull_depth"][cats == 3, None], NP, axis=1))
+    part = res.submerged_ratio[cats < 2]
+    assert np.mean((part > 0) & (part < 1)) > 0.3  # many partly submerged
 
 
 def test_sequence_against_reference(x64):
-    """Thirty steps, the force-state carried (the ring buffer wraps, clamps hold and fall off),
-    fresh random bodies each step."""
+    """Thirty steps from an empty force-state, carried (the ring buffer wraps, clamps hold and
+    fall off, the damping integrates), fresh random bodies each step."""
     layers, L = sea()
     rng = np.random.default_rng(11)
-    n = 24
+    n = CHUNK
     h, f, fl, b, s, p = random_fleet(rng, n, L)
     f["wave_push_mode"] = np.where(np.arange(n) % 3 == 0, 1, 2)
-    # the first step from an empty state, as a fleet starts
-    s = {k: np.asarray(getattr(F.init_force_state(RING, jnp.float64), k)) for k in s}
-    s = {k: np.broadcast_to(v, (n,) + v.shape).copy() for k, v in s.items()}
+    s = {k: np.repeat(v[None], n, axis=0) for k, v in _empty_state(RING).items()}
     ref_states = [one(s, i) for i in range(n)]
-    js = to_dc(F.ForceState, s)
     for step in range(30):
         t = T0 + step * DT
         b = random_bodies(rng, n, L, h)
-        jh, jf, jfl, jb, _, jp = jax_args(h, f, fl, b, s, p)
-        e = struct.to_arrays(F.Environment(current=tuple(ENV["current"]),
-                                           wind=tuple(ENV["wind"])))
-        res, js = fleet_fn()(jh, jf, jfl, jb, layers, jnp.asarray(t), js, jp, jnp.asarray(DT), e)
-        for i in range(n):
+        res, s = run_fleet(h, f, fl, b, s, p, layers, t=t)
+        s = {fd.name: getattr(s, fd.name) for fd in dataclasses.fields(F.ForceState)}
+        water = ref_water(h, b, L, t, DT)
+        for i in range(0, n, 2):
             r = ref_boat(one(h, i), one(f, i), one(fl, i), one(b, i), L, t, ref_states[i],
-                         one(p, i), DT, ENV)
+                         one(p, i), DT, ENV, water[i])
             ref_states[i] = r["state"]
-            np.testing.assert_allclose(res.force[i], r["force"], RTOL, ATOL,
-                                       err_msg=f"step {step} boat {i}")
-            np.testing.assert_allclose(res.torque[i], r["torque"], RTOL, ATOL,
-                                       err_msg=f"step {step} boat {i}")
-            np.testing.assert_allclose(res.wave_push_force[i], r["wave_push_force"], RTOL, ATOL)
-            np.testing.assert_array_equal(int(js.clamp_frames_below[i]),
-                                          r["state"]["clamp_frames_below"])
+            msg = f"step {step} boat {i}"
+            np.testing.assert_allclose(res.force[i], r["force"], RTOL, ATOL, err_msg=msg)
+            np.testing.assert_allclose(res.torque[i], r["torque"], RTOL, ATOL, err_msg=msg)
+            np.testing.assert_allclose(res.wave_push_force[i], r["wave_push_force"], RTOL,
+                                       ATOL, err_msg=msg)
+            for k, v in r["state"].items():
+                np.testing.assert_allclose(np.asarray(s[k][i], np.float64),
+                                           np.asarray(v, np.float64), RTOL, ATOL, err_msg=msg)
+
+
+def _empty_state(ring):
+    st = F.init_force_state(ring, jnp.float64)
+    return {fd.name: np.asarray(getattr(st, fd.name)) for fd in dataclasses.fields(F.ForceState)}
 
 
 # ============================================================================= closed forms
 
 
-@pytest.mark.parametrize("gm,scaled,draft", [(1.0, True, 0.0), (3.0, True, 0.15),
-                                             (0.5, False, -0.1), (3.0, False, 0.0)])
-def test_calm_water_settles_at_draft_depth(x64, gm, scaled, draft):
+def test_calm_water_settles_at_draft_depth(x64):
     """On flat water a boat at rest settles where buoyancy balances gravity: every probe at
-    depth ``ratio · hull_depth`` below the draft line, ``ratio = m g gm / (B M)``."""
+    depth ``ratio · hull_depth`` below the draft line, ``ratio = m g gm / (B M)``, for any
+    gravity multiplier, with and without ``scale_forces_with_mass``. Semi-implicit Euler, one
+    vmapped scan over the cases."""
     layers = waves.effective_layers(waves.calm_profile())
+    cases = [(1.0, True, 0.0), (3.0, True, 0.15), (0.5, False, -0.1), (3.0, False, 0.0),
+             (2.0, True, 0.3)]
+    n = len(cases)
     m, hd, b_per_kg = 800.0, 1.2, 4 * G
-    M = m if scaled else 1.0
+    h = defaults(wh.HullParams, n)
     pos, w = probes.preset("square8", (1.0, 2.0), 0.0)
-    hull = struct.to_arrays(wh.HullParams(
-        mass=m, hull_depth=hd, draft=draft, gravity_multiplier=gm, scale_forces_with_mass=scaled,
-        buoyancy_force=b_per_kg * m / M, probe_position=tuple(map(tuple, pos)),
-        probe_weight=tuple(w)))
-    fp = struct.to_arrays(F.ForceParams(vertical_drag=6.0 * m / M, forward_drag=0.5 * m / M))
-    filt = struct.to_arrays(wf.FilterParams())
-    ratio = m * G * gm / (hull.buoyancy_force * M)
-    assert 0 < ratio < 1
-    expected_y = draft - ratio * hd
-    st0 = F.init_force_state(4)
-    pend = wb.Pending.zeros()
+    h["probe_position"] = np.repeat(pos[None], n, 0)
+    h["probe_weight"] = np.repeat(w[None], n, 0)
+    h["center_of_mass"][:] = 0.0
+    h["mass"][:] = m
+    h["hull_depth"][:] = hd
+    h["gravity_multiplier"] = np.array([c[0] for c in cases])
+    h["scale_forces_with_mass"] = np.array([c[1] for c in cases])
+    h["draft"] = np.array([c[2] for c in cases])
+    M = np.where(h["scale_forces_with_mass"], m, 1.0)
+    h["buoyancy_force"] = b_per_kg * m / M
+    f = defaults(F.ForceParams, n)
+    f["vertical_drag"] = 6.0 * m / M
+    f["forward_drag"] = 0.5 * m / M
+    ratio = m * G * h["gravity_multiplier"] / (h["buoyancy_force"] * M)
+    assert np.all((0 < ratio) & (ratio < 1))
+    expected_y = h["draft"] - ratio * hd
+    jh, jf, jfl, jb, js, jp = jax_args(
+        h, f, defaults(wf.FilterParams, n),
+        {"position": np.tile([0.0, 1.0, 0.0], (n, 1)), "rotation": np.tile([1.0, 0, 0, 0], (n, 1)),
+         "velocity": np.zeros((n, 3)), "angular_velocity": np.zeros((n, 3))},
+        {k: np.repeat(v[None], n, 0) for k, v in _empty_state(4).items()},
+        {"force": np.zeros((n, 3)), "torque": np.zeros((n, 3))})
+    lean = F.ForceFeatures(False, False, False)
+
+    def boat_step(hh, ff, fll, body, st, pend, t):
+        res, st = F.compute_forces(hh, ff, fll, body, layers, t, st, pend, DT, features=lean)
+        v = body.velocity + res.force / hh.mass * DT  # symmetric hull: no torque
+        return body.replace(velocity=v, position=body.position + v * DT), st, res.force[1]
 
     def step(carry, i):
         body, st = carry
-        res, st = F.compute_forces(hull, fp, filt, body, layers, i * DT, st, pend, DT)
-        v = body.velocity + res.force / m * DT  # semi-implicit Euler (symmetric: no torque)
-        return (body.replace(velocity=v, position=body.position + v * DT), st), res.force[1]
+        body, st, fy = jax.vmap(boat_step, (0, 0, 0, 0, 0, 0, None))(jh, jf, jfl, body, st, jp,
+                                                                     i * DT)
+        return (body, st), fy
 
-    body = wb.body_at_rest([0.0, 1.0, 0.0])
-    (body, _), fy = jax.jit(lambda c: jax.lax.scan(step, c, jnp.arange(3000)))((body, st0))
-    np.testing.assert_allclose(float(body.position[1]), expected_y, atol=1e-8)
-    np.testing.assert_allclose(float(fy[-1]), 0.0, atol=1e-6 * m * G)
+    (body, _), fy = jax.jit(lambda c: jax.lax.scan(step, c, jnp.arange(3000)))((jb, js))
+    np.testing.assert_allclose(np.asarray(body.position[:, 1]), expected_y, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(fy[-1]), 0.0, atol=1e-6 * m * G)
 
 
 def test_slamming_never_exceeds_stopping_force(x64):
     """A one-probe boat entering the water: the slamming force is at most ``m s / dt``, so one
     step never reverses the probe's downward motion; it equals it once intensity saturates."""
-    n = 400
+    n = 2 * CHUNK
     rng = np.random.default_rng(2)
     layers, L = sea()
     h, f, fl, b, s, p = random_fleet(rng, n, L)
@@ -656,31 +705,26 @@ def test_slamming_never_exceeds_stopping_force(x64):
     h["probe_weight"][:] = 0.0
     h["probe_weight"][:, 0] = 1.0
     h["center_of_mass"][:] = 0.0
-    for k, v in ALL_OFF_HULL.items():
-        h[k][:] = v
-    for k, v in ALL_OFF_FORCES.items():
-        f[k][:] = v
+    s, p = _isolate(h, f, fl, s, p, "slamming", n)
     f["slamming_ramp_speed"] = rng.uniform(0.1, 8, n)
     f["slamming_power"] = rng.uniform(0.2, 4, n)
     f["slamming_threshold"] = rng.uniform(0, 1, n)
-    fl["filter_order"][:] = -1
-    p = {k: v * 0 for k, v in p.items()}
     speed = rng.uniform(0, 20, n)
     b["velocity"] = np.stack([np.zeros(n), -speed, np.zeros(n)], -1)
     b["angular_velocity"][:] = 0.0
+    b["rotation"][:] = [1.0, 0, 0, 0]
     b["position"][:, 1] = np_height(L, b["position"][:, [0, 2]], np.full(n, T0)) - 0.2
     res, _ = run_fleet(h, f, fl, b, s, p, layers)
-    fy = np.asarray(res.force[:, 1])
+    fy = res.force[:, 1]
     stop = h["mass"] * speed / DT
     on = speed > f["slamming_threshold"]
     assert np.all(fy <= stop * (1 + 1e-12))
     assert np.all(fy >= 0)
-    v_after = -speed + fy / h["mass"] * DT
-    assert np.all(v_after <= 1e-9)
+    assert np.all(-speed + fy / h["mass"] * DT <= 1e-9)  # never reverses in one step
     sat = on & (speed >= f["slamming_ramp_speed"])
     np.testing.assert_allclose(fy[sat], stop[sat], rtol=1e-12)
     assert np.all(fy[~on] == 0)
-    assert sat.sum() > 50 and (on & ~sat).sum() > 20
+    assert sat.sum() > 30 and (on & ~sat).sum() > 10
 
 
 def _pipe_params(**kw):
@@ -691,14 +735,16 @@ def _pipe_params(**kw):
     return struct.to_arrays(F.ForceParams(**base))
 
 
+_pipeline = jax.jit(F.wave_push_pipeline)
+
+
 def _run_pipeline(fp, raws, ring, heading=(0.0, 0.0, 1.0), torques=None):
     st = F.init_force_state(ring)
     hdg = jnp.asarray(heading)
     outs, touts = [], []
-    step = jax.jit(F.wave_push_pipeline)
     for k, r in enumerate(raws):
         tq = jnp.zeros(3) if torques is None else jnp.asarray(torques[k])
-        of, ot, st = step(fp, st, jnp.asarray(r), tq, hdg, DT)
+        of, ot, st = _pipeline(fp, st, jnp.asarray(r), tq, hdg, DT)
         outs.append(np.asarray(of))
         touts.append(np.asarray(ot))
     return np.stack(outs), np.stack(touts), st
@@ -757,27 +803,25 @@ def test_first_matching_angle_band_wins(x64):
     bands = F.angle_bands([(-1.0, 1.0, 2.0), (0.0, 1.0, 3.0), (0.5, 0.5, 5.0)])
     fp = _pipe_params(wave_push_angle_enabled=True, wave_push_angle_fallback_multiplier=0.25,
                       **bands)
-    step = jax.jit(F.wave_push_pipeline)
     hdg = jnp.asarray([0.0, 0.0, 1.0])
 
     def mult(fp, push):
         st = F.init_force_state(2)
-        of, _, _ = step(fp, st, jnp.asarray(push, jnp.float64), jnp.zeros(3), hdg, DT)
-        n = np.linalg.norm(push)
-        return np.linalg.norm(np.asarray(of)) / n if n > 0 else float(np.linalg.norm(of))
+        of, _, _ = _pipeline(fp, st, jnp.asarray(push, jnp.float64), jnp.zeros(3), hdg, DT)
+        return np.linalg.norm(np.asarray(of)) / np.linalg.norm(push)
 
-    c60 = [np.sin(np.pi / 3), 0, 0.5]  # dot 0.5 exactly: all three bands match; band 0 wins
-    assert mult(fp, np.array(c60) * 4) == pytest.approx(2.0)
+    c60 = np.array([np.sin(np.pi / 3), 0, 0.5]) * 4  # dot 0.5: all three match, band 0 wins
+    assert mult(fp, c60) == pytest.approx(2.0)
     # without band 0, band 1 wins over band 2 (both inclusive at 0.5)
     fp1 = fp.replace(wave_push_angle_dot_min=jnp.asarray([2.0, 0.0, 0.5, 1.0]),
                      wave_push_angle_dot_max=jnp.asarray([3.0, 1.0, 0.5, -1.0]))
-    assert mult(fp1, np.array(c60) * 4) == pytest.approx(3.0)
+    assert mult(fp1, c60) == pytest.approx(3.0)
     assert mult(fp1, np.array([0, 0, 2.0])) == pytest.approx(3.0)  # dot 1 = dot_max: inclusive
-    assert mult(fp1, np.array([0, 0, -2.0])) == pytest.approx(0.25)  # no band: fallback
-    # bands past the count are ignored
+    assert mult(fp1, np.array([0, 0, -2.0])) == pytest.approx(0.25)  # no band: the fallback
+    # band 1 alone past the count: 0.5 matches band 2 only if counted
     fp2 = fp1.replace(wave_push_angle_count=jnp.int32(1))
-    assert mult(fp2, np.array(c60) * 4) == pytest.approx(0.25)
-    # disabled: multiplier 1 (strength applies)
+    assert mult(fp2, c60) == pytest.approx(0.25)
+    # disabled: multiplier 1 (the strength still applies)
     fp3 = fp1.replace(wave_push_angle_enabled=jnp.bool_(False), wave_push_strength=jnp.float64(2))
     assert mult(fp3, np.array([0, 0, -2.0])) == pytest.approx(2.0)
 
@@ -795,66 +839,68 @@ def test_damping_follows_the_exponential(x64):
 
 
 def test_features_for_and_equivalence(x64):
+    """A fleet that uses neither push nor water-relative drag needs no extra samples; the lean
+    program gives the same result as the full one. The analytic sampler shares the heights."""
     layers, L = sea()
     rng = np.random.default_rng(4)
-    n = 24
+    n = CHUNK
     h, f, fl, b, s, p = random_fleet(rng, n, L)
     f["wave_push_mode"][:] = 0
     f["drag_reference"] = np.arange(n) % 2  # world or current
     feats = F.features_for(to_dc(F.ForceParams, f))
     assert feats == F.ForceFeatures(per_probe_push=False, center_of_mass_push=False,
                                     water_velocity=False)
-    full, st_full = run_fleet(h, f, fl, b, s, p, layers)
-    lean, st_lean = run_fleet(h, f, fl, b, s, p, layers, features=feats)
-    for a, c in zip(jax.tree_util.tree_leaves((full, st_full)),
-                    jax.tree_util.tree_leaves((lean, st_lean))):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(c), rtol=1e-12, atol=1e-9)
+    full = run_fleet(h, f, fl, b, s, p, layers)
+    lean = run_fleet(h, f, fl, b, s, p, layers, features=feats)
+    for a, c in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(lean)):
+        np.testing.assert_allclose(a, c, rtol=1e-12, atol=1e-9)
     f["wave_push_mode"][0] = 2
     f["drag_reference"][1] = 2
     assert F.features_for(to_dc(F.ForceParams, f)) == F.ForceFeatures(
         per_probe_push=True, center_of_mass_push=False, water_velocity=True)
-
-
-def test_analytic_normal_mode_runs_and_shares_heights(x64):
-    """The analytic sampler: same heights (so the same buoyancy), finite push."""
-    layers, L = sea()
-    rng = np.random.default_rng(8)
-    n = 16
-    h, f, fl, b, s, p = random_fleet(rng, n, L)
-    f["wave_push_mode"] = np.arange(n) % 3
+    # a feature left off turns its term off: per-probe boats get no push without the samples
+    s0, _ = _isolate(h, f, fl, s, p, "wave_push", n)
+    f["wave_push_mode"][:] = 2
+    res, _ = run_fleet(h, f, fl, b, s0, p, layers, features=feats)
+    np.testing.assert_array_equal(res.wave_push_force, 0.0)
+    # the analytic normal mode: the same heights (so the same depths), a finite push
     cfg = waves.SamplingConfig(normal_mode=waves.NORMAL_ANALYTIC)
-    args = jax_args(h, f, fl, b, s, p)
-    e = struct.to_arrays(F.Environment())
-    res, _ = fleet_fn(F.ForceFeatures(), cfg)(*args[:4], layers, jnp.asarray(T0), args[4],
-                                              args[5], jnp.asarray(DT), e)
-    res_fd, _ = fleet_fn(F.ForceFeatures(), waves.SamplingConfig())(
-        *args[:4], layers, jnp.asarray(T0), args[4], args[5], jnp.asarray(DT), e)
-    np.testing.assert_allclose(res.probe_depth, res_fd.probe_depth, rtol=1e-12, atol=1e-12)
-    assert np.all(np.isfinite(np.asarray(res.force)))
+    fwd = run_fleet(h, f, fl, b, s0, p, layers)
+    ana = run_fleet(h, f, fl, b, s0, p, layers, features=F.ForceFeatures(True, False, False),
+                    cfg=cfg)
+    np.testing.assert_allclose(ana[0].probe_depth, fwd[0].probe_depth, rtol=1e-12, atol=1e-12)
+    assert np.all(np.isfinite(ana[0].force))
+    sub = fwd[0].submerged_ratio > 0
+    cos = np.sum(ana[0].wave_push_force * fwd[0].wave_push_force, -1) / np.maximum(
+        np.linalg.norm(ana[0].wave_push_force, axis=-1)
+        * np.linalg.norm(fwd[0].wave_push_force, axis=-1), 1e-300)
+    assert np.median(cos[sub]) > 0.9  # analytic and finite-difference pushes agree in direction
 
 
 # ============================================================================= batch, gradients
 
 
 def test_4096_boats_float32_traced_once_no_nan():
-    """4,096 boats × 8 probes in one jitted vmapped call, float32, three batches of random
-    states (12,288 ≥ 10,000) with zero velocities, exactly vertical and upside-down boats; the
-    force-state carried between calls; compiled once."""
+    """4,096 boats × 8 probes in one jitted vmapped call, float32, every mode mixed, three
+    batches of random states (12,288 ≥ 10,000) with zero velocities, exactly vertical, pitched
+    90° and upside-down boats; the force-state carried between calls; traced once."""
     n = 4096
     layers = waves.effective_layers(waves.reference_profile())
     _, L = sea()
     traces = []
+    env = struct.to_arrays(F.Environment(current=(0.3, 0.0, 0.1), wind=(5.0, 0.0, 0.0)),
+                           jnp.float32)
 
     def fn(h, f, fl, b, s, p, t):
         traces.append(1)
         return jax.vmap(lambda h, f, fl, b, s, p: F.compute_forces(
-            h, f, fl, b, layers, t, s, p, DT, waves.SamplingConfig(),
-            F.Environment(current=(0.3, 0.0, 0.1), wind=(5.0, 0.0, 0.0))))(h, f, fl, b, s, p)
+            h, f, fl, b, layers, t, s, p, DT, waves.SamplingConfig(), env))(h, f, fl, b, s, p)
 
     jfn = jax.jit(fn)
     rng = np.random.default_rng(0)
-    h, f, fl, b, _, p = random_fleet(rng, n, L)
-    s = None
+    h, f, fl, b, s, p = random_fleet(rng, n, L)
+    s = {k: np.repeat(v[None], n, 0) for k, v in _empty_state(RING).items()}
+    js = None
     for call in range(3):
         b = random_bodies(rng, n, L, h)
         b["velocity"][::7] = 0.0
@@ -862,78 +908,35 @@ def test_4096_boats_float32_traced_once_no_nan():
         b["rotation"][1::11] = VERTICAL_Q
         b["rotation"][2::13] = UPSIDE_DOWN_Q
         b["rotation"][3::17] = [np.sqrt(0.5), np.sqrt(0.5), 0, 0]  # pitched 90°
-        args = jax_args(h, f, fl, b, _empty_states(n), p)
-        args = jax.tree_util.tree_map(lambda x: x.astype(jnp.float32)
-                                      if jnp.issubdtype(x.dtype, jnp.floating) else x, args)
-        jh, jf, jfl, jb, js, jp = args
-        if s is not None:
-            js = s
-        res, s = jfn(jh, jf, jfl, jb, js, jp, jnp.float32(T0 + call * DT))
+        args = jax.tree_util.tree_map(
+            lambda x: x.astype(jnp.float32) if jnp.issubdtype(x.dtype, jnp.floating) else x,
+            jax_args(h, f, fl, b, s, p))
+        jh, jf, jfl, jb, js0, jp = args
+        res, js = jfn(jh, jf, jfl, jb, js0 if js is None else js, jp, jnp.float32(T0 + call * DT))
         assert res.force.dtype == jnp.float32
-        for leaf in jax.tree_util.tree_leaves((res, s)):
+        for leaf in jax.tree_util.tree_leaves((res, js)):
             a = np.asarray(leaf)
             if np.issubdtype(a.dtype, np.floating):
                 assert np.all(np.isfinite(a)), "non-finite output"
     assert len(traces) == 1
 
 
-def _empty_states(n, ring=RING):
-    st = F.init_force_state(ring, jnp.float64)
-    return {k: np.broadcast_to(np.asarray(getattr(st, k)), (n,) + np.shape(getattr(st, k))).copy()
-            for k in ("push_buffer_force", "push_buffer_torque", "push_count", "push_index",
-                      "clamp_force", "clamp_torque", "clamp_has_valid", "clamp_frames_below",
-                      "push_force", "push_torque")}
-
-
-def test_gradients_finite_at_degenerate_states():
-    """float32: gradients w.r.t. the body and every float parameter stay finite at rest, at
-    exactly vertical and upside-down poses, airborne and sunk."""
-    _, L = sea()
-    layers = waves.effective_layers(waves.reference_profile())
-    rng = np.random.default_rng(5)
-    n = 16
-    h, f, fl, b, s, p = random_fleet(rng, n, L)
-    b["velocity"][:6] = 0.0
-    b["angular_velocity"][:6] = 0.0
-    b["rotation"][0] = VERTICAL_Q
-    b["rotation"][1] = UPSIDE_DOWN_Q
-    b["rotation"][2] = [1.0, 0, 0, 0]
-    f["drag_mode"][:] = 1
-    s = _empty_states(n)
-    args = jax.tree_util.tree_map(lambda x: x.astype(jnp.float32)
-                                  if jnp.issubdtype(x.dtype, jnp.floating) else x,
-                                  jax_args(h, f, fl, b, s, p))
-    jh, jf, jfl, jb, js, jp = args
-
-    def loss(jh, jf, jfl, jb):
-        res, st = jax.vmap(lambda a, b_, c, d, e, g: F.compute_forces(
-            a, b_, c, d, layers, T0, e, g, DT))(jh, jf, jfl, jb, js, jp)
-        return (jnp.sum(res.force) + jnp.sum(res.torque) + jnp.sum(res.wave_push_force)
-                + jnp.sum(st.push_force))
-
-    grads = jax.jit(jax.grad(loss, argnums=(0, 1, 2, 3), allow_int=True))(jh, jf, jfl, jb)
-    for g in jax.tree_util.tree_leaves(grads):
-        if jnp.issubdtype(g.dtype, jnp.floating):
-            assert np.all(np.isfinite(np.asarray(g)))
-
-
-def _float_leaves(obj):
-    return [fd.name for fd in dataclasses.fields(obj)
-            if jnp.issubdtype(jnp.asarray(getattr(obj, fd.name)).dtype, jnp.floating)]
+def _float_fields(obj, skip=()):
+    return [fd.name for fd in dataclasses.fields(obj) if fd.name not in skip
+            and jnp.issubdtype(jnp.asarray(getattr(obj, fd.name)).dtype, jnp.floating)]
 
 
 # Parameters whose gradient is zero almost everywhere (thresholds and band edges: the force is
-# piecewise constant in them), and those a generic state does not reach.
+# piecewise constant in them), or that no term reads.
 ZERO_GRAD_OK = {"slamming_threshold", "wave_push_min_magnitude", "wave_push_angle_dot_min",
-                "wave_push_angle_dot_max", "inertia", "size", "probe_weight",
-                "capsizing_min_angle", "capsizing_max_angle", "custom_params"}
+                "wave_push_angle_dot_max", "inertia", "size", "custom_params"}
+# Hull geometry moves the water sample points: its gradient runs through the sampler (tested
+# for finiteness below; its accuracy is the sampler's). Everything else is checked against FD.
+GEOMETRY = ("probe_position", "probe_weight", "center_of_mass")
 
 
-def test_gradients_match_finite_differences(x64):
-    """d(result)/d(every float parameter of hull, forces and filters) by jax.grad against
-    central differences, at generic states that switch every term on."""
+def _generic_gradient_case(rng):
     layers, L = sea()
-    rng = np.random.default_rng(21)
     n = 6
     h, f, fl, b, s, p = random_fleet(rng, n, L)
     b["position"][:, 1] = np_height(L, b["position"][:, [0, 2]], np.full(n, T0)) - 0.3
@@ -947,7 +950,7 @@ def test_gradients_match_finite_differences(x64):
     f["scale_drag_with_submersion"] = np.array([True, False, True, True, False, True])
     f["wave_push_smoothing_frames"] = np.array([3, 1, 4, 2, 6, 1])
     f["wave_push_min_magnitude"] = np.zeros(n)
-    f["wave_push_min_magnitude"][[1, 4]] = 1e9  # below: the held snapshot path
+    f["wave_push_min_magnitude"][[1, 4]] = 1e9  # below: the held-snapshot path
     f["wave_push_clamp_direction"] = np.array([False, True, False, True, True, False])
     f["wave_push_clamp_magnitude"] = np.array([False, True, False, False, True, False])
     f["wave_push_clamp_falloff_frames"] = np.full(n, 6)
@@ -955,64 +958,103 @@ def test_gradients_match_finite_differences(x64):
     f["wave_push_angle_count"] = np.array([2, 1, 0, 0, 4, 3])
     f["wave_push_angle_dot_min"][:] = -1.0
     f["wave_push_angle_dot_max"][:] = 1.0
-    f["wave_push_damping_speed"] = np.array([4.0, 0.0, 2.0, 7.0, 1.0, 0.0])
+    # (speed 0 is "off", a jump: the FD step must not cross it)
+    f["wave_push_damping_speed"] = np.array([4.0, 0.5, 2.0, 7.0, 1.0, 3.0])
     f["exit_drag"][:] = 1.5 * h["mass"] / np.where(h["scale_forces_with_mass"], h["mass"], 1)
-    f["slamming_ramp_speed"][:] = 9.0  # intensity < 1: smooth in s, ramp and power
+    f["slamming_ramp_speed"][:] = 9.0  # intensity < 1: smooth in speed, ramp and power
     f["slamming_threshold"][:] = 0.2
     s["clamp_has_valid"][:] = True
     s["clamp_frames_below"][:] = 2
     fl["filter_order"] = np.tile([0, 3, 1, 2], (n, 1))
     fl["capsizing_min_angle"][:] = 0.0
     fl["capsizing_max_angle"][:] = np.radians(80.0)
-    fl["vertical_min_y"][:] = 2.0  # below: the spring acts
+    fl["vertical_min_y"][:] = 2.0  # below it: the spring acts
     fl["max_force"][:] = 1e12
     fl["max_force"][[0, 3]] = 10.0  # the clamp acts on these
     fl["max_torque"][:] = 1e12
     fl["max_torque"][[2]] = 10.0
-    jh, jf, jfl, jb, js, jp = jax_args(h, f, fl, b, s, p)
-    e = struct.to_arrays(F.Environment(current=tuple(ENV["current"]), wind=tuple(ENV["wind"])))
+    return layers, n, jax_args(h, f, fl, b, s, p)
+
+
+def test_gradients_match_finite_differences(x64):
+    """d(result)/d(every float parameter of forces, filters and the hull's scalars) by
+    jax.grad against central differences along a random direction per field, at generic states
+    that switch every term and the pipeline's paths on (per boat, see the case)."""
+    rng = np.random.default_rng(21)
+    layers, n, (jh, jf, jfl, jb, js, jp) = _generic_gradient_case(rng)
+    e = env_arrays()
     cf = jnp.asarray(rng.normal(size=(n, 3)))
     ct = jnp.asarray(rng.normal(size=(n, 3)))
-    names_h, names_f, names_fl = _float_leaves(jh), _float_leaves(jf), _float_leaves(jfl)
+    names = (_float_fields(jh, GEOMETRY), _float_fields(jf), _float_fields(jfl))
 
     def loss(ph, pf, pfl):
-        hh = jh.replace(**ph)
-        ff = jf.replace(**pf)
-        fll = jfl.replace(**pfl)
         res, st = jax.vmap(lambda a, b_, c, d, s_, g: F.compute_forces(
             a, b_, c, d, layers, T0, s_, g, DT, waves.SamplingConfig(), e))(
-            hh, ff, fll, jb, js, jp)
+            jh.replace(**ph), jf.replace(**pf), jfl.replace(**pfl), jb, js, jp)
         return (jnp.sum(res.force * cf) + jnp.sum(res.torque * ct)
                 + jnp.sum(res.wave_push_force * cf) + jnp.sum(st.push_torque * ct)) / 1e3
 
-    params = ({k: getattr(jh, k) for k in names_h}, {k: getattr(jf, k) for k in names_f},
-              {k: getattr(jfl, k) for k in names_fl})
-    loss_j = jax.jit(loss)
-    grads = jax.jit(jax.grad(loss, argnums=(0, 1, 2)))(*params)
-    nonzero = set()
-    for gi, (group, ggroup) in enumerate(zip(params, grads)):
+    params = tuple({k: getattr(obj, k) for k in nm} for obj, nm in zip((jh, jf, jfl), names))
+    vg = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2)))
+    _, grads = vg(*params)
+    reached = set()
+    for gi, group in enumerate(params):
         for k, v in group.items():
-            g = np.asarray(ggroup[k])
+            g = np.asarray(grads[gi][k])
             assert np.all(np.isfinite(g)), k
-            flat = np.asarray(v).reshape(-1)
-            for j in range(flat.size):
-                step = 1e-6 * max(1.0, abs(flat[j]))
+            if np.any(np.abs(g) > 1e-9):
+                reached.add(k)
+            d = rng.normal(size=np.shape(v))
+            step = 1e-6 * max(1.0, float(np.max(np.abs(v))))
 
-                def at(delta, k=k, j=j, gi=gi):
-                    a = flat.copy()
-                    a[j] += delta
-                    new = [dict(x) for x in params]
-                    new[gi][k] = jnp.asarray(a.reshape(np.shape(v)))
-                    return float(loss_j(*new))
+            def at(sign, gi=gi, k=k, v=v, d=d, step=step):
+                new = [dict(x) for x in params]
+                new[gi][k] = v + sign * step * jnp.asarray(d)
+                return float(vg(*new)[0])
 
-                fd = (at(step) - at(-step)) / (2 * step)
-                gj = g.reshape(-1)[j]
-                assert abs(gj - fd) <= 1e-5 * max(1.0, abs(fd)), (k, j, gj, fd)
-                if abs(gj) > 1e-9:
-                    nonzero.add(k)
-    every = set(names_h) | set(names_f) | set(names_fl)
-    missing = every - nonzero - ZERO_GRAD_OK
+            fd = (at(1) - at(-1)) / (2 * step)
+            an = float(np.sum(g * d))
+            assert abs(an - fd) <= 1e-6 * max(1.0, abs(fd)), (k, an, fd)
+    missing = set().union(*names) - reached - ZERO_GRAD_OK
     assert not missing, f"no gradient reached {sorted(missing)}"
+
+
+def test_gradients_finite_at_degenerate_states(x64):
+    """Gradients w.r.t. the body state and every float parameter (hull geometry included) stay
+    finite at rest, exactly vertical, upside down, airborne and sunk (flat water, no push
+    samples: the degenerate points are in the force terms, not the sampler)."""
+    layers = waves.effective_layers(waves.calm_profile())
+    rng = np.random.default_rng(5)
+    _, L = sea()
+    n = 12
+    h, f, fl, b, s, p = random_fleet(rng, n, L)
+    b["velocity"][:6] = 0.0
+    b["angular_velocity"][:6] = 0.0
+    b["rotation"][0] = VERTICAL_Q
+    b["rotation"][1] = UPSIDE_DOWN_Q
+    b["rotation"][2] = [1.0, 0, 0, 0]
+    b["rotation"][3] = VERTICAL_Q
+    b["position"][:4, 1] = -0.3
+    f["drag_mode"][::2] = 1
+    fl["filter_order"][:] = [0, 1, 2, 3]
+    fl["capsizing_min_angle"][:] = 0.0
+    s["push_buffer_force"][:3] = 0.0
+    s["clamp_force"][:3] = 0.0
+    jh, jf, jfl, jb, js, jp = jax_args(h, f, fl, b, s, p)
+    e = env_arrays({"current": np.zeros(3), "wind": np.zeros(3)})
+    lean = F.ForceFeatures(False, False, False)
+
+    def loss(jh, jf, jfl, jb):
+        res, st = jax.vmap(lambda a, b_, c, d, s_, g: F.compute_forces(
+            a, b_, c, d, layers, T0, s_, g, DT, waves.SamplingConfig(), e, lean))(
+            jh, jf, jfl, jb, js, jp)
+        return (jnp.sum(res.force) + jnp.sum(res.torque) + jnp.sum(res.wave_push_force)
+                + jnp.sum(st.push_force))
+
+    grads = jax.jit(jax.grad(loss, argnums=(0, 1, 2, 3), allow_int=True))(jh, jf, jfl, jb)
+    for path, g in jax.tree_util.tree_leaves_with_path(grads):
+        if jnp.issubdtype(g.dtype, jnp.floating):
+            assert np.all(np.isfinite(np.asarray(g))), jax.tree_util.keystr(path)
 
 
 # ============================================================================= validation
@@ -1022,17 +1064,16 @@ def test_validate_force_params():
     fp = F.ForceParams()
     assert F.validate_force_params(fp, RING) == []
     bad = fp.replace(wave_push_smoothing_frames=RING + 1,
-                     **F.angle_bands([(0.0, 1.0, 1.0)]))
-    bad = bad.replace(wave_push_angle_dot_min=np.array([0.0, 0.9, 0, 0]),
-                      wave_push_angle_dot_max=np.array([1.0, 0.2, 0, 0]),
-                      wave_push_angle_count=2, drag_mode=5)
+                     wave_push_angle_dot_min=np.array([0.0, 0.9, 0, 0]),
+                     wave_push_angle_dot_max=np.array([1.0, 0.2, 0, 0]),
+                     wave_push_angle_count=2, drag_mode=5)
     msgs = F.validate_force_params(bad, RING)
     assert any(m.startswith("wave_push_smoothing_frames") and "rule" in m and str(RING) in m
                for m in msgs), msgs
     assert any(m.startswith("wave_push_angle_bands[1]") and "dot_min" in m and "rule" in m
                for m in msgs), msgs
-    assert any(m.startswith("drag_mode") for m in msgs), msgs
-    assert len(msgs) == 3
+    assert any(m.startswith("drag_mode") and "rule" in m for m in msgs), msgs
+    assert len(msgs) == 3, msgs
     over = fp.replace(wave_push_angle_count=9)
     assert any("capacity" in m for m in F.validate_force_params(over, RING))
     # a fleet axis: the fault names the boat

@@ -138,7 +138,8 @@ def _wall_grid():
     obs = shapes.make_shapes(
         [{"shape": "box", "center": [0.0, 0.0, 0.0], "half_extents": [1.0, 1.0, 12.0]}]
     )
-    return obs, nv.build_grid(obs, (-30.0, -30.0, 30.0, 30.0), 1.0, inflate=2.0)
+    # 1 m cells: 64 sight samples (32 m) so that the wall's far corner is in sight range.
+    return obs, nv.build_grid(obs, (-30.0, -30.0, 30.0, 30.0), 1.0, inflate=2.0, los_samples=64)
 
 
 def test_steer_point_goes_around_obstacle():
@@ -174,17 +175,21 @@ def test_steer_point_goes_around_obstacle():
 
 
 def test_steer_point_open_water_and_goal():
-    grid = nv.make_grid(np.zeros((40, 40), bool), (-20.0, -20.0), 1.0)
+    grid = nv.make_grid(np.zeros((40, 40), bool), (-20.0, -20.0), 1.0, los_samples=64)
     goal = jnp.asarray([15.5, 15.5])
     field = _field(grid, goal)
     sp = np.asarray(_steer(field, grid, jnp.asarray([-10.5, -10.5]), 5.0))
     d = sp - np.array([-10.5, -10.5])
     assert np.isclose(np.linalg.norm(d), 4 * SQ2)  # four diagonal cells, the first past 5 m
-    # With the goal: in sight (within los_samples half cells) it is the steer point itself.
+    # With the goal: in sight (within los_samples half cells) it is the steer point itself;
+    # beyond the sight range (32 m here, 8 m with 16 samples) it is not.
     g = jax.jit(nv.steer_point)
     np.testing.assert_allclose(
         np.asarray(g(field, grid, jnp.asarray([0.0, 1.0]), 5.0, goal)), np.asarray(goal)
     )
+    short = nv.make_grid(np.zeros((40, 40), bool), (-20.0, -20.0), 1.0, los_samples=16)
+    sp = np.asarray(g(field, short, jnp.asarray([0.0, 1.0]), 5.0, goal))
+    assert np.linalg.norm(sp - np.asarray(goal)) > 10.0
     # Far (out of sight range), open water: a Bresenham walk along the line to the goal.
     far = jnp.asarray([-19.5, 15.5])
     sp = np.asarray(g(field, grid, far, 12.0, goal))
@@ -196,7 +201,7 @@ def test_steer_point_open_water_and_goal():
     # Unreachable (walled-in) start: stopped at once, stays put.
     blocked = np.zeros((40, 40), bool)
     blocked[5:10, 5] = blocked[5:10, 9] = blocked[5, 5:10] = blocked[9, 5:10] = True
-    g2 = nv.make_grid(blocked, (-20.0, -20.0), 1.0)
+    g2 = nv.make_grid(blocked, (-20.0, -20.0), 1.0, los_samples=64)
     f2 = _field(g2, goal)
     assert np.isinf(np.asarray(f2)[7, 7])
     point, stopped = _walk(f2, g2, jnp.asarray([-12.5, -12.5]), 10.0)

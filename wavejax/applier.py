@@ -48,22 +48,28 @@ UNITY_STYLE, EXPONENTIAL = 0, 1
 class ApplierParams:
     """Per-boat applier settings (SPEC §14 "applier"); a fleet adds a leading ``N`` axis.
 
-    ``damping_mode`` (int32 enum: ``unity_style=0``: ``v *= max(0, 1 − d dt)``; ``exponential=1``:
-    ``v *= exp(−d dt)``), ``damping_epsilon`` (1/s: the tiny velocity decay ``d`` that absorbs drift,
-    applied to the linear and the angular velocity alike), ``apply_position [3]`` and
-    ``apply_rotation [3]`` (bool world-axis masks: ``False`` zeroes that component of the velocity,
-    resp. the angular velocity, after each integration step).
+    ``damping_mode`` (int32 enum: ``unity_style=0``: ``v *= max(0, 1 − d dt)``;
+    ``exponential=1``: ``v *= exp(−d dt)``), ``damping_epsilon`` (1/s: the tiny velocity decay
+    ``d`` that absorbs drift, applied to the linear and the angular velocity alike),
+    ``apply_position [3]`` and ``apply_rotation [3]`` (bool world-axis masks: ``False`` zeroes
+    that component of the velocity, resp. the angular velocity, after each integration step).
     """
 
     damping_mode: Array = param(
-        UNITY_STYLE, kind="enum", enum=("unity_style", "exponential"),
-        doc="velocity decay law of damping_epsilon")
+        UNITY_STYLE,
+        kind="enum",
+        enum=("unity_style", "exponential"),
+        doc="velocity decay law of damping_epsilon",
+    )
     damping_epsilon: Array = param(
-        0.001, unit="1/s", rule=">=0", doc="tiny velocity decay absorbing floating-point drift")
+        0.001, unit="1/s", rule=">=0", doc="tiny velocity decay absorbing floating-point drift"
+    )
     apply_position: Array = param(
-        (True, True, True), kind="mask3", doc="world axes whose linear velocity is integrated")
+        (True, True, True), kind="mask3", doc="world axes whose linear velocity is integrated"
+    )
     apply_rotation: Array = param(
-        (True, True, True), kind="mask3", doc="world axes whose angular velocity is integrated")
+        (True, True, True), kind="mask3", doc="world axes whose angular velocity is integrated"
+    )
 
 
 @struct.dataclass
@@ -101,12 +107,15 @@ class Commands:
         dt = self.teleport_position.dtype
         return self.replace(
             teleport=jnp.ones_like(self.teleport, dtype=bool),
-            teleport_position=jnp.broadcast_to(jnp.asarray(position, dt),
-                                               self.teleport_position.shape),
-            teleport_rotation=jnp.broadcast_to(jnp.asarray(rotation, dt),
-                                               self.teleport_rotation.shape),
-            reset_momentum=jnp.broadcast_to(jnp.asarray(reset_momentum, bool),
-                                            self.reset_momentum.shape),
+            teleport_position=jnp.broadcast_to(
+                jnp.asarray(position, dt), self.teleport_position.shape
+            ),
+            teleport_rotation=jnp.broadcast_to(
+                jnp.asarray(rotation, dt), self.teleport_rotation.shape
+            ),
+            reset_momentum=jnp.broadcast_to(
+                jnp.asarray(reset_momentum, bool), self.reset_momentum.shape
+            ),
         )
 
     def with_impulse(self, delta_v) -> Commands:
@@ -125,8 +134,9 @@ def apply_commands(hull: HullParams, body: BodyState, cmd: Commands) -> BodyStat
     reset = tp & cmd.reset_momentum
     velocity = jnp.where(reset, 0.0, body.velocity) + cmd.impulse
     angular_velocity = jnp.where(reset, 0.0, body.angular_velocity)
-    return BodyState(position=position, rotation=rotation, velocity=velocity,
-                     angular_velocity=angular_velocity)
+    return BodyState(
+        position=position, rotation=rotation, velocity=velocity, angular_velocity=angular_velocity
+    )
 
 
 def damping_factor(ap: ApplierParams, dt: Array) -> Array:

@@ -101,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--resume", default=None)
     r.add_argument("--chunk", type=int, default=100, help="steps per compiled chunk")
     r.add_argument("--no-progress", action="store_true")
+    _add_tune_parser(sub)
+    _add_render_view_parsers(sub)
     args = p.parse_args(argv)
     from wavejax.io.config import ConfigError
 
@@ -108,10 +110,98 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "run":
             run_scenario(args.scenario, args.steps, args.boats, args.out or "trajectory.npz",
                          args.save_state, args.resume, args.chunk, not args.no_progress)
+        elif args.cmd == "tune":
+            tune_file(args.tune, args.steps, args.out, not args.no_progress)
+        elif args.cmd in ("render", "view"):
+            return _render_view(args)
     except ConfigError as exc:
         print(f"wavejax: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+# ----------------------------------------------------------------------------- render, view
+
+
+def _add_render_view_parsers(sub) -> None:
+    r = sub.add_parser("render", help="render a trajectory to a video (.mp4, .gif) and/or plots")
+    r.add_argument("trajectory", help="a trajectory .npz written by `wavejax run`")
+    r.add_argument("--out", default=None,
+                   help="video file, .mp4 or .gif (default: TRAJECTORY.mp4 unless --plots only)")
+    r.add_argument("--plots", default=None, metavar="DIR", help="also write the PNG plots here")
+    r.add_argument("--view", default="both", choices=("both", "top", "chase"))
+    r.add_argument("--boat", type=int, default=None, help="chase-camera boat (default: player)")
+    r.add_argument("--stride", type=int, default=1, help="keep every K-th step")
+    r.add_argument("--fps", type=float, default=None, help="default: the trajectory's rate")
+    r.add_argument("--start", type=int, default=0)
+    r.add_argument("--stop", type=int, default=None)
+    r.add_argument("--size", type=int, nargs=2, default=None, metavar=("W", "H"))
+    r.add_argument("--scenario", default=None, help="the scenario file (for relative paths)")
+    r.add_argument("--profile", default=None, help="override the wave profile (.yaml/.asset)")
+    r.add_argument("--no-progress", action="store_true")
+    v = sub.add_parser("view", help="play a trajectory in 3D in the browser (localhost)")
+    v.add_argument("trajectory")
+    v.add_argument("--port", type=int, default=8765)
+    v.add_argument("--host", default="127.0.0.1")
+    v.add_argument("--open", action="store_true", help="open the page in the default browser")
+    v.add_argument("--scenario", default=None, help="the scenario file (for relative paths)")
+    v.add_argument("--profile", default=None, help="override the wave profile (.yaml/.asset)")
+
+
+def _render_view(args) -> int:
+    import os
+
+    if not os.path.exists(args.trajectory):
+        print(f"wavejax: {args.trajectory}: file not found", file=sys.stderr)
+        return 2
+    if args.cmd == "view":
+        from wavejax import viewer
+
+        viewer.serve(args.trajectory, port=args.port, host=args.host, open_browser=args.open,
+                     scenario=args.scenario, profile=args.profile)
+        return 0
+    from wavejax import render, viz
+
+    run = viz.load_run(args.trajectory, scenario_file=args.scenario, profile=args.profile)
+    summary: dict = {"trajectory": args.trajectory}
+    if args.plots:
+        summary["plots"] = viz.plot_all(run, args.plots)
+    out = args.out
+    if out is None and not args.plots:
+        out = os.path.splitext(args.trajectory)[0] + ".mp4"
+    if out:
+        summary.update(render.render_video(
+            run, out, view=args.view, size=args.size, boat=args.boat, stride=args.stride,
+            fps=args.fps, start=args.start, stop=args.stop, progress=not args.no_progress))
+    print(json.dumps(summary))
+    return 0
+
+
+# ----------------------------------------------------------------------------- wavejax tune
+
+
+def _add_tune_parser(sub) -> None:
+    t = sub.add_parser("tune", help="tune BoatStats to designer targets by gradient descent")
+    t.add_argument("tune", help="a tune file (see docs/tune.md), e.g. configs/tune/example.yaml")
+    t.add_argument("--steps", type=int, default=None, help="optimiser steps (default: the file's)")
+    t.add_argument("--out", default=None, help="output folder (default: the file's output.dir)")
+    t.add_argument("--no-progress", action="store_true")
+
+
+def tune_file(path: str, steps: int | None = None, out: str | None = None,
+              progress: bool = True, quiet: bool = False) -> dict:
+    """``wavejax tune TUNE.yaml``: tune, then write the tuned boat YAML, report.md, report.json
+    and loss.png; prints and returns a JSON summary."""
+    import jax
+
+    from wavejax import tune
+    from wavejax.io import config as cfgio
+
+    data = cfgio.read_yaml(path)
+    if data.get("dtype") == "float64" and not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)
+    job = tune.load_tune_file(path, steps=steps, out_dir=out)
+    return tune.run_job(job, progress=progress, quiet=quiet)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -16,12 +16,18 @@ by ``depth · normal`` leaves them exactly touching; no shorter translation in a
 separates them. When they are apart ``depth`` is negative: ``−distance`` for box–sphere and
 box–capsule; for box–box the largest gap along the 15 axes (a lower bound of the distance).
 
+Contact rule of :func:`resolve`: a boat is in contact when ``depth > −skin_width`` (overlapping,
+or nearer than the skin); it is then moved by ``depth + skin_width`` along the normal, so it ends
+exactly ``skin_width`` away. (Pushing only true overlaps out by an extra skin would lift a boat
+held against a wall by a constant force a skin's width every time: a bounce that never dies.)
+
 Broad phase (boat–boat): a uniform grid on the water plane (x, z), built by sorting the boats by
 cell; each boat reads at most ``cell_capacity`` boats from each of the 9 cells around it, keeps
-the candidates whose bounding spheres touch, and keeps at most ``max_neighbors`` of them (those
-of lowest index). Every candidate that does not fit is counted in ``CollisionStats.overflow``:
-nothing is dropped silently. :func:`broad_phase_all_pairs` is the O(N²) reference with the same
-output. Shapes are static everywhere (masks, no boolean indexing).
+the candidates whose bounding spheres touch, and keeps at most ``max_neighbors`` of them (in cell
+order; sorted by index). The pairs (each once) are compacted into ``max_pairs`` slots for the
+narrow phase. Every candidate that does not fit a capacity is counted in
+``CollisionStats.overflow``: nothing is dropped silently. :func:`broad_phase_all_pairs` is the
+O(N²) reference with the same output. Shapes are static everywhere (masks, no boolean indexing).
 """
 
 from __future__ import annotations
@@ -98,10 +104,9 @@ class CollisionStats:
     """``overflow`` (int32): candidates that were not examined because a cell held more than
     ``cell_capacity`` boats, a boat had more than ``max_neighbors`` touching bounding spheres or
     the fleet more than ``max_pairs`` candidate pairs (the largest count of any pass; 0 means no
-    pair can have been missed); ``contacts`` (int32):
-    contacts found in the first pass (boat–obstacle contacts plus boat–boat pairs, each pair
-    once); ``oversize`` (int32): active boats whose bounding sphere is wider than
-    ``cell_size``."""
+    pair can have been missed); ``contacts`` (int32): contacts (overlaps, or nearer than the
+    skin) found in the first pass: boat–obstacle contacts plus boat–boat pairs, each pair once;
+    ``oversize`` (int32): active boats whose bounding sphere is wider than ``cell_size``."""
 
     overflow: Array
     contacts: Array
@@ -137,8 +142,9 @@ def _axis_eps(dtype) -> float:
     return float(jnp.finfo(dtype).eps) * 100.0
 
 
-def box_sphere(center: Array, half: Array, rot: Array, sphere_center: Array,
-               radius: Array) -> tuple[Array, Array]:
+def box_sphere(
+    center: Array, half: Array, rot: Array, sphere_center: Array, radius: Array
+) -> tuple[Array, Array]:
     """MSV of an oriented box (``center [3]``, ``half [3]``, ``rot [4]``) against a sphere.
 
     Outside the box the sphere's centre is ``d`` from its closest point and ``depth = r − d``
@@ -162,8 +168,9 @@ def box_sphere(center: Array, half: Array, rot: Array, sphere_center: Array,
     return wm.rotate(rot, n_local), depth
 
 
-def _sat(axes: Array, valid: Array, lo_a: Array, hi_a: Array, lo_b: Array,
-         hi_b: Array) -> tuple[Array, Array]:
+def _sat(
+    axes: Array, valid: Array, lo_a: Array, hi_a: Array, lo_b: Array, hi_b: Array
+) -> tuple[Array, Array]:
     """Smallest overlap of two sets of projection intervals ``[lo, hi]`` on unit ``axes [K, 3]``.
 
     Returns ``(normal, depth)``: moving A by ``depth`` along ``normal`` separates the intervals on
@@ -187,8 +194,9 @@ def _normalize_axes(raw: Array) -> tuple[Array, Array]:
     return raw * inv[:, None], valid
 
 
-def box_box(ca: Array, ha: Array, qa: Array, cb: Array, hb: Array,
-            qb: Array) -> tuple[Array, Array]:
+def box_box(
+    ca: Array, ha: Array, qa: Array, cb: Array, hb: Array, qb: Array
+) -> tuple[Array, Array]:
     """MSV of oriented box A against oriented box B by the separating axis theorem.
 
     The 15 axes (3 face normals of each box, 9 edge–edge cross products) are exactly the facet
@@ -247,8 +255,9 @@ def segment_box_closest(a: Array, b: Array, half: Array) -> tuple[Array, Array]:
     return t, _dot3(e, e)
 
 
-def box_capsule(center: Array, half: Array, rot: Array, cap_a: Array, cap_b: Array,
-                radius: Array) -> tuple[Array, Array]:
+def box_capsule(
+    center: Array, half: Array, rot: Array, cap_a: Array, cap_b: Array, radius: Array
+) -> tuple[Array, Array]:
     """MSV of an oriented box against a capsule (segment ``cap_a→cap_b`` of radius ``radius``).
 
     When the segment meets the box, the separating axes of box and segment (3 face normals, 3
@@ -315,8 +324,9 @@ def _compact(idx: Array, mask: Array, k: int, n: int) -> tuple[Array, Array]:
     return nbr, jnp.maximum(cs[:, -1] - k, 0).astype(jnp.int32)
 
 
-def broad_phase_grid(centers: Array, radii: Array, grid: BroadPhaseConfig,
-                     active: Array | None = None) -> tuple[Array, Array, Array]:
+def broad_phase_grid(
+    centers: Array, radii: Array, grid: BroadPhaseConfig, active: Array | None = None
+) -> tuple[Array, Array, Array]:
     """Boat pairs whose bounding spheres touch (``|c_i − c_j| ≤ r_i + r_j``), by a sorted grid.
 
     ``centers [N, 3]`` (m), ``radii [N]`` (m), ``active [N]`` (bool; inactive boats neither find
@@ -341,11 +351,14 @@ def broad_phase_grid(centers: Array, radii: Array, grid: BroadPhaseConfig,
     count = end - start
     slot = start[:, :, None] + jnp.arange(cap, dtype=jnp.int32)[None, None, :]  # [N, 9, cap]
     in_cell = jnp.arange(cap)[None, None, :] < count[:, :, None]
-    j = order[jnp.clip(slot, 0, n - 1)].reshape(n, 9 * cap)
+    slot = jnp.clip(slot, 0, n - 1).reshape(n, 9 * cap)
     in_cell = in_cell.reshape(n, 9 * cap)
+    j = order[slot]
+    # read the candidates' spheres from arrays in sorted order: a cell's boats are contiguous
+    sc, sr = centers[order], radii[order]
     i = jnp.arange(n, dtype=jnp.int32)[:, None]
     mask = in_cell & (j != i) & active[:, None]
-    mask = mask & _touching(centers[:, None, :], radii[:, None], centers[j], radii[j])
+    mask = mask & _touching(centers[:, None, :], radii[:, None], sc[slot], sr[slot])
     cell_over = jnp.sum(jnp.where(active[:, None], jnp.maximum(count - cap, 0), 0), axis=-1)
     nbr, nbr_over = _compact(j, mask, k, n)
     overflow = jnp.sum(cell_over + nbr_over).astype(jnp.int32)
@@ -353,8 +366,9 @@ def broad_phase_grid(centers: Array, radii: Array, grid: BroadPhaseConfig,
     return nbr, overflow, oversize
 
 
-def broad_phase_all_pairs(centers: Array, radii: Array, grid: BroadPhaseConfig,
-                          active: Array | None = None) -> tuple[Array, Array, Array]:
+def broad_phase_all_pairs(
+    centers: Array, radii: Array, grid: BroadPhaseConfig, active: Array | None = None
+) -> tuple[Array, Array, Array]:
     """The O(N²) reference of :func:`broad_phase_grid` (same outputs; ``oversize`` is 0 and only
     ``max_neighbors`` can overflow). Rows are processed in blocks of ``all_pairs_block``."""
     n = centers.shape[0]
@@ -381,8 +395,9 @@ def broad_phase_all_pairs(centers: Array, radii: Array, grid: BroadPhaseConfig,
     return nbr, jnp.sum(over).astype(jnp.int32), jnp.zeros((), jnp.int32)
 
 
-def broad_phase(centers: Array, radii: Array, grid: BroadPhaseConfig,
-                active: Array | None = None) -> tuple[Array, Array, Array]:
+def broad_phase(
+    centers: Array, radii: Array, grid: BroadPhaseConfig, active: Array | None = None
+) -> tuple[Array, Array, Array]:
     """Dispatch on ``grid.method`` (``"grid"`` or ``"all_pairs"``)."""
     if grid.method == "grid":
         return broad_phase_grid(centers, radii, grid, active)
@@ -404,8 +419,17 @@ def _static_response(v: Array, n: Array, e: Array, mu: Array) -> Array:
     return v + jn * n - _normalize3(vt) * x
 
 
-def _resolve_static_one(pos: Array, vel: Array, rot: Array, half: Array, obstacles: Shapes,
-                        skin: Array, e: Array, mu: Array, active: Array):
+def _resolve_static_one(
+    pos: Array,
+    vel: Array,
+    rot: Array,
+    half: Array,
+    obstacles: Shapes,
+    skin: Array,
+    e: Array,
+    mu: Array,
+    active: Array,
+):
     """One pass of one boat against every static obstacle, in turn (Gauss–Seidel, as the
     document's loop over the colliders that OverlapBox returns)."""
 
@@ -434,10 +458,12 @@ def _resolve_static_one(pos: Array, vel: Array, rot: Array, half: Array, obstacl
     carry = (pos, vel, jnp.zeros((), jnp.int32))
     o = obstacles
     carry, _ = jax.lax.scan(sph, carry, (o.sphere_center, o.sphere_radius, o.sphere_mask))
-    carry, _ = jax.lax.scan(box, carry, (o.box_center, o.box_half_extents, o.box_rotation,
-                                         o.box_mask))
-    carry, _ = jax.lax.scan(cap, carry, (o.capsule_a, o.capsule_b, o.capsule_radius,
-                                         o.capsule_mask))
+    carry, _ = jax.lax.scan(
+        box, carry, (o.box_center, o.box_half_extents, o.box_rotation, o.box_mask)
+    )
+    carry, _ = jax.lax.scan(
+        cap, carry, (o.capsule_a, o.capsule_b, o.capsule_radius, o.capsule_mask)
+    )
     return carry
 
 
@@ -504,11 +530,12 @@ def resolve(
     current model and kept for an angular response); ``obstacles``: static shapes or ``None``;
     ``active [N]`` (bool, default all): inactive boats are left alone and are invisible to others.
 
-    Per pass: the broad phase on the current positions; every boat–boat pair pushed apart along
-    its MSV by ``depth + skin`` shared by mass (Jacobi: all pairs at once), with the relative
-    normal velocity into the contact removed ``(1 + e)`` times and friction; then each boat
-    against the obstacles in turn (Gauss–Seidel), the obstacle being immovable. Rotations and
-    angular velocities are not changed.
+    Per pass: the broad phase on the current positions; every boat–boat pair in contact
+    (``depth > −skin``) pushed apart along its MSV by ``depth + skin`` shared by mass (Jacobi: all
+    pairs at once), with the relative normal velocity into the contact removed ``(1 + e)`` times
+    and Coulomb friction; then each boat against the obstacles in turn (Gauss–Seidel), the
+    obstacle being immovable. Rotations and angular velocities are not changed. Returns the
+    bodies (new ``position`` and ``velocity``) and :class:`CollisionStats`.
     """
     del centers_of_mass
     n = bodies.position.shape[0]
@@ -543,6 +570,7 @@ def resolve(
 
     z = jnp.zeros((), jnp.int32)
     pos, vel, overflow, contacts, oversize = jax.lax.fori_loop(
-        0, params.max_collision_iterations, one_pass, (bodies.position, bodies.velocity, z, z, z))
+        0, params.max_collision_iterations, one_pass, (bodies.position, bodies.velocity, z, z, z)
+    )
     out = bodies.replace(position=pos, velocity=vel)
     return out, CollisionStats(overflow=overflow, contacts=contacts, oversize=oversize)

@@ -122,7 +122,7 @@ def build_grid(
     inflate: float = 0.0,
     max_steer_steps: int = 32,
     max_iterations: int | None = None,
-    los_samples: int = 64,
+    los_samples: int = 32,
     dtype=None,
 ) -> NavGrid:
     """Occupancy grid over ``bounds = (x_min, z_min, x_max, z_max)`` (m) with square cells of
@@ -149,7 +149,7 @@ def make_grid(
     cell: float,
     max_steer_steps: int = 32,
     max_iterations: int | None = None,
-    los_samples: int = 64,
+    los_samples: int = 32,
     dtype=None,
 ) -> NavGrid:
     """A grid from an occupancy array ``blocked [H, W]`` (host side), with its escape field."""

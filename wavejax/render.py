@@ -40,7 +40,7 @@ _FAR_SEA = np.asarray([52, 104, 140], float)
 _DEEP = np.asarray([10, 52, 86], float)
 _CREST = np.asarray([96, 170, 204], float)
 _SUN = np.asarray([0.45, 0.80, 0.40]) / np.linalg.norm([0.45, 0.80, 0.40])
-_STATE_RGB = [tuple(int(c[i:i + 2], 16) for i in (1, 3, 5)) for c in viz.NPC_STATE_COLORS]
+_STATE_RGB = [tuple(int(c[i : i + 2], 16) for i in (1, 3, 5)) for c in viz.NPC_STATE_COLORS]
 _PLAYER_RGB = (255, 109, 0)
 _OBSTACLE_RGB = np.asarray([125, 118, 108], float)
 _WATER_TINT = np.asarray([40, 100, 135], float)
@@ -69,9 +69,16 @@ class Renderer:
     side length (m) of the chase camera's sea patch.
     """
 
-    def __init__(self, run, view: str = "both", size: tuple[int, int] | None = None,
-                 boat: int | None = None, grid: int = 160, chase_cells: int = 72,
-                 chase_extent: float | None = None):
+    def __init__(
+        self,
+        run,
+        view: str = "both",
+        size: tuple[int, int] | None = None,
+        boat: int | None = None,
+        grid: int = 160,
+        chase_cells: int = 72,
+        chase_extent: float | None = None,
+    ):
         if view not in ("both", "top", "chase"):
             raise ValueError(f"view must be both, top or chase, got {view!r}")
         self.run = viz.load_run(run)
@@ -89,16 +96,19 @@ class Renderer:
         self.pos = np.asarray(r.arrays["position"], float)
         self.rot = np.asarray(r.arrays["rotation"], float)
         self.sizes = r.hull_sizes()
-        self.state = (np.asarray(r.arrays["npc_state"]).astype(int) if "npc_state" in r.arrays
-                      else np.zeros(self.pos.shape[:2], int))
+        self.state = (
+            np.asarray(r.arrays["npc_state"]).astype(int)
+            if "npc_state" in r.arrays
+            else np.zeros(self.pos.shape[:2], int)
+        )
         self.amp = r.amplitude()
         self.time = r.time
         _, _, yaw = viz.euler(self.rot)
         self.yaw = yaw
         self.cam_yaw = self._smooth_yaw(yaw[:, self.boat], r.dt)
-        amp_sum = float(np.sum(np.asarray(r.profile.amplitude) * np.asarray(
-            r.profile.enabled))) * max(1e-6, float(np.max(np.abs(self.amp))) if self.amp.size
-                                       else 1.0)
+        amp_sum = float(
+            np.sum(np.asarray(r.profile.amplitude) * np.asarray(r.profile.enabled))
+        ) * max(1e-6, float(np.max(np.abs(self.amp))) if self.amp.size else 1.0)
         self.amp_scale = max(amp_sum, 0.05)
         self._window()
         length = float(self.sizes[self.boat, 2])
@@ -199,9 +209,16 @@ class Renderer:
             cxz, centre = self._chase_grid(i)
             parts.append(cxz.reshape(-1, 2))
             mws.append(np.zeros(parts[-1].shape[0], np.float32))
-        h = np.asarray(self._height(self.run.profile, np.float32(self.amp[i]),
-                                    np.concatenate(parts), np.float32(self.time[i]),
-                                    np.concatenate(mws)), float)
+        h = np.asarray(
+            self._height(
+                self.run.profile,
+                np.float32(self.amp[i]),
+                np.concatenate(parts),
+                np.float32(self.time[i]),
+                np.concatenate(mws),
+            ),
+            float,
+        )
         ht = hc = None
         k = 0
         if top:
@@ -275,15 +292,24 @@ class Renderer:
             fwd = np.asarray([math.sin(yaw[b]), math.cos(yaw[b])])
             rgt = np.asarray([math.cos(yaw[b]), -math.sin(yaw[b])])
             c = pos[b, [0, 2]]
-            corners = [c + fwd * hz * 1.25, c + rgt * hx + fwd * hz * 0.5, c + rgt * hx - fwd * hz,
-                       c - rgt * hx - fwd * hz, c - rgt * hx + fwd * hz * 0.5]
+            corners = [
+                c + fwd * hz * 1.25,
+                c + rgt * hx + fwd * hz * 0.5,
+                c + rgt * hx - fwd * hz,
+                c - rgt * hx - fwd * hz,
+                c - rgt * hx + fwd * hz * 0.5,
+            ]
             color = _PLAYER_RGB if b == self.run.player else _STATE_RGB[self.state[i, b] % 4]
-            draw.polygon([tuple(v) for v in px(np.asarray(corners))], fill=color + (255,),
-                         outline=(20, 20, 20, 255))
+            draw.polygon(
+                [tuple(v) for v in px(np.asarray(corners))],
+                fill=color + (255,),
+                outline=(20, 20, 20, 255),
+            )
         c = px(pos[self.boat, [0, 2]])
         rr = max(8.0, 3.0 * self.sizes[self.boat, 2] * sx)
-        draw.ellipse([c[0] - rr, c[1] - rr, c[0] + rr, c[1] + rr], outline=(255, 255, 255, 230),
-                     width=2)
+        draw.ellipse(
+            [c[0] - rr, c[1] - rr, c[0] + rr, c[1] + rr], outline=(255, 255, 255, 230), width=2
+        )
         self._label(draw, f"t = {self.time[i]:6.2f} s   top-down   {pos.shape[0]} boats")
         bar_m = _nice_length(0.25 * (hi[0] - lo[0]))
         y0 = ph - 14
@@ -330,8 +356,7 @@ class Renderer:
         sky = _SKY_TOP * (1 - sky_t) + _SKY_HORIZON * sky_t
         sea = np.broadcast_to(_FAR_SEA, (ph, 3))
         bg = np.where(rows < hz_v, sky, sea)
-        img = Image.fromarray(np.broadcast_to(bg[:, None, :], (ph, pw, 3)).astype(np.uint8),
-                              "RGB")
+        img = Image.fromarray(np.broadcast_to(bg[:, None, :], (ph, pw, 3)).astype(np.uint8), "RGB")
         draw = ImageDraw.Draw(img)
         prims: list[tuple[float, str, Any, tuple]] = []
 
@@ -341,8 +366,12 @@ class Renderer:
         _, hh, xz, centre = self.heights(i)
         verts = np.concatenate([xz[..., :1], hh[..., None], xz[..., 1:]], -1)  # [n+1, n+1, 3]
         scr, zc = project(verts)
-        q = [(slice(0, n), slice(0, n)), (slice(0, n), slice(1, n + 1)),
-             (slice(1, n + 1), slice(1, n + 1)), (slice(1, n + 1), slice(0, n))]
+        q = [
+            (slice(0, n), slice(0, n)),
+            (slice(0, n), slice(1, n + 1)),
+            (slice(1, n + 1), slice(1, n + 1)),
+            (slice(1, n + 1), slice(0, n)),
+        ]
         qs = np.stack([scr[a, b] for a, b in q], 2).reshape(-1, 4, 2)
         qz = np.stack([zc[a, b] for a, b in q], 2).reshape(-1, 4)
         qv = np.stack([verts[a, b] for a, b in q], 2).reshape(-1, 4, 3)
@@ -360,11 +389,13 @@ class Renderer:
         fog = np.clip((dist - 0.15 * ext) / (0.55 * ext), 0, 1)[:, None] ** 1.5
         col = col * (1 - fog) + _FAR_SEA * fog
         col = np.clip(col, 0, 255).astype(int)
-        ok = (qz.min(1) > 0.5) & (np.abs(qs[..., 0] - cx).min(1) < 2 * pw) & \
-            (np.abs(qs[..., 1] - cy).min(1) < 2 * ph)
+        ok = (
+            (qz.min(1) > 0.5)
+            & (np.abs(qs[..., 0] - cx).min(1) < 2 * pw)
+            & (np.abs(qs[..., 1] - cy).min(1) < 2 * ph)
+        )
         for k in np.nonzero(ok)[0]:
-            prims.append((float(qz[k].mean()), "poly", qs[k].ravel().tolist(),
-                          tuple(col[k])))
+            prims.append((float(qz[k].mean()), "poly", qs[k].ravel().tolist(), tuple(col[k])))
 
         # boats (drawn over the sea quads around them, the part below the local water height
         # tinted, so that the painter's order cannot bury them) and obstacles near the patch
@@ -374,11 +405,22 @@ class Renderer:
             p = self.pos[i, b]
             if np.hypot(*(p - centre3)[[0, 2]]) > reach:
                 continue
-            color = np.asarray(_PLAYER_RGB if b == self.run.player else
-                               _STATE_RGB[self.state[i, b] % 4], float)
+            color = np.asarray(
+                _PLAYER_RGB if b == self.run.player else _STATE_RGB[self.state[i, b] % 4], float
+            )
             wl = _grid_height(hh, xz, p[[0, 2]])
-            self._box(prims, project, eye, p, self.rot[i, b], 0.5 * self.sizes[b], color,
-                      bow=True, waterline=wl, on_top=b == self.boat)
+            self._box(
+                prims,
+                project,
+                eye,
+                p,
+                self.rot[i, b],
+                0.5 * self.sizes[b],
+                color,
+                bow=True,
+                waterline=wl,
+                on_top=b == self.boat,
+            )
         for kind, item in self._shapes:
             if kind != "obstacle":
                 continue
@@ -389,18 +431,24 @@ class Renderer:
                 draw.polygon(pts, fill=color)
             else:
                 x, y, rad = pts
-                draw.ellipse([x - rad, y - rad, x + rad, y + rad], fill=color,
-                             outline=(60, 56, 50))
+                draw.ellipse([x - rad, y - rad, x + rad, y + rad], fill=color, outline=(60, 56, 50))
         d2 = ImageDraw.Draw(img, "RGBA")
         st = viz.NPC_STATE_NAMES[self.state[i, self.boat] % 4]
-        spd = viz.horizontal_speed({k: self.run.arrays[k][i:i + 1] for k in
-                                    ("velocity", "position", "time") if k in self.run.arrays})
-        self._label(d2, f"t = {self.time[i]:6.2f} s   chase: boat {self.boat} ({st})   "
-                        f"{float(spd[0, self.boat]):4.1f} m/s")
+        a = self.run.arrays
+        spd = viz.horizontal_speed(
+            {
+                "time": a["time"][i : i + 1],
+                **{k: a[k][i : i + 1] for k in ("velocity", "position") if k in a},
+            }
+        )
+        self._label(
+            d2,
+            f"t = {self.time[i]:6.2f} s   chase: boat {self.boat} ({st})   "
+            f"{float(spd[0, self.boat]):4.1f} m/s",
+        )
         return img
 
-    def _box(self, prims, project, eye, p, q, half, color, bow=False, waterline=None,
-             on_top=False):
+    def _box(self, prims, project, eye, p, q, half, color, bow=False, waterline=None, on_top=False):
         """Add the visible faces of a box; with ``waterline`` (m) only what is above it, ordered
         by its nearest point (``on_top``: after everything)."""
         sx, sy, sz = half
@@ -409,8 +457,14 @@ class Renderer:
         scr, zc = project(world)
         if zc.min() <= 0.5:
             return
-        faces = [((0, 1, 3, 2), (-1, 0, 0)), ((4, 6, 7, 5), (1, 0, 0)), ((0, 4, 5, 1), (0, -1, 0)),
-                 ((2, 3, 7, 6), (0, 1, 0)), ((0, 2, 6, 4), (0, 0, -1)), ((1, 5, 7, 3), (0, 0, 1))]
+        faces = [
+            ((0, 1, 3, 2), (-1, 0, 0)),
+            ((4, 6, 7, 5), (1, 0, 0)),
+            ((0, 4, 5, 1), (0, -1, 0)),
+            ((2, 3, 7, 6), (0, 1, 0)),
+            ((0, 2, 6, 4), (0, 0, -1)),
+            ((1, 5, 7, 3), (0, 0, 1)),
+        ]
         for idx, ln in faces:
             nrm = viz._rotate(q, np.asarray(ln, float))
             centre = world[list(idx)].mean(0)
@@ -422,14 +476,22 @@ class Renderer:
                 c = 0.5 * c + 0.5 * np.asarray([245, 245, 235])
             rgb = tuple(int(v) for v in np.clip(c, 0, 255))
             if waterline is None:
-                prims.append((float(zc[list(idx)].mean()) - 0.01, "poly",
-                              scr[list(idx)].ravel().tolist(), rgb))
+                prims.append(
+                    (
+                        float(zc[list(idx)].mean()) - 0.01,
+                        "poly",
+                        scr[list(idx)].ravel().tolist(),
+                        rgb,
+                    )
+                )
                 continue
             face = world[list(idx)]
             depth = -1.0 if on_top else float(zc[list(idx)].min()) - 0.5
             under = tuple(int(v) for v in np.clip(0.35 * c + 0.65 * _WATER_TINT, 0, 255))
-            for part, col in ((_clip_above(face, waterline, below=True), under),
-                              (_clip_above(face, waterline), rgb)):
+            for part, col in (
+                (_clip_above(face, waterline, below=True), under),
+                (_clip_above(face, waterline), rgb),
+            ):
                 if len(part) >= 3:
                     prims.append((depth, "poly", project(part)[0].ravel().tolist(), col))
 
@@ -438,10 +500,20 @@ class Renderer:
         try:
             if shape == "box":
                 yaw = viz._yaw_of_shape(item)
-                q = np.asarray(item["rotation"], float) if "rotation" in item else np.asarray(
-                    [math.cos(yaw / 2), 0.0, math.sin(yaw / 2), 0.0])
-                self._box(prims, project, eye, np.asarray(item["center"], float), q,
-                          0.5 * np.asarray(item["size"], float), _OBSTACLE_RGB)
+                q = (
+                    np.asarray(item["rotation"], float)
+                    if "rotation" in item
+                    else np.asarray([math.cos(yaw / 2), 0.0, math.sin(yaw / 2), 0.0])
+                )
+                self._box(
+                    prims,
+                    project,
+                    eye,
+                    np.asarray(item["center"], float),
+                    q,
+                    0.5 * np.asarray(item["size"], float),
+                    _OBSTACLE_RGB,
+                )
                 return
             if shape == "sphere":
                 balls = [(np.asarray(item["center"], float), float(item["radius"]))]
@@ -460,8 +532,7 @@ class Renderer:
                 continue
             rad = f * r / zc
             shade = np.clip(_OBSTACLE_RGB * 0.9, 0, 255).astype(int)
-            prims.append((float(zc), "ball", (float(s[0]), float(s[1]), float(rad)),
-                          tuple(shade)))
+            prims.append((float(zc), "ball", (float(s[0]), float(s[1]), float(rad)), tuple(shade)))
 
 
 def _clip_above(poly: np.ndarray, y0: float, below: bool = False) -> np.ndarray:
@@ -488,8 +559,10 @@ def _grid_height(hh: np.ndarray, xz: np.ndarray, p) -> float:
     fz = np.clip((p[1] - o[1]) / cell, 0, hh.shape[0] - 1.001)
     i, j = int(fz), int(fx)
     u, v = fz - i, fx - j
-    return float((hh[i, j] * (1 - v) + hh[i, j + 1] * v) * (1 - u)
-                 + (hh[i + 1, j] * (1 - v) + hh[i + 1, j + 1] * v) * u)
+    return float(
+        (hh[i, j] * (1 - v) + hh[i, j + 1] * v) * (1 - u)
+        + (hh[i + 1, j] * (1 - v) + hh[i + 1, j + 1] * v) * u
+    )
 
 
 def _nice_length(x: float) -> float:
@@ -506,8 +579,15 @@ def render_frame(run, index: int = -1, view: str = "both", size=None, boat=None,
     return r.frame(index % r.num_frames)
 
 
-def write_frames(frames, out: str, fps: float, size: tuple[int, int], total: int | None = None,
-                 progress: bool = True, desc: str = "render") -> int:
+def write_frames(
+    frames,
+    out: str,
+    fps: float,
+    size: tuple[int, int],
+    total: int | None = None,
+    progress: bool = True,
+    desc: str = "render",
+) -> int:
     """Write PIL frames (an iterable) to ``out`` (``.mp4`` via imageio-ffmpeg, ``.gif`` via
     Pillow) at ``fps``; returns the number of frames written."""
     from tqdm import tqdm
@@ -527,8 +607,15 @@ def write_frames(frames, out: str, fps: float, size: tuple[int, int], total: int
         bar.close()
         if not pal:
             raise ValueError("no frames to write")
-        pal[0].save(out, save_all=True, append_images=pal[1:], duration=max(10, round(1000 / fps)),
-                    loop=0, optimize=False, disposal=1)
+        pal[0].save(
+            out,
+            save_all=True,
+            append_images=pal[1:],
+            duration=max(10, round(1000 / fps)),
+            loop=0,
+            optimize=False,
+            disposal=1,
+        )
         return count
     if ext in (".mp4", ".m4v", ".mov", ".mkv"):
         import imageio_ffmpeg
@@ -536,10 +623,20 @@ def write_frames(frames, out: str, fps: float, size: tuple[int, int], total: int
         w, h = size
         import warnings
 
-        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
-        gen = imageio_ffmpeg.write_frames(out, (w, h), fps=float(fps), codec="libx264",
-                                          pix_fmt_in="rgb24", pix_fmt_out="yuv420p", quality=7,
-                                          macro_block_size=16, ffmpeg_log_level="error")
+        warnings.filterwarnings(
+            "ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning
+        )
+        gen = imageio_ffmpeg.write_frames(
+            out,
+            (w, h),
+            fps=float(fps),
+            codec="libx264",
+            pix_fmt_in="rgb24",
+            pix_fmt_out="yuv420p",
+            quality=7,
+            macro_block_size=16,
+            ffmpeg_log_level="error",
+        )
         gen.send(None)
         try:
             for im in frames:
@@ -554,11 +651,22 @@ def write_frames(frames, out: str, fps: float, size: tuple[int, int], total: int
     raise ValueError(f"unknown video format {ext!r}: use .mp4 or .gif")
 
 
-def render_video(run, out: str, view: str = "both", size=None, boat: int | None = None,
-                 stride: int = 1, fps: float | None = None, start: int = 0,
-                 stop: int | None = None, progress: bool = True, grid: int = 160,
-                 chase_cells: int = 72, scenario: str | None = None,
-                 profile: str | None = None) -> dict:
+def render_video(
+    run,
+    out: str,
+    view: str = "both",
+    size=None,
+    boat: int | None = None,
+    stride: int = 1,
+    fps: float | None = None,
+    start: int = 0,
+    stop: int | None = None,
+    progress: bool = True,
+    grid: int = 160,
+    chase_cells: int = 72,
+    scenario: str | None = None,
+    profile: str | None = None,
+) -> dict:
     """Render a trajectory to ``out`` (``.mp4`` or ``.gif``). Frames are steps
     ``start:stop:stride``; ``fps`` defaults to the trajectory's rate ``1 / (dt · stride)``.
     ``scenario`` / ``profile``: see :func:`wavejax.viz.load_run`. Returns a summary dict."""
@@ -573,8 +681,23 @@ def render_video(run, out: str, view: str = "both", size=None, boat: int | None 
         raise ValueError("no frames selected")
     rate = 1.0 / (run.dt * stride) if fps is None else float(fps)
     t0 = _time.perf_counter()
-    n = write_frames((r.frame(i) for i in idx), out, rate, r.size, total=len(idx),
-                     progress=progress, desc=os.path.basename(out))
-    return {"out": out, "frames": n, "fps": rate, "size": list(r.size), "view": view,
-            "boat": r.boat, "seconds": round(_time.perf_counter() - t0, 2),
-            "profile": run.profile_source, "notes": run.notes}
+    n = write_frames(
+        (r.frame(i) for i in idx),
+        out,
+        rate,
+        r.size,
+        total=len(idx),
+        progress=progress,
+        desc=os.path.basename(out),
+    )
+    return {
+        "out": out,
+        "frames": n,
+        "fps": rate,
+        "size": list(r.size),
+        "view": view,
+        "boat": r.boat,
+        "seconds": round(_time.perf_counter() - t0, 2),
+        "profile": run.profile_source,
+        "notes": run.notes,
+    }

@@ -30,10 +30,25 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Run", "load_run", "resolve_profile", "resolve_path", "boat_layout", "euler",
-           "heave_pitch_roll", "horizontal_speed", "plot_fleet_map", "plot_boat_series",
-           "plot_npc_timeline", "plot_sea_state", "plot_all", "demo_trajectory",
-           "NPC_STATE_NAMES", "TWEENER_PHASE_NAMES", "DEFAULT_HULL_SIZE"]
+__all__ = [
+    "Run",
+    "load_run",
+    "resolve_profile",
+    "resolve_path",
+    "boat_layout",
+    "euler",
+    "heave_pitch_roll",
+    "horizontal_speed",
+    "plot_fleet_map",
+    "plot_boat_series",
+    "plot_npc_timeline",
+    "plot_sea_state",
+    "plot_all",
+    "demo_trajectory",
+    "NPC_STATE_NAMES",
+    "TWEENER_PHASE_NAMES",
+    "DEFAULT_HULL_SIZE",
+]
 
 NPC_STATE_NAMES = ("idle", "follow_path", "chase", "anchor")
 NPC_STATE_COLORS = ("#9e9e9e", "#2e7d32", "#c62828", "#f9a825")
@@ -66,8 +81,9 @@ def _config_roots(start: str) -> list[str]:
         d = parent
 
 
-def search_dirs(config: dict, trajectory_path: str | None = None,
-                scenario_file: str | None = None) -> list[str]:
+def search_dirs(
+    config: dict, trajectory_path: str | None = None, scenario_file: str | None = None
+) -> list[str]:
     """Folders that relative paths in ``config`` are tried against, in order.
 
     1. the scenario file's folder and its ``configs/`` ancestors, when known: ``scenario_file``,
@@ -78,8 +94,12 @@ def search_dirs(config: dict, trajectory_path: str | None = None,
     """
     dirs: list[str] = []
     res = config.get("resolved", {}) if isinstance(config.get("resolved"), dict) else {}
-    for f in (scenario_file, res.get("scenario_file"), config.get("scenario_file"),
-              config.get("file")):
+    for f in (
+        scenario_file,
+        res.get("scenario_file"),
+        config.get("scenario_file"),
+        config.get("file"),
+    ):
         if isinstance(f, str) and f:
             dirs += _config_roots(os.path.dirname(os.path.abspath(f)))
     if trajectory_path:
@@ -135,8 +155,11 @@ def resolve_profile(config: dict, dirs: list[str], override: str | None = None):
         return cfgio.load_profile(override), os.path.abspath(override), notes
     res = config.get("resolved", {}) if isinstance(config.get("resolved"), dict) else {}
     if isinstance(res.get("profile"), dict):
-        return _profile_from_mapping(res["profile"], "<trajectory resolved.profile>"), \
-            "embedded", notes
+        return (
+            _profile_from_mapping(res["profile"], "<trajectory resolved.profile>"),
+            "embedded",
+            notes,
+        )
     sea = config.get("sea", {}) or {}
     spec = sea.get("profile", REFERENCE_PROFILE_PATH) if isinstance(sea, dict) else None
     if spec in (None, "calm"):
@@ -145,8 +168,10 @@ def resolve_profile(config: dict, dirs: list[str], override: str | None = None):
         return _profile_from_mapping(spec, "<trajectory sea.profile>"), "inline", notes
     path = resolve_path(str(spec), dirs)
     if path is None:
-        notes.append(f"wave profile {spec!r} not found (searched {len(dirs)} folders); using the "
-                     "reference profile (SPEC §3.4)")
+        notes.append(
+            f"wave profile {spec!r} not found (searched {len(dirs)} folders); using the "
+            "reference profile (SPEC §3.4)"
+        )
         return waves.reference_profile(), "reference (fallback)", notes
     if path.endswith(".asset"):
         from wavejax import unity
@@ -166,8 +191,11 @@ def boat_layout(config: dict, num_boats: int) -> tuple[list[str | None], list[st
             continue
         c = b.get("count", 1)
         c = int(c) if isinstance(c, (int, float)) and not isinstance(c, bool) else 1
-        drv = b.get("driver") or ("npc" if ("route" in b or "chase_target" in b)
-                                  else ("input" if "inputs" in b else "none"))
+        drv = b.get("driver") or (
+            "npc"
+            if ("route" in b or "chase_target" in b)
+            else ("input" if "inputs" in b else "none")
+        )
         ents.append((b, c, drv))
     total = sum(c for _, c, _ in ents)
     if ents and total != num_boats:
@@ -178,7 +206,7 @@ def boat_layout(config: dict, num_boats: int) -> tuple[list[str | None], list[st
             tot = sum(ents[i][1] for i in scal)
             new = [max(1, int(round(ents[i][1] * want / tot))) for i in scal]
             new[-1] += want - sum(new)
-            for i, c in zip(scal, new):
+            for i, c in zip(scal, new, strict=True):
                 ents[i] = (ents[i][0], c, ents[i][2])
     types: list[str | None] = []
     drivers: list[str] = []
@@ -187,8 +215,10 @@ def boat_layout(config: dict, num_boats: int) -> tuple[list[str | None], list[st
         drivers += [d] * c
     if len(types) != num_boats:
         if ents:
-            notes.append(f"the config's boats list gives {len(types)} boats, the trajectory has "
-                         f"{num_boats}: boat types unknown")
+            notes.append(
+                f"the config's boats list gives {len(types)} boats, the trajectory has "
+                f"{num_boats}: boat types unknown"
+            )
         return [None] * num_boats, ["unknown"] * num_boats, notes
     return types, drivers, notes
 
@@ -277,8 +307,10 @@ class Run:
         hm = sea.get("height_mode", 0)
         hm = {"iterate": 0, "exact": 1}.get(hm, hm)
         it = sea.get("height_iterations", 4)
-        return waves.SamplingConfig(height_mode=int(hm) if hm in (0, 1) else 0,
-                                    height_iterations=int(it) if isinstance(it, int) else 4)
+        return waves.SamplingConfig(
+            height_mode=int(hm) if hm in (0, 1) else 0,
+            height_iterations=int(it) if isinstance(it, int) else 4,
+        )
 
     def amplitude(self) -> np.ndarray:
         """``[T]`` the amplitude multiplier per step: recorded, else the profile's own."""
@@ -288,8 +320,9 @@ class Run:
         return np.full(self.num_steps, float(np.asarray(self.profile.amplitude_multiplier)))
 
 
-def load_run(source, config: dict | None = None, scenario_file: str | None = None,
-             profile: str | None = None) -> Run:
+def load_run(
+    source, config: dict | None = None, scenario_file: str | None = None, profile: str | None = None
+) -> Run:
     """Load a trajectory (a path, or an arrays dict with ``config``) and resolve its files.
 
     ``scenario_file``: the scenario the trajectory came from (for relative paths; see
@@ -324,8 +357,10 @@ def load_run(source, config: dict | None = None, scenario_file: str | None = Non
                 continue
             p = resolve_path(str(rel), dirs)
             if p is None:
-                notes.append(f"boat type {name!r}: file {rel!r} not found; hull size "
-                             f"{list(DEFAULT_HULL_SIZE)} assumed")
+                notes.append(
+                    f"boat type {name!r}: file {rel!r} not found; hull size "
+                    f"{list(DEFAULT_HULL_SIZE)} assumed"
+                )
                 type_data[name] = {}
                 continue
             try:
@@ -335,9 +370,17 @@ def load_run(source, config: dict | None = None, scenario_file: str | None = Non
                 type_data[name] = {}
     for msg in notes:
         warnings.warn(msg, stacklevel=2)
-    return Run(arrays={k: np.asarray(v) for k, v in arrays.items()}, config=config, path=path,
-               profile=prof, profile_source=src, types=types, drivers=drivers,
-               type_data=type_data, notes=notes)
+    return Run(
+        arrays={k: np.asarray(v) for k, v in arrays.items()},
+        config=config,
+        path=path,
+        profile=prof,
+        profile_source=src,
+        types=types,
+        drivers=drivers,
+        type_data=type_data,
+        notes=notes,
+    )
 
 
 # ----------------------------------------------------------------------------- derived series
@@ -435,8 +478,12 @@ def shape_outline(item: dict, segments: int = 48) -> np.ndarray | None:
             h = segments // 2
             t1 = np.linspace(ang - np.pi / 2, ang + np.pi / 2, h)
             t2 = np.linspace(ang + np.pi / 2, ang + 3 * np.pi / 2, h)
-            return np.concatenate([b + r * np.stack([np.cos(t1), np.sin(t1)], -1),
-                                   a + r * np.stack([np.cos(t2), np.sin(t2)], -1)])
+            return np.concatenate(
+                [
+                    b + r * np.stack([np.cos(t1), np.sin(t1)], -1),
+                    a + r * np.stack([np.cos(t2), np.sin(t2)], -1),
+                ]
+            )
     except (KeyError, TypeError, ValueError):
         return None
     return None
@@ -448,8 +495,10 @@ def routes_of(config: dict) -> dict[str, tuple[np.ndarray, bool]]:
     for name, r in (config.get("routes") or {}).items():
         if isinstance(r, dict) and isinstance(r.get("waypoints"), list) and r["waypoints"]:
             try:
-                out[name] = (np.asarray(r["waypoints"], float).reshape(-1, 2),
-                             bool(r.get("ping_pong", False)))
+                out[name] = (
+                    np.asarray(r["waypoints"], float).reshape(-1, 2),
+                    bool(r.get("ping_pong", False)),
+                )
             except (TypeError, ValueError):
                 continue
     return out
@@ -461,8 +510,14 @@ def _type_colors(run: Run) -> dict:
     return {t: palette[i % len(palette)] for i, t in enumerate(names)}
 
 
-def plot_fleet_map(run, out: str | None = None, sea_time: float | None = None,
-                   max_tracks: int = 400, dpi: int = 110, ax=None):
+def plot_fleet_map(
+    run,
+    out: str | None = None,
+    sea_time: float | None = None,
+    max_tracks: int = 400,
+    dpi: int = 110,
+    ax=None,
+):
     """Top-down map (x right, z up): boat tracks (colored by type, the player in orange, start o,
     end ▲), routes (dashed, waypoints numbered), obstacles (grey), influence areas (blue, with
     their target amplitude). ``sea_time`` (s): shade the sea height at that time underneath."""
@@ -471,16 +526,15 @@ def plot_fleet_map(run, out: str | None = None, sea_time: float | None = None,
     from matplotlib.collections import LineCollection
     from matplotlib.patches import Polygon
 
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(7.5, 6.5), layout="constrained")
-    else:
-        fig = ax.figure
     pos = np.asarray(run.arrays["position"], float)
     xs, zs = [pos[..., 0].ravel()], [pos[..., 2].ravel()]
     cfg = run.config
     obstacles = cfg.get("obstacles") or []
-    areas = ((cfg.get("sea") or {}).get("influence_areas") or []) if isinstance(
-        cfg.get("sea"), dict) else []
+    areas = (
+        ((cfg.get("sea") or {}).get("influence_areas") or [])
+        if isinstance(cfg.get("sea"), dict)
+        else []
+    )
     outlines = []
     for item, kind in [(o, "obstacle") for o in obstacles] + [(a, "area") for a in areas]:
         poly = shape_outline(item) if isinstance(item, dict) else None
@@ -497,34 +551,77 @@ def plot_fleet_map(run, out: str | None = None, sea_time: float | None = None,
     hi = np.asarray([x_all.max(), z_all.max()])
     pad = 0.06 * max(float(np.max(hi - lo)), 20.0)
     lo, hi = lo - pad, hi + pad
+    if ax is None:
+        aspect = float((hi[1] - lo[1]) / (hi[0] - lo[0]))
+        fig, ax = plt.subplots(
+            figsize=(7.5, min(9.0, max(4.0, 6.2 * aspect + 1.0))), layout="constrained"
+        )
+    else:
+        fig = ax.figure
     if sea_time is not None:
         h = sea_heights(run, lo, hi, 220, float(sea_time))
-        ax.imshow(h, origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="Blues_r",
-                  alpha=0.55, zorder=0, interpolation="bilinear")
+        ax.imshow(
+            h,
+            origin="lower",
+            extent=(lo[0], hi[0], lo[1], hi[1]),
+            cmap="Blues_r",
+            alpha=0.55,
+            zorder=0,
+            interpolation="bilinear",
+        )
     for poly, kind, item in outlines:
         if kind == "area":
-            ax.add_patch(Polygon(poly, closed=True, facecolor="#64b5f6", alpha=0.25,
-                                 edgecolor="#1565c0", lw=1.2, zorder=1))
+            ax.add_patch(
+                Polygon(
+                    poly,
+                    closed=True,
+                    facecolor="#64b5f6",
+                    alpha=0.25,
+                    edgecolor="#1565c0",
+                    lw=1.2,
+                    zorder=1,
+                )
+            )
             c = poly.mean(0)
-            ax.annotate(f"A={item.get('target_amplitude', '?')}", c, ha="center", va="center",
-                        fontsize=8, color="#0d47a1", zorder=6)
+            ax.annotate(
+                f"A={item.get('target_amplitude', '?')}",
+                c,
+                ha="center",
+                va="center",
+                fontsize=8,
+                color="#0d47a1",
+                zorder=6,
+            )
         else:
-            ax.add_patch(Polygon(poly, closed=True, facecolor="#757575", edgecolor="#212121",
-                                 lw=1.0, zorder=4))
+            ax.add_patch(
+                Polygon(
+                    poly, closed=True, facecolor="#757575", edgecolor="#212121", lw=1.0, zorder=4
+                )
+            )
     for name, (wp, ping) in routes.items():
         pts = wp if ping or len(wp) < 3 else np.vstack([wp, wp[:1]])
         ax.plot(pts[:, 0], pts[:, 1], ls="--", lw=1.0, color="#424242", zorder=2)
         ax.scatter(wp[:, 0], wp[:, 1], s=16, color="#424242", zorder=3)
         for i, p in enumerate(wp):
-            ax.annotate(f"{name}[{i}]", p, xytext=(3, 3), textcoords="offset points",
-                        fontsize=7, color="#424242")
+            ax.annotate(
+                f"{name}[{i}]",
+                p,
+                xytext=(3, 3),
+                textcoords="offset points",
+                fontsize=7,
+                color="#424242",
+            )
     colors = _type_colors(run)
     n = run.num_boats
     player = run.player
     idx = np.arange(n)
     if n > max_tracks:
-        idx = np.unique(np.r_[np.linspace(0, n - 1, max_tracks).astype(int),
-                              [player] if player is not None else []]).astype(int)
+        idx = np.unique(
+            np.r_[
+                np.linspace(0, n - 1, max_tracks).astype(int),
+                [player] if player is not None else [],
+            ]
+        ).astype(int)
     segs, cols = [], []
     for i in idx:
         if i == player:
@@ -534,25 +631,47 @@ def plot_fleet_map(run, out: str | None = None, sea_time: float | None = None,
     if segs:
         ax.add_collection(LineCollection(segs, colors=cols, linewidths=0.8, alpha=0.7, zorder=5))
     if player is not None:
-        ax.plot(pos[:, player, 0], pos[:, player, 2], color="#ff6d00", lw=2.0, zorder=7,
-                label=f"player (boat {player})")
+        ax.plot(
+            pos[:, player, 0],
+            pos[:, player, 2],
+            color="#ff6d00",
+            lw=2.0,
+            zorder=7,
+            label=f"player (boat {player})",
+        )
     _, _, yaw = euler(run.arrays["rotation"][-1])
-    ax.scatter(pos[0, idx, 0], pos[0, idx, 2], s=8, facecolor="none", edgecolor="#263238",
-               lw=0.6, zorder=6)
-    ax.scatter(pos[-1, idx, 0], pos[-1, idx, 2], s=22, c=[colors.get(run.types[i], "#1565c0")
-                                                          if i != player else "#ff6d00"
-                                                          for i in idx],
-               marker=(3, 0, 0), zorder=8)
-    ax.quiver(pos[-1, idx, 0], pos[-1, idx, 2], np.sin(yaw[idx]), np.cos(yaw[idx]),
-              angles="xy", scale_units="inches", scale=4.0, width=0.003, color="#263238",
-              zorder=8)
+    ax.scatter(
+        pos[0, idx, 0], pos[0, idx, 2], s=8, facecolor="none", edgecolor="#263238", lw=0.6, zorder=6
+    )
+    ax.scatter(
+        pos[-1, idx, 0],
+        pos[-1, idx, 2],
+        s=22,
+        c=[colors.get(run.types[i], "#1565c0") if i != player else "#ff6d00" for i in idx],
+        marker=(3, 0, 0),
+        zorder=8,
+    )
+    ax.quiver(
+        pos[-1, idx, 0],
+        pos[-1, idx, 2],
+        np.sin(yaw[idx]),
+        np.cos(yaw[idx]),
+        angles="xy",
+        scale_units="inches",
+        scale=4.0,
+        width=0.003,
+        color="#263238",
+        zorder=8,
+    )
     for t, c in colors.items():
-        ax.plot([], [], color=c, lw=1.5, label=f"type {t}")
+        if any(run.types[i] == t and i != player for i in idx):
+            ax.plot([], [], color=c, lw=1.5, label=f"type {t}")
     ax.plot([], [], ls="--", color="#424242", label="routes")
     ax.add_patch(Polygon(np.zeros((3, 2)), facecolor="#757575", label="obstacles"))
     if areas:
-        ax.add_patch(Polygon(np.zeros((3, 2)), facecolor="#64b5f6", alpha=0.4,
-                             label="influence areas"))
+        ax.add_patch(
+            Polygon(np.zeros((3, 2)), facecolor="#64b5f6", alpha=0.4, label="influence areas")
+        )
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
@@ -587,17 +706,34 @@ def plot_boat_series(run, boats=None, out: str | None = None, dpi: int = 110):
     a = run.arrays
     heave, pitch, roll = heave_pitch_roll(a)
     speed = horizontal_speed(a)
-    rows = [("heave (m)", heave), ("pitch (deg)", pitch), ("roll (deg)", roll),
-            ("speed (m/s)", speed)]
-    rows.append(("submerged ratio", np.asarray(a["submerged_ratio"], float))
-                if "submerged_ratio" in a else ("submerged ratio", None))
-    rows.append(("|force| (kN)", np.linalg.norm(np.asarray(a["force"], float), axis=-1) / 1e3)
-                if "force" in a else ("|force| (kN)", None))
+    rows = [
+        ("heave (m)", heave),
+        ("pitch (deg)", pitch),
+        ("roll (deg)", roll),
+        ("speed (m/s)", speed),
+    ]
+    rows.append(
+        ("submerged ratio", np.asarray(a["submerged_ratio"], float))
+        if "submerged_ratio" in a
+        else ("submerged ratio", None)
+    )
+    rows.append(
+        ("|force| (kN)", np.linalg.norm(np.asarray(a["force"], float), axis=-1) / 1e3)
+        if "force" in a
+        else ("|force| (kN)", None)
+    )
     fig, axes = plt.subplots(len(rows), 1, figsize=(8, 10), sharex=True, layout="constrained")
-    for ax, (label, data) in zip(axes, rows):
+    for ax, (label, data) in zip(axes, rows, strict=True):
         if data is None:
-            ax.text(0.5, 0.5, "not recorded in this trajectory", ha="center", va="center",
-                    transform=ax.transAxes, color="#757575")
+            ax.text(
+                0.5,
+                0.5,
+                "not recorded in this trajectory",
+                ha="center",
+                va="center",
+                transform=ax.transAxes,
+                color="#757575",
+            )
         else:
             for b in boats:
                 who = "player" if b == run.player else (run.types[b] or "boat")
@@ -610,8 +746,7 @@ def plot_boat_series(run, boats=None, out: str | None = None, dpi: int = 110):
     return _finish(fig, out, dpi)
 
 
-def plot_npc_timeline(run, boats=None, max_boats: int = 80, out: str | None = None,
-                      dpi: int = 110):
+def plot_npc_timeline(run, boats=None, max_boats: int = 80, out: str | None = None, dpi: int = 110):
     """NPC states (idle, follow_path, chase, anchor) over time: the number of boats in each state
     (stacked) and one row per boat (``boats``: default the NPC-driven boats, at most
     ``max_boats`` of them, evenly picked)."""
@@ -621,12 +756,25 @@ def plot_npc_timeline(run, boats=None, max_boats: int = 80, out: str | None = No
     from matplotlib.patches import Patch
 
     t = run.time
-    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, layout="constrained",
-                                   gridspec_kw={"height_ratios": [1, 2]})
+    fig, (ax0, ax1) = plt.subplots(
+        2,
+        1,
+        figsize=(8, 6.5),
+        sharex=True,
+        layout="constrained",
+        gridspec_kw={"height_ratios": [1, 2]},
+    )
     if "npc_state" not in run.arrays:
         for ax in (ax0, ax1):
-            ax.text(0.5, 0.5, "npc_state not recorded in this trajectory", ha="center",
-                    va="center", transform=ax.transAxes, color="#757575")
+            ax.text(
+                0.5,
+                0.5,
+                "npc_state not recorded in this trajectory",
+                ha="center",
+                va="center",
+                transform=ax.transAxes,
+                color="#757575",
+            )
         return _finish(fig, out, dpi)
     s = np.asarray(run.arrays["npc_state"]).astype(int)
     if boats is None:
@@ -644,16 +792,36 @@ def plot_npc_timeline(run, boats=None, max_boats: int = 80, out: str | None = No
     cmap = ListedColormap(NPC_STATE_COLORS)
     norm = BoundaryNorm(np.arange(-0.5, len(NPC_STATE_NAMES) + 0.5), cmap.N)
     dt = run.dt
-    ax1.imshow(sel.T, aspect="auto", interpolation="nearest", cmap=cmap, norm=norm,
-               extent=(t[0] - dt / 2 if len(t) else 0, t[-1] + dt / 2 if len(t) else 1,
-                       len(boats) - 0.5, -0.5))
-    if len(boats) <= 30:
-        ax1.set_yticks(range(len(boats)), [str(b) for b in boats], fontsize=7)
+    ax1.imshow(
+        sel.T,
+        aspect="auto",
+        interpolation="nearest",
+        cmap=cmap,
+        norm=norm,
+        extent=(
+            t[0] - dt / 2 if len(t) else 0,
+            t[-1] + dt / 2 if len(t) else 1,
+            len(boats) - 0.5,
+            -0.5,
+        ),
+    )
+    ticks = (
+        list(range(len(boats)))
+        if len(boats) <= 30
+        else sorted({int(x) for x in np.linspace(0, len(boats) - 1, 7).round()})
+    )
+    ax1.set_yticks(ticks, [str(boats[k]) for k in ticks], fontsize=7)
     ax1.set_ylabel("boat")
     ax1.set_xlabel("time (s)")
-    ax1.legend(handles=[Patch(color=c, label=n) for n, c in zip(NPC_STATE_NAMES,
-                                                                 NPC_STATE_COLORS)],
-               loc="upper right", fontsize=7, ncol=4, framealpha=0.85)
+    ax1.legend(
+        handles=[
+            Patch(color=c, label=n) for n, c in zip(NPC_STATE_NAMES, NPC_STATE_COLORS, strict=True)
+        ],
+        loc="upper right",
+        fontsize=7,
+        ncol=4,
+        framealpha=0.85,
+    )
     return _finish(fig, out, dpi)
 
 
@@ -672,17 +840,30 @@ def plot_sea_state(run, out: str | None = None, dpi: int = 110):
             ax0.plot(t, amp[:, 0], color="#1565c0", lw=1.4, label="amplitude multiplier")
         else:  # per-boat amplitudes (amplitude_mode per_boat)
             ax0.plot(t, amp.mean(1), color="#1565c0", lw=1.4, label="mean over boats")
-            ax0.fill_between(t, amp.min(1), amp.max(1), color="#1565c0", alpha=0.2,
-                             label="min..max")
+            ax0.fill_between(
+                t, amp.min(1), amp.max(1), color="#1565c0", alpha=0.2, label="min..max"
+            )
         ax0.legend(loc="best", fontsize=8)
     else:
-        ax0.text(0.5, 0.5, "amplitude not recorded in this trajectory\n(the profile's "
-                 f"multiplier is {float(np.asarray(run.profile.amplitude_multiplier)):g})",
-                 ha="center", va="center", transform=ax0.transAxes, color="#757575")
+        ax0.text(
+            0.5,
+            0.5,
+            "amplitude not recorded in this trajectory\n(the profile's "
+            f"multiplier is {float(np.asarray(run.profile.amplitude_multiplier)):g})",
+            ha="center",
+            va="center",
+            transform=ax0.transAxes,
+            color="#757575",
+        )
     sea = run.config.get("sea") or {}
     if isinstance(sea, dict) and "ocean_max_amplitude" in sea:
-        ax0.axhline(float(sea["ocean_max_amplitude"]), color="#9e9e9e", ls=":", lw=1,
-                    label="ocean_max_amplitude")
+        ax0.axhline(
+            float(sea["ocean_max_amplitude"]),
+            color="#9e9e9e",
+            ls=":",
+            lw=1,
+            label="ocean_max_amplitude",
+        )
     ax0.set_ylabel("amplitude ×")
     ax0.grid(alpha=0.3)
     ax0.set_title("wave manager and tweener")
@@ -695,14 +876,26 @@ def plot_sea_state(run, out: str | None = None, dpi: int = 110):
         drew = True
     if "tweener_progress" in a:
         ax2 = ax1.twinx() if drew else ax1
-        ax2.plot(t, np.asarray(a["tweener_progress"], float).reshape(len(t), -1)[:, 0],
-                 color="#ef6c00", lw=1.2, label="progress u")
+        ax2.plot(
+            t,
+            np.asarray(a["tweener_progress"], float).reshape(len(t), -1)[:, 0],
+            color="#ef6c00",
+            lw=1.2,
+            label="progress u",
+        )
         ax2.set_ylabel("progress u")
         ax2.set_ylim(-0.05, 1.05)
         drew = True
     if not drew:
-        ax1.text(0.5, 0.5, "tweener_phase not recorded in this trajectory", ha="center",
-                 va="center", transform=ax1.transAxes, color="#757575")
+        ax1.text(
+            0.5,
+            0.5,
+            "tweener_phase not recorded in this trajectory",
+            ha="center",
+            va="center",
+            transform=ax1.transAxes,
+            color="#757575",
+        )
     ax1.set_ylabel("tweener")
     ax1.set_xlabel("time (s)")
     ax1.grid(alpha=0.3)
@@ -717,10 +910,12 @@ def plot_all(run, out_dir: str, boats=None, prefix: str = "", dpi: int = 110) ->
     plt = _plt()
     os.makedirs(out_dir, exist_ok=True)
     paths = {}
-    for name, fn, kw in (("fleet_map", plot_fleet_map, {}),
-                         ("boat_series", plot_boat_series, {"boats": boats}),
-                         ("npc_timeline", plot_npc_timeline, {}),
-                         ("sea_state", plot_sea_state, {})):
+    for name, fn, kw in (
+        ("fleet_map", plot_fleet_map, {}),
+        ("boat_series", plot_boat_series, {"boats": boats}),
+        ("npc_timeline", plot_npc_timeline, {}),
+        ("sea_state", plot_sea_state, {}),
+    ):
         p = os.path.join(out_dir, f"{prefix}{name}.png")
         fig = fn(run, out=p, dpi=dpi, **kw)
         plt.close(fig)
@@ -751,8 +946,15 @@ def height_fn(sampling):
     return _HEIGHT_FNS[sampling]
 
 
-def sea_heights(run: Run, lo, hi, res: int, t: float, amplitude: float | None = None,
-                min_wavelength: float | None = None) -> np.ndarray:
+def sea_heights(
+    run: Run,
+    lo,
+    hi,
+    res: int,
+    t: float,
+    amplitude: float | None = None,
+    min_wavelength: float | None = None,
+) -> np.ndarray:
     """Surface heights ``[res, res]`` (rows along z, columns along x) over the box ``lo..hi``
     ((x, z) m) at time ``t``. Layers shorter than 3 grid cells are left out (they would alias)
     unless ``min_wavelength`` is given."""
@@ -765,8 +967,15 @@ def sea_heights(run: Run, lo, hi, res: int, t: float, amplitude: float | None = 
     if amplitude is None:
         amplitude = float(np.asarray(run.profile.amplitude_multiplier))
     fn = height_fn(run.sampling())
-    return np.asarray(fn(run.profile, np.float32(amplitude), xz, np.float32(t),
-                         np.full(xz.shape[:-1], mw, np.float32)))
+    return np.asarray(
+        fn(
+            run.profile,
+            np.float32(amplitude),
+            xz,
+            np.float32(t),
+            np.full(xz.shape[:-1], mw, np.float32),
+        )
+    )
 
 
 # ----------------------------------------------------------------------------- demo data
@@ -779,28 +988,42 @@ def demo_config(num_boats: int, steps: int, dt: float) -> dict:
         "dt": dt,
         "steps": steps,
         "seed": 0,
-        "sea": {"profile": REFERENCE_PROFILE_PATH, "height_iterations": 3,
-                "ocean_max_amplitude": 1.0,
-                "influence_areas": [{"shape": "sphere", "center": [0, 0, -60], "radius": 20,
-                                     "target_amplitude": 0.2}]},
+        "sea": {
+            "profile": REFERENCE_PROFILE_PATH,
+            "height_iterations": 3,
+            "ocean_max_amplitude": 1.0,
+            "influence_areas": [
+                {"shape": "sphere", "center": [0, 0, -60], "radius": 20, "target_amplitude": 0.2}
+            ],
+        },
         "boat_types": {"player": "boats/player.yaml", "npc": "boats/npc.yaml"},
-        "routes": {"loop": {"waypoints": [[-60, -30], [60, -30], [60, 50], [-60, 50]],
-                            "ping_pong": False}},
-        "obstacles": [{"shape": "sphere", "center": [0, 0, 10], "radius": 8},
-                      {"shape": "box", "center": [-40, 0, 10], "size": [12, 4, 6], "yaw": 30},
-                      {"shape": "capsule", "a": [35, 0, 0], "b": [45, 0, 20], "radius": 3}],
+        "routes": {
+            "loop": {"waypoints": [[-60, -30], [60, -30], [60, 50], [-60, 50]], "ping_pong": False}
+        },
+        "obstacles": [
+            {"shape": "sphere", "center": [0, 0, 10], "radius": 8},
+            {"shape": "box", "center": [-40, 0, 10], "size": [12, 4, 6], "yaw": 30},
+            {"shape": "capsule", "a": [35, 0, 0], "b": [45, 0, 20], "radius": 3},
+        ],
         "player": 0,
         "lod": {"reference": 0, "distances": [60, 120], "hysteresis": 5},
-        "boats": [{"type": "player", "position": [0, 0, -50], "driver": "input"},
-                  {"type": "npc", "count": max(1, num_boats - 1),
-                   "spawn": {"center": [0, 0, 10], "radius": 50}, "route": "loop",
-                   "chase_target": 0}],
+        "boats": [
+            {"type": "player", "position": [0, 0, -50], "driver": "input"},
+            {
+                "type": "npc",
+                "count": max(1, num_boats - 1),
+                "spawn": {"center": [0, 0, 10], "radius": 50},
+                "route": "loop",
+                "chase_target": 0,
+            },
+        ],
         "resolved": {"boats": num_boats, "steps": steps, "start_step": 0, "dt": dt},
     }
 
 
-def demo_trajectory(num_boats: int = 6, steps: int = 100, dt: float = 0.02, seed: int = 0,
-                    sea_outputs: bool = True) -> tuple[dict[str, np.ndarray], dict]:
+def demo_trajectory(
+    num_boats: int = 6, steps: int = 100, dt: float = 0.02, seed: int = 0, sea_outputs: bool = True
+) -> tuple[dict[str, np.ndarray], dict]:
     """A small synthetic trajectory ``(arrays, config)`` in the format ``wavejax run`` writes.
 
     Boats circle the demo harbour; their height, pitch and roll follow the reference sea (the
@@ -858,8 +1081,8 @@ def demo_trajectory(num_boats: int = 6, steps: int = 100, dt: float = 0.02, seed
     if sea_outputs:
         arrays["amplitude"] = (0.4 + 0.6 * np.exp(-0.5 * t)).astype(np.float32)
         ph = np.zeros(T, np.int32)
-        ph[T // 3: 2 * T // 3] = 1
-        ph[2 * T // 3: 2 * T // 3 + max(1, T // 10)] = 2
+        ph[T // 3 : 2 * T // 3] = 1
+        ph[2 * T // 3 : 2 * T // 3 + max(1, T // 10)] = 2
         arrays["tweener_phase"] = ph
     return arrays, demo_config(n, T, dt)
 
@@ -867,6 +1090,7 @@ def demo_trajectory(num_boats: int = 6, steps: int = 100, dt: float = 0.02, seed
 def _quat_from_euler(yaw, pitch, roll) -> np.ndarray:
     """Quaternion (w, x, y, z) of yaw about +Y, then pitch (bow up) and roll (starboard down)
     in the boat's frame: q = q_yaw ⊗ q_pitch ⊗ q_roll."""
+
     def qaxis(axis, a):
         h = 0.5 * np.asarray(a)
         out = np.zeros(h.shape + (4,))
@@ -877,10 +1101,15 @@ def _quat_from_euler(yaw, pitch, roll) -> np.ndarray:
     def mul(a, b):
         w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
         w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
-        return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-                         w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                         w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                         w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], -1)
+        return np.stack(
+            [
+                w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+                w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            ],
+            -1,
+        )
 
     # bow up = negative rotation about +X (rotating +Z toward +Y); starboard down = positive
     # rotation about +Z rotates +X toward +Y... so roll (starboard down) is negative about +Z.

@@ -359,12 +359,14 @@ def _sincos_jvp(primals, tangents):
 
 
 class _Consts(NamedTuple):
-    """Per-layer numbers of one call, ``[8]`` each (tuples of 8 scalars after :func:`_unstack`)."""
+    """Per-layer numbers of one call: ``[8]`` arrays (general path) or tuples of 8 scalars (the
+    unrolled fast path, after :func:`_unstack`); ``offset`` and ``offset_velocity`` ``[2]``."""
 
     k: Any
     omega: Any
     amp: Any
     qa: Any
+    wl: Any
     dx: Any  # direction (directional layers)
     dz: Any
     kx: Any  # k d (0 for radial layers: their phase is k |p − o|)
@@ -374,14 +376,14 @@ class _Consts(NamedTuple):
     oz_t: Any
     ox_r: Any
     oz_r: Any
-    sx_step: Any  # tile phase steps (cycles): x, z, time
+    sx_step: Any  # tile phase steps (cycles; :func:`_tile_step`): x, z, time
     sx_lo: Any
     sz_step: Any
     sz_lo: Any
     st_step: Any
     st_lo: Any
-    offset: Any  # [2]
-    offset_velocity: Any  # [2]
+    offset: Any
+    offset_velocity: Any
 
 
 def _consts(layers: Layers) -> _Consts:
@@ -394,16 +396,13 @@ def _consts(layers: Layers) -> _Consts:
     sx = _tile_step(kx, TILE)
     sz = _tile_step(kz, TILE)
     st = _tile_step(-layers.omega, TIME_TILE)
-    # The steps are per-layer numbers: keep XLA from fusing their error-free arithmetic into
-    # (and repeating it in) the per-point loops.
-    sx, sz, st = jax.lax.optimization_barrier((sx, sz, st))
-    return _Consts(layers.k, layers.omega, layers.amplitude, layers.qa, dx, dz, kx, kz, radial,
-                   o_t[..., 0], o_t[..., 1], o_r[..., 0], o_r[..., 1], sx[0], sx[1], sz[0], sz[1],
-                   st[0], st[1], layers.offset, layers.offset_velocity)
+    return _Consts(layers.k, layers.omega, layers.amplitude, layers.qa, layers.wavelength, dx, dz,
+                   kx, kz, radial, o_t[..., 0], o_t[..., 1], o_r[..., 0], o_r[..., 1], sx[0], sx[1],
+                   sz[0], sz[1], st[0], st[1], layers.offset, layers.offset_velocity)
 
 
 def _unstack(c: _Consts) -> _Consts:
-    """Per-layer fields as tuples of scalars (the layer loops are unrolled)."""
+    """Per-layer fields as tuples of 8 scalars (the fast path's layer loop is unrolled)."""
     out = {}
     for name, v in c._asdict().items():
         if name in ("offset", "offset_velocity"):
@@ -413,8 +412,28 @@ def _unstack(c: _Consts) -> _Consts:
     return _Consts(**out)
 
 
+def _layer_view(c: _Consts, i: int) -> _Consts:
+    return _Consts(**{name: (v if name in ("offset", "offset_velocity") else v[i])
+                      for name, v in c._asdict().items()})
+
+
 def _any_radial(layers: Layers) -> Array:
     return jnp.any(layers.radial & ((layers.amplitude != 0) | (layers.qa != 0)))
+
+
+def _dispatch(layers: Layers, fn):
+    """``fn(c, radial)``: the unrolled directional fast path (``radial=False``, ``c`` unstacked)
+    or the general path (``radial=True``, ``c`` stacked ``[8]``, layers as a trailing axis).
+
+    When the layers are traced this is a ``lax.cond`` on "is any radial layer active" (the
+    constants, as its operands, are then computed once and not re-fused into per-point loops);
+    when they are concrete, a Python choice.
+    """
+    c = _consts(layers)
+    pred = _any_radial(layers)
+    if not isinstance(pred, jax.core.Tracer):
+        return fn(c, True) if bool(pred) else fn(_unstack(c), False)
+    return jax.lax.cond(pred, lambda cc: fn(cc, True), lambda cc: fn(_unstack(cc), False), c)
 
 
 # ----------------------------------------------------------------------------- queries
@@ -422,231 +441,199 @@ def _any_radial(layers: Layers) -> Array:
 
 class _Query(NamedTuple):
     """A query in the profile frame: rest point ``p = n · TILE + s`` (the particle search works on
-    the small ``s``). ``nx, nz`` tile indices (exact integers), ``rx, rz`` the query remainder,
-    ``beta`` the per-layer phase at ``s = 0`` (tile part and time), ``rad_x, rad_z`` per layer the
-    vector from the radial origin to ``n · TILE`` less the origin's rest (exact), ``amp, qa`` per
-    layer (masked per query by ``min_wavelength``)."""
+    the small ``s``). ``nx, nz`` tile indices (exact integers), ``rx, rz`` the query's remainder.
+    Per layer (a tuple of 8 on the fast path, a trailing axis of 8 on the general one): ``beta``
+    the phase at ``s = 0`` (tile part and time), ``amp, qa`` (masked by ``min_wavelength``) and,
+    on the general path, ``rad_x, rad_z``, the exact vector from the radial origin's tile to
+    ``n · TILE``."""
 
     nx: Array
     nz: Array
     rx: Array
     rz: Array
-    beta: tuple
-    rad_x: tuple
-    rad_z: tuple
-    amp: tuple
-    qa: tuple
+    beta: Any
+    amp: Any
+    qa: Any
+    rad_x: Any = None
+    rad_z: Any = None
 
 
 @jax.custom_jvp
-def _tile_phases(kx, kz, w, sx_step, sx_lo, sz_step, sz_lo, st_step, st_lo, nx, nz, nt):
-    """Per layer ``(kx · TILE · nx + kz · TILE · nz + w · TIME_TILE · nt) mod 2π`` in (−π, π],
-    accurate to float32 rounding of numbers below 2π for |n| ≤ 2^15 (``w = −ω``)."""
+def _tile_phase(kx, kz, w, sx_step, sx_lo, sz_step, sz_lo, st_step, st_lo, nx, nz, nt):
+    """``(kx · TILE · nx + kz · TILE · nz + w · TIME_TILE · nt) mod 2π`` in [−π, π] (``w = −ω``),
+    to float32 rounding of numbers below 2π for |n| ≤ 2^15: every ``n · step`` is exact."""
     del kx, kz, w
-    out = []
-    ct = (_frac(nt * st_step[i]) + nt * st_lo[i] for i in range(NUM_LAYERS))
-    for i, tpart in enumerate(ct):
-        cyc = (_frac(nx * sx_step[i]) + _frac(nz * sz_step[i]) + tpart
-               + (nx * sx_lo[i] + nz * sz_lo[i]))
-        out.append((2.0 * jnp.pi) * _frac(cyc))
-    return tuple(out)
+    cyc = (_frac(nx * sx_step) + _frac(nz * sz_step) + (_frac(nt * st_step) + nt * st_lo)
+           + (nx * sx_lo + nz * sz_lo))
+    return (2.0 * jnp.pi) * _frac(cyc)
 
 
-def _tile_phases_jvp(primals, tangents):
+def _tile_phase_jvp(primals, tangents):
     """The derivative of the unreduced phase (the reduction is locally a constant shift)."""
-    kx, kz, w = primals[:3]
     nx, nz, nt = primals[9:]
-    dkx, dkz, dw = tangents[:3]
-    out = _tile_phases(*primals)
-    tans = []
-    for i in range(NUM_LAYERS):
-        tan = jnp.zeros_like(out[i])
-        if not isinstance(dkx[i], SymbolicZero):
-            tan = tan + (TILE * nx) * dkx[i]
-        if not isinstance(dkz[i], SymbolicZero):
-            tan = tan + (TILE * nz) * dkz[i]
-        if not isinstance(dw[i], SymbolicZero):
-            tan = tan + (TIME_TILE * nt) * dw[i]
-        tans.append(jnp.broadcast_to(tan, out[i].shape).astype(out[i].dtype))
-    return out, tuple(tans)
+    out = _tile_phase(*primals)
+    tan = jnp.zeros_like(out)
+    for d, n, size in zip(tangents[:3], (nx, nz, nt), (TILE, TILE, TIME_TILE)):
+        if not isinstance(d, SymbolicZero):
+            tan = tan + (size * n) * d
+    return out, jnp.broadcast_to(tan, out.shape).astype(out.dtype)
 
 
-_tile_phases.defjvp(_tile_phases_jvp, symbolic_zeros=True)
+_tile_phase.defjvp(_tile_phase_jvp, symbolic_zeros=True)
 
 
-def _offset_split(c: _Consts, nt: Array, rt: Array):
-    """``position_offset + offset_velocity · t`` as ``(tile [.., 2] exact, rest [.., 2])``, with
-    ``t = nt · TIME_TILE + rt``; accurate to float32 rounding of the rest."""
-    off, vel = c.offset, c.offset_velocity
+def _split_offset(off: Array, vel: Array, nt: Array, rt: Array):
+    """One component of ``position_offset + offset_velocity · t`` as ``(tile, rest)`` (``tile``
+    an exact integer), with ``t = nt · TIME_TILE + rt``; accurate to float32 rounding of the
+    rest. Per component, so no ``[..., 2]`` temporaries enter the per-point loops."""
     m0 = jnp.round(off / TILE)
-    r0 = off - m0 * TILE
     v1, v2 = _split(vel, 9)  # nt (≤ 15 bits) · v1 (9 bits) is exact
-    big = (nt * TIME_TILE)[..., None] * v1
+    tt = nt * TIME_TILE
+    big = tt * v1
     mb = jnp.round(big / TILE)
-    rb = big - mb * TILE
-    rest = (r0 + rb) + ((nt * TIME_TILE)[..., None] * v2 + rt[..., None] * vel)
+    rest = ((off - m0 * TILE) + (big - mb * TILE)) + (tt * v2 + rt * vel)
     return m0 + mb, rest
 
 
-def _split_point(p: Array):
-    n = jnp.round(p / TILE)
-    return n, p - n * TILE
-
-
-def _mask_amp(c: _Consts, layers: Layers, min_wavelength) -> tuple[tuple, tuple]:
-    if isinstance(min_wavelength, (int, float)) and min_wavelength == 0:
-        return c.amp, c.qa
-    mw = jnp.asarray(min_wavelength, layers.k.dtype)
-    amp, qa = [], []
-    for i in range(NUM_LAYERS):
-        keep = layers.wavelength[i] >= mw
-        amp.append(jnp.where(keep, c.amp[i], 0.0))
-        qa.append(jnp.where(keep, c.qa[i], 0.0))
-    return tuple(amp), tuple(qa)
-
-
-def _prepare(layers: Layers, c: _Consts, p: Array, t: Array, world: bool, min_wavelength,
-             radial: bool) -> _Query:
-    """Split a query (world point ``xz`` when ``world``, else a profile-frame rest point)."""
-    dtype = layers.k.dtype
+def _prepare(c: _Consts, p: Array, t: Array, world: bool, min_wavelength, radial: bool) -> _Query:
+    """Split a query: a world point ``xz`` when ``world``, else a profile-frame rest point."""
+    dtype = c.offset.dtype
     p = jnp.asarray(p, dtype)
     t = jnp.asarray(t, dtype)
     nt = jnp.round(t / TIME_TILE)
     rt = t - nt * TIME_TILE
-    n, r = _split_point(p)
+    px, pz = p[..., 0], p[..., 1]
+    nx, nz = jnp.round(px / TILE), jnp.round(pz / TILE)
+    rx, rz = px - nx * TILE, pz - nz * TILE
     if world:
-        m, rest = _offset_split(c, nt, rt)
-        n = n - m
-        r = r - rest
-    nx, nz, rx, rz = n[..., 0], n[..., 1], r[..., 0], r[..., 1]
-    tp = _tile_phases(c.kx, c.kz, tuple(-w for w in c.omega), c.sx_step, c.sx_lo, c.sz_step,
-                      c.sz_lo, c.st_step, c.st_lo, nx, nz, nt)
-    beta = tuple(tp[i] - c.omega[i] * rt for i in range(NUM_LAYERS))
-    rad_x = rad_z = ()
+        mx, ox = _split_offset(c.offset[0], c.offset_velocity[0], nt, rt)
+        mz, oz = _split_offset(c.offset[1], c.offset_velocity[1], nt, rt)
+        nx, nz, rx, rz = nx - mx, nz - mz, rx - ox, rz - oz
+    mw = None
+    if not (isinstance(min_wavelength, (int, float)) and min_wavelength == 0):
+        mw = jnp.asarray(min_wavelength, dtype)
+
+    def layer(i, ex):
+        ci = (c.kx, c.kz, c.omega, c.sx_step, c.sx_lo, c.sz_step, c.sz_lo, c.st_step, c.st_lo)
+        ci = [v[i] if i is not None else v for v in ci]
+        ci[2] = -ci[2]
+        beta = _tile_phase(*ci, ex(nx), ex(nz), ex(nt)) + ci[2] * ex(rt)
+        amp, qa = (c.amp[i], c.qa[i]) if i is not None else (c.amp, c.qa)
+        if mw is not None:
+            keep = (c.wl[i] if i is not None else c.wl) >= ex(mw)
+            amp, qa = jnp.where(keep, amp, 0.0), jnp.where(keep, qa, 0.0)
+        return beta, amp, qa
+
     if radial:
-        rad_x = tuple((nx - c.ox_t[i]) * TILE for i in range(NUM_LAYERS))
-        rad_z = tuple((nz - c.oz_t[i]) * TILE for i in range(NUM_LAYERS))
-    amp, qa = _mask_amp(c, layers, min_wavelength)
-    return _Query(nx, nz, rx, rz, beta, rad_x, rad_z, amp, qa)
+        ex = lambda a: a[..., None]  # noqa: E731
+        beta, amp, qa = layer(None, ex)
+        return _Query(nx, nz, rx, rz, beta, amp, qa, (ex(nx) - c.ox_t) * TILE,
+                      (ex(nz) - c.oz_t) * TILE)
+    per = [layer(i, lambda a: a) for i in range(NUM_LAYERS)]
+    return _Query(nx, nz, rx, rz, *(tuple(v) for v in zip(*per)))
+
+
+def _terms(c: _Consts, beta, amp, qa, rad_x, rad_z, sx, sz, flags, radial) -> dict:
+    """One layer's (or, on the general path, every layer's) contribution to the sums."""
+    disp, y, deriv, vel = flags
+    phi = beta + c.kx * sx + c.kz * sz
+    dx, dz, inv_r = c.dx, c.dz, None
+    if radial:
+        relx = (sx - c.ox_r) + rad_x
+        relz = (sz - c.oz_r) + rad_z
+        rr = relx * relx + relz * relz
+        ok = rr > 0
+        inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, rr, 1.0)), 0.0)
+        phi = jnp.where(c.radial, beta + c.k * (rr * inv), phi)
+        dx = jnp.where(c.radial, jnp.where(ok, relx * inv, 0.0), dx)
+        dz = jnp.where(c.radial, jnp.where(ok, relz * inv, 1.0), dz)
+        inv_r = jnp.where(c.radial, inv, 0.0)
+    sn, cs = _sincos(phi)  # an unused one is dead code
+    out = {}
+    if disp:
+        qac = qa * cs
+        out["dx"], out["dz"] = qac * dx, qac * dz
+    if y:
+        out["y"] = amp * sn
+    if deriv:
+        # ∂X/∂p = Σ qa (−sin φ k d dᵀ + cos φ (I − d dᵀ) / r [radial]); ∇_p Y = Σ A cos φ k d.
+        w = -(qa * c.k) * sn
+        u = 0.0
+        if inv_r is not None:
+            u = qa * cs * inv_r
+            w = w - u
+        out["jxx"], out["jxz"], out["jzz"] = w * dx * dx + u, w * dx * dz, w * dz * dz + u
+        g = amp * c.k * cs
+        out["gx"], out["gz"] = g * dx, g * dz
+    if vel:
+        v = qa * c.omega * sn
+        out["vx"], out["vz"], out["vy"] = v * dx, v * dz, -(amp * c.omega) * cs
+    return out
 
 
 class _Eval(NamedTuple):
     dx: Any = None  # Σ Q A d cos φ (x, z)
     dz: Any = None
     y: Any = None  # Σ A sin φ
-    jxx: Any = None  # ∂X/∂p
+    jxx: Any = None  # ∂X/∂p (symmetric for these surfaces)
     jxz: Any = None
-    jzx: Any = None
     jzz: Any = None
     gx: Any = None  # ∇_p Y
     gz: Any = None
-    vx: Any = None  # ∂X/∂t
+    vx: Any = None  # ∂X/∂t at a fixed rest point
     vz: Any = None
     vy: Any = None  # ∂Y/∂t
 
 
 def _eval(c: _Consts, q: _Query, sx: Array, sz: Array, *, disp=False, y=False, deriv=False,
-          vel=False, radial=True) -> _Eval:
-    """Sums over the layers at the local rest point ``s`` (unrolled; only what is asked)."""
-    need_sin = y or deriv or vel
-    need_cos = disp or deriv or vel
-    acc = {}
-
-    def add(name, v):
-        acc[name] = v if name not in acc else acc[name] + v
-
-    for i in range(NUM_LAYERS):
-        phi = q.beta[i] + c.kx[i] * sx + c.kz[i] * sz
-        dxi, dzi, inv_r = c.dx[i], c.dz[i], None
-        if radial:
-            relx = (sx - c.ox_r[i]) + q.rad_x[i]
-            relz = (sz - c.oz_r[i]) + q.rad_z[i]
-            rr = relx * relx + relz * relz
-            ok = rr > 0
-            inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, rr, 1.0)), 0.0)
-            rad = c.radial[i]
-            phi = jnp.where(rad, q.beta[i] + c.k[i] * (rr * inv), phi)
-            dxi = jnp.where(rad, jnp.where(ok, relx * inv, 0.0), dxi)
-            dzi = jnp.where(rad, jnp.where(ok, relz * inv, 1.0), dzi)
-            inv_r = jnp.where(rad, inv, 0.0)
-        if need_sin and need_cos:
-            sn, cs = _sincos(phi)
-        elif need_sin:
-            sn, cs = _sincos(phi)[0], None
-        else:
-            sn, cs = None, _sincos(phi)[1]
-        a, qa = q.amp[i], q.qa[i]
-        if disp:
-            qac = qa * cs
-            add("dx", qac * dxi)
-            add("dz", qac * dzi)
-        if y:
-            add("y", a * sn)
-        if deriv:
-            # J = I + Σ qa (−sin φ k d dᵀ + cos φ (I − d dᵀ) / r [radial]); ∇Y = Σ A cos φ k d.
-            w = -(qa * c.k[i]) * sn
-            if inv_r is not None:
-                u = qa * cs * inv_r
-                w = w - u
-                add("jxx", u)
-                add("jzz", u)
-            add("jxx", w * dxi * dxi)
-            add("jxz", w * dxi * dzi)
-            add("jzz", w * dzi * dzi)
-            g = a * c.k[i] * cs
-            add("gx", g * dxi)
-            add("gz", g * dzi)
-        if vel:
-            v = qa * c.omega[i] * sn
-            add("vx", v * dxi)
-            add("vz", v * dzi)
-            add("vy", -(a * c.omega[i]) * cs)
+          vel=False, radial=False) -> _Eval:
+    """Sums over the layers at the local rest point ``s``, only those asked for."""
+    flags = (disp, y, deriv, vel)
+    if radial:
+        terms = _terms(c, q.beta, q.amp, q.qa, q.rad_x, q.rad_z, sx[..., None], sz[..., None],
+                       flags, True)
+        acc = {k: jnp.sum(v, axis=-1) for k, v in terms.items()}
+    else:
+        acc = {}
+        for i in range(NUM_LAYERS):
+            ci = _layer_view(c, i)
+            terms = _terms(ci, q.beta[i], q.amp[i], q.qa[i], None, None, sx, sz, flags, False)
+            for k, v in terms.items():
+                acc[k] = v if k not in acc else acc[k] + v
     if deriv:
         acc["jxx"] = 1.0 + acc["jxx"]
         acc["jzz"] = 1.0 + acc["jzz"]
-        acc["jzx"] = acc["jxz"]
     return _Eval(**acc)
 
 
 def _solve2(a00, a01, a10, a11, b0, b1):
-    """Solve a 2×2 system in closed form (the Jacobians here have det ≥ 0.05 under clamping)."""
+    """Solve a 2×2 system in closed form (under clamping these Jacobians have det ≥ 0.05)."""
     det = a00 * a11 - a01 * a10
     det = jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
     return (a11 * b0 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det
 
 
-_UNROLL = False
-
-
-def _loop(n, body, init):
-    if _UNROLL:
-        for i in range(n):
-            init = body(i, init)
-        return init
-    return jax.lax.fori_loop(0, n, body, init)
-
-
 def _fixed_point(c, q, iterations, radial):
-    """``s ← r − Σ Q A d cos φ(s)`` from ``s = r`` (SPEC §3.3), in the tile frame.
-
-    The rounds run in a ``fori_loop`` (one compiled body: the unrolled rounds of 8 unrolled
-    layers took many seconds to compile)."""
-
-    def body(_, s):
-        e = _eval(c, q, s[0], s[1], disp=True, radial=radial)
-        return q.rx - e.dx, q.rz - e.dz
-
-    return _loop(iterations, body, (q.rx, q.rz))
+    """``s ← r − Σ Q A d cos φ(s)`` from ``s = r`` (SPEC §3.3), in the tile frame. The rounds are
+    unrolled: one fused loop over the points, faster to run and to compile than a ``fori_loop``."""
+    sx, sz = q.rx, q.rz
+    for _ in range(iterations):
+        e = _eval(c, q, sx, sz, disp=True, radial=radial)
+        sx, sz = q.rx - e.dx, q.rz - e.dz
+    return sx, sz
 
 
 def _newton_raw(c, q, iterations, radial):
+    """2 fixed-point rounds, then Newton steps in a ``fori_loop`` (unrolled Newton steps made XLA's
+    compile time explode)."""
+
     def body(_, s):
         sx, sz = s
         e = _eval(c, q, sx, sz, disp=True, deriv=True, radial=radial)
-        ux, uz = _solve2(e.jxx, e.jxz, e.jzx, e.jzz, sx + e.dx - q.rx, sz + e.dz - q.rz)
+        ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, sx + e.dx - q.rx, sz + e.dz - q.rz)
         return sx - ux, sz - uz
 
-    return _loop(iterations, body, _fixed_point(c, q, 2, radial))
+    return jax.lax.fori_loop(0, iterations, body, _fixed_point(c, q, 2, radial))
 
 
 def _invert_exact(c, q, iterations, radial):
@@ -658,8 +645,7 @@ def _invert_exact(c, q, iterations, radial):
 
     @solve.defjvp
     def solve_jvp(primals, tangents):
-        c, q = primals
-        s = solve(c, q)
+        s = solve(*primals)
         sx, sz = jax.lax.stop_gradient(s)
 
         # F(s; c, q) = s + D(s) − r = 0  →  J ds = −∂F/∂(c, q) · d(c, q)
@@ -668,8 +654,8 @@ def _invert_exact(c, q, iterations, radial):
             return sx + e.dx - q.rx, sz + e.dz - q.rz
 
         _, (fx, fz) = jax.jvp(resid, primals, tangents)
-        e = _eval(c, q, sx, sz, deriv=True, radial=radial)
-        ux, uz = _solve2(e.jxx, e.jxz, e.jzx, e.jzz, fx, fz)
+        e = _eval(*primals, sx, sz, deriv=True, radial=radial)
+        ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, fx, fz)
         return s, (-ux, -uz)
 
     return solve(c, q)
@@ -681,23 +667,13 @@ def _locate(c, q, cfg: SamplingConfig, radial: bool):
     return _fixed_point(c, q, cfg.height_iterations, radial)
 
 
-def _dispatch(layers: Layers, fn):
-    """``fn(c, radial)`` with ``radial`` static: a ``lax.cond`` on whether any radial layer is
-    active when that is traced, a Python choice when it is concrete."""
-    c = _unstack(_consts(layers))
-    pred = _any_radial(layers)
-    if not isinstance(pred, jax.core.Tracer):
-        return fn(c, bool(pred))
-    return jax.lax.cond(pred, lambda cc: fn(cc, True), lambda cc: fn(cc, False), c)
-
-
 def _stack(x, z):
     return jnp.stack([x, z], axis=-1)
 
 
 def _normal_from(e: _Eval):
     """Unit normal from ``J`` and ``∇_p Y`` at a particle: ``∇h = J⁻ᵀ ∇_p Y``."""
-    hx, hz = _solve2(e.jxx, e.jzx, e.jxz, e.jzz, e.gx, e.gz)
+    hx, hz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, e.gx, e.gz)
     n = jnp.stack([-hx, jnp.ones_like(hx), -hz], axis=-1)
     return n / safe_norm(n, keepdims=True)
 
@@ -713,7 +689,7 @@ def gerstner(layers: Layers, p: Array, t: Array) -> tuple[Array, Array]:
     p = jnp.asarray(p, layers.k.dtype)
 
     def fn(c, radial):
-        q = _prepare(layers, c, p, t, False, 0.0, radial)
+        q = _prepare(c, p, t, False, 0.0, radial)
         e = _eval(c, q, q.rx, q.rz, disp=True, y=True, radial=radial)
         return p + _stack(e.dx, e.dz), e.y
 
@@ -724,7 +700,7 @@ def gerstner_velocity(layers: Layers, p: Array, t: Array) -> tuple[Array, Array]
     """Particle velocity ``(dX/dt [..., 2], dY/dt [...])`` at rest point ``p`` (profile frame)."""
 
     def fn(c, radial):
-        q = _prepare(layers, c, p, t, False, 0.0, radial)
+        q = _prepare(c, p, t, False, 0.0, radial)
         e = _eval(c, q, q.rx, q.rz, vel=True, radial=radial)
         return _stack(e.vx, e.vz), e.vy
 
@@ -735,7 +711,7 @@ def surface_point(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig) -> A
     """The rest point (profile frame) of the particle above ``xz`` under ``cfg``'s height mode."""
 
     def fn(c, radial):
-        q = _prepare(layers, c, xz, t, True, 0.0, radial)
+        q = _prepare(c, xz, t, True, 0.0, radial)
         sx, sz = _locate(c, q, cfg, radial)
         return _stack(q.nx * TILE + sx, q.nz * TILE + sz)
 
@@ -756,13 +732,13 @@ def height(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig = SamplingCo
 
 
 def _height(layers, c, xz, t, cfg, min_wavelength, radial):
-    q = _prepare(layers, c, xz, t, True, min_wavelength, radial)
+    q = _prepare(c, xz, t, True, min_wavelength, radial)
     sx, sz = _locate(c, q, cfg, radial)
     return _eval(c, q, sx, sz, y=True, radial=radial).y
 
 
 def _height_normal(layers, c, xz, t, cfg, min_wavelength, radial):
-    q = _prepare(layers, c, xz, t, True, min_wavelength, radial)
+    q = _prepare(c, xz, t, True, min_wavelength, radial)
     sx, sz = _locate(c, q, cfg, radial)
     e = _eval(c, q, sx, sz, y=True, deriv=True, radial=radial)
     return e.y, _normal_from(e)

@@ -579,8 +579,13 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     if applier_kind == fleet.APPLIER_DYNAMIC:
         from wavejax import mjx_applier
 
-        mjx_cfg, mjx_state = mjx_applier.build(kind_stats, type_idx, bodies, obstacles, cparams,
-                                               float(dt))
+        try:
+            mjx_cfg, mjx_state = mjx_applier.build(kind_stats, type_idx, bodies, obstacles,
+                                                   cparams, float(dt), collisions=coll_on,
+                                                   options=data.get("mjx"))
+        except ValueError as exc:
+            faults.add("mjx", str(exc))
+            faults.raise_if_any()
         config = config.replace(mjx=mjx_cfg)
     state = fleet.init_state(config, params, bodies, prof.replace() if prof is not None else
                              waves.reference_profile(), ring_size=ring, chase=chase,

@@ -36,14 +36,33 @@ from wavejax import viz
 __all__ = ["ViewerServer", "serve", "build_meta", "build_frames", "boat_series", "STATIC_DIR"]
 
 STATIC_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "static")
-_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
-          ".css": "text/css; charset=utf-8", ".png": "image/png", ".json": "application/json",
-          ".svg": "image/svg+xml"}
+_TYPES = {
+    ".html": "text/html; charset=utf-8",
+    ".js": "text/javascript; charset=utf-8",
+    ".css": "text/css; charset=utf-8",
+    ".png": "image/png",
+    ".json": "application/json",
+    ".svg": "image/svg+xml",
+}
 # Boat-type keys shown in the page's stats panel (file units), when the type file has them.
-STAT_KEYS = ("mass", "size", "hull_depth", "draft", "buoyancy_force", "gravity_multiplier",
-             "thrust_force", "forward_drag", "lateral_drag", "drag_mode", "wave_push_mode",
-             "wave_push_strength", "filters", "detection_radius", "escape_radius",
-             "fallback_move_speed")
+STAT_KEYS = (
+    "mass",
+    "size",
+    "hull_depth",
+    "draft",
+    "buoyancy_force",
+    "gravity_multiplier",
+    "thrust_force",
+    "forward_drag",
+    "lateral_drag",
+    "drag_mode",
+    "wave_push_mode",
+    "wave_push_strength",
+    "filters",
+    "detection_radius",
+    "escape_radius",
+    "fallback_move_speed",
+)
 
 
 def _finite(o):
@@ -71,9 +90,12 @@ def _profile_json(profile) -> dict:
         return np.asarray(x).tolist()
 
     return {
-        "wavelength": arr(profile.wavelength), "amplitude": arr(profile.amplitude),
-        "steepness": arr(profile.steepness), "direction": arr(profile.direction),
-        "mode": arr(profile.mode), "origin": arr(profile.origin),
+        "wavelength": arr(profile.wavelength),
+        "amplitude": arr(profile.amplitude),
+        "steepness": arr(profile.steepness),
+        "direction": arr(profile.direction),
+        "mode": arr(profile.mode),
+        "origin": arr(profile.origin),
         "enabled": [bool(x) for x in np.asarray(profile.enabled)],
         "wavelength_multiplier": float(np.asarray(profile.wavelength_multiplier)),
         "amplitude_multiplier": float(np.asarray(profile.amplitude_multiplier)),
@@ -87,8 +109,12 @@ def _profile_json(profile) -> dict:
     }
 
 
-_FRAME_ARRAYS = (("position", "float32", 3), ("rotation", "float32", 4),
-                 ("npc_state", "uint8", 0), ("lod_tier", "uint8", 0))
+_FRAME_ARRAYS = (
+    ("position", "float32", 3),
+    ("rotation", "float32", 4),
+    ("npc_state", "uint8", 0),
+    ("lod_tier", "uint8", 0),
+)
 
 
 def build_frames(run: viz.Run) -> tuple[bytes, list[dict]]:
@@ -119,54 +145,82 @@ def build_meta(run: viz.Run, layout: list[dict]) -> dict:
     types = {}
     for t in type_names:
         data = run.type_data.get(t) or {}
-        types[t] = {"size": list(viz.DEFAULT_HULL_SIZE) if not data.get("size") else
-                    [float(x) for x in data["size"]],
-                    "stats": {k: data[k] for k in STAT_KEYS if k in data}}
+        types[t] = {
+            "size": list(viz.DEFAULT_HULL_SIZE)
+            if not data.get("size")
+            else [float(x) for x in data["size"]],
+            "stats": {k: data[k] for k in STAT_KEYS if k in data},
+        }
     amp = run.arrays.get("amplitude")
     amp_list = None
     if amp is not None:
         a = np.asarray(amp, float)
         amp_list = a.reshape(a.shape[0], -1)[:, 0].tolist()
-    return _finite({
-        "name": cfg.get("name", os.path.basename(run.path or "trajectory")),
-        "file": os.path.basename(run.path) if run.path else None,
-        "dt": run.dt, "num_steps": run.num_steps, "num_boats": run.num_boats,
-        "time": np.asarray(run.time, float).tolist(),
-        "profile": _profile_json(run.profile), "profile_source": run.profile_source,
-        "sampling": {"height_mode": samp.height_mode, "height_iterations": samp.height_iterations,
-                     "exact_iterations": int(exact_it) if isinstance(exact_it, int) else 12},
-        "amplitude": amp_list,
-        "player": run.player,
-        "boats": {"type": [t if t is not None else "boat" for t in run.types],
-                  "driver": list(run.drivers)},
-        "types": types,
-        "default_size": list(viz.DEFAULT_HULL_SIZE),
-        "obstacles": cfg.get("obstacles") or [],
-        "areas": (sea.get("influence_areas") or []) if isinstance(sea, dict) else [],
-        "routes": cfg.get("routes") or {},
-        "npc_state_names": list(viz.NPC_STATE_NAMES),
-        "npc_state_colors": list(viz.NPC_STATE_COLORS),
-        "frames": layout,
-        "notes": run.notes,
-    })
+    return _finite(
+        {
+            "name": cfg.get("name", os.path.basename(run.path or "trajectory")),
+            "file": os.path.basename(run.path) if run.path else None,
+            "dt": run.dt,
+            "num_steps": run.num_steps,
+            "num_boats": run.num_boats,
+            "time": np.asarray(run.time, float).tolist(),
+            "profile": _profile_json(run.profile),
+            "profile_source": run.profile_source,
+            "sampling": {
+                "height_mode": samp.height_mode,
+                "height_iterations": samp.height_iterations,
+                "exact_iterations": int(exact_it) if isinstance(exact_it, int) else 12,
+            },
+            "amplitude": amp_list,
+            "player": run.player,
+            "boats": {
+                "type": [t if t is not None else "boat" for t in run.types],
+                "driver": list(run.drivers),
+            },
+            "types": types,
+            "default_size": list(viz.DEFAULT_HULL_SIZE),
+            "obstacles": cfg.get("obstacles") or [],
+            "areas": (sea.get("influence_areas") or []) if isinstance(sea, dict) else [],
+            "routes": cfg.get("routes") or {},
+            "npc_state_names": list(viz.NPC_STATE_NAMES),
+            "npc_state_colors": list(viz.NPC_STATE_COLORS),
+            "frames": layout,
+            "notes": run.notes,
+        }
+    )
 
 
 def boat_series(run: viz.Run, boat: int) -> dict:
     """One boat's time series (lists over the steps) for the page's stats panel."""
     a = run.arrays
-    heave, pitch, roll = viz.heave_pitch_roll({k: a[k][:, boat:boat + 1] for k in
-                                               ("position", "rotation")})
-    out = {"heave": heave[:, 0], "pitch": pitch[:, 0], "roll": roll[:, 0],
-           "speed": viz.horizontal_speed({k: a[k][:, boat:boat + 1] for k in
-                                          ("velocity", "position", "time") if k in a})[:, 0]}
+    heave, pitch, roll = viz.heave_pitch_roll(
+        {k: a[k][:, boat : boat + 1] for k in ("position", "rotation")}
+    )
+    out = {
+        "heave": heave[:, 0],
+        "pitch": pitch[:, 0],
+        "roll": roll[:, 0],
+        "speed": viz.horizontal_speed(
+            {
+                "time": a["time"],
+                **{k: a[k][:, boat : boat + 1] for k in ("velocity", "position") if k in a},
+            }
+        )[:, 0],
+    }
     for k in ("submerged_ratio", "throttle", "turning", "lod_tier", "npc_state"):
         if k in a:
             out[k] = np.asarray(a[k])[:, boat]
     if "force" in a:
         out["force"] = np.linalg.norm(np.asarray(a["force"], float)[:, boat], axis=-1)
-    return _finite({"boat": boat, "type": run.types[boat], "driver": run.drivers[boat],
-                    "size": list(run.hull_size(boat)),
-                    "series": {k: np.asarray(v, float).round(6) for k, v in out.items()}})
+    return _finite(
+        {
+            "boat": boat,
+            "type": run.types[boat],
+            "driver": run.drivers[boat],
+            "size": list(run.hull_size(boat)),
+            "series": {k: np.asarray(v, float).round(6) for k, v in out.items()},
+        }
+    )
 
 
 class ViewerServer:
@@ -175,8 +229,15 @@ class ViewerServer:
     ``start()`` runs it in a daemon thread (for tests and notebooks), ``serve_forever()`` in the
     caller's; ``stop()`` shuts it down. ``url`` is the page's address."""
 
-    def __init__(self, run, host: str = "127.0.0.1", port: int = 8765,
-                 scenario: str | None = None, profile: str | None = None, quiet: bool = True):
+    def __init__(
+        self,
+        run,
+        host: str = "127.0.0.1",
+        port: int = 8765,
+        scenario: str | None = None,
+        profile: str | None = None,
+        quiet: bool = True,
+    ):
         self.run = viz.load_run(run, scenario_file=scenario, profile=profile)
         self.frames, layout = build_frames(self.run)
         self.meta = json.dumps(build_meta(self.run, layout)).encode()
@@ -220,18 +281,19 @@ class ViewerServer:
                 with open(os.path.join(STATIC_DIR, "index.html"), "rb") as fh:
                     return self._send(h, 200, fh.read(), _TYPES[".html"])
             if path.startswith("/static/"):
-                name = path[len("/static/"):]
+                name = path[len("/static/") :]
                 if name in os.listdir(STATIC_DIR):  # no traversal: only the folder's files
                     with open(os.path.join(STATIC_DIR, name), "rb") as fh:
                         ext = os.path.splitext(name)[1]
-                        return self._send(h, 200, fh.read(),
-                                          _TYPES.get(ext, "application/octet-stream"))
+                        return self._send(
+                            h, 200, fh.read(), _TYPES.get(ext, "application/octet-stream")
+                        )
             if path == "/api/meta.json":
                 return self._send(h, 200, self.meta, _TYPES[".json"])
             if path == "/api/frames.bin":
                 return self._send(h, 200, self.frames, "application/octet-stream")
             if path.startswith("/api/boat/") and path.endswith(".json"):
-                s = path[len("/api/boat/"):-len(".json")]
+                s = path[len("/api/boat/") : -len(".json")]
                 if s.isdigit() and int(s) < self.run.num_boats:
                     i = int(s)
                     if i not in self._series:
@@ -242,10 +304,13 @@ class ViewerServer:
             return self._send(h, 404, b"not found", "text/plain")
         except (BrokenPipeError, ConnectionResetError):  # the page went away
             return None
+        except Exception as exc:  # report, keep serving
+            return self._send(h, 500, f"error: {exc}".encode(), "text/plain")
 
     def start(self) -> ViewerServer:
-        self._thread = threading.Thread(target=self.httpd.serve_forever, daemon=True,
-                                        name="wavejax-viewer")
+        self._thread = threading.Thread(
+            target=self.httpd.serve_forever, daemon=True, name="wavejax-viewer"
+        )
         self._thread.start()
         return self
 
@@ -265,13 +330,23 @@ class ViewerServer:
         self.stop()
 
 
-def serve(trajectory, port: int = 8765, host: str = "127.0.0.1", open_browser: bool = False,
-          scenario: str | None = None, profile: str | None = None) -> None:
+def serve(
+    trajectory,
+    port: int = 8765,
+    host: str = "127.0.0.1",
+    open_browser: bool = False,
+    scenario: str | None = None,
+    profile: str | None = None,
+) -> None:
     """Serve ``trajectory`` until interrupted (Ctrl-C); prints the address."""
-    srv = ViewerServer(trajectory, host=host, port=port, scenario=scenario, profile=profile,
-                       quiet=True)
-    print(f"wavejax viewer: {srv.url}  ({srv.run.num_boats} boats, {srv.run.num_steps} steps; "
-          "Ctrl-C stops)", flush=True)
+    srv = ViewerServer(
+        trajectory, host=host, port=port, scenario=scenario, profile=profile, quiet=True
+    )
+    print(
+        f"wavejax viewer: {srv.url}  ({srv.run.num_boats} boats, {srv.run.num_steps} steps; "
+        "Ctrl-C stops)",
+        flush=True,
+    )
     for n in srv.run.notes:
         print(f"  note: {n}", flush=True)
     if open_browser:
