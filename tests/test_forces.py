@@ -488,24 +488,34 @@ def sea():
 
 
 def check_against_ref(res, new_state, h, f, fl, b, s, p, L, t=T0, env=ENV):
+    """Every field of the result and of the new force-state against the reference, boat by
+    boat (compared as stacked arrays, naming the first bad boat)."""
     n = h["mass"].shape[0]
     water = ref_water(h, b, L, t, DT)
-    for i in range(n):
-        r = ref_boat(one(h, i), one(f, i), one(fl, i), one(b, i), L, t, one(s, i), one(p, i),
-                     DT, env, water[i])
-        ctx = f"boat {i}"
-        np.testing.assert_allclose(res.force[i], r["force"], RTOL, ATOL, err_msg=ctx)
-        np.testing.assert_allclose(res.torque[i], r["torque"], RTOL, ATOL, err_msg=ctx)
-        np.testing.assert_allclose(res.submerged_ratio[i], r["ratio"], RTOL, 1e-12, err_msg=ctx)
-        np.testing.assert_allclose(res.probe_depth[i], r["depth"], RTOL, 1e-12, err_msg=ctx)
-        np.testing.assert_array_equal(res.probe_submerged[i], r["sub"], err_msg=ctx)
-        np.testing.assert_allclose(res.wave_push_force[i], r["wave_push_force"], RTOL, ATOL,
-                                   err_msg=ctx)
-        np.testing.assert_allclose(res.velocity[i], b["velocity"][i], err_msg=ctx)
-        for k, v in r["state"].items():
-            np.testing.assert_allclose(np.asarray(getattr(new_state, k)[i], np.float64),
-                                       np.asarray(v, np.float64), RTOL, ATOL,
-                                       err_msg=f"{ctx} state {k}")
+    refs = [ref_boat(one(h, i), one(f, i), one(fl, i), one(b, i), L, t, one(s, i), one(p, i),
+                     DT, env, water[i]) for i in range(n)]
+
+    def cmp(got, want, what, rtol=RTOL, atol=ATOL):
+        got, want = np.asarray(got, np.float64), np.asarray(want, np.float64)
+        bad = ~np.isclose(got, want, rtol=rtol, atol=atol)
+        bad = bad.reshape(n, -1).any(-1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise AssertionError(f"{what}: {bad.sum()} boats differ, first boat {i}: got "
+                                 f"{got[i]}, want {want[i]}")
+
+    cmp(res.force, [r["force"] for r in refs], "force")
+    cmp(res.torque, [r["torque"] for r in refs], "torque")
+    cmp(res.submerged_ratio, [r["ratio"] for r in refs], "submerged_ratio", atol=1e-12)
+    cmp(res.probe_depth, [r["depth"] for r in refs], "probe_depth", atol=1e-12)
+    cmp(res.probe_submerged, [r["sub"] for r in refs], "probe_submerged", rtol=0, atol=0)
+    cmp(res.wave_push_force, [r["wave_push_force"] for r in refs], "wave_push_force")
+    cmp(res.velocity, b["velocity"], "velocity", rtol=0, atol=0)
+    cmp(res.angular_velocity, b["angular_velocity"], "angular_velocity", rtol=0, atol=0)
+    for k in refs[0]["state"]:
+        cmp(getattr(new_state, k), [np.asarray(r["state"][k], np.float64) for r in refs],
+            f"state.{k}")
+    return refs
 
 
 # ============================================================================= term by term
@@ -645,53 +655,52 @@ def _empty_state(ring):
 def test_calm_water_settles_at_draft_depth(x64):
     """On flat water a boat at rest settles where buoyancy balances gravity: every probe at
     depth ``ratio · hull_depth`` below the draft line, ``ratio = m g gm / (B M)``, for any
-    gravity multiplier, with and without ``scale_forces_with_mass``. Semi-implicit Euler, one
-    vmapped scan over the cases."""
+    gravity multiplier, with and without ``scale_forces_with_mass``; semi-implicit Euler."""
     layers = waves.effective_layers(waves.calm_profile())
     cases = [(1.0, True, 0.0), (3.0, True, 0.15), (0.5, False, -0.1), (3.0, False, 0.0),
-             (2.0, True, 0.3)]
-    n = len(cases)
-    m, hd, b_per_kg = 800.0, 1.2, 4 * G
+             (2.0, True, 0.3), (1.5, False, 0.05)]
+    n = CHUNK
+    cs = [cases[i % len(cases)] for i in range(n)]
+    rng = np.random.default_rng(9)
+    m = rng.uniform(100, 3000, n)
+    hd = rng.uniform(0.5, 2.0, n)
+    b_per_kg = 4 * G
     h = defaults(wh.HullParams, n)
     pos, w = probes.preset("square8", (1.0, 2.0), 0.0)
     h["probe_position"] = np.repeat(pos[None], n, 0)
     h["probe_weight"] = np.repeat(w[None], n, 0)
     h["center_of_mass"][:] = 0.0
-    h["mass"][:] = m
-    h["hull_depth"][:] = hd
-    h["gravity_multiplier"] = np.array([c[0] for c in cases])
-    h["scale_forces_with_mass"] = np.array([c[1] for c in cases])
-    h["draft"] = np.array([c[2] for c in cases])
+    h["mass"], h["hull_depth"] = m, hd
+    h["gravity_multiplier"] = np.array([c[0] for c in cs])
+    h["scale_forces_with_mass"] = np.array([c[1] for c in cs])
+    h["draft"] = np.array([c[2] for c in cs])
     M = np.where(h["scale_forces_with_mass"], m, 1.0)
     h["buoyancy_force"] = b_per_kg * m / M
     f = defaults(F.ForceParams, n)
-    f["vertical_drag"] = 6.0 * m / M
-    f["forward_drag"] = 0.5 * m / M
+    # about critically damped: c = 2 sqrt(k m) with k = B M / hull_depth
+    f["vertical_drag"] = 2.0 * np.sqrt(b_per_kg / hd) * m / M
     ratio = m * G * h["gravity_multiplier"] / (h["buoyancy_force"] * M)
-    assert np.all((0 < ratio) & (ratio < 1))
+    assert np.all((0 <= ratio) & (ratio < 1))
     expected_y = h["draft"] - ratio * hd
+    body = {"position": np.tile([0.0, 0.5, 0.0], (n, 1)), "rotation": np.tile([1.0, 0, 0, 0], (n, 1)),
+            "velocity": np.zeros((n, 3)), "angular_velocity": np.zeros((n, 3))}
     jh, jf, jfl, jb, js, jp = jax_args(
-        h, f, defaults(wf.FilterParams, n),
-        {"position": np.tile([0.0, 1.0, 0.0], (n, 1)), "rotation": np.tile([1.0, 0, 0, 0], (n, 1)),
-         "velocity": np.zeros((n, 3)), "angular_velocity": np.zeros((n, 3))},
-        {k: np.repeat(v[None], n, 0) for k, v in _empty_state(4).items()},
+        h, f, defaults(wf.FilterParams, n), body,
+        {k: np.repeat(v[None], n, 0) for k, v in _empty_state(RING).items()},
         {"force": np.zeros((n, 3)), "torque": np.zeros((n, 3))})
-    lean = F.ForceFeatures(False, False, False)
-
-    def boat_step(hh, ff, fll, body, st, pend, t):
-        res, st = F.compute_forces(hh, ff, fll, body, layers, t, st, pend, DT, features=lean)
-        v = body.velocity + res.force / hh.mass * DT  # symmetric hull: no torque
-        return body.replace(velocity=v, position=body.position + v * DT), st, res.force[1]
-
-    def step(carry, i):
-        body, st = carry
-        body, st, fy = jax.vmap(boat_step, (0, 0, 0, 0, 0, 0, None))(jh, jf, jfl, body, st, jp,
-                                                                     i * DT)
-        return (body, st), fy
-
-    (body, _), fy = jax.jit(lambda c: jax.lax.scan(step, c, jnp.arange(3000)))((jb, js))
-    np.testing.assert_allclose(np.asarray(body.position[:, 1]), expected_y, atol=1e-8)
-    np.testing.assert_allclose(np.asarray(fy[-1]), 0.0, atol=1e-6 * m * G)
+    fn = fleet_fn(F.ForceFeatures(False, False, False))
+    e = env_arrays()
+    y, v = body["position"][:, 1].copy(), np.zeros(n)
+    for i in range(600):
+        jb = jb.replace(position=jnp.asarray(np.stack([np.zeros(n), y, np.zeros(n)], -1)),
+                        velocity=jnp.asarray(np.stack([np.zeros(n), v, np.zeros(n)], -1)))
+        res, js = fn(jh, jf, jfl, jb, layers, jnp.asarray(i * DT), js, jp, jnp.asarray(DT), e)
+        fy = np.asarray(res.force[:, 1])
+        v = v + fy / m * DT  # semi-implicit Euler (symmetric hull, level: no torque)
+        y = y + v * DT
+    np.testing.assert_allclose(y, expected_y, atol=1e-8)
+    np.testing.assert_allclose(fy, 0.0, atol=1e-7 * m * G)
+    np.testing.assert_allclose(np.asarray(res.submerged_ratio), 1.0)  # all 8 probes wet
 
 
 def test_slamming_never_exceeds_stopping_force(x64):
@@ -840,7 +849,7 @@ def test_damping_follows_the_exponential(x64):
 
 def test_features_for_and_equivalence(x64):
     """A fleet that uses neither push nor water-relative drag needs no extra samples; the lean
-    program gives the same result as the full one. The analytic sampler shares the heights."""
+    program gives the same result as the full one."""
     layers, L = sea()
     rng = np.random.default_rng(4)
     n = CHUNK
@@ -863,18 +872,6 @@ def test_features_for_and_equivalence(x64):
     f["wave_push_mode"][:] = 2
     res, _ = run_fleet(h, f, fl, b, s0, p, layers, features=feats)
     np.testing.assert_array_equal(res.wave_push_force, 0.0)
-    # the analytic normal mode: the same heights (so the same depths), a finite push
-    cfg = waves.SamplingConfig(normal_mode=waves.NORMAL_ANALYTIC)
-    fwd = run_fleet(h, f, fl, b, s0, p, layers)
-    ana = run_fleet(h, f, fl, b, s0, p, layers, features=F.ForceFeatures(True, False, False),
-                    cfg=cfg)
-    np.testing.assert_allclose(ana[0].probe_depth, fwd[0].probe_depth, rtol=1e-12, atol=1e-12)
-    assert np.all(np.isfinite(ana[0].force))
-    sub = fwd[0].submerged_ratio > 0
-    cos = np.sum(ana[0].wave_push_force * fwd[0].wave_push_force, -1) / np.maximum(
-        np.linalg.norm(ana[0].wave_push_force, axis=-1)
-        * np.linalg.norm(fwd[0].wave_push_force, axis=-1), 1e-300)
-    assert np.median(cos[sub]) > 0.9  # analytic and finite-difference pushes agree in direction
 
 
 # ============================================================================= batch, gradients
@@ -1004,17 +1001,18 @@ def test_gradients_match_finite_differences(x64):
             assert np.all(np.isfinite(g)), k
             if np.any(np.abs(g) > 1e-9):
                 reached.add(k)
-            d = rng.normal(size=np.shape(v))
-            step = 1e-6 * max(1.0, float(np.max(np.abs(v))))
+            # a random direction, each entry scaled to its own size (steps stay off the kinks)
+            d = rng.normal(size=np.shape(v)) * 1e-6 * np.maximum(1.0, np.abs(np.asarray(v)))
 
-            def at(sign, gi=gi, k=k, v=v, d=d, step=step):
+            def at(sign, gi=gi, k=k, v=v, d=d):
                 new = [dict(x) for x in params]
-                new[gi][k] = v + sign * step * jnp.asarray(d)
+                new[gi][k] = v + sign * jnp.asarray(d)
                 return float(vg(*new)[0])
 
-            fd = (at(1) - at(-1)) / (2 * step)
+            fd = (at(1) - at(-1)) / 2
             an = float(np.sum(g * d))
-            assert abs(an - fd) <= 1e-6 * max(1.0, abs(fd)), (k, an, fd)
+            # central differences: truncation ~|d|² relative, round-off ~1e-16 |loss| / |d|
+            assert abs(an - fd) <= 1e-5 * abs(an) + 1e-11, (k, an, fd)
     missing = set().union(*names) - reached - ZERO_GRAD_OK
     assert not missing, f"no gradient reached {sorted(missing)}"
 

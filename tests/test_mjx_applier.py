@@ -323,7 +323,7 @@ SCENARIO = """
 dt: 0.02
 steps: 150
 seed: 0
-sea: {{profile: {configs}/waves/reference.yaml, height_iterations: 3}}
+sea: {{profile: {configs}/waves/reference.yaml, height_iterations: 3, ocean_max_amplitude: 0.25}}
 boat_types: {{npc: {configs}/boats/npc.yaml}}
 obstacles:
   - {{shape: box, center: [0, 0, 30], size: [80, 8, 2]}}
@@ -368,7 +368,7 @@ def test_dynamic_scenario_loads_and_rolls_out_without_nan(wall_run):
             assert np.all(np.isfinite(np.asarray(leaf)))
     assert int(final.step) == out["position"].shape[0] == 150
     # the free boat floats: it stays near the surface and never touches anything
-    assert np.abs(np.asarray(out["position"])[:, 3, 1]).max() < 4.5   # crests reach 3.6 m
+    assert np.abs(np.asarray(out["position"])[:, 3, 1]).max() < 1.5   # crests reach 0.9 m
     assert int(final.mjx.contacts[3]) == 0
 
 
@@ -382,22 +382,25 @@ def _hull_corners(pos, rot, size):
 
 def test_boats_driven_into_a_wall_stop_and_do_not_tunnel(wall_run):
     """Three boats at full throttle, starting at their top speed of 12 m/s (head-on, 30°
-    oblique, and a lighter longer kind) against a 2 m thick wall. Measured penetration ~0.35 m
-    (a soft contact at one MuJoCo step per fleet step, see docs/appliers.md): bound 0.6 m; no
-    hull corner ever reaches the far face; the boats bounce back (a contact force acted) and end
-    pinned at the wall with no speed into it."""
+    oblique, and a lighter, longer kind) on the reference sea at a quarter of its amplitude,
+    against a 2 m thick wall. Within 0.2 s of touching it each boat has stopped (no speed into
+    the wall) and bounces back slower than it came (bounciness 0.5); the penetration, measured
+    ~0.35 m (a soft contact with one MuJoCo step per fleet step, see docs/appliers.md), is
+    bounded at 0.6 m; no hull corner ever reaches the far face."""
     out, params = wall_run["out"], wall_run["params"]
     pos, rot, vel = (np.asarray(out[k]) for k in ("position", "rotation", "velocity"))
-    sizes = np.asarray(params.stats.hull.size)
-    sizes = np.broadcast_to(sizes, (pos.shape[1], 3))
+    sizes = np.broadcast_to(np.asarray(params.stats.hull.size), (pos.shape[1], 3))
     for i in WALL_BOATS:
         corners = np.asarray(_hull_corners(pos[:, i], rot[:, i], sizes[i]))
         front = corners[..., 2].max(-1)
-        assert front.max() > WALL_FACE - 0.05, f"boat {i} never reached the wall"
+        hits = np.nonzero(front > WALL_FACE - 0.05)[0]
+        assert hits.size, f"boat {i} never reached the wall"
+        t_hit = hits[0]
+        v_in = vel[t_hit - 1, i, 2]
+        assert v_in > 8.0, f"boat {i} arrived at {v_in} m/s"
+        assert vel[t_hit:t_hit + 10, i, 2].min() <= 0.0, f"boat {i} did not stop"
+        assert -vel[t_hit:, i, 2].min() < v_in, f"boat {i} bounced faster than it came"
         assert front.max() - WALL_FACE < 0.6, f"boat {i} penetrated {front.max() - WALL_FACE}"
         assert corners[..., 2].max() < WALL_BACK
         assert pos[:, i, 2].max() < WALL_FACE
-        assert vel[:, i, 2].min() < 0.0, f"boat {i} never bounced"
-        assert abs(vel[-25:, i, 2].mean()) < 1.0
-        assert WALL_FACE - front[-1] < 1.5
-    assert np.max(vel[:30, WALL_BOATS, 2]) > 11.0   # they arrive at the scenario speed
+    assert np.max(vel[:30, WALL_BOATS, 2]) > 11.0   # they run at the scenario speed

@@ -19,16 +19,30 @@ FORWARD = (0.0, 0.0, 1.0)
 RIGHT = (1.0, 0.0, 0.0)
 
 
+def _sumsq(x: Array, axis: int = -1, keepdims: bool = False) -> Array:
+    """Sum of squares along ``axis``. Short axes (≤ 4) are summed component by component: XLA:CPU
+    sends a vmapped ``jnp.sum`` over a length-3 axis to a fusion that ran 5× slower here."""
+    ax = axis % x.ndim
+    n = x.shape[ax]
+    if n <= 4:
+        parts = [jnp.take(x, i, axis=ax) for i in range(n)]
+        s = parts[0] * parts[0]
+        for p in parts[1:]:
+            s = s + p * p
+        return jnp.expand_dims(s, ax) if keepdims else s
+    return jnp.sum(x * x, axis=axis, keepdims=keepdims)
+
+
 def safe_norm(x: Array, axis: int = -1, keepdims: bool = False, eps: float = 0.0) -> Array:
     """Euclidean norm along ``axis``, elementwise-safe: gradient 0 (not NaN) at the zero vector."""
-    s = jnp.sum(x * x, axis=axis, keepdims=keepdims)
+    s = _sumsq(x, axis=axis, keepdims=keepdims)
     ok = s > eps
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, s, 1.0)), 0.0)
 
 
 def safe_normalize(x: Array, fallback: Array | None = None, axis: int = -1) -> Array:
     """``x / |x|``; the zero vector maps to ``fallback`` (default: zero), with finite gradients."""
-    s = jnp.sum(x * x, axis=axis, keepdims=True)
+    s = _sumsq(x, axis=axis, keepdims=True)
     ok = s > 0.0
     inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, s, 1.0)), 0.0)
     out = x * inv
@@ -60,7 +74,14 @@ def cross(a: Array, b: Array) -> Array:
 
 
 def dot(a: Array, b: Array) -> Array:
-    return jnp.sum(a * b, axis=-1)
+    """Dot product on the trailing axis (summed component-wise for short vectors, see _sumsq)."""
+    p = a * b
+    if p.shape[-1] <= 4:
+        s = p[..., 0]
+        for i in range(1, p.shape[-1]):
+            s = s + p[..., i]
+        return s
+    return jnp.sum(p, axis=-1)
 
 
 def smoothstep(edge0: Array, edge1: Array, x: Array) -> Array:

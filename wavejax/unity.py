@@ -89,6 +89,9 @@ __all__ = [
     "convert",
     "BOAT_STATS_GUID",
     "WAVE_PROFILE_GUID",
+    "boat_fields",
+    "curve_to_unity",
+    "curve_from_unity",
 ]
 
 BOAT_STATS_GUID = "b0a751a7500000000000000000000001"  # placeholder: the game's BoatStats.cs GUID
