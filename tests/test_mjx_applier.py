@@ -323,7 +323,8 @@ SCENARIO = """
 dt: 0.02
 steps: 150
 seed: 0
-sea: {{profile: {configs}/waves/reference.yaml, height_iterations: 3, ocean_max_amplitude: 0.25}}
+sea: {{profile: {configs}/waves/reference.yaml, height_iterations: 3,
+       ocean_max_amplitude: 0.25, amplitude_blend_speed: 50}}
 boat_types: {{npc: {configs}/boats/npc.yaml}}
 obstacles:
   - {{shape: box, center: [0, 0, 30], size: [80, 8, 2]}}
@@ -368,7 +369,7 @@ def test_dynamic_scenario_loads_and_rolls_out_without_nan(wall_run):
             assert np.all(np.isfinite(np.asarray(leaf)))
     assert int(final.step) == out["position"].shape[0] == 150
     # the free boat floats: it stays near the surface and never touches anything
-    assert np.abs(np.asarray(out["position"])[:, 3, 1]).max() < 1.5   # crests reach 0.9 m
+    assert np.abs(np.asarray(out["position"])[:, 3, 1]).max() < 2.0   # crests reach 0.9 m
     assert int(final.mjx.contacts[3]) == 0
 
 

@@ -11,7 +11,8 @@ import sys
 import time
 
 TRAJECTORY_KEYS = ("position", "rotation", "velocity", "angular_velocity", "submerged_ratio",
-                   "force", "torque", "throttle", "turning", "npc_state", "lod_tier")
+                   "force", "torque", "throttle", "turning", "npc_state", "lod_tier",
+                   "amplitude", "tweener_phase", "prop_angle")
 
 
 def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
@@ -77,7 +78,8 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
                "device": jax.devices()[0].device_kind}
     if out:
         cfg = dict(info["config"], resolved={"boats": n_boats, "steps": n_steps,
-                                             "start_step": start_step, "dt": info["dt"]})
+                                             "start_step": start_step, "dt": info["dt"],
+                                             "scenario_file": info["file"]})
         trajectory.save_trajectory(out, arrays, cfg)
         summary["out"] = out
     if save_state:

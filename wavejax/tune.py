@@ -26,9 +26,9 @@ target kind        unit        test ("lane") and measurement
                                rotation angle / ``rotation_scale``²
 =================  ==========  ===============================================================
 
-Every test of a problem is one *lane*; all lanes run together as one ``vmap`` of one fleet
-rollout (:func:`wavejax.fleet.step` scanned), and every candidate boat is one boat of that fleet
-(the fleet axis carries the candidates: N boats, each with its own stats, no collisions). So a
+Every test of a problem is one *lane*; the lanes run as a ``lax.scan`` over one fleet rollout
+(:func:`wavejax.fleet.step` scanned), and every candidate boat is one boat of that fleet (the
+fleet axis carries the candidates: N boats, each with its own stats, no collisions). So a
 problem traces and compiles one program, whatever its number of targets, candidates or seas; new
 target values, weights, bounds, starting stats or recorded trajectories never recompile (they are
 traced data); new free keys, target kinds, lane durations, ``dt`` or the candidate count do.
@@ -607,7 +607,8 @@ def _metric(spec: MetricSpec, lanes: tuple[Lane, ...], outs: dict, stats: boats.
         mse_r = jnp.mean(ang2, axis=0)
         sp = spec.opt("position_scale")
         sr = math.radians(spec.opt("rotation_scale"))
-        extra = {"position_rms": _safe_sqrt(mse_p), "rotation_rms": jnp.degrees(_safe_sqrt(mse_r))}
+        extra = {"position_rms": _safe_sqrt(mse_p), "rotation_rms": jnp.degrees(_safe_sqrt(mse_r)),
+                 "position": p, "rotation": q}
         return mse_p / sp**2 + spec.opt("rotation_weight") * mse_r / sr**2, extra
     raise ValueError(f"unknown target kind {kind!r}")
 
@@ -667,7 +668,7 @@ def _run_lanes(structure: Structure, params: fleet.FleetParams, ld: LaneData) ->
     n = structure.num_candidates
     fdt = ld.position.dtype
 
-    def one(lane):
+    def one(_, lane):
         def rep(x):
             return jnp.broadcast_to(x, (n,) + x.shape)
 
@@ -688,9 +689,13 @@ def _run_lanes(structure: Structure, params: fleet.FleetParams, ld: LaneData) ->
 
         _, ys = scan_checkpointed(f, s0, (lane.throttle, lane.turning), structure.num_steps,
                                   structure.chunk)
-        return ys
+        return None, ys
 
-    return jax.vmap(one)(ld)
+    # A scan over lanes, not a vmap: each lane has its own sea, and under a vmap the wave
+    # sampler's lax.cond (directional fast path vs radial general path, waves._dispatch) would
+    # get a batched predicate and run both branches; the scan also traces fleet.step once.
+    _, outs = jax.lax.scan(one, None, ld)
+    return outs
 
 
 def objective(structure: Structure, u: dict, data: ProblemData):

@@ -1015,16 +1015,20 @@ def demo_config(num_boats: int, steps: int, dt: float) -> dict:
         ],
         "player": 0,
         "lod": {"reference": 0, "distances": [60, 120], "hysteresis": 5},
-        "boats": [
-            {"type": "player", "position": [0, 0, -50], "driver": "input"},
-            {
-                "type": "npc",
-                "count": max(1, num_boats - 1),
-                "spawn": {"center": [0, 0, 10], "radius": 50},
-                "route": "loop",
-                "chase_target": 0,
-            },
-        ],
+        "boats": [{"type": "player", "position": [0, 0, -50], "driver": "input"}]
+        + (
+            [
+                {
+                    "type": "npc",
+                    "count": num_boats - 1,
+                    "spawn": {"center": [0, 0, 10], "radius": 50},
+                    "route": "loop",
+                    "chase_target": 0,
+                }
+            ]
+            if num_boats > 1
+            else []
+        ),
         "resolved": {"boats": num_boats, "steps": steps, "start_step": 0, "dt": dt},
     }
 

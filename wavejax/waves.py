@@ -157,7 +157,7 @@ def make_profile(layers: list[dict] | None = None, **globals_) -> WaveProfile:
         raise ValueError(f"a profile has at most {NUM_LAYERS} layers, got {len(layers)}")
     pad = {"wavelength": 1.0, "amplitude": 0.0, "steepness": 0.0, "direction": 0.0, "mode": 0,
            "origin": (0.0, 0.0), "enabled": False}
-    full = [dict(pad, **{"enabled": True}, **lay) for lay in layers]
+    full = [{**pad, "enabled": True, **lay} for lay in layers]
     full += [dict(pad) for _ in range(NUM_LAYERS - len(full))]
 
     def col(name, fn=float):
