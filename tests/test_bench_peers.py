@@ -31,11 +31,22 @@ N_BOATS = 24
 STEPS = 5
 
 
-def _compare(dtype, tol):
+def _load(dtype):
     import jax.numpy as jnp
 
-    config, params, state, _ = scenario.load(str(bench_run.WORK_UNIT), boats_override=N_BOATS,
-                                             dtype=jnp.dtype(dtype))
+    return scenario.load(str(bench_run.WORK_UNIT), boats_override=N_BOATS, dtype=jnp.dtype(dtype))
+
+
+@pytest.fixture(scope="module")
+def loaded32():
+    """The work unit with N_BOATS boats, float32 (loading compiles the initial ForceResult)."""
+    return _load(np.float32)
+
+
+def _compare(loaded, dtype, tol):
+    import jax.numpy as jnp
+
+    config, params, state, _ = loaded
     p, s = numpy_peer.from_wavejax(config, params, state, dtype)
     # the initial ForceResult (SPEC §8: evaluated at the initial pose, nothing advanced)
     lay = numpy_peer.effective_layers(p, s.amplitude)
@@ -78,27 +89,24 @@ def _compare(dtype, tol):
     assert np.max(np.abs(s.push_f)) > 1.0
 
 
-def test_numpy_peer_matches_wavejax_float32():
-    _compare(np.float32, {"force": 1.0, "torque": 1.0, "input": 1e-5, "pos": 1e-5,
+def test_numpy_peer_matches_wavejax_float32(loaded32):
+    _compare(loaded32, np.float32, {"force": 1.0, "torque": 1.0, "input": 1e-5, "pos": 1e-5,
                           "rot": 1e-6, "vel": 1e-4})
 
 
 def test_numpy_peer_matches_wavejax_float64(x64):
     # same formulas: agreement to round-off (the tiled phases round differently, ~1e-12 m)
-    _compare(np.float64, {"force": 1e-6, "torque": 1e-6, "input": 1e-10, "pos": 1e-10,
+    _compare(_load(np.float64), np.float64, {"force": 1e-6, "torque": 1e-6, "input": 1e-10, "pos": 1e-10,
                           "rot": 1e-11, "vel": 1e-9})
 
 
-def test_numpy_peer_refuses_what_it_does_not_implement():
-    import jax.numpy as jnp
-
-    config, params, state, _ = scenario.load(str(bench_run.WORK_UNIT), boats_override=2)
+def test_numpy_peer_refuses_what_it_does_not_implement(loaded32):
+    config, params, state, _ = loaded32
     with pytest.raises(ValueError, match="finite-difference"):
         numpy_peer.from_wavejax(config.replace(sampling=waves.SamplingConfig(normal_mode=1)),
                                 params, state)
     with pytest.raises(ValueError, match="LOD"):
         numpy_peer.from_wavejax(config.replace(lod=True), params, state)
-    del jnp
 
 
 def test_exact_surface_reference_matches_wavejax_exact_mode(x64):
@@ -118,12 +126,15 @@ def test_exact_surface_reference_matches_wavejax_exact_mode(x64):
     np.testing.assert_allclose(v, np.asarray(s.vertical_velocity), atol=1e-7)
 
 
-def test_tiled_fleet_matches_the_loader():
-    """bench/run.py's tiled fleet has the loaded per-boat parameters, and its spawn the
-    loader's distribution (disk of radius 300 m)."""
-    config, params, state, info = bench_run.build_fleet("work_unit", 8)
-    assert state.body.position.shape == (8, 3)
-    assert np.asarray(params.driver).tolist() == [fleet.DRIVER_NPC] * 8
+def test_tiled_fleet_matches_the_loader(loaded32):
+    """bench/run.py's tiled fleet has the loader's config and per-boat parameters, and its spawn
+    the loader's distribution (a disk of radius 300 m)."""
+    config, params, state, info = bench_run.build_fleet("work_unit", N_BOATS)
+    l_config, l_params, l_state, _ = loaded32
+    assert config == l_config
+    for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(l_params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert jax.tree_util.tree_structure(state) == jax.tree_util.tree_structure(l_state)
     r = np.linalg.norm(np.asarray(state.body.position)[:, [0, 2]], axis=-1)
     assert np.all(r <= 300.0)
     pos, _ = bench_run.spawn("lod", 1000)

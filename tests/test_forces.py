@@ -557,9 +557,9 @@ def _isolate(h, f, fl, s, p, term, n):
     if term == "wave_push":
         f["wave_push_mode"] = np.arange(n) % 3  # off, center_of_mass, per_probe
     fl["filter_order"][:] = -1
-    s = {k: v * 0 for k, v in s.items()}
+    s = {k: np.zeros_like(v) for k, v in s.items()}
     if term != "pending":
-        p = {k: v * 0 for k, v in p.items()}
+        p = {k: np.zeros_like(v) for k, v in p.items()}
     return s, p
 
 
@@ -699,7 +699,7 @@ def test_calm_water_settles_at_draft_depth(x64):
         v = v + fy / m * DT  # semi-implicit Euler (symmetric hull, level: no torque)
         y = y + v * DT
     np.testing.assert_allclose(y, expected_y, atol=1e-8)
-    np.testing.assert_allclose(fy, 0.0, atol=1e-7 * m * G)
+    assert np.all(np.abs(fy) <= 1e-7 * m * G), fy
     np.testing.assert_allclose(np.asarray(res.submerged_ratio), 1.0)  # all 8 probes wet
 
 

@@ -45,7 +45,6 @@ import numpy as np
 from jax.custom_derivatives import SymbolicZero
 
 from wavejax import curves, struct
-from wavejax.math import safe_norm
 
 Array = jnp.ndarray
 
@@ -422,8 +421,9 @@ def _any_radial(layers: Layers) -> Array:
 
 
 def _dispatch(layers: Layers, fn):
-    """``fn(c, radial)``: the unrolled directional fast path (``radial=False``, ``c`` unstacked)
-    or the general path (``radial=True``, ``c`` stacked ``[8]``, layers as a trailing axis).
+    """``fn(c, radial)`` with ``c`` unstacked and ``radial`` static: the directional fast path
+    (``radial=False``) or the general one, which also does the radial layers' distance and
+    direction maths.
 
     When the layers are traced this is a ``lax.cond`` on "is any radial layer active" (the
     constants, as its operands, are then computed once and not re-fused into per-point loops);
@@ -432,8 +432,9 @@ def _dispatch(layers: Layers, fn):
     c = _consts(layers)
     pred = _any_radial(layers)
     if not isinstance(pred, jax.core.Tracer):
-        return fn(c, True) if bool(pred) else fn(_unstack(c), False)
-    return jax.lax.cond(pred, lambda cc: fn(cc, True), lambda cc: fn(_unstack(cc), False), c)
+        return fn(_unstack(c), bool(pred))
+    return jax.lax.cond(pred, lambda cc: fn(_unstack(cc), True),
+                        lambda cc: fn(_unstack(cc), False), c)
 
 
 # ----------------------------------------------------------------------------- queries
@@ -442,10 +443,9 @@ def _dispatch(layers: Layers, fn):
 class _Query(NamedTuple):
     """A query in the profile frame: rest point ``p = n · TILE + s`` (the particle search works on
     the small ``s``). ``nx, nz`` tile indices (exact integers), ``rx, rz`` the query's remainder.
-    Per layer (a tuple of 8 on the fast path, a trailing axis of 8 on the general one): ``beta``
-    the phase at ``s = 0`` (tile part and time), ``amp, qa`` (masked by ``min_wavelength``) and,
-    on the general path, ``rad_x, rad_z``, the exact vector from the radial origin's tile to
-    ``n · TILE``."""
+    Per layer, tuples of 8: ``beta`` the phase at ``s = 0`` (tile part and time), ``amp, qa``
+    (masked by ``min_wavelength``) and, on the general path, ``rad_x, rad_z``, the exact vector
+    from the radial origin's tile to ``n · TILE`` (``None`` on the fast path)."""
 
     nx: Array
     nz: Array
@@ -454,8 +454,8 @@ class _Query(NamedTuple):
     beta: Any
     amp: Any
     qa: Any
-    rad_x: Any = None
-    rad_z: Any = None
+    rad_x: Any
+    rad_z: Any
 
 
 @jax.custom_jvp
@@ -513,23 +513,20 @@ def _prepare(c: _Consts, p: Array, t: Array, world: bool, min_wavelength, radial
     if not (isinstance(min_wavelength, (int, float)) and min_wavelength == 0):
         mw = jnp.asarray(min_wavelength, dtype)
 
-    def layer(i, ex):
-        ci = (c.kx, c.kz, c.omega, c.sx_step, c.sx_lo, c.sz_step, c.sz_lo, c.st_step, c.st_lo)
-        ci = [v[i] if i is not None else v for v in ci]
-        ci[2] = -ci[2]
-        beta = _tile_phase(*ci, ex(nx), ex(nz), ex(nt)) + ci[2] * ex(rt)
-        amp, qa = (c.amp[i], c.qa[i]) if i is not None else (c.amp, c.qa)
+    def layer(i):
+        w = -c.omega[i]
+        beta = _tile_phase(c.kx[i], c.kz[i], w, c.sx_step[i], c.sx_lo[i], c.sz_step[i], c.sz_lo[i],
+                           c.st_step[i], c.st_lo[i], nx, nz, nt) + w * rt
+        amp, qa = c.amp[i], c.qa[i]
         if mw is not None:
-            keep = (c.wl[i] if i is not None else c.wl) >= ex(mw)
+            keep = c.wl[i] >= mw
             amp, qa = jnp.where(keep, amp, 0.0), jnp.where(keep, qa, 0.0)
-        return beta, amp, qa
+        rad_x = rad_z = None
+        if radial:
+            rad_x, rad_z = (nx - c.ox_t[i]) * TILE, (nz - c.oz_t[i]) * TILE
+        return beta, amp, qa, rad_x, rad_z
 
-    if radial:
-        ex = lambda a: a[..., None]  # noqa: E731
-        beta, amp, qa = layer(None, ex)
-        return _Query(nx, nz, rx, rz, beta, amp, qa, (ex(nx) - c.ox_t) * TILE,
-                      (ex(nz) - c.oz_t) * TILE)
-    per = [layer(i, lambda a: a) for i in range(NUM_LAYERS)]
+    per = [layer(i) for i in range(NUM_LAYERS)]
     return _Query(nx, nz, rx, rz, *(tuple(v) for v in zip(*per)))
 
 
@@ -589,17 +586,12 @@ def _eval(c: _Consts, q: _Query, sx: Array, sz: Array, *, disp=False, y=False, d
           vel=False, radial=False) -> _Eval:
     """Sums over the layers at the local rest point ``s``, only those asked for."""
     flags = (disp, y, deriv, vel)
-    if radial:
-        terms = _terms(c, q.beta, q.amp, q.qa, q.rad_x, q.rad_z, sx[..., None], sz[..., None],
-                       flags, True)
-        acc = {k: jnp.sum(v, axis=-1) for k, v in terms.items()}
-    else:
-        acc = {}
-        for i in range(NUM_LAYERS):
-            ci = _layer_view(c, i)
-            terms = _terms(ci, q.beta[i], q.amp[i], q.qa[i], None, None, sx, sz, flags, False)
-            for k, v in terms.items():
-                acc[k] = v if k not in acc else acc[k] + v
+    acc = {}
+    for i in range(NUM_LAYERS):
+        terms = _terms(_layer_view(c, i), q.beta[i], q.amp[i], q.qa[i], q.rad_x[i], q.rad_z[i],
+                       sx, sz, flags, radial)
+        for k, v in terms.items():
+            acc[k] = v if k not in acc else acc[k] + v
     if deriv:
         acc["jxx"] = 1.0 + acc["jxx"]
         acc["jzz"] = 1.0 + acc["jzz"]
@@ -674,8 +666,14 @@ def _stack(x, z):
 def _normal_from(e: _Eval):
     """Unit normal from ``J`` and ``∇_p Y`` at a particle: ``∇h = J⁻ᵀ ∇_p Y``."""
     hx, hz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, e.gx, e.gz)
-    n = jnp.stack([-hx, jnp.ones_like(hx), -hz], axis=-1)
-    return n / safe_norm(n, keepdims=True)
+    return _unit_normal(hx, hz)
+
+
+def _unit_normal(hx: Array, hz: Array) -> Array:
+    """``normalise(−hx, 1, −hz)`` from the slopes, per component (no reduction over a trailing
+    axis of 3: XLA's CPU reductions would pull the whole query into a slow fused kernel)."""
+    inv = jax.lax.rsqrt(1.0 + hx * hx + hz * hz)
+    return jnp.stack([-hx * inv, inv, -hz * inv], axis=-1)
 
 
 # ----------------------------------------------------------------------------- the surface
@@ -745,8 +743,7 @@ def _height_normal(layers, c, xz, t, cfg, min_wavelength, radial):
 
 
 def _fd_normal(h0: Array, hx: Array, hz: Array, ddx: Array, ddz: Array) -> Array:
-    n = jnp.stack([-(hx - h0) / ddx, jnp.ones_like(h0), -(hz - h0) / ddz], axis=-1)
-    return n / safe_norm(n, keepdims=True)
+    return _unit_normal((hx - h0) / ddx, (hz - h0) / ddz)
 
 
 def _fd_offsets(xz: Array, delta: float):
