@@ -14,8 +14,8 @@ a thread pool (one ``MjData`` per thread). A model with one box and ``nbatch = N
 fixed per-step cost (``mj_step``'s pipeline of ~40 stages, each touching the whole model) once
 per boat; a model with ``B`` boxes and ``nbatch = N / B`` shares it between ``B`` boats.
 :func:`bench` uses ``B = boxes_per_model`` (default 64, measured best on the 2-core CPU at 4,096
-boats; see docs/benchmarks.md) with ``nbatch = ceil(N / B)`` and all threads
-(``os.cpu_count()``). Free bodies without contacts are independent, so the B boxes of a model
+boats; see docs/benchmarks.md) with ``nbatch = ceil(N / B)`` and all threads (the CPUs this
+process may run on). Free bodies without contacts are independent, so the B boxes of a model
 cost what B separate models would, minus the fixed cost. ``rollout`` writes the full physics
 state of every step into its output array; it is reused between calls and the steps are run in
 chunks so that array stays under ``max_buffer_bytes``.
@@ -37,6 +37,13 @@ import numpy as np
 HALF = (1.0, 0.5, 2.0)  # m, the work unit hull's half size
 MASS = 1000.0  # kg
 DT = 0.02
+
+
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 def model_xml(boxes: int, dt: float = DT, density: float = 1000.0,
@@ -86,7 +93,7 @@ def bench(n: int, steps: int, repeats: int = 5, boxes_per_model: int = 64,
     import mujoco
     from mujoco import rollout
 
-    nthread = nthread or os.cpu_count() or 1
+    nthread = nthread or _cpus()
     model, nbatch, init, b = make(n, boxes_per_model)
     datas = [mujoco.MjData(model) for _ in range(nthread)]
     nstate = init.shape[1]

@@ -53,8 +53,8 @@ def count_programs(config, params, state, inputs, steps: int):
     text = compiled.as_text()
     out = {
         "hlo_modules": len(re.findall(r"^HloModule ", text, flags=re.M)),
-        "while_loops": len(re.findall(r"= [^=]*\bwhile\(", text)),
-        "fusions": len(re.findall(r"\bfusion\(", text)),
+        "while_loops": len(re.findall(r"\bwhile\(%", text)),
+        "fusions": len(re.findall(r"\bfusion\(%", text)),
         "host_callbacks": len(re.findall(r"callback", text)),
         "custom_calls": len(re.findall(r"custom-call\(", text)),
         "hlo_instructions": sum(1 for line in text.splitlines() if " = " in line),
@@ -83,117 +83,126 @@ def count_programs(config, params, state, inputs, steps: int):
 
 
 def stage_functions(config, params, state, inputs):
-    """``[(name, fn, args)]``: the step's stages as separate functions, chained on real data."""
+    """``[(name, compiled, args, compile_s)]``: the step's stages as separate jitted functions,
+    chained on real data. Every array (params, state, the time) is an argument, never a
+    captured constant, so XLA cannot fold what the real step cannot."""
     import jax
     import jax.numpy as jnp
 
+    import harness
     from wavejax import applier as app
     from wavejax import collisions as coll
     from wavejax import drivers, dynamics, forces, lod, props, sea, waves
     from wavejax import math as wm
-    from wavejax.body import BodyState
+    from wavejax.fleet import triangle_points
 
     n = state.tier.shape[0]
     dt = config.dt
     fdt = state.body.position.dtype
     lead = jax.tree_util.tree_leaves(params.stats)[0].shape[0]
-    stats, sa = ((jax.tree_util.tree_map(lambda x: x[0], params.stats), None)
-                 if lead == 1 and n != 1 else (params.stats, 0))
+    sa = None if lead == 1 and n != 1 else 0
+
+    def squeeze(st):
+        return jax.tree_util.tree_map(lambda x: x[0], st) if sa is None else st
+
     t = state.step.astype(fdt) * jnp.asarray(dt, fdt)
     stages = []
 
     def add(name, fn, *args):
-        out = jax.jit(fn)(*args)
-        stages.append((name, fn, args))
+        compiled, comp = harness.compile_fn(fn, params, *args)
+        out = compiled(params, *args)
+        stages.append((name, compiled, (params,) + args, comp))
         return out
 
-    body = add("commands", lambda b, c: jax.vmap(app.apply_commands, in_axes=(sa, 0, 0))(
-        stats.hull, b, c), state.body, inputs.commands)
+    def commands_fn(pr, b, c):
+        return jax.vmap(app.apply_commands, in_axes=(sa, 0, 0))(squeeze(pr.stats).hull, b, c)
 
-    def sea_fn(ss, cmd, b):
-        s2 = sea.sea_step(params.sea, ss, cmd, params.sea_point, params.areas, dt)
+    body = add("commands", commands_fn, state.body, inputs.commands)
+
+    def sea_fn(pr, ss, cmd):
+        s2 = sea.sea_step(pr.sea, ss, cmd, pr.sea_point, pr.areas, dt)
         return s2, waves.effective_layers(s2.active)
 
-    sea_state, layers = add("sea", sea_fn, state.sea, inputs.sea, body)
+    sea_state, layers = add("sea", sea_fn, state.sea, inputs.sea)
 
-    def drv_fn(npc_state, b, last):
-        tgt = b.position[params.chase_boats[jnp.maximum(params.chase_slot, 0)]]
+    def drv_fn(pr, npc_state, b, last, cmd):
+        tgt = b.position[pr.chase_boats[jnp.maximum(pr.chase_slot, 0)]]
         return jax.vmap(drivers.npc_step, in_axes=(sa, 0, 0, 0, 0, 0, 0, 0, None, None))(
-            stats.npc, npc_state, params.route, b, last, tgt, params.chase_slot >= 0,
-            inputs.npc_command, None, dt)
+            squeeze(pr.stats).npc, npc_state, pr.route, b, last, tgt, pr.chase_slot >= 0, cmd,
+            None, dt)
 
-    npc_state, th, tu, anc, steer = add("drivers", drv_fn, state.npc, body, state.last)
+    npc_state, th, tu, anc, steer = add("drivers", drv_fn, state.npc, body, state.last,
+                                        inputs.npc_command)
     dyn_in = dynamics.DynamicsInputs(throttle=th, turning=tu, boost_thrust=inputs.boost_thrust,
                                      boost_torque_reduction=inputs.boost_torque_reduction,
                                      anchor=anc)
 
-    def dyn_fn(ds, di, b, last, ext):
+    def dyn_fn(pr, ds, di, b, last, ext):
         return jax.vmap(lambda st, d, i, bb, la, e: dynamics.boat_dynamics(
             st.hull, st.forces, st.dynamics, d, i, bb, la, dt, pending=e),
-            in_axes=(sa, 0, 0, 0, 0, 0))(stats, ds, di, b, last, ext)
+            in_axes=(sa, 0, 0, 0, 0, 0))(squeeze(pr.stats), ds, di, b, last, ext)
 
     dyn, pending = add("dynamics", dyn_fn, state.dynamics, dyn_in, body, state.last,
                        inputs.external)
 
-    def samp_fn(b, lay):
+    def samp_fn(pr, b, lay, tt):
         def one(st, bb):
             w = bb.position + wm.rotate(bb.rotation, st.hull.probe_position)
-            return waves.sample(lay, w[:, jnp.asarray([0, 2])], t, config.sampling, dt)
+            return waves.sample(lay, w[:, jnp.asarray([0, 2])], tt, config.sampling, dt)
 
-        return jax.vmap(one, in_axes=(sa, 0))(stats, b)
+        return jax.vmap(one, in_axes=(sa, 0))(squeeze(pr.stats), b)
 
-    add("  water sampling (8 probes)", samp_fn, body, layers)
+    add("  water sampling (8 probes)", samp_fn, body, layers, t)
 
-    def forces_fn(b, lay, fs, pend):
+    def forces_fn(pr, b, lay, fs, pend, tt):
         return jax.vmap(lambda st, bb, f, pe: forces.compute_forces(
-            st.hull, st.forces, st.filters, bb, lay, t, f, pe, dt, config.sampling, params.env,
-            config.features), in_axes=(sa, 0, 0, 0))(stats, b, fs, pend)
+            st.hull, st.forces, st.filters, bb, lay, tt, f, pe, dt, config.sampling, pr.env,
+            config.features), in_axes=(sa, 0, 0, 0))(squeeze(pr.stats), b, fs, pend)
 
     result, fstate = add("forces (WaterForces + filters)", forces_fn, body, layers, state.forces,
-                         pending)
+                         pending, t)
 
-    def integ_fn(b, res):
+    def integ_fn(pr, b, res):
         return jax.vmap(lambda st, bb, f, tq: app.integrate(st.hull, st.applier, bb, f, tq, dt),
-                        in_axes=(sa, 0, 0, 0))(stats, b, res.force, res.torque)
+                        in_axes=(sa, 0, 0, 0))(squeeze(pr.stats), b, res.force, res.torque)
 
     new_body = add("applier (integrate)", integ_fn, body, result)
 
     if config.collisions:
-        def coll_fn(b):
-            half = 0.5 * jnp.broadcast_to(stats.hull.size, (n, 3))
-            mass = jnp.broadcast_to(stats.hull.mass, (n,))
-            com = jnp.broadcast_to(stats.hull.center_of_mass, (n, 3))
-            cp = params.collision.replace(max_collision_iterations=config.max_collision_iterations)
-            return coll.resolve(b, half, mass, com, params.obstacles, cp, config.broad_phase)
+        def coll_fn(pr, b):
+            st = squeeze(pr.stats)
+            half = 0.5 * jnp.broadcast_to(st.hull.size, (n, 3))
+            mass = jnp.broadcast_to(st.hull.mass, (n,))
+            com = jnp.broadcast_to(st.hull.center_of_mass, (n, 3))
+            cp = pr.collision.replace(max_collision_iterations=config.max_collision_iterations)
+            return coll.resolve(b, half, mass, com, pr.obstacles, cp, config.broad_phase)
 
         add("collisions", coll_fn, new_body)
 
     if config.lod:
-        def cheap_fn(b, st_align, steer_xz):
+        def cheap_fn(pr, b, st_align, steer_xz, tier, lay, tt):
+            st = squeeze(pr.stats)
             xz, yaw = jax.vmap(drivers.fallback_move, in_axes=(sa, 0, 0, None))(
-                stats.npc, b, steer_xz, dt)
+                st.npc, b, steer_xz, dt)
             pos = jnp.stack([xz[:, 0], b.position[:, 1], xz[:, 1]], -1)
-            from wavejax.fleet import triangle_points
-
-            tri = triangle_points(stats.hull)
             return jax.vmap(lod.simple_water_align,
                             in_axes=(sa, 0, 0, 0, 0, None, None, None, None, None))(
-                stats.lod, lod.align_mode(state.tier), st_align, pos, yaw, layers, t, tri,
-                config.sampling, dt)
+                st.lod, lod.align_mode(tier), st_align, pos, yaw, lay, tt,
+                triangle_points(st.hull), config.sampling, dt)
 
-        add("cheap_tiers (all boats)", cheap_fn, body, state.align, steer)
+        add("cheap_tiers (all boats)", cheap_fn, body, state.align, steer, state.tier, layers, t)
 
-    def props_fn(ps, ds, res):
-        ms = dynamics.max_speed(stats.hull, stats.dynamics, stats.forces.forward_drag,
-                                stats.forces.drag_mode)
+    def props_fn(pr, ps, ds, res):
+        st = squeeze(pr.stats)
+        ms = dynamics.max_speed(st.hull, st.dynamics, st.forces.forward_drag,
+                                st.forces.drag_mode)
         vh = wm.safe_norm(wm.flatten_y(res.velocity))
         va = wm.safe_norm(res.velocity)
         return jax.vmap(props.prop_step, in_axes=(sa, 0, 0, 0, 0, 0, None))(
-            stats.props, ps, ds.throttle, ds.turning, wm.safe_div(va, ms), wm.safe_div(vh, ms),
-            dt)
+            st.props, ps, ds.throttle, ds.turning, wm.safe_div(va, ms), wm.safe_div(vh, ms), dt)
 
     add("props", props_fn, state.props, dyn, result)
-    del BodyState, npc_state, sea_state, fstate
+    del npc_state, sea_state, fstate
     return stages
 
 
@@ -240,8 +249,7 @@ def main(argv=None) -> int:
     rows.append({"stage": f"full step (in a {args.steps}-step rollout)", "ms": 1e3 * per_step_ro,
                  "compile_s": ro_compile})
     total = 0.0
-    for name, fn, fargs in stage_functions(config, params, state, inputs):
-        c, comp = harness.compile_fn(fn, *fargs)
+    for name, c, fargs, comp in stage_functions(config, params, state, inputs):
         tm = harness.time_compiled(c, *fargs, repeats=args.repeats)
         rows.append({"stage": name, "ms": 1e3 * tm["median_s"], "compile_s": comp})
         if not name.startswith("  "):

@@ -358,11 +358,15 @@ def exact_surface(layers, xz, t, tol=1e-12, iters=60):
 
 
 def accuracy_modes():
-    """(name, SamplingConfig kwargs) of the modes swept by ``--accuracy``."""
+    """(name, SamplingConfig kwargs) of the modes swept by ``--accuracy``: finite differences at
+    several offsets δ and the analytic mode, each with 2–8 fixed-point rounds or exact heights.
+    (In float64 the forward difference's truncation error alone is 10.7° at δ = 0.5 m and 0.22°
+    at δ = 0.01 m on the reference sea, so only δ ≤ 0.005 m can reach 0.2°.)"""
     modes = []
-    for nm, deltas in (("fd", (0.5, 0.05, 0.01)), ("analytic", (None,))):
+    heights = [("iterate", k) for k in (2, 3, 4, 5, 6, 8)] + [("exact", None)]
+    for nm, deltas in (("fd", (0.5, 0.01, 0.005, 0.002)), ("analytic", (None,))):
         for delta in deltas:
-            for hm, iters in [("iterate", k) for k in (0, 1, 2, 3, 4, 6)] + [("exact", None)]:
+            for hm, iters in ([("iterate", 1)] if nm == "analytic" else []) + heights:
                 kw = {"height_mode": 1 if hm == "exact" else 0,
                       "height_iterations": iters if iters is not None else 3,
                       "normal_mode": 1 if nm == "analytic" else 0}
@@ -382,45 +386,48 @@ def run_accuracy(args, device: str) -> list[dict]:
     import harness
     from wavejax import waves
 
+    from wavejax.io import config as cfgio
+    from wavejax.io import scenario
+
     fdt = jnp.zeros(()).dtype
-    config, params, state, _ = build_fleet("work_unit", 1)
-    layers = waves.effective_layers(state.sea.active)
+    data = variant_data("work_unit", 1)
+    dt = float(data.get("dt", 0.02))
+    prof = cfgio.load_profile(scenario.resolve_path(str(WORK_UNIT), data["sea"]["profile"]))
+    layers = waves.effective_layers(jax.tree_util.tree_map(lambda x: jnp.asarray(x, fdt)
+                                                           if jnp.issubdtype(jnp.asarray(x).dtype,
+                                                                             jnp.floating)
+                                                           else jnp.asarray(x), prof))
     rng = np.random.default_rng(1)
-    m = args.accuracy_points
+    m = args.accuracy_points or 8 * args.accuracy_boats  # the probes of the fleet
     r = 300.0 * np.sqrt(rng.uniform(0, 1, m))
     th = rng.uniform(0, 2 * np.pi, m)
     xz = np.stack([r * np.cos(th), r * np.sin(th)], -1)
     t = rng.uniform(0, 100.0, m)
-    h_ref, n_ref, v_ref = exact_surface(layers, xz, t)
     xz_j, t_j = jnp.asarray(xz, fdt), jnp.asarray(t, fdt)
-    # the points as float arithmetic represents them, for a fair reference
-    xz_r = np.asarray(xz_j, float)
-    t_r = np.asarray(t_j, float)
-    h_ref, n_ref, v_ref = exact_surface(layers, xz_r, t_r)
-    n_cost = args.accuracy_boats * 8
-    cost_pts = jnp.asarray(xz[np.arange(n_cost) % m], fdt)
-    cost_t = jnp.asarray(t[:1].repeat(n_cost), fdt)
+    # the reference at the points and times as the float arithmetic represents them
+    h_ref, n_ref, v_ref = exact_surface(layers, np.asarray(xz_j, float), np.asarray(t_j, float))
     rows = []
     for name, kw in accuracy_modes():
+        if args.modes and name not in args.modes and name != "fd(δ=0.5)/iter3":
+            continue
         cfg = waves.SamplingConfig(**kw)
-        fn = jax.jit(lambda p, tt, cfg=cfg: waves.sample(layers, p, tt, cfg, config.dt))
-        s = fn(xz_j, t_j)
+        compiled, comp_s = harness.compile_fn(
+            lambda p, tt, cfg=cfg: waves.sample(layers, p, tt, cfg, dt), xz_j, t_j)
+        s = compiled(xz_j, t_j)
         h = np.asarray(s.height, float)
         nn = np.asarray(s.normal, float)
         vv = np.asarray(s.vertical_velocity, float)
         cosang = np.clip(np.sum(nn * n_ref, -1) / np.linalg.norm(nn, axis=-1), -1, 1)
         ang = np.degrees(np.arccos(cosang))
-        compiled, comp_s = harness.compile_fn(
-            lambda p, tt, cfg=cfg: waves.sample(layers, p, tt, cfg, config.dt), cost_pts, cost_t)
-        tm = harness.time_compiled(compiled, cost_pts, cost_t, repeats=args.repeats)
+        tm = harness.time_compiled(compiled, xz_j, t_j, repeats=args.repeats)
         row = {"bench": "accuracy", "mode": name, **kw, "points": m,
                "height_err_max_m": float(np.max(np.abs(h - h_ref))),
                "height_err_rms_m": float(np.sqrt(np.mean((h - h_ref) ** 2))),
                "normal_err_max_deg": float(np.max(ang)),
                "normal_err_rms_deg": float(np.sqrt(np.mean(ang ** 2))),
                "vvel_err_max_mps": float(np.max(np.abs(vv - v_ref))),
-               "sample_points": n_cost, "sample_median_s": tm["median_s"],
-               "samples_per_s": n_cost / tm["median_s"], "compile_s": comp_s}
+               "sample_median_s": tm["median_s"], "samples_per_s": m / tm["median_s"],
+               "compile_s": comp_s}
         row["meets_targets"] = bool(row["height_err_max_m"] <= TARGETS["height_error_m"]
                                     and row["normal_err_max_deg"] <= TARGETS["normal_error_deg"])
         rows.append(row)
@@ -547,12 +554,19 @@ def main(argv=None) -> int:
     ap.add_argument("--peer-max", type=int, default=100000,
                     help="largest fleet the peers are run at")
     ap.add_argument("--accuracy", action="store_true", help="the sampling-mode accuracy sweep")
-    ap.add_argument("--accuracy-points", type=int, default=20000)
+    ap.add_argument("--accuracy-points", type=int, default=0,
+                    help="query points of the sweep (default 8 × --accuracy-boats)")
     ap.add_argument("--accuracy-boats", type=int, default=4096)
+    ap.add_argument("--modes", nargs="+", default=None,
+                    help="only these sweep modes (names as printed, e.g. analytic/iter4)")
     ap.add_argument("--plot", action="store_true",
                     help="draw docs/img/boat_steps_<device>.png from bench/results/run_*.jsonl")
     ap.add_argument("--no-run", action="store_true", help="skip the fleet timings")
     ap.add_argument("--tag", default="", help="suffix of the results file name")
+    ap.add_argument("--isolate", choices=("auto", "on", "off"), default="auto",
+                    help="one subprocess per (variant, N): a clean device peak-memory figure and "
+                         "a run that survives an out-of-memory size (auto: on for GPU)")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
     if args.plot and args.no_run and not args.accuracy:
@@ -585,6 +599,13 @@ def main(argv=None) -> int:
           f"{env['jax']}, {args.dtype}, XLA_FLAGS={env['xla_flags']!r}, load average "
           f"{env_row().get('loadavg')}")
 
+    if args.child:  # one measurement for a parent process: print the row, record nothing
+        row = measure(args.variants[0], args.sizes[0], args.steps or auto_steps(args.sizes[0]),
+                      args.repeats, dtype)
+        print(CHILD_TAG + json.dumps(row))
+        return 0
+    isolate = args.isolate == "on" or (args.isolate == "auto" and gpu)
+
     rows = []
     if not args.no_run:
         name = f"run_{device}"
@@ -595,7 +616,10 @@ def main(argv=None) -> int:
             for n in sorted(sizes):
                 steps = args.steps or auto_steps(n)
                 try:
-                    row = measure(variant, n, steps, args.repeats, dtype)
+                    if isolate:
+                        row = measure_in_child(args, variant, n, steps)
+                    else:
+                        row = measure(variant, n, steps, args.repeats, dtype)
                 except Exception as exc:  # noqa: BLE001 - report and go on with the next size
                     print(f"{variant} N={n}: failed: {type(exc).__name__}: {exc}")
                     harness.record(name, {"bench": "fleet", "variant": variant, "n": n,
@@ -620,6 +644,26 @@ def main(argv=None) -> int:
         for p in plot(HERE / "results", ROOT / "docs" / "img"):
             print("wrote", p)
     return 0
+
+
+CHILD_TAG = "BENCH_ROW_JSON: "
+
+
+def measure_in_child(args, variant: str, n: int, steps: int) -> dict:
+    """:func:`measure` in a fresh Python process (same platform, dtype and environment)."""
+    import subprocess
+
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", "--variants", variant,
+           "--sizes", str(n), "--steps", str(steps), "--repeats", str(args.repeats),
+           "--dtype", args.dtype]
+    if args.device:
+        cmd += ["--device", args.device]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    for line in proc.stdout.splitlines():
+        if line.startswith(CHILD_TAG):
+            return json.loads(line[len(CHILD_TAG):])
+    tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
+    raise RuntimeError(f"child exited {proc.returncode}: {' | '.join(tail)}")
 
 
 def summary(rows: list[dict]) -> None:

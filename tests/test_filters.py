@@ -22,11 +22,13 @@ RTOL, ATOL = 1e-10, 1e-9
 
 def np_quat_matrix(q):
     w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def np_smoothstep(a, b, x):
@@ -50,8 +52,15 @@ def ref_capsizing(force, torque, b, h, fl):
     else:
         axis = np.zeros(3)
     M = h["mass"] if h["scale_forces_with_mass"] else 1.0
-    tau = axis * (fl["capsizing_spring"] * tilt - fl["capsizing_damper"]
-                  * np.dot(b["angular_velocity"], axis)) * e * M
+    tau = (
+        axis
+        * (
+            fl["capsizing_spring"] * tilt
+            - fl["capsizing_damper"] * np.dot(b["angular_velocity"], axis)
+        )
+        * e
+        * M
+    )
     return force, torque + tau
 
 
@@ -73,11 +82,13 @@ def ref_vertical(force, torque, b, h, fl):
     f = force.copy()
     M = h["mass"] if h["scale_forces_with_mass"] else 1.0
     if y > fl["vertical_max_y"]:
-        f[1] += (-fl["vertical_spring"] * (y - fl["vertical_max_y"])
-                 - fl["vertical_damping"] * vy) * M
+        f[1] += (
+            -fl["vertical_spring"] * (y - fl["vertical_max_y"]) - fl["vertical_damping"] * vy
+        ) * M
     elif y < fl["vertical_min_y"]:
-        f[1] += (fl["vertical_spring"] * (fl["vertical_min_y"] - y)
-                 - fl["vertical_damping"] * vy) * M
+        f[1] += (
+            fl["vertical_spring"] * (fl["vertical_min_y"] - y) - fl["vertical_damping"] * vy
+        ) * M
     return f, torque
 
 
@@ -147,13 +158,20 @@ def to_jax(body, hull, filt, force, torque, order):
     h = h.replace(**{k: jnp.asarray(v) for k, v in hull.items()})
     f = struct.to_arrays(wf.FilterParams())
     f = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), f)
-    f = f.replace(filter_order=jnp.asarray(order, jnp.int32),
-                  **{k: jnp.asarray(v) for k, v in filt.items()})
+    f = f.replace(
+        filter_order=jnp.asarray(order, jnp.int32), **{k: jnp.asarray(v) for k, v in filt.items()}
+    )
     z = jnp.zeros((n, 3))
-    res = wb.ForceResult(force=jnp.asarray(force), torque=jnp.asarray(torque),
-                         submerged_ratio=jnp.zeros(n), velocity=z, angular_velocity=z,
-                         wave_push_force=z, probe_depth=jnp.zeros((n, 4)),
-                         probe_submerged=jnp.zeros((n, 4), bool))
+    res = wb.ForceResult(
+        force=jnp.asarray(force),
+        torque=jnp.asarray(torque),
+        submerged_ratio=jnp.zeros(n),
+        velocity=z,
+        angular_velocity=z,
+        wave_push_force=z,
+        probe_depth=jnp.zeros((n, 4)),
+        probe_submerged=jnp.zeros((n, 4), bool),
+    )
     return res, b, h, f
 
 
@@ -205,13 +223,24 @@ def test_capsizing_closed_forms(x64):
     the axis −Z, i.e. restoring."""
     th = np.radians(70.0)
     q = np.array([np.cos(th / 2), 0, 0, np.sin(th / 2)])  # roll about +Z: up tips toward −X
-    body = {"position": np.zeros((1, 3)), "rotation": q[None], "velocity": np.zeros((1, 3)),
-            "angular_velocity": np.array([[0.0, 0.0, 0.5]])}
-    hull = {"mass": np.array([500.0]), "center_of_mass": np.zeros((1, 3)),
-            "scale_forces_with_mass": np.array([True])}
+    body = {
+        "position": np.zeros((1, 3)),
+        "rotation": q[None],
+        "velocity": np.zeros((1, 3)),
+        "angular_velocity": np.array([[0.0, 0.0, 0.5]]),
+    }
+    hull = {
+        "mass": np.array([500.0]),
+        "center_of_mass": np.zeros((1, 3)),
+        "scale_forces_with_mass": np.array([True]),
+    }
     _, _, filt, _, _ = random_case(np.random.default_rng(0), 1)
-    filt.update(capsizing_min_angle=np.radians([10.0]), capsizing_max_angle=np.radians([30.0]),
-                capsizing_spring=np.array([4.0]), capsizing_damper=np.array([1.0]))
+    filt.update(
+        capsizing_min_angle=np.radians([10.0]),
+        capsizing_max_angle=np.radians([30.0]),
+        capsizing_spring=np.array([4.0]),
+        capsizing_damper=np.array([1.0]),
+    )
     res, b, h, f = to_jax(body, hull, filt, np.zeros((1, 3)), np.zeros((1, 3)), [[0, -1, -1, -1]])
     out = run(res, b, h, f)
     # up = (−sin θ, cos θ, 0); up × Y = (0, 0, −sin θ) → axis −Z (rolls back); ω·axis = −0.5
@@ -220,8 +249,9 @@ def test_capsizing_closed_forms(x64):
 
 def test_custom_filter_registration(x64):
     def flip_yaw(result, body, hull, filt):
-        return result.replace(torque=result.torque * jnp.asarray([1.0, -1.0, 1.0])
-                              + filt.custom_params[0])
+        return result.replace(
+            torque=result.torque * jnp.asarray([1.0, -1.0, 1.0]) + filt.custom_params[0]
+        )
 
     code = wf.register_filter("flip_yaw_test", flip_yaw)
     try:
@@ -261,8 +291,13 @@ def test_filter_order_from_config():
 def test_validate_filter_params():
     f = wf.FilterParams()
     assert wf.validate_filter_params(f) == []
-    bad = f.replace(capsizing_min_angle=np.radians(50.0), capsizing_max_angle=np.radians(40.0),
-                    vertical_min_y=3.0, vertical_max_y=1.0, filter_order=(0, 77, -1, -1))
+    bad = f.replace(
+        capsizing_min_angle=np.radians(50.0),
+        capsizing_max_angle=np.radians(40.0),
+        vertical_min_y=3.0,
+        vertical_max_y=1.0,
+        filter_order=(0, 77, -1, -1),
+    )
     msgs = wf.validate_filter_params(bad)
     assert any(m.startswith("capsizing_min_angle") and "rule" in m for m in msgs)
     assert any(m.startswith("vertical_min_y") and "rule" in m for m in msgs)
@@ -278,7 +313,8 @@ def test_filters_gradients_finite_at_degenerate_poses():
     order = np.tile([0, 1, 2, 3], (4, 1))
     res, b, h, f = to_jax(body, hull, filt, force, torque, order)
     res, b, h, f = jax.tree_util.tree_map(
-        lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, (res, b, h, f))
+        lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, (res, b, h, f)
+    )
 
     def loss(res, b, f):
         out = jax.vmap(wf.apply_filters)(res, b, h, f)

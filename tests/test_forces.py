@@ -37,10 +37,22 @@ ITERS, DELTA = 4, 0.5
 
 
 def np_layers(layers):
-    return {k: np.asarray(getattr(layers, k), np.float64) if k != "radial"
-            else np.asarray(layers.radial) for k in
-            ("k", "omega", "amplitude", "qa", "direction", "origin", "radial", "offset",
-             "offset_velocity")}
+    return {
+        k: np.asarray(getattr(layers, k), np.float64)
+        if k != "radial"
+        else np.asarray(layers.radial)
+        for k in (
+            "k",
+            "omega",
+            "amplitude",
+            "qa",
+            "direction",
+            "origin",
+            "radial",
+            "offset",
+            "offset_velocity",
+        )
+    }
 
 
 def np_dir_phase(L, p, t):
@@ -96,8 +108,9 @@ def np_particle_velocity(L, xz, t, iters=ITERS):
 
 
 def cross(a, b):
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 def np_heading(Rm):
@@ -176,8 +189,17 @@ def ref_water(h, b, L, t, dt):
     hs, ns, vws = np_sample(L, wpts[..., [0, 2]].reshape(-1, 2), t, dt)
     hc, nc, vwc = np_sample(L, com[:, [0, 2]], t, dt)
     pv = np_particle_velocity(L, com[:, [0, 2]], np.full(n, t))
-    return [{"h": hs.reshape(n, P)[i], "n": ns.reshape(n, P, 3)[i], "vw": vws.reshape(n, P)[i],
-             "com_n": nc[i], "com_vw": vwc[i], "com_pv": pv[i]} for i in range(n)]
+    return [
+        {
+            "h": hs.reshape(n, P)[i],
+            "n": ns.reshape(n, P, 3)[i],
+            "vw": vws.reshape(n, P)[i],
+            "com_n": nc[i],
+            "com_vw": vwc[i],
+            "com_pv": pv[i],
+        }
+        for i in range(n)
+    ]
 
 
 def ref_boat(h, f, fl, b, L, t, st, pend, dt, env, water=None):
@@ -275,8 +297,10 @@ def ref_boat(h, f, fl, b, L, t, st, pend, dt, env, water=None):
         if f["drag_mode"] == 0:
             fd = -f["forward_drag"] * fwd - f["lateral_drag"] * lat
         else:
-            fd = (-f["forward_drag"] * np.linalg.norm(fwd) * fwd
-                  - f["lateral_drag"] * np.linalg.norm(lat) * lat)
+            fd = (
+                -f["forward_drag"] * np.linalg.norm(fwd) * fwd
+                - f["lateral_drag"] * np.linalg.norm(lat) * lat
+            )
         scale = M * (sub_ratio if f["scale_drag_with_submersion"] else 1.0)
         add("horizontal_drag", fd * scale)
         wl = Rm.T @ om
@@ -286,16 +310,32 @@ def ref_boat(h, f, fl, b, L, t, st, pend, dt, env, water=None):
     rel = env["wind"] - v
     rel[1] = 0.0
     immersion = np.sum(wts * ratio)
-    add("wind", 0.5 * F.AIR_DENSITY * f["wind_drag_coefficient"] * f["wind_area"]
-        * (1 - immersion) * np.linalg.norm(rel) * rel)
+    add(
+        "wind",
+        0.5
+        * F.AIR_DENSITY
+        * f["wind_drag_coefficient"]
+        * f["wind_area"]
+        * (1 - immersion)
+        * np.linalg.norm(rel)
+        * rel,
+    )
     # 7. pending
     add("pending", pend["force"], pend["torque"])
     tot_f = sum(x[0] for x in terms.values())
     tot_t = sum(x[1] for x in terms.values())
     ff, ft = tfl.ref_filters(tot_f, tot_t, b, h, fl)
-    return {"terms": terms, "force": ff, "torque": ft, "unfiltered": (tot_f, tot_t),
-            "ratio": sub_ratio, "depth": depth, "sub": sub, "wave_push_force": pf,
-            "state": st_new}
+    return {
+        "terms": terms,
+        "force": ff,
+        "torque": ft,
+        "unfiltered": (tot_f, tot_t),
+        "ratio": sub_ratio,
+        "depth": depth,
+        "sub": sub,
+        "wave_push_force": pf,
+        "state": st_new,
+    }
 
 
 # ============================================================================= fleets
@@ -303,9 +343,12 @@ def ref_boat(h, f, fl, b, L, t, st, pend, dt, env, water=None):
 
 def defaults(cls, n):
     d = struct.to_arrays(cls())
-    return {fd.name: np.broadcast_to(np.asarray(getattr(d, fd.name)),
-                                     (n,) + np.shape(getattr(d, fd.name))).copy()
-            for fd in dataclasses.fields(cls)}
+    return {
+        fd.name: np.broadcast_to(
+            np.asarray(getattr(d, fd.name)), (n,) + np.shape(getattr(d, fd.name))
+        ).copy()
+        for fd in dataclasses.fields(cls)
+    }
 
 
 def to_dc(cls, d):
@@ -325,8 +368,14 @@ def random_quat(rng, max_angle):
     qy = np.array([np.cos(yaw / 2), 0, np.sin(yaw / 2), 0])
     w1, x1, y1, z1 = qy
     w2, x2, y2, z2 = q
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 VERTICAL_Q = np.array([0.5, -0.5, -0.5, -0.5])  # forward (+Z) → +Y exactly
@@ -360,8 +409,9 @@ def random_fleet(rng, n, L, *, ring=RING):
     f["wave_backside_mode"] = rng.integers(0, 3, n)
     f["wave_backside_multiplier"] = rng.uniform(-1, 1, n)
     f["wave_push_smoothing_frames"] = rng.integers(0, ring + 1, n)
-    f["wave_push_min_magnitude"] = np.where(rng.uniform(size=n) < 0.3, 0.0,
-                                            rng.uniform(0, 0.4, n) * M)
+    f["wave_push_min_magnitude"] = np.where(
+        rng.uniform(size=n) < 0.3, 0.0, rng.uniform(0, 0.4, n) * M
+    )
     f["wave_push_clamp_direction"] = rng.uniform(size=n) < 0.5
     f["wave_push_clamp_magnitude"] = rng.uniform(size=n) < 0.5
     f["wave_push_clamp_falloff_frames"] = rng.integers(0, 5, n)
@@ -373,8 +423,7 @@ def random_fleet(rng, n, L, *, ring=RING):
     f["wave_push_angle_multiplier"] = rng.uniform(0, 3, (n, F.MAX_ANGLE_BANDS))
     f["wave_push_angle_count"] = rng.integers(0, F.MAX_ANGLE_BANDS + 1, n)
     f["wave_push_angle_fallback_multiplier"] = rng.uniform(0, 2, n)
-    f["wave_push_damping_speed"] = np.where(rng.uniform(size=n) < 0.3, 0.0,
-                                            rng.uniform(0.5, 10, n))
+    f["wave_push_damping_speed"] = np.where(rng.uniform(size=n) < 0.3, 0.0, rng.uniform(0.5, 10, n))
     f["drag_mode"] = rng.integers(0, 2, n)
     f["forward_drag"] = rng.uniform(0, 3, n) * h["mass"] / M
     f["lateral_drag"] = rng.uniform(0, 3, n) * h["mass"] / M
@@ -446,16 +495,38 @@ ENV = {"current": np.array([0.4, 0.0, -0.7]), "wind": np.array([6.0, 0.0, 3.0])}
 
 
 def jax_args(h, f, fl, b, s, p):
-    return (to_dc(wh.HullParams, h), to_dc(F.ForceParams, f), to_dc(wf.FilterParams, fl),
-            to_dc(wb.BodyState, b), to_dc(F.ForceState, s), to_dc(wb.Pending, p))
+    return (
+        to_dc(wh.HullParams, h),
+        to_dc(F.ForceParams, f),
+        to_dc(wf.FilterParams, fl),
+        to_dc(wb.BodyState, b),
+        to_dc(F.ForceState, s),
+        to_dc(wb.Pending, p),
+    )
 
 
+ALL = F.ForceFeatures()  # every water sample
+FD = waves.SamplingConfig()  # the document's sampler: 4 fixed-point rounds, finite differences
 CHUNK = 64  # every x64 fleet call has this many boats: one compilation serves every test
 
 
 @functools.lru_cache(maxsize=None)
-def fleet_fn(features=F.ForceFeatures(), cfg=waves.SamplingConfig()):
+def sea(x64: bool = True):
+    """The reference sea (drifting), built once per dtype: ``(Layers, NumPy layers)``."""
+    with jax.enable_x64(x64):
+        prof = waves.reference_profile().replace(offset_velocity=jnp.asarray([0.3, -0.2]))
+        layers = waves.effective_layers(prof)
+    return layers, np_layers(layers)
+
+
+@functools.lru_cache(maxsize=None)
+def fleet_fn(features=ALL, cfg=FD, traced_layers=False):
+    """The jitted fleet call. With ``traced_layers`` the sea is an argument (the sampler then
+    compiles both of its radial / directional paths, one program for any sea); otherwise the
+    reference sea is a constant (the directional path only: about half the compile time)."""
+
     def fn(h, f, fl, b, L, t, s, p, dt, env):
+        L = L if traced_layers else sea()[0]
         return F.compute_forces(h, f, fl, b, L, t, s, p, dt, cfg, env, features)
 
     return jax.jit(jax.vmap(fn, in_axes=(0, 0, 0, 0, None, None, 0, 0, None, None)))
@@ -465,11 +536,11 @@ def env_arrays(env=ENV):
     return struct.to_arrays(F.Environment(current=tuple(env["current"]), wind=tuple(env["wind"])))
 
 
-def run_fleet(h, f, fl, b, s, p, layers, t=T0, features=F.ForceFeatures(), env=ENV,
-              cfg=waves.SamplingConfig()):
-    """Run a fleet (dicts of stacked NumPy) in chunks of CHUNK boats (the last one padded)."""
+def run_fleet(h, f, fl, b, s, p, layers=None, t=T0, features=ALL, env=ENV, cfg=FD):
+    """Run a fleet (dicts of stacked NumPy) in chunks of CHUNK boats (the last one padded) on
+    the reference sea, or on ``layers`` (then traced)."""
     n = h["mass"].shape[0]
-    fn = fleet_fn(features, cfg)
+    fn = fleet_fn(features, cfg, layers is not None)
     e = env_arrays(env)
     outs = []
     for c0 in range(0, n, CHUNK):
@@ -477,14 +548,9 @@ def run_fleet(h, f, fl, b, s, p, layers, t=T0, features=F.ForceFeatures(), env=E
         args = jax_args(*({k: v[idx] for k, v in d.items()} for d in (h, f, fl, b, s, p)))
         jh, jf, jfl, jb, js, jp = args
         outs.append(fn(jh, jf, jfl, jb, layers, jnp.asarray(t), js, jp, jnp.asarray(DT), e))
-    return jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:n],
-                                  *outs)
-
-
-def sea():
-    prof = waves.reference_profile().replace(offset_velocity=jnp.asarray([0.3, -0.2]))
-    layers = waves.effective_layers(prof)
-    return layers, np_layers(layers)
+    return jax.tree_util.tree_map(
+        lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:n], *outs
+    )
 
 
 def check_against_ref(res, new_state, h, f, fl, b, s, p, L, t=T0, env=ENV):
@@ -492,8 +558,22 @@ def check_against_ref(res, new_state, h, f, fl, b, s, p, L, t=T0, env=ENV):
     boat (compared as stacked arrays, naming the first bad boat)."""
     n = h["mass"].shape[0]
     water = ref_water(h, b, L, t, DT)
-    refs = [ref_boat(one(h, i), one(f, i), one(fl, i), one(b, i), L, t, one(s, i), one(p, i),
-                     DT, env, water[i]) for i in range(n)]
+    refs = [
+        ref_boat(
+            one(h, i),
+            one(f, i),
+            one(fl, i),
+            one(b, i),
+            L,
+            t,
+            one(s, i),
+            one(p, i),
+            DT,
+            env,
+            water[i],
+        )
+        for i in range(n)
+    ]
 
     def cmp(got, want, what, rtol=RTOL, atol=ATOL):
         got, want = np.asarray(got, np.float64), np.asarray(want, np.float64)
@@ -501,8 +581,9 @@ def check_against_ref(res, new_state, h, f, fl, b, s, p, L, t=T0, env=ENV):
         bad = bad.reshape(n, -1).any(-1)
         if bad.any():
             i = int(np.argmax(bad))
-            raise AssertionError(f"{what}: {bad.sum()} boats differ, first boat {i}: got "
-                                 f"{got[i]}, want {want[i]}")
+            raise AssertionError(
+                f"{what}: {bad.sum()} boats differ, first boat {i}: got {got[i]}, want {want[i]}"
+            )
 
     cmp(res.force, [r["force"] for r in refs], "force")
     cmp(res.torque, [r["torque"] for r in refs], "torque")
@@ -513,20 +594,33 @@ def check_against_ref(res, new_state, h, f, fl, b, s, p, L, t=T0, env=ENV):
     cmp(res.velocity, b["velocity"], "velocity", rtol=0, atol=0)
     cmp(res.angular_velocity, b["angular_velocity"], "angular_velocity", rtol=0, atol=0)
     for k in refs[0]["state"]:
-        cmp(getattr(new_state, k), [np.asarray(r["state"][k], np.float64) for r in refs],
-            f"state.{k}")
+        cmp(
+            getattr(new_state, k),
+            [np.asarray(r["state"][k], np.float64) for r in refs],
+            f"state.{k}",
+        )
     return refs
 
 
 # ============================================================================= term by term
 
 ALL_OFF_HULL = {"gravity_multiplier": 0.0, "buoyancy_force": 0.0}
-ALL_OFF_FORCES = {"vertical_drag": 0.0, "exit_drag": 0.0, "slamming_ramp_speed": 0.0,
-                  "wave_push_mode": 0, "forward_drag": 0.0, "lateral_drag": 0.0,
-                  "tilt_drag": 0.0, "yaw_drag": 0.0, "wind_drag_coefficient": 0.0,
-                  "wave_push_smoothing_frames": 1, "wave_push_min_magnitude": 0.0,
-                  "wave_push_strength": 1.0, "wave_push_angle_enabled": False,
-                  "wave_push_damping_speed": 0.0}
+ALL_OFF_FORCES = {
+    "vertical_drag": 0.0,
+    "exit_drag": 0.0,
+    "slamming_ramp_speed": 0.0,
+    "wave_push_mode": 0,
+    "forward_drag": 0.0,
+    "lateral_drag": 0.0,
+    "tilt_drag": 0.0,
+    "yaw_drag": 0.0,
+    "wind_drag_coefficient": 0.0,
+    "wave_push_smoothing_frames": 1,
+    "wave_push_min_magnitude": 0.0,
+    "wave_push_strength": 1.0,
+    "wave_push_angle_enabled": False,
+    "wave_push_damping_speed": 0.0,
+}
 
 # term → (hull keys, force-param keys) that switch it back on (to the random values)
 TERMS = {
@@ -571,12 +665,23 @@ def test_each_term_alone(x64, term):
     n = CHUNK
     h, f, fl, b, s, p = random_fleet(rng, n, L)
     s, p = _isolate(h, f, fl, s, p, term, n)
-    res, _ = run_fleet(h, f, fl, b, s, p, layers)
+    res, _ = run_fleet(h, f, fl, b, s, p)
     water = ref_water(h, b, L, T0, DT)
     active = 0
     for i in range(n):
-        r = ref_boat(one(h, i), one(f, i), one(fl, i), one(b, i), L, T0, one(s, i), one(p, i),
-                     DT, ENV, water[i])
+        r = ref_boat(
+            one(h, i),
+            one(f, i),
+            one(fl, i),
+            one(b, i),
+            L,
+            T0,
+            one(s, i),
+            one(p, i),
+            DT,
+            ENV,
+            water[i],
+        )
         want_f, want_t = r["terms"].get(term, [np.zeros(3), np.zeros(3)])
         np.testing.assert_allclose(res.force[i], want_f, RTOL, ATOL, err_msg=f"boat {i}")
         np.testing.assert_allclose(res.torque[i], want_t, RTOL, ATOL, err_msg=f"boat {i}")
@@ -590,8 +695,9 @@ def test_whole_result_every_mode_combination(x64):
     rest, exactly vertical, upside down) with a random prior force-state, filters and pending
     forces: all of the result and the new force-state against the reference."""
     layers, L = sea()
-    combos = list(itertools.product(range(3), range(2), range(3), range(2), range(3),
-                                    *[(False, True)] * 5))
+    combos = list(
+        itertools.product(range(3), range(2), range(3), range(2), range(3), *[(False, True)] * 5)
+    )
     n = len(combos)
     rng = np.random.default_rng(7)
     h, f, fl, b, s, p = random_fleet(rng, n, L)
@@ -603,13 +709,14 @@ def test_whole_result_every_mode_combination(x64):
     f["wave_push_clamp_direction"] = c[:, 7].astype(bool)
     f["wave_push_clamp_magnitude"] = c[:, 8].astype(bool)
     f["wave_push_angle_enabled"] = c[:, 9].astype(bool)
-    res, st = run_fleet(h, f, fl, b, s, p, layers)
+    res, st = run_fleet(h, f, fl, b, s, p)
     check_against_ref(res, st, h, f, fl, b, s, p, L)
     cats = np.arange(n) % 4
     assert np.all(res.submerged_ratio[cats == 2] == 0)  # airborne
     np.testing.assert_allclose(res.submerged_ratio[cats == 3], 1.0)  # fully sunk
-    np.testing.assert_allclose(res.probe_depth[cats == 3],
-                               np.repeat(h["hull_depth"][cats == 3, None], NP, axis=1))
+    np.testing.assert_allclose(
+        res.probe_depth[cats == 3], np.repeat(h["hull_depth"][cats == 3, None], NP, axis=1)
+    )
     part = res.submerged_ratio[cats < 2]
     assert np.mean((part > 0) & (part < 1)) > 0.3  # many partly submerged
 
@@ -627,21 +734,38 @@ def test_sequence_against_reference(x64):
     for step in range(30):
         t = T0 + step * DT
         b = random_bodies(rng, n, L, h)
-        res, s = run_fleet(h, f, fl, b, s, p, layers, t=t)
+        res, s = run_fleet(h, f, fl, b, s, p, t=t)
         s = {fd.name: getattr(s, fd.name) for fd in dataclasses.fields(F.ForceState)}
         water = ref_water(h, b, L, t, DT)
         for i in range(0, n, 2):
-            r = ref_boat(one(h, i), one(f, i), one(fl, i), one(b, i), L, t, ref_states[i],
-                         one(p, i), DT, ENV, water[i])
+            r = ref_boat(
+                one(h, i),
+                one(f, i),
+                one(fl, i),
+                one(b, i),
+                L,
+                t,
+                ref_states[i],
+                one(p, i),
+                DT,
+                ENV,
+                water[i],
+            )
             ref_states[i] = r["state"]
             msg = f"step {step} boat {i}"
             np.testing.assert_allclose(res.force[i], r["force"], RTOL, ATOL, err_msg=msg)
             np.testing.assert_allclose(res.torque[i], r["torque"], RTOL, ATOL, err_msg=msg)
-            np.testing.assert_allclose(res.wave_push_force[i], r["wave_push_force"], RTOL,
-                                       ATOL, err_msg=msg)
+            np.testing.assert_allclose(
+                res.wave_push_force[i], r["wave_push_force"], RTOL, ATOL, err_msg=msg
+            )
             for k, v in r["state"].items():
-                np.testing.assert_allclose(np.asarray(s[k][i], np.float64),
-                                           np.asarray(v, np.float64), RTOL, ATOL, err_msg=msg)
+                np.testing.assert_allclose(
+                    np.asarray(s[k][i], np.float64),
+                    np.asarray(v, np.float64),
+                    RTOL,
+                    ATOL,
+                    err_msg=msg,
+                )
 
 
 def _empty_state(ring):
@@ -657,8 +781,14 @@ def test_calm_water_settles_at_draft_depth(x64):
     depth ``ratio · hull_depth`` below the draft line, ``ratio = m g gm / (B M)``, for any
     gravity multiplier, with and without ``scale_forces_with_mass``; semi-implicit Euler."""
     layers = waves.effective_layers(waves.calm_profile())
-    cases = [(1.0, True, 0.0), (3.0, True, 0.15), (0.5, False, -0.1), (3.0, False, 0.0),
-             (2.0, True, 0.3), (1.5, False, 0.05)]
+    cases = [
+        (1.0, True, 0.0),
+        (3.0, True, 0.15),
+        (0.5, False, -0.1),
+        (3.0, False, 0.0),
+        (2.0, True, 0.3),
+        (1.5, False, 0.05),
+    ]
     n = CHUNK
     cs = [cases[i % len(cases)] for i in range(n)]
     rng = np.random.default_rng(9)
@@ -682,18 +812,28 @@ def test_calm_water_settles_at_draft_depth(x64):
     ratio = m * G * h["gravity_multiplier"] / (h["buoyancy_force"] * M)
     assert np.all((0 <= ratio) & (ratio < 1))
     expected_y = h["draft"] - ratio * hd
-    body = {"position": np.tile([0.0, 0.5, 0.0], (n, 1)), "rotation": np.tile([1.0, 0, 0, 0], (n, 1)),
-            "velocity": np.zeros((n, 3)), "angular_velocity": np.zeros((n, 3))}
+    body = {
+        "position": np.tile([0.0, 0.5, 0.0], (n, 1)),
+        "rotation": np.tile([1.0, 0, 0, 0], (n, 1)),
+        "velocity": np.zeros((n, 3)),
+        "angular_velocity": np.zeros((n, 3)),
+    }
     jh, jf, jfl, jb, js, jp = jax_args(
-        h, f, defaults(wf.FilterParams, n), body,
+        h,
+        f,
+        defaults(wf.FilterParams, n),
+        body,
         {k: np.repeat(v[None], n, 0) for k, v in _empty_state(RING).items()},
-        {"force": np.zeros((n, 3)), "torque": np.zeros((n, 3))})
-    fn = fleet_fn(F.ForceFeatures(False, False, False))
+        {"force": np.zeros((n, 3)), "torque": np.zeros((n, 3))},
+    )
+    fn = fleet_fn(F.ForceFeatures(False, False, False), waves.SamplingConfig(), True)
     e = env_arrays()
     y, v = body["position"][:, 1].copy(), np.zeros(n)
     for i in range(600):
-        jb = jb.replace(position=jnp.asarray(np.stack([np.zeros(n), y, np.zeros(n)], -1)),
-                        velocity=jnp.asarray(np.stack([np.zeros(n), v, np.zeros(n)], -1)))
+        jb = jb.replace(
+            position=jnp.asarray(np.stack([np.zeros(n), y, np.zeros(n)], -1)),
+            velocity=jnp.asarray(np.stack([np.zeros(n), v, np.zeros(n)], -1)),
+        )
         res, js = fn(jh, jf, jfl, jb, layers, jnp.asarray(i * DT), js, jp, jnp.asarray(DT), e)
         fy = np.asarray(res.force[:, 1])
         v = v + fy / m * DT  # semi-implicit Euler (symmetric hull, level: no torque)
@@ -723,7 +863,7 @@ def test_slamming_never_exceeds_stopping_force(x64):
     b["angular_velocity"][:] = 0.0
     b["rotation"][:] = [1.0, 0, 0, 0]
     b["position"][:, 1] = np_height(L, b["position"][:, [0, 2]], np.full(n, T0)) - 0.2
-    res, _ = run_fleet(h, f, fl, b, s, p, layers)
+    res, _ = run_fleet(h, f, fl, b, s, p)
     fy = res.force[:, 1]
     stop = h["mass"] * speed / DT
     on = speed > f["slamming_threshold"]
@@ -737,9 +877,13 @@ def test_slamming_never_exceeds_stopping_force(x64):
 
 
 def _pipe_params(**kw):
-    base = dict(wave_push_smoothing_frames=1, wave_push_min_magnitude=0.0,
-                wave_push_strength=1.0, wave_push_angle_enabled=False,
-                wave_push_damping_speed=0.0)
+    base = dict(
+        wave_push_smoothing_frames=1,
+        wave_push_min_magnitude=0.0,
+        wave_push_strength=1.0,
+        wave_push_angle_enabled=False,
+        wave_push_damping_speed=0.0,
+    )
     base.update(kw)
     return struct.to_arrays(F.ForceParams(**base))
 
@@ -768,7 +912,7 @@ def test_smoothing_is_a_moving_average(x64, frames):
     out, _, _ = _run_pipeline(_pipe_params(wave_push_smoothing_frames=frames), raws, ring)
     n = max(frames, 1)
     for k in range(len(raws)):
-        want = raws[max(0, k - n + 1): k + 1].mean(0)  # before it fills: the mean of what it has
+        want = raws[max(0, k - n + 1) : k + 1].mean(0)  # before it fills: the mean of what it has
         np.testing.assert_allclose(out[k], want, rtol=1e-12, atol=1e-12)
 
 
@@ -776,8 +920,12 @@ def test_clamp_holds_and_falls_off(x64):
     """Before any valid push: 0. Then a valid push becomes the snapshot; below the minimum the
     magnitude falls off as (F − j + 1)/F, the direction is held; the torque scales with it."""
     ff = 4
-    fp = _pipe_params(wave_push_min_magnitude=5.0, wave_push_clamp_direction=True,
-                      wave_push_clamp_magnitude=True, wave_push_clamp_falloff_frames=ff)
+    fp = _pipe_params(
+        wave_push_min_magnitude=5.0,
+        wave_push_clamp_direction=True,
+        wave_push_clamp_magnitude=True,
+        wave_push_clamp_falloff_frames=ff,
+    )
     snap = np.array([6.0, 0.0, 8.0])  # |snap| = 10
     weak = np.array([-1.0, 0.0, 0.5])  # below the minimum, another direction
     raws = [weak, weak, snap] + [weak] * 7
@@ -790,11 +938,13 @@ def test_clamp_holds_and_falls_off(x64):
         np.testing.assert_allclose(out[2 + j], snap * fall, atol=1e-12)
         np.testing.assert_allclose(tout[2 + j], np.array([1.0, 2.0, 3.0]) * fall, atol=1e-12)
     # falloff 0: zero at once; neither flag: the weak value passes
-    out, _, _ = _run_pipeline(fp.replace(wave_push_clamp_falloff_frames=jnp.int32(0)),
-                              [snap, weak], 4)
+    out, _, _ = _run_pipeline(
+        fp.replace(wave_push_clamp_falloff_frames=jnp.int32(0)), [snap, weak], 4
+    )
     np.testing.assert_allclose(out[1], 0.0)
-    fp2 = fp.replace(wave_push_clamp_direction=jnp.bool_(False),
-                     wave_push_clamp_magnitude=jnp.bool_(False))
+    fp2 = fp.replace(
+        wave_push_clamp_direction=jnp.bool_(False), wave_push_clamp_magnitude=jnp.bool_(False)
+    )
     out, _, _ = _run_pipeline(fp2, [weak, snap, weak], 4)
     np.testing.assert_allclose(out, [np.zeros(3), snap, weak])
     # magnitude only: the weak direction with the snapshot's falling magnitude
@@ -810,8 +960,9 @@ def test_clamp_holds_and_falls_off(x64):
 
 def test_first_matching_angle_band_wins(x64):
     bands = F.angle_bands([(-1.0, 1.0, 2.0), (0.0, 1.0, 3.0), (0.5, 0.5, 5.0)])
-    fp = _pipe_params(wave_push_angle_enabled=True, wave_push_angle_fallback_multiplier=0.25,
-                      **bands)
+    fp = _pipe_params(
+        wave_push_angle_enabled=True, wave_push_angle_fallback_multiplier=0.25, **bands
+    )
     hdg = jnp.asarray([0.0, 0.0, 1.0])
 
     def mult(fp, push):
@@ -822,8 +973,10 @@ def test_first_matching_angle_band_wins(x64):
     c60 = np.array([np.sin(np.pi / 3), 0, 0.5]) * 4  # dot 0.5: all three match, band 0 wins
     assert mult(fp, c60) == pytest.approx(2.0)
     # without band 0, band 1 wins over band 2 (both inclusive at 0.5)
-    fp1 = fp.replace(wave_push_angle_dot_min=jnp.asarray([2.0, 0.0, 0.5, 1.0]),
-                     wave_push_angle_dot_max=jnp.asarray([3.0, 1.0, 0.5, -1.0]))
+    fp1 = fp.replace(
+        wave_push_angle_dot_min=jnp.asarray([2.0, 0.0, 0.5, 1.0]),
+        wave_push_angle_dot_max=jnp.asarray([3.0, 1.0, 0.5, -1.0]),
+    )
     assert mult(fp1, c60) == pytest.approx(3.0)
     assert mult(fp1, np.array([0, 0, 2.0])) == pytest.approx(3.0)  # dot 1 = dot_max: inclusive
     assert mult(fp1, np.array([0, 0, -2.0])) == pytest.approx(0.25)  # no band: the fallback
@@ -857,20 +1010,22 @@ def test_features_for_and_equivalence(x64):
     f["wave_push_mode"][:] = 0
     f["drag_reference"] = np.arange(n) % 2  # world or current
     feats = F.features_for(to_dc(F.ForceParams, f))
-    assert feats == F.ForceFeatures(per_probe_push=False, center_of_mass_push=False,
-                                    water_velocity=False)
-    full = run_fleet(h, f, fl, b, s, p, layers)
-    lean = run_fleet(h, f, fl, b, s, p, layers, features=feats)
-    for a, c in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(lean)):
+    assert feats == F.ForceFeatures(
+        per_probe_push=False, center_of_mass_push=False, water_velocity=False
+    )
+    full = run_fleet(h, f, fl, b, s, p)
+    lean = run_fleet(h, f, fl, b, s, p, sea()[0], features=feats)
+    for a, c in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(lean), strict=True):
         np.testing.assert_allclose(a, c, rtol=1e-12, atol=1e-9)
     f["wave_push_mode"][0] = 2
     f["drag_reference"][1] = 2
     assert F.features_for(to_dc(F.ForceParams, f)) == F.ForceFeatures(
-        per_probe_push=True, center_of_mass_push=False, water_velocity=True)
+        per_probe_push=True, center_of_mass_push=False, water_velocity=True
+    )
     # a feature left off turns its term off: per-probe boats get no push without the samples
     s0, _ = _isolate(h, f, fl, s, p, "wave_push", n)
     f["wave_push_mode"][:] = 2
-    res, _ = run_fleet(h, f, fl, b, s0, p, layers, features=feats)
+    res, _ = run_fleet(h, f, fl, b, s0, p, sea()[0], features=feats)
     np.testing.assert_array_equal(res.wave_push_force, 0.0)
 
 
@@ -885,13 +1040,17 @@ def test_4096_boats_float32_traced_once_no_nan():
     layers = waves.effective_layers(waves.reference_profile())
     _, L = sea()
     traces = []
-    env = struct.to_arrays(F.Environment(current=(0.3, 0.0, 0.1), wind=(5.0, 0.0, 0.0)),
-                           jnp.float32)
+    env = struct.to_arrays(
+        F.Environment(current=(0.3, 0.0, 0.1), wind=(5.0, 0.0, 0.0)), jnp.float32
+    )
 
     def fn(h, f, fl, b, s, p, t):
         traces.append(1)
-        return jax.vmap(lambda h, f, fl, b, s, p: F.compute_forces(
-            h, f, fl, b, layers, t, s, p, DT, waves.SamplingConfig(), env))(h, f, fl, b, s, p)
+        return jax.vmap(
+            lambda h, f, fl, b, s, p: F.compute_forces(
+                h, f, fl, b, layers, t, s, p, DT, waves.SamplingConfig(), env
+            )
+        )(h, f, fl, b, s, p)
 
     jfn = jax.jit(fn)
     rng = np.random.default_rng(0)
@@ -907,7 +1066,8 @@ def test_4096_boats_float32_traced_once_no_nan():
         b["rotation"][3::17] = [np.sqrt(0.5), np.sqrt(0.5), 0, 0]  # pitched 90°
         args = jax.tree_util.tree_map(
             lambda x: x.astype(jnp.float32) if jnp.issubdtype(x.dtype, jnp.floating) else x,
-            jax_args(h, f, fl, b, s, p))
+            jax_args(h, f, fl, b, s, p),
+        )
         jh, jf, jfl, jb, js0, jp = args
         res, js = jfn(jh, jf, jfl, jb, js0 if js is None else js, jp, jnp.float32(T0 + call * DT))
         assert res.force.dtype == jnp.float32
@@ -919,14 +1079,25 @@ def test_4096_boats_float32_traced_once_no_nan():
 
 
 def _float_fields(obj, skip=()):
-    return [fd.name for fd in dataclasses.fields(obj) if fd.name not in skip
-            and jnp.issubdtype(jnp.asarray(getattr(obj, fd.name)).dtype, jnp.floating)]
+    return [
+        fd.name
+        for fd in dataclasses.fields(obj)
+        if fd.name not in skip
+        and jnp.issubdtype(jnp.asarray(getattr(obj, fd.name)).dtype, jnp.floating)
+    ]
 
 
 # Parameters whose gradient is zero almost everywhere (thresholds and band edges: the force is
 # piecewise constant in them), or that no term reads.
-ZERO_GRAD_OK = {"slamming_threshold", "wave_push_min_magnitude", "wave_push_angle_dot_min",
-                "wave_push_angle_dot_max", "inertia", "size", "custom_params"}
+ZERO_GRAD_OK = {
+    "slamming_threshold",
+    "wave_push_min_magnitude",
+    "wave_push_angle_dot_min",
+    "wave_push_angle_dot_max",
+    "inertia",
+    "size",
+    "custom_params",
+}
 # Hull geometry moves the water sample points: its gradient runs through the sampler (tested
 # for finiteness below; its accuracy is the sampler's). Everything else is checked against FD.
 GEOMETRY = ("probe_position", "probe_weight", "center_of_mass")
@@ -965,7 +1136,8 @@ def _generic_gradient_case(rng):
     fl["filter_order"] = np.tile([0, 3, 1, 2], (n, 1))
     fl["capsizing_min_angle"][:] = 0.0
     fl["capsizing_max_angle"][:] = np.radians(80.0)
-    fl["vertical_min_y"][:] = 2.0  # below it: the spring acts
+    fl["vertical_min_y"][:] = 2.0  # below it: the spring acts ...
+    fl["vertical_min_y"][5], fl["vertical_max_y"][5] = -10.0, -5.0  # ... above it, for boat 5
     fl["max_force"][:] = 1e12
     fl["max_force"][[0, 3]] = 10.0  # the clamp acts on these
     fl["max_torque"][:] = 1e12
@@ -973,27 +1145,51 @@ def _generic_gradient_case(rng):
     return layers, n, jax_args(h, f, fl, b, s, p)
 
 
+@functools.lru_cache(maxsize=None)
+def _value_and_grad(cf, ct):
+    """jit(value_and_grad) of a scalar of the result w.r.t. the float parameters (hull scalars,
+    forces, filters) of 6 boats on the reference sea; the body, state and pending are inputs."""
+    layers = sea()[0]
+    e = env_arrays()
+    cf, ct = jnp.asarray(cf), jnp.asarray(ct)
+
+    def loss(ph, pf, pfl, jh, jf, jfl, jb, js, jp):
+        res, st = jax.vmap(
+            lambda a, b_, c, d, s_, g: F.compute_forces(
+                a, b_, c, d, layers, T0, s_, g, DT, waves.SamplingConfig(), e
+            )
+        )(jh.replace(**ph), jf.replace(**pf), jfl.replace(**pfl), jb, js, jp)
+        return (
+            jnp.sum(res.force * cf)
+            + jnp.sum(res.torque * ct)
+            + jnp.sum(res.wave_push_force * cf)
+            + jnp.sum(st.push_torque * ct)
+        ) / 1e3
+
+    return jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2)))
+
+
+def _grad_params(jh, jf, jfl):
+    names = (_float_fields(jh, GEOMETRY), _float_fields(jf), _float_fields(jfl))
+    return names, tuple(
+        {k: getattr(o, k) for k in nm} for o, nm in zip((jh, jf, jfl), names, strict=True)
+    )
+
+
+_CF = tuple(map(tuple, np.random.default_rng(3).normal(size=(6, 3))))
+_CT = tuple(map(tuple, np.random.default_rng(4).normal(size=(6, 3))))
+
+
 def test_gradients_match_finite_differences(x64):
     """d(result)/d(every float parameter of forces, filters and the hull's scalars) by
     jax.grad against central differences along a random direction per field, at generic states
     that switch every term and the pipeline's paths on (per boat, see the case)."""
     rng = np.random.default_rng(21)
-    layers, n, (jh, jf, jfl, jb, js, jp) = _generic_gradient_case(rng)
-    e = env_arrays()
-    cf = jnp.asarray(rng.normal(size=(n, 3)))
-    ct = jnp.asarray(rng.normal(size=(n, 3)))
-    names = (_float_fields(jh, GEOMETRY), _float_fields(jf), _float_fields(jfl))
-
-    def loss(ph, pf, pfl):
-        res, st = jax.vmap(lambda a, b_, c, d, s_, g: F.compute_forces(
-            a, b_, c, d, layers, T0, s_, g, DT, waves.SamplingConfig(), e))(
-            jh.replace(**ph), jf.replace(**pf), jfl.replace(**pfl), jb, js, jp)
-        return (jnp.sum(res.force * cf) + jnp.sum(res.torque * ct)
-                + jnp.sum(res.wave_push_force * cf) + jnp.sum(st.push_torque * ct)) / 1e3
-
-    params = tuple({k: getattr(obj, k) for k in nm} for obj, nm in zip((jh, jf, jfl), names))
-    vg = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2)))
-    _, grads = vg(*params)
+    _, n, (jh, jf, jfl, jb, js, jp) = _generic_gradient_case(rng)
+    vg = _value_and_grad(_CF, _CT)
+    names, params = _grad_params(jh, jf, jfl)
+    rest = (jh, jf, jfl, jb, js, jp)
+    _, grads = vg(*params, *rest)
     reached = set()
     for gi, group in enumerate(params):
         for k, v in group.items():
@@ -1007,7 +1203,7 @@ def test_gradients_match_finite_differences(x64):
             def at(sign, gi=gi, k=k, v=v, d=d):
                 new = [dict(x) for x in params]
                 new[gi][k] = v + sign * jnp.asarray(d)
-                return float(vg(*new)[0])
+                return float(vg(*new, *rest)[0])
 
             fd = (at(1) - at(-1)) / 2
             an = float(np.sum(g * d))
@@ -1017,42 +1213,67 @@ def test_gradients_match_finite_differences(x64):
     assert not missing, f"no gradient reached {sorted(missing)}"
 
 
-def test_gradients_finite_at_degenerate_states(x64):
-    """Gradients w.r.t. the body state and every float parameter (hull geometry included) stay
-    finite at rest, exactly vertical, upside down, airborne and sunk (flat water, no push
-    samples: the degenerate points are in the force terms, not the sampler)."""
-    layers = waves.effective_layers(waves.calm_profile())
-    rng = np.random.default_rng(5)
-    _, L = sea()
-    n = 12
-    h, f, fl, b, s, p = random_fleet(rng, n, L)
-    b["velocity"][:6] = 0.0
-    b["angular_velocity"][:6] = 0.0
+def _degenerate_case(rng, n):
+    h, f, fl, b, s, p = random_fleet(rng, n, sea()[1])
+    b["velocity"][: n // 2] = 0.0
+    b["angular_velocity"][: n // 2] = 0.0
     b["rotation"][0] = VERTICAL_Q
     b["rotation"][1] = UPSIDE_DOWN_Q
     b["rotation"][2] = [1.0, 0, 0, 0]
     b["rotation"][3] = VERTICAL_Q
-    b["position"][:4, 1] = -0.3
+    b["rotation"][4] = [np.sqrt(0.5), np.sqrt(0.5), 0, 0]
     f["drag_mode"][::2] = 1
+    f["wave_push_mode"] = np.arange(n) % 3
     fl["filter_order"][:] = [0, 1, 2, 3]
     fl["capsizing_min_angle"][:] = 0.0
     s["push_buffer_force"][:3] = 0.0
     s["clamp_force"][:3] = 0.0
+    s["push_force"][:3] = 0.0
+    return h, f, fl, b, s, p
+
+
+def test_gradients_finite_at_degenerate_states(x64):
+    """At rest, exactly vertical, pitched 90°, upside down, airborne and sunk, with zero
+    pushes: reverse-mode gradients w.r.t. every float parameter (the reference sea, all terms)
+    and forward-mode derivatives along random body tangents (flat water, lean: the degenerate
+    points are in the force terms, not the sampler) stay finite."""
+    rng = np.random.default_rng(5)
+    h, f, fl, b, s, p = _degenerate_case(rng, 6)
     jh, jf, jfl, jb, js, jp = jax_args(h, f, fl, b, s, p)
-    e = env_arrays({"current": np.zeros(3), "wind": np.zeros(3)})
-    lean = F.ForceFeatures(False, False, False)
-
-    def loss(jh, jf, jfl, jb):
-        res, st = jax.vmap(lambda a, b_, c, d, s_, g: F.compute_forces(
-            a, b_, c, d, layers, T0, s_, g, DT, waves.SamplingConfig(), e, lean))(
-            jh, jf, jfl, jb, js, jp)
-        return (jnp.sum(res.force) + jnp.sum(res.torque) + jnp.sum(res.wave_push_force)
-                + jnp.sum(st.push_force))
-
-    grads = jax.jit(jax.grad(loss, argnums=(0, 1, 2, 3), allow_int=True))(jh, jf, jfl, jb)
+    _, params = _grad_params(jh, jf, jfl)
+    _, grads = _value_and_grad(_CF, _CT)(*params, jh, jf, jfl, jb, js, jp)
     for path, g in jax.tree_util.tree_leaves_with_path(grads):
-        if jnp.issubdtype(g.dtype, jnp.floating):
-            assert np.all(np.isfinite(np.asarray(g))), jax.tree_util.keystr(path)
+        assert np.all(np.isfinite(np.asarray(g))), jax.tree_util.keystr(path)
+
+    calm = waves.effective_layers(waves.calm_profile())
+    lean = F.ForceFeatures(False, False, False)
+    e = env_arrays({"current": np.zeros(3), "wind": np.zeros(3)})
+    h, f, fl, b, s, p = _degenerate_case(rng, 12)
+    b["position"][:8, 1] = -0.3
+    jh, jf, jfl, jb, js, jp = jax_args(h, f, fl, b, s, p)
+
+    def out(jb, jh):
+        res, st = jax.vmap(
+            lambda a, b_, c, d, s_, g: F.compute_forces(
+                a, b_, c, d, calm, T0, s_, g, DT, waves.SamplingConfig(), e, lean
+            )
+        )(jh, jf, jfl, jb, js, jp)
+        return res.force, res.torque, res.wave_push_force, st.push_force
+
+    jvp = jax.jit(lambda jb, tb, jh, th: jax.jvp(out, (jb, jh), (tb, th)))
+    for _ in range(3):
+        tb = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.normal(size=x.shape)), jb)
+        th = jax.tree_util.tree_map(
+            lambda x: (
+                jnp.asarray(rng.normal(size=x.shape))
+                if jnp.issubdtype(x.dtype, jnp.floating)
+                else np.zeros(x.shape, jax.dtypes.float0)
+            ),
+            jh,
+        )
+        primal, tangent = jvp(jb, tb, jh, th)
+        for x in jax.tree_util.tree_leaves((primal, tangent)):
+            assert np.all(np.isfinite(np.asarray(x)))
 
 
 # ============================================================================= validation
@@ -1061,15 +1282,20 @@ def test_gradients_finite_at_degenerate_states(x64):
 def test_validate_force_params():
     fp = F.ForceParams()
     assert F.validate_force_params(fp, RING) == []
-    bad = fp.replace(wave_push_smoothing_frames=RING + 1,
-                     wave_push_angle_dot_min=np.array([0.0, 0.9, 0, 0]),
-                     wave_push_angle_dot_max=np.array([1.0, 0.2, 0, 0]),
-                     wave_push_angle_count=2, drag_mode=5)
+    bad = fp.replace(
+        wave_push_smoothing_frames=RING + 1,
+        wave_push_angle_dot_min=np.array([0.0, 0.9, 0, 0]),
+        wave_push_angle_dot_max=np.array([1.0, 0.2, 0, 0]),
+        wave_push_angle_count=2,
+        drag_mode=5,
+    )
     msgs = F.validate_force_params(bad, RING)
-    assert any(m.startswith("wave_push_smoothing_frames") and "rule" in m and str(RING) in m
-               for m in msgs), msgs
-    assert any(m.startswith("wave_push_angle_bands[1]") and "dot_min" in m and "rule" in m
-               for m in msgs), msgs
+    assert any(
+        m.startswith("wave_push_smoothing_frames") and "rule" in m and str(RING) in m for m in msgs
+    ), msgs
+    assert any(
+        m.startswith("wave_push_angle_bands[1]") and "dot_min" in m and "rule" in m for m in msgs
+    ), msgs
     assert any(m.startswith("drag_mode") and "rule" in m for m in msgs), msgs
     assert len(msgs) == 3, msgs
     over = fp.replace(wave_push_angle_count=9)
@@ -1082,7 +1308,8 @@ def test_validate_force_params():
 
 def test_angle_bands_from_config():
     out, faults = F.angle_bands_from_config(
-        [{"dot_min": -0.5, "dot_max": 0.5, "multiplier": 2.0}, [0.6, 1.0, 0.1]])
+        [{"dot_min": -0.5, "dot_max": 0.5, "multiplier": 2.0}, [0.6, 1.0, 0.1]]
+    )
     assert faults == []
     assert out["wave_push_angle_count"] == 2
     np.testing.assert_allclose(out["wave_push_angle_dot_min"][:2], [-0.5, 0.6])

@@ -13,8 +13,7 @@ def test_presets_match_spec_layouts():
     pos, w = probes.preset("cross", (hx, hz), y0)
     np.testing.assert_array_equal(pos, [[0, y0, hz], [0, y0, -hz], [-hx, y0, 0], [hx, y0, 0]])
     pos, w = probes.preset("square", (hx, hz), y0)
-    np.testing.assert_array_equal(
-        pos, [[-hx, y0, -hz], [hx, y0, -hz], [-hx, y0, hz], [hx, y0, hz]])
+    np.testing.assert_array_equal(pos, [[-hx, y0, -hz], [hx, y0, -hz], [-hx, y0, hz], [hx, y0, hz]])
     pos, w = probes.preset("triangle", (hx, hz), y0)
     np.testing.assert_array_equal(pos, [[0, y0, hz], [-hx, y0, -hz], [hx, y0, -hz]])
     pos8, w8 = probes.preset("square8", (hx, hz), y0)
@@ -45,8 +44,7 @@ def test_unknown_preset_and_bad_size():
 
 def test_normalize_weights():
     np.testing.assert_allclose(probes.normalize_weights([1, 3]), [0.25, 0.75])
-    np.testing.assert_allclose(probes.normalize_weights(np.array([2.0, 0.0, 2.0])),
-                               [0.5, 0, 0.5])
+    np.testing.assert_allclose(probes.normalize_weights(np.array([2.0, 0.0, 2.0])), [0.5, 0, 0.5])
     for bad in ([0, 0], [1, -1], [np.nan, 1]):
         with pytest.raises(ValueError):
             probes.normalize_weights(bad)

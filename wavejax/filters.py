@@ -36,10 +36,25 @@ from wavejax.struct import param
 Array = jnp.ndarray
 
 __all__ = [
-    "FilterParams", "FilterFn", "MAX_FILTERS", "CAPSIZING_PREVENTION", "CLAMP_FORCES",
-    "SCALE_FORCES", "VERTICAL_RANGE", "NONE", "capsizing_prevention", "clamp_forces",
-    "scale_forces", "vertical_range", "register_filter", "unregister_filter", "filter_code",
-    "registered_filters", "filter_order", "filter_order_from_config", "apply_filters",
+    "FilterParams",
+    "FilterFn",
+    "MAX_FILTERS",
+    "CAPSIZING_PREVENTION",
+    "CLAMP_FORCES",
+    "SCALE_FORCES",
+    "VERTICAL_RANGE",
+    "NONE",
+    "capsizing_prevention",
+    "clamp_forces",
+    "scale_forces",
+    "vertical_range",
+    "register_filter",
+    "unregister_filter",
+    "filter_code",
+    "registered_filters",
+    "filter_order",
+    "filter_order_from_config",
+    "apply_filters",
     "validate_filter_params",
 ]
 
@@ -83,8 +98,9 @@ def _mass_scale(hull: HullParams) -> Array:
 # ----------------------------------------------------------------------------- built-ins
 
 
-def capsizing_prevention(result: ForceResult, body: BodyState, hull: HullParams,
-                         filt: FilterParams) -> ForceResult:
+def capsizing_prevention(
+    result: ForceResult, body: BodyState, hull: HullParams, filt: FilterParams
+) -> ForceResult:
     """Spring-damper against tilt: ``tilt = ∠(up(q), +Y)``, ``e = smoothstep(min, max, tilt)``,
     ``axis = normalise(up(q) × +Y)`` (``forward(q)`` when exactly upside down),
     ``τ += axis · (spring · tilt − damper · (ω · axis)) · e`` (× M)."""
@@ -98,8 +114,9 @@ def capsizing_prevention(result: ForceResult, body: BodyState, hull: HullParams,
     upside_down = (jnp.sum(c * c) == 0) & (u[..., 1] < 0)
     axis = jnp.where(upside_down, wm.forward(q), axis)
     w_ax = jnp.sum(body.angular_velocity * axis)
-    tau = axis * ((filt.capsizing_spring * tilt - filt.capsizing_damper * w_ax) * e
-                  * _mass_scale(hull))
+    tau = axis * (
+        (filt.capsizing_spring * tilt - filt.capsizing_damper * w_ax) * e * _mass_scale(hull)
+    )
     return result.replace(torque=result.torque + tau)
 
 
@@ -108,22 +125,28 @@ def _clamp_len(v: Array, max_len: Array) -> Array:
     return v * jnp.where(n > max_len, wm.safe_div(max_len, n, 1.0), 1.0)
 
 
-def clamp_forces(result: ForceResult, body: BodyState, hull: HullParams,
-                 filt: FilterParams) -> ForceResult:
+def clamp_forces(
+    result: ForceResult, body: BodyState, hull: HullParams, filt: FilterParams
+) -> ForceResult:
     """Scale the force down to ``max_force`` and the torque to ``max_torque`` if longer."""
-    return result.replace(force=_clamp_len(result.force, filt.max_force),
-                          torque=_clamp_len(result.torque, filt.max_torque))
+    return result.replace(
+        force=_clamp_len(result.force, filt.max_force),
+        torque=_clamp_len(result.torque, filt.max_torque),
+    )
 
 
-def scale_forces(result: ForceResult, body: BodyState, hull: HullParams,
-                 filt: FilterParams) -> ForceResult:
+def scale_forces(
+    result: ForceResult, body: BodyState, hull: HullParams, filt: FilterParams
+) -> ForceResult:
     """``force *= force_scale``, ``torque *= torque_scale``."""
-    return result.replace(force=result.force * filt.force_scale,
-                          torque=result.torque * filt.torque_scale)
+    return result.replace(
+        force=result.force * filt.force_scale, torque=result.torque * filt.torque_scale
+    )
 
 
-def vertical_range(result: ForceResult, body: BodyState, hull: HullParams,
-                   filt: FilterParams) -> ForceResult:
+def vertical_range(
+    result: ForceResult, body: BodyState, hull: HullParams, filt: FilterParams
+) -> ForceResult:
     """With ``y`` the centre of mass height: above ``max_y`` ``F.y += −spring (y − max_y) −
     damping v.y``; below ``min_y`` ``F.y += spring (min_y − y) − damping v.y`` (× M)."""
     y = body.com(hull.center_of_mass)[..., 1]
@@ -206,15 +229,19 @@ def filter_order_from_config(raw: Any, capacity: int = MAX_FILTERS):
     if not isinstance(raw, (list, tuple)):
         return None, [("filters", f"must be a list of filter names, got {raw!r}")]
     if len(raw) > capacity:
-        faults.append(("filters", f"at most {capacity} filters (the static capacity), got "
-                                  f"{len(raw)}"))
+        faults.append(
+            ("filters", f"at most {capacity} filters (the static capacity), got {len(raw)}")
+        )
     codes = []
     known = registered_filters()
     for i, item in enumerate(raw[:capacity]):
         if isinstance(item, str) and item in known:
             codes.append(known[item])
-        elif (isinstance(item, (int, np.integer)) and not isinstance(item, bool)
-              and int(item) in known.values()):
+        elif (
+            isinstance(item, (int, np.integer))
+            and not isinstance(item, bool)
+            and int(item) in known.values()
+        ):
             codes.append(int(item))
         else:
             faults.append((f"filters[{i}]", f"must be one of {', '.join(known)}, got {item!r}"))
@@ -246,18 +273,23 @@ def validate_filter_params(filt: FilterParams) -> list[str]:
     for i, row in enumerate(order2):
         bad = [int(c) for c in row if int(c) not in known]
         if bad:
-            out.append(f"filters: unknown filter codes {bad}{where(i)} (rule: a registered "
-                       f"filter name)")
+            out.append(
+                f"filters: unknown filter codes {bad}{where(i)} (rule: a registered filter name)"
+            )
     for i in range(len(lo)):
         if lo[i] > hi[min(i, len(hi) - 1)]:
-            out.append(f"capsizing_min_angle: {np.degrees(lo[i]):g} deg > capsizing_max_angle "
-                       f"{np.degrees(hi[min(i, len(hi) - 1)]):g} deg{where(i)} (rule: "
-                       f"capsizing_min_angle <= capsizing_max_angle)")
+            out.append(
+                f"capsizing_min_angle: {np.degrees(lo[i]):g} deg > capsizing_max_angle "
+                f"{np.degrees(hi[min(i, len(hi) - 1)]):g} deg{where(i)} (rule: "
+                f"capsizing_min_angle <= capsizing_max_angle)"
+            )
     for i in range(len(ymin)):
         if ymin[i] > ymax[min(i, len(ymax) - 1)]:
-            out.append(f"vertical_min_y: {ymin[i]:g} > vertical_max_y "
-                       f"{ymax[min(i, len(ymax) - 1)]:g}{where(i)} (rule: vertical_min_y <= "
-                       f"vertical_max_y)")
+            out.append(
+                f"vertical_min_y: {ymin[i]:g} > vertical_max_y "
+                f"{ymax[min(i, len(ymax) - 1)]:g}{where(i)} (rule: vertical_min_y <= "
+                f"vertical_max_y)"
+            )
     return out
 
 
@@ -268,14 +300,16 @@ def _select(cond: Array, a: ForceResult, b: ForceResult) -> ForceResult:
     return jax.tree_util.tree_map(lambda x, y: jnp.where(cond, x, y), a, b)
 
 
-def apply_filters(result: ForceResult, body: BodyState, hull: HullParams,
-                  filt: FilterParams) -> ForceResult:
+def apply_filters(
+    result: ForceResult, body: BodyState, hull: HullParams, filt: FilterParams
+) -> ForceResult:
     """Run the boat's filter slots in order; slot ``s`` runs the filter whose code is
     ``filt.filter_order[s]`` (``-1``: nothing). One boat; ``vmap`` for a fleet."""
     order = jnp.asarray(filt.filter_order)
     if order.ndim != 1:
-        raise ValueError(f"apply_filters takes one boat (filter_order [F]); got {order.shape}: "
-                         "vmap it")
+        raise ValueError(
+            f"apply_filters takes one boat (filter_order [F]); got {order.shape}: vmap it"
+        )
     entries = sorted(_REGISTRY.items(), key=lambda kv: kv[1][0])
     with jax.named_scope("force_filters"):
         for s in range(order.shape[0]):

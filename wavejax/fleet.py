@@ -35,8 +35,8 @@ from wavejax.body import BodyState, ForceResult, Pending
 
 Array = jnp.ndarray
 
-DRIVER_INPUT, DRIVER_NPC, DRIVER_NONE = 0, 1, 2
-DRIVER_NAMES = ("input", "npc", "none")
+DRIVER_INPUT, DRIVER_NPC, DRIVER_NONE, DRIVER_POLICY = 0, 1, 2, 3
+DRIVER_NAMES = ("input", "npc", "none", "policy")
 APPLIER_MANUAL, APPLIER_DYNAMIC = "manual", "dynamic"
 
 
@@ -51,7 +51,9 @@ class FleetConfig:
     C, boats beyond it are counted in ``outputs['lod_overflow']`` and take the cheap path for that
     step); ``per_boat_amplitude`` (each boat samples the sea with the IDW amplitude at its own
     position); ``player`` (the boat index of the wave manager's reference point, -1: the fixed
-    ``params.sea_point``); ``lod_reference`` (boat index).
+    ``params.sea_point``); ``lod_reference`` (boat index); ``policy`` (a
+    ``policy_driver.PolicyDriver`` or ``None``: the learned driver of the DRIVER_POLICY boats;
+    without one they get zero input).
     """
 
     dt: float = struct.field(static=True, default=0.02)
@@ -69,6 +71,7 @@ class FleetConfig:
     player: int = struct.field(static=True, default=-1)
     lod_reference: int = struct.field(static=True, default=0)
     mjx: Any = struct.field(static=True, default=None)
+    policy: Any = struct.field(static=True, default=None)
 
 
 @struct.dataclass
@@ -86,12 +89,14 @@ class InputTracks:
 class FleetParams:
     """Traced parameters of a fleet and its world.
 
-    ``stats`` BoatStats ``[N or 1]``; ``driver [N]`` (input 0, npc 1, none 2); ``route`` Route
+    ``stats`` BoatStats ``[N or 1]``; ``driver [N]`` (input 0, npc 1, none 2, policy 3: the NPC
+    state machine with ``config.policy``'s network in place of the PD laws); ``route`` Route
     ``[N]``; ``route_index [N]`` (into the nav route fields); ``chase_slot [N]`` (into
     ``chase_boats``, -1: no chase target); ``chase_boats [T]`` (boat indices of the chase
     targets); ``tracks``; ``sea`` SeaParams; ``areas`` (influence areas, ``value`` = their
     target_amplitude); ``obstacles``; ``collision`` CollisionParams; ``env`` (current, wind);
-    ``nav_grid`` / ``nav_route_fields`` (when ``config.navigation``); ``sea_point [3]``.
+    ``nav_grid`` / ``nav_route_fields`` (when ``config.navigation``); ``sea_point [3]``;
+    ``policy`` (the learned driver's network parameters, any pytree, or ``None``).
     """
 
     stats: boats.BoatStats
@@ -109,6 +114,7 @@ class FleetParams:
     nav_grid: Any
     nav_route_fields: Any
     sea_point: Array
+    policy: Any = None
 
 
 @struct.dataclass
@@ -295,8 +301,23 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
             npc_state, th_npc, tu_npc, anc_npc, steer_xz = npc_fn(
                 stats.npc, state.npc, params.route, body, state.last, tgt_pos, has_target,
                 inputs.npc_command, None, dt)
-        is_npc = params.driver == DRIVER_NPC
         is_input = params.driver == DRIVER_INPUT
+        if config.policy is not None:
+            # Learned boats run the NPC state machine (waypoints, chase, anchor) and take their
+            # inputs from the policy instead of the PD laws (zero while idle or anchored).
+            from wavejax import policy_driver
+
+            th_pol, tu_pol = policy_driver.fleet_actions(
+                config.policy, params.policy, body, state.dynamics.throttle,
+                state.dynamics.turning, npc_state, params.route, tgt_pos, body.velocity[tgt_idx],
+                layers, l_axis, t, config.sampling, params.obstacles)
+            drive = (npc_state.state == drivers.FOLLOW_PATH) | (npc_state.state == drivers.CHASE)
+            is_pol = params.driver == DRIVER_POLICY
+            th_npc = jnp.where(is_pol, jnp.where(drive, th_pol, 0.0), th_npc)
+            tu_npc = jnp.where(is_pol, jnp.where(drive, tu_pol, 0.0), tu_npc)
+            is_npc = (params.driver == DRIVER_NPC) | is_pol
+        else:
+            is_npc = params.driver == DRIVER_NPC
         tr = params.tracks
         th_track = _track_value(tr.throttle_step, tr.throttle_value, n)
         tu_track = _track_value(tr.turning_step, tr.turning_value, n)
@@ -524,4 +545,4 @@ def init_state(config: FleetConfig, params: FleetParams, bodies: BodyState, refe
 
 __all__ = ["FleetConfig", "FleetParams", "FleetState", "FleetInputs", "InputTracks", "step",
            "rollout", "rollout_jit", "step_jit", "init_state", "no_inputs", "triangle_points",
-           "DRIVER_INPUT", "DRIVER_NPC", "DRIVER_NONE"]
+           "DRIVER_INPUT", "DRIVER_NPC", "DRIVER_NONE", "DRIVER_POLICY"]

@@ -43,12 +43,34 @@ from wavejax.struct import param
 Array = jnp.ndarray
 
 __all__ = [
-    "G", "AIR_DENSITY", "MAX_ANGLE_BANDS", "DEFAULT_RING_SIZE",
-    "OFF", "CENTER_OF_MASS", "PER_PROBE", "ABSOLUTE", "RELATIVE", "POSITIVE_FORCE",
-    "NEGATIVE_FORCE", "DIMINISH", "LINEAR", "QUADRATIC", "DRAG_WORLD", "DRAG_CURRENT",
-    "DRAG_WATER", "ForceParams", "ForceState", "Environment", "ForceFeatures", "init_force_state",
-    "features_for", "compute_forces", "wave_push_pipeline", "angle_bands",
-    "angle_bands_from_config", "validate_force_params",
+    "G",
+    "AIR_DENSITY",
+    "MAX_ANGLE_BANDS",
+    "DEFAULT_RING_SIZE",
+    "OFF",
+    "CENTER_OF_MASS",
+    "PER_PROBE",
+    "ABSOLUTE",
+    "RELATIVE",
+    "POSITIVE_FORCE",
+    "NEGATIVE_FORCE",
+    "DIMINISH",
+    "LINEAR",
+    "QUADRATIC",
+    "DRAG_WORLD",
+    "DRAG_CURRENT",
+    "DRAG_WATER",
+    "ForceParams",
+    "ForceState",
+    "Environment",
+    "ForceFeatures",
+    "init_force_state",
+    "features_for",
+    "compute_forces",
+    "wave_push_pipeline",
+    "angle_bands",
+    "angle_bands_from_config",
+    "validate_force_params",
 ]
 
 G = 9.81
@@ -93,7 +115,8 @@ class ForceParams:
     wave_push_mode: Array = param(OFF, kind="enum", enum=("off", "center_of_mass", "per_probe"))
     velocity_mode: Array = param(ABSOLUTE, kind="enum", enum=("absolute", "relative"))
     wave_backside_mode: Array = param(
-        POSITIVE_FORCE, kind="enum", enum=("positive_force", "negative_force", "diminish"))
+        POSITIVE_FORCE, kind="enum", enum=("positive_force", "negative_force", "diminish")
+    )
     wave_backside_multiplier: Array = param(-0.5)
     wave_push_smoothing_frames: Array = param(1, kind="int", unit="frames", rule=">=0")
     wave_push_min_magnitude: Array = param(0.0, unit="N", rule=">=0")
@@ -156,9 +179,18 @@ def init_force_state(ring_size: int = DEFAULT_RING_SIZE, dtype=None) -> ForceSta
     z3 = jnp.zeros((3,), dtype)
     zr = jnp.zeros((int(ring_size), 3), dtype)
     zi = jnp.zeros((), jnp.int32)
-    return ForceState(push_buffer_force=zr, push_buffer_torque=zr, push_count=zi, push_index=zi,
-                      clamp_force=z3, clamp_torque=z3, clamp_has_valid=jnp.zeros((), jnp.bool_),
-                      clamp_frames_below=zi, push_force=z3, push_torque=z3)
+    return ForceState(
+        push_buffer_force=zr,
+        push_buffer_torque=zr,
+        push_count=zi,
+        push_index=zi,
+        clamp_force=z3,
+        clamp_torque=z3,
+        clamp_has_valid=jnp.zeros((), jnp.bool_),
+        clamp_frames_below=zi,
+        push_force=z3,
+        push_torque=z3,
+    )
 
 
 @struct.dataclass
@@ -190,9 +222,11 @@ def features_for(fp: ForceParams) -> ForceFeatures:
     """The features that concrete (host) params need, over every boat of a fleet."""
     mode = np.asarray(fp.wave_push_mode)
     ref = np.asarray(fp.drag_reference)
-    return ForceFeatures(per_probe_push=bool(np.any(mode == PER_PROBE)),
-                         center_of_mass_push=bool(np.any(mode == CENTER_OF_MASS)),
-                         water_velocity=bool(np.any(ref == DRAG_WATER)))
+    return ForceFeatures(
+        per_probe_push=bool(np.any(mode == PER_PROBE)),
+        center_of_mass_push=bool(np.any(mode == CENTER_OF_MASS)),
+        water_velocity=bool(np.any(ref == DRAG_WATER)),
+    )
 
 
 # ----------------------------------------------------------------------------- angle bands
@@ -225,8 +259,9 @@ def angle_bands_from_config(raw: Any, capacity: int = MAX_ANGLE_BANDS):
         if isinstance(band, dict):
             extra = set(band) - {"dot_min", "dot_max", "multiplier"}
             if extra:
-                faults.append((k, f"unknown keys {sorted(extra)} (known: dot_min, dot_max, "
-                                  "multiplier)"))
+                faults.append(
+                    (k, f"unknown keys {sorted(extra)} (known: dot_min, dot_max, multiplier)")
+                )
                 continue
             missing = {"dot_min", "dot_max", "multiplier"} - set(band)
             if missing:
@@ -239,9 +274,12 @@ def angle_bands_from_config(raw: Any, capacity: int = MAX_ANGLE_BANDS):
             faults.append((k, f"must be a map {{dot_min, dot_max, multiplier}}, got {band!r}"))
             continue
         ok = True
-        for name, v in zip(("dot_min", "dot_max", "multiplier"), vals):
-            if (isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating))
-                    or not _math.isfinite(float(v))):
+        for name, v in zip(("dot_min", "dot_max", "multiplier"), vals, strict=True):
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float, np.integer, np.floating))
+                or not _math.isfinite(float(v))
+            ):
                 faults.append((f"{k}.{name}", f"must be a finite number, got {v!r}"))
                 ok = False
         if not ok:
@@ -279,8 +317,10 @@ def validate_force_params(fp: ForceParams, ring_size: int) -> list[str]:
     mult = np.asarray(fp.wave_push_angle_multiplier)
     cap = dmin.shape[-1] if dmin.ndim else 0
     if dmax.shape != dmin.shape or mult.shape != dmin.shape:
-        out.append(f"wave_push_angle_bands: dot_min {dmin.shape}, dot_max {dmax.shape} and "
-                   f"multiplier {mult.shape} arrays differ (rule: one capacity for all three)")
+        out.append(
+            f"wave_push_angle_bands: dot_min {dmin.shape}, dot_max {dmax.shape} and "
+            f"multiplier {mult.shape} arrays differ (rule: one capacity for all three)"
+        )
         return out
     dmin2, dmax2 = dmin.reshape(-1, cap), dmax.reshape(-1, cap)
     count = flat(fp.wave_push_angle_count)
@@ -296,22 +336,33 @@ def validate_force_params(fp: ForceParams, ring_size: int) -> list[str]:
 
     for i in range(len(smooth)):
         if smooth[i] > ring_size:
-            out.append(f"wave_push_smoothing_frames: {int(smooth[i])} frames exceed the wave-push "
-                       f"ring buffer's size {ring_size}{tag(i)} (rule: "
-                       f"wave_push_smoothing_frames <= ring size {ring_size})")
+            out.append(
+                f"wave_push_smoothing_frames: {int(smooth[i])} frames exceed the wave-push "
+                f"ring buffer's size {ring_size}{tag(i)} (rule: "
+                f"wave_push_smoothing_frames <= ring size {ring_size})"
+            )
     for i in range(n_boats):
         c = int(at(count, i))
         if c < 0 or c > cap:
-            out.append(f"wave_push_angle_bands: {c} bands, beyond the capacity {cap}{tag(i)} "
-                       f"(rule: 0 <= count <= {cap})")
+            out.append(
+                f"wave_push_angle_bands: {c} bands, beyond the capacity {cap}{tag(i)} "
+                f"(rule: 0 <= count <= {cap})"
+            )
             continue
         lo, hi = at(dmin2, i), at(dmax2, i)
         for b in range(c):
             if lo[b] > hi[b]:
-                out.append(f"wave_push_angle_bands[{b}]: dot_min {lo[b]:g} > dot_max {hi[b]:g}"
-                           f"{tag(i)} (rule: dot_min <= dot_max)")
-    enums = {"wave_push_mode": 3, "velocity_mode": 2, "wave_backside_mode": 3, "drag_mode": 2,
-             "drag_reference": 3}
+                out.append(
+                    f"wave_push_angle_bands[{b}]: dot_min {lo[b]:g} > dot_max {hi[b]:g}"
+                    f"{tag(i)} (rule: dot_min <= dot_max)"
+                )
+    enums = {
+        "wave_push_mode": 3,
+        "velocity_mode": 2,
+        "wave_backside_mode": 3,
+        "drag_mode": 2,
+        "drag_reference": 3,
+    }
     for name, n in enums.items():
         v = flat(getattr(fp, name))
         for i in range(len(v)):
@@ -323,11 +374,11 @@ def validate_force_params(fp: ForceParams, ring_size: int) -> list[str]:
 # ----------------------------------------------------------------------------- the stages
 
 
-def _probe_vertical(hull: HullParams, fp: ForceParams, m_scale, dt, com, body: BodyState,
-                    local_pos, weight, h):
-    """One probe: world point, submersion and the vertical force (SPEC §5.2)."""
-    q = body.rotation
-    w = body.position + wm.rotate(q, local_pos)
+def _probe_vertical(
+    hull: HullParams, fp: ForceParams, m_scale, dt, com, body: BodyState, w, weight, h
+):
+    """One probe at world point ``w`` with water height ``h``: submersion and the vertical force
+    (SPEC §5.2)."""
     r = w - com
     u = body.velocity + jnp.cross(body.angular_velocity, r)
     uy = u[1]
@@ -348,20 +399,24 @@ def _probe_vertical(hull: HullParams, fp: ForceParams, m_scale, dt, com, body: B
     fy = jnp.where(submerged, buoy + vdrag + exitd + slam, 0.0)
     depth = jnp.where(submerged, depth, 0.0)
     ratio = jnp.where(submerged, ratio, 0.0)
-    return w, r, uy, fy, depth, ratio, submerged
+    return r, uy, fy, depth, ratio, submerged
 
 
 def _raw_push(fp: ForceParams, m_scale, n, vw, uy):
     """Raw push at one sample point (SPEC §5.3): ``(n.x, 0, n.z) |vt|`` (× M), backside rule."""
     vt = jnp.where(fp.velocity_mode == RELATIVE, vw - uy, vw)
     push = wm.flatten_y(n) * (jnp.abs(vt) * m_scale)[..., None]
-    back = jnp.where(fp.wave_backside_mode == NEGATIVE_FORCE, fp.wave_backside_multiplier,
-                     jnp.where(fp.wave_backside_mode == DIMINISH, 0.0, 1.0))
+    back = jnp.where(
+        fp.wave_backside_mode == NEGATIVE_FORCE,
+        fp.wave_backside_multiplier,
+        jnp.where(fp.wave_backside_mode == DIMINISH, 0.0, 1.0),
+    )
     return push * jnp.where(vw < 0, back, 1.0)[..., None]
 
 
-def wave_push_pipeline(fp: ForceParams, state: ForceState, raw_force: Array, raw_torque: Array,
-                       heading: Array, dt) -> tuple[Array, Array, ForceState]:
+def wave_push_pipeline(
+    fp: ForceParams, state: ForceState, raw_force: Array, raw_torque: Array, heading: Array, dt
+) -> tuple[Array, Array, ForceState]:
     """SPEC §5.4 a–d on one boat's raw push: returns ``(push_force [3], push_torque [3],
     new_state)``, the damped push (applied by the caller only while some probe is submerged)."""
     dtype = raw_force.dtype
@@ -407,25 +462,37 @@ def wave_push_pipeline(fp: ForceParams, state: ForceState, raw_force: Array, raw
     # c. strength × the first matching angle band
     d = jnp.sum(heading * wm.safe_normalize(cl_f))
     nb = fp.wave_push_angle_dot_min.shape[-1]
-    inband = ((jnp.arange(nb) < fp.wave_push_angle_count) & (fp.wave_push_angle_dot_min <= d)
-              & (d <= fp.wave_push_angle_dot_max))
+    inband = (
+        (jnp.arange(nb) < fp.wave_push_angle_count)
+        & (fp.wave_push_angle_dot_min <= d)
+        & (d <= fp.wave_push_angle_dot_max)
+    )
     first = jnp.argmax(inband)
-    band_mult = jnp.where(jnp.any(inband), fp.wave_push_angle_multiplier[first],
-                          fp.wave_push_angle_fallback_multiplier)
+    band_mult = jnp.where(
+        jnp.any(inband),
+        fp.wave_push_angle_multiplier[first],
+        fp.wave_push_angle_fallback_multiplier,
+    )
     mult = fp.wave_push_strength * jnp.where(fp.wave_push_angle_enabled, band_mult, 1.0)
     tgt_f, tgt_t = cl_f * mult, cl_t * mult
     # d. damping toward the target (speed 0: off, the target passes)
-    k = jnp.where(fp.wave_push_damping_speed > 0,
-                  1.0 - jnp.exp(-fp.wave_push_damping_speed * dt), 1.0)
+    k = jnp.where(
+        fp.wave_push_damping_speed > 0, 1.0 - jnp.exp(-fp.wave_push_damping_speed * dt), 1.0
+    )
     cur_f = state.push_force + (tgt_f - state.push_force) * k
     cur_t = state.push_torque + (tgt_t - state.push_torque) * k
     new = state.replace(
-        push_buffer_force=buf_f, push_buffer_torque=buf_t, push_count=count,
+        push_buffer_force=buf_f,
+        push_buffer_torque=buf_t,
+        push_count=count,
         push_index=jnp.mod(idx + 1, R).astype(jnp.int32),
-        clamp_force=jnp.where(valid, sm_f, snap_f), clamp_torque=jnp.where(valid, sm_t, snap_t),
+        clamp_force=jnp.where(valid, sm_f, snap_f),
+        clamp_torque=jnp.where(valid, sm_t, snap_t),
         clamp_has_valid=state.clamp_has_valid | valid,
         clamp_frames_below=jnp.where(valid, 0, j).astype(jnp.int32),
-        push_force=cur_f, push_torque=cur_t)
+        push_force=cur_f,
+        push_torque=cur_t,
+    )
     return cur_f, cur_t, new
 
 
@@ -434,8 +501,7 @@ def _horizontal_drag(fp: ForceParams, v_rel: Array, hdg: Array) -> Array:
     fwd = jnp.sum(vh * hdg) * hdg
     lat = vh - fwd
     lin = -fp.forward_drag * fwd - fp.lateral_drag * lat
-    quad = (-fp.forward_drag * wm.safe_norm(fwd) * fwd
-            - fp.lateral_drag * wm.safe_norm(lat) * lat)
+    quad = -fp.forward_drag * wm.safe_norm(fwd) * fwd - fp.lateral_drag * wm.safe_norm(lat) * lat
     return jnp.where(fp.drag_mode == QUADRATIC, quad, lin)
 
 
@@ -454,26 +520,39 @@ def _wind(fp: ForceParams, env_wind: Array, v: Array, immersion: Array) -> Array
 # ----------------------------------------------------------------------------- the step
 
 
-def compute_forces(hull: HullParams, fp: ForceParams, filt: wf.FilterParams, body: BodyState,
-                   layers: waves.Layers, t, force_state: ForceState, pending: Pending, dt,
-                   cfg: waves.SamplingConfig = waves.SamplingConfig(),
-                   env: Environment | None = None,
-                   features: ForceFeatures = ForceFeatures()) -> tuple[ForceResult, ForceState]:
+def compute_forces(
+    hull: HullParams,
+    fp: ForceParams,
+    filt: wf.FilterParams,
+    body: BodyState,
+    layers: waves.Layers,
+    t,
+    force_state: ForceState,
+    pending: Pending,
+    dt,
+    cfg: waves.SamplingConfig | None = None,
+    env: Environment | None = None,
+    features: ForceFeatures | None = None,
+) -> tuple[ForceResult, ForceState]:
     """WaterForces for ONE boat in one fixed step (SPEC §5). Returns ``(result, new_state)``.
 
     ``t`` (s) is the step's time, ``dt`` (s) the fixed step. The caller resets ``pending`` to 0
-    after the step (it is drained into the result here). ``features`` is static (see
-    :class:`ForceFeatures`); ``env`` defaults to no current and no wind.
+    after the step (it is drained into the result here). ``cfg`` (static, default
+    ``SamplingConfig()``) chooses the sampler; ``env`` defaults to no current and no wind;
+    ``features`` is static (default all on, see :class:`ForceFeatures`).
     """
     dtype = body.velocity.dtype
+    cfg = cfg if cfg is not None else waves.SamplingConfig()
     env = env if env is not None else Environment()
+    features = features if features is not None else ForceFeatures()
     current = jnp.asarray(env.current, dtype)
     wind = jnp.asarray(env.wind, dtype)
     pos = jnp.asarray(hull.probe_position, dtype)
     weight = jnp.asarray(hull.probe_weight, dtype)
     if pos.ndim != 2:
-        raise ValueError(f"compute_forces takes one boat (probe_position [P, 3]); got "
-                         f"{pos.shape}: vmap it")
+        raise ValueError(
+            f"compute_forces takes one boat (probe_position [P, 3]); got {pos.shape}: vmap it"
+        )
     q = body.rotation
     v, omega = body.velocity, body.angular_velocity
     com = body.com(hull.center_of_mass)
@@ -505,10 +584,10 @@ def compute_forces(hull: HullParams, fp: ForceParams, filt: wf.FilterParams, bod
                 com_sample = (s.normal, s.vertical_velocity)
 
     with jax.named_scope("probe_forces"):
-        per_probe = jax.vmap(_probe_vertical,
-                             in_axes=(None, None, None, None, None, None, 0, 0, 0))
-        w, r, uy, fy, depth, ratio, submerged = per_probe(hull, fp, m_scale, dt, com, body, pos,
-                                                          weight, heights)
+        per_probe = jax.vmap(_probe_vertical, in_axes=(None, None, None, None, None, None, 0, 0, 0))
+        r, uy, fy, depth, ratio, submerged = per_probe(
+            hull, fp, m_scale, dt, com, body, w_all, weight, heights
+        )
         f_probe = jnp.stack([jnp.zeros_like(fy), fy, jnp.zeros_like(fy)], axis=-1)
         force = force + jnp.sum(f_probe, axis=0)
         torque = torque + jnp.sum(jnp.cross(r, f_probe), axis=0)
@@ -557,8 +636,15 @@ def compute_forces(hull: HullParams, fp: ForceParams, filt: wf.FilterParams, bod
         force = force + pending.force
         torque = torque + pending.torque
 
-    result = ForceResult(force=force, torque=torque, submerged_ratio=sub_ratio, velocity=v,
-                         angular_velocity=omega, wave_push_force=push_f, probe_depth=depth,
-                         probe_submerged=submerged)
+    result = ForceResult(
+        force=force,
+        torque=torque,
+        submerged_ratio=sub_ratio,
+        velocity=v,
+        angular_velocity=omega,
+        wave_push_force=push_f,
+        probe_depth=depth,
+        probe_submerged=submerged,
+    )
     result = wf.apply_filters(result, body, hull, filt)
     return result, new_state

@@ -92,9 +92,12 @@ class MJXOptions:
 
     ``substeps``: MuJoCo steps per fleet step (``timestep = dt / substeps``); more substeps give
     stiffer contacts and less penetration at a proportional cost. ``iterations`` /
-    ``ls_iterations``: Newton solver iterations and line-search iterations per MuJoCo step (the
-    vmapped solver runs until the slowest boat converges or these run out; MuJoCo's defaults 100 /
-    50 cost ~4× more here for no visible difference on boats). ``contact_omega_h``: the contact
+    ``ls_iterations`` / ``tolerance``: the Newton solver's iterations, line-search iterations and
+    relative tolerance per MuJoCo step. The vmapped solver runs until the slowest boat of the
+    batch converges or the iterations run out, and MuJoCo's default tolerance 1e-8 is below
+    float32 resolution (it never exits early), hence 1e-6; a hull pressed flat on a wall (four
+    box–box contacts, 16 pyramid rows) needs 8 iterations to converge here, fewer overshoot
+    (4 threw a 12 m/s boat back at 11 m/s), hence 10. ``contact_omega_h``: the contact
     spring's natural frequency times the substep (rad; 0.5 keeps the explicit spring stable and
     the measured restitution within a few per cent of ``bounciness``, see docs/appliers.md).
     ``solimp``: MuJoCo's constraint impedance (its default). ``max_depenetration_velocity`` (m/s,
@@ -104,8 +107,9 @@ class MJXOptions:
     """
 
     substeps: int = 1
-    iterations: int = 4
-    ls_iterations: int = 8
+    iterations: int = 10
+    ls_iterations: int = 10
+    tolerance: float = 1e-6
     contact_omega_h: float = 0.5
     solimp: tuple[float, float, float, float, float] = (0.9, 0.95, 0.001, 0.5, 2.0)
     max_depenetration_velocity: float = 10.0
@@ -115,7 +119,8 @@ class MJXOptions:
 
 _OPTION_RULES: dict[str, tuple[type, str]] = {
     "substeps": (int, "[1,64]"), "iterations": (int, "[1,100]"), "ls_iterations": (int, "[1,50]"),
-    "contact_omega_h": (float, "(0,1]"), "max_depenetration_velocity": (float, ">0"),
+    "tolerance": (float, ">0"), "contact_omega_h": (float, "(0,1]"),
+    "max_depenetration_velocity": (float, ">0"),
     "max_geom_pairs": (int, ">=-1"), "max_contact_points": (int, ">=-1"),
 }
 
@@ -257,7 +262,8 @@ def model_xml(hull, obstacles: list[dict], *, dt: float, friction: float = 0.1,
     return f"""<mujoco model="wavejax_{name}">
   <compiler angle="radian"/>
   <option timestep="{h!r}" gravity="0 0 0" integrator="Euler" solver="Newton" cone="pyramidal"
-          iterations="{options.iterations}" ls_iterations="{options.ls_iterations}"/>
+          iterations="{options.iterations}" ls_iterations="{options.ls_iterations}"
+          tolerance="{options.tolerance!r}"/>
   {custom_xml}
   <default>
     <geom condim="3" friction="{float(friction)!r} 0 0" solref="{_f(solref)}"

@@ -47,7 +47,7 @@ import numpy as np
 from jax.sharding import AxisType, Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from wavejax import fleet
+from wavejax import drivers, dynamics, fleet, forces, lod
 from wavejax.body import BodyState
 
 AXIS = "boats"
@@ -84,6 +84,7 @@ _PARAMS_FIELDS = {
     "chase_slot": "boat", "chase_boats": "shared", "tracks": "boat", "sea": "shared",
     "areas": "shared", "obstacles": "shared", "collision": "either", "env": "shared",
     "nav_grid": "shared", "nav_route_fields": "shared", "sea_point": "shared",
+    "policy": "shared",  # a learned driver's network weights, one copy per device
 }
 _INPUTS_FIELDS = {
     "override": "boat", "throttle": "boat", "turning": "boat", "boost_thrust": "boat",
@@ -277,12 +278,14 @@ def pad_fleet(config: fleet.FleetConfig, params: fleet.FleetParams, state: fleet
     """Append inert boats so that N becomes a multiple of ``multiple``.
 
     An inert boat has boat 0's stats, driver ``none``, no chase target, no route, and starts at
-    rest (upright, on the water at the sea's reference time) in a row along +x, 1 km beyond the
-    farthest boat or obstacle and ``2 · cell_size`` apart, so no boat–boat pair with a real boat
-    (or another inert boat) can form and the broad phase's capacities are not touched. Its
-    initial state is what :func:`wavejax.fleet.init_state` gives a fresh boat. Real boats keep
-    their indices. Not for the MJX applier (its model is built for a fixed N): rebuild it for the
-    padded fleet instead.
+    rest (upright, at height 0) in a row along +x, 1 km beyond the farthest boat or obstacle and
+    at least ``2 · cell_size`` apart, so no boat–boat pair with a real boat (or another inert
+    boat) can form and the broad phase's capacities are not touched. Its state is that of a
+    fresh boat at rest (as :func:`wavejax.fleet.init_state` makes it, but with a zero ``last``
+    ForceResult, so nothing is compiled here). Real boats keep their indices; the shared state
+    (sea, chase fields, step) is unchanged, so a running fleet can be padded too. Not for the
+    MJX applier (its model is built for a fixed N): build that fleet with a multiple of the
+    device count instead.
     """
     n = num_boats(state)
     extra = -n % int(multiple)
@@ -308,21 +311,34 @@ def pad_fleet(config: fleet.FleetConfig, params: fleet.FleetParams, state: fleet
                        rotation=jnp.tile(jnp.asarray([1.0, 0.0, 0.0, 0.0], fdt), (extra, 1)),
                        velocity=jnp.zeros((extra, 3), fdt),
                        angular_velocity=jnp.zeros((extra, 3), fdt))
+    new_params = jax.tree_util.tree_map(
+        lambda a, b, boat: jnp.concatenate([jnp.asarray(a), jnp.asarray(b).astype(
+            jnp.asarray(a).dtype)], 0) if boat else a, params, sub, is_boat)
+    # The inert boats' state: what init_state gives a boat at rest, built without compiling
+    # anything; ``last`` (the previous step's ForceResult) is zero: the boat is at rest and its
+    # first step computes its forces. A field not named here takes boat 0's rows.
     ring = int(np.shape(state.forces.push_buffer_force)[1])
-    fresh = fleet.init_state(config, sub, bodies, state.sea.reference, ring_size=ring)
-
-    def cat(a, b, boat):
-        return jnp.concatenate([jnp.asarray(a), jnp.asarray(b).astype(jnp.asarray(a).dtype)], 0) \
-            if boat else a
-
-    new_params = jax.tree_util.tree_map(cat, params, sub, is_boat)
+    fresh = {
+        "body": bodies,
+        "forces": jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (extra,) + x.shape),
+                                         forces.init_force_state(ring, fdt)),
+        "last": jax.tree_util.tree_map(lambda x: jnp.zeros_like(first(x)), state.last),
+        "dynamics": jax.vmap(dynamics.init_dynamics_state)(bodies),
+        "npc": jax.vmap(drivers.init_npc_state)(sub.route),
+        "tier": jnp.zeros((extra,), jnp.asarray(state.tier).dtype),
+        "align": lod.init_align(bodies.position, bodies.rotation),
+        "props": jax.tree_util.tree_map(lambda x: jnp.zeros_like(first(x)), state.props),
+    }
     fields = {}
     for f in dataclasses.fields(state):
-        if _STATE_FIELDS[f.name] != "boat" or f.name == "mjx" or getattr(state, f.name) is None:
+        cur = getattr(state, f.name)
+        if _STATE_FIELDS[f.name] != "boat" or f.name == "mjx" or cur is None:
             continue
+        add = fresh.get(f.name)
+        if add is None:
+            add = jax.tree_util.tree_map(first, cur)
         fields[f.name] = jax.tree_util.tree_map(
-            lambda a, b: jnp.concatenate([a, b.astype(a.dtype)], 0),
-            getattr(state, f.name), getattr(fresh, f.name))
+            lambda a, b: jnp.concatenate([a, jnp.asarray(b).astype(a.dtype)], 0), cur, add)
     return new_params, state.replace(**fields)
 
 

@@ -442,12 +442,15 @@ def _cast(tree, fdt):
 
 def scan_checkpointed(f: Callable, init, xs, length: int, chunk: int | None = None):
     """``lax.scan(f, init, xs, length)`` with gradient checkpointing: an outer scan over chunks of
-    ``chunk`` steps (default ⌈√length⌉), each chunk's inner scan under ``jax.checkpoint``. The
+    ``chunk`` steps (default ⌈√length⌉; a negative chunk: no checkpointing), each chunk's inner
+    scan under ``jax.checkpoint``. The
     values are those of the plain scan; reverse-mode memory is one carry per chunk plus one chunk
     of per-step residuals. ``xs``: a pytree with a leading ``[length]`` axis, or ``None``."""
     length = int(length)
     if length <= 0:
         raise ValueError(f"length must be >= 1, got {length}")
+    if chunk is not None and int(chunk) < 0:  # no checkpointing: the plain scan
+        return jax.lax.scan(f, init, xs, length=length)
     k = int(chunk) if chunk else max(1, int(math.ceil(math.sqrt(length))))
     k = min(k, length)
     n_full, rem = divmod(length, k)
@@ -1011,7 +1014,10 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
     ld = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *per_lane)
 
     config, params = make_world(fs, n, dt, sampling, fdt)
-    k = int(chunk) if chunk else max(1, int(math.ceil(math.sqrt(num_steps))))
+    if chunk is not None and int(chunk) < 0:
+        k = -1
+    else:
+        k = int(chunk) if chunk else max(1, int(math.ceil(math.sqrt(num_steps))))
     structure = Structure(config=config, free=free_t, lanes=tuple(lanes), metrics=tuple(metrics),
                           num_steps=int(num_steps), chunk=k, num_candidates=n)
     val, sc, lin, quad = _target_arrays(targets, fdt)
@@ -1095,16 +1101,27 @@ def save_recorded(path: str, position, rotation, throttle, turning, velocity=Non
 # ----------------------------------------------------------------------------- optimisation
 
 
-def make_optimizer(name: str = "adam", learning_rate: float = 0.05, **kw):
+def make_optimizer(name: str = "adam", learning_rate: float = 0.05, *,
+                   schedule: str = "constant", final_fraction: float = 0.1,
+                   steps: int | None = None, clip: float | None = None, **kw):
     """An optax optimizer by name: ``adam`` (``b1``, ``b2``, ``eps``) or ``sgd`` (``momentum``,
-    ``nesterov``); ``clip`` (optional): clip the global gradient norm first."""
+    ``nesterov``). ``schedule``: ``constant``, ``cosine`` or ``exponential`` decay of the
+    learning rate to ``final_fraction`` of it over ``steps``; ``clip``: clip the global gradient
+    norm first. Learning rates are in normalised coordinates (fractions of a key's range)."""
     import optax
 
-    clip = kw.pop("clip", None)
+    if schedule == "constant" or not steps:
+        lr = learning_rate
+    elif schedule == "cosine":
+        lr = optax.cosine_decay_schedule(learning_rate, int(steps), alpha=final_fraction)
+    elif schedule == "exponential":
+        lr = optax.exponential_decay(learning_rate, int(steps), final_fraction)
+    else:
+        raise ValueError(f"schedule must be constant, cosine or exponential, got {schedule!r}")
     if name == "adam":
-        opt = optax.adam(learning_rate, **kw)
+        opt = optax.adam(lr, **kw)
     elif name == "sgd":
-        opt = optax.sgd(learning_rate, **kw)
+        opt = optax.sgd(lr, **kw)
     else:
         raise ValueError(f"optimizer must be adam or sgd, got {name!r}")
     return optax.chain(optax.clip_by_global_norm(float(clip)), opt) if clip else opt
@@ -1526,8 +1543,11 @@ def load_tune_file(path: str, steps: int | None = None, out_dir: str | None = No
     if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not lr > 0:
         faults.add("optimizer.learning_rate", f"must be a number > 0, got {lr!r}")
         lr = 0.05
-    okeys = {"adam": {"b1", "b2", "eps", "clip"}, "sgd": {"momentum", "nesterov", "clip"}}.get(
-        oname, set())
+    okeys = {"adam": {"b1", "b2", "eps"}, "sgd": {"momentum", "nesterov"}}.get(oname, set()) | {
+        "clip", "schedule", "final_fraction"}
+    if opt_kw.get("schedule", "constant") not in ("constant", "cosine", "exponential"):
+        faults.add("optimizer.schedule", "must be constant, cosine or exponential, got "
+                                         f"{opt_kw.get('schedule')!r}")
     for k in sorted(set(opt_kw) - okeys):
         faults.add(f"optimizer.{k}", f"unknown key for {oname} (known: learning_rate, name, "
                                      f"{', '.join(sorted(okeys))})")
@@ -1564,7 +1584,8 @@ def load_tune_file(path: str, steps: int | None = None, out_dir: str | None = No
     base_dir = os.path.dirname(os.path.abspath(path))
     od = out_dir or os.path.join(base_dir, out.get("dir", os.path.splitext(
         os.path.basename(path))[0] + "_out"))
-    return TuneJob(problem=problem, optimizer=make_optimizer(oname, float(lr), **opt_kw),
+    return TuneJob(problem=problem, optimizer=make_optimizer(oname, float(lr),
+                                                             steps=int(n_steps), **opt_kw),
                    steps=int(n_steps), out_dir=od, boat_file=out.get("boat", "tuned_boat.yaml"),
                    path=path)
 

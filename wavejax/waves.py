@@ -605,6 +605,20 @@ def _solve2(a00, a01, a10, a11, b0, b1):
     return (a11 * b0 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det
 
 
+def _keep(q: _Query, a: Array, b: Array) -> tuple[Array, Array]:
+    """``(a, b)``, computed once and stored.
+
+    XLA:CPU fuses a cheap elementwise chain into every fusion that consumes it. A pair of
+    results each consumed by several outputs (a particle's x and z, two slopes) then has its
+    whole chain (all the layers' sin/cos) recomputed per consumer, and the program's size, so
+    its compile time, grows with it: 33 s and 10× the run time for an analytic normal over radial
+    layers. One complex number holds the pair in one element, and dividing it by a runtime 1 (a
+    division is "expensive", which XLA never duplicates) makes it one stored value. Exact."""
+    one = jax.lax.complex(1.0 + 0.0 * q.rx, 0.0 * q.rx)
+    s = jax.lax.complex(a, b) / one
+    return jnp.real(s), jnp.imag(s)
+
+
 def _fixed_point(c, q, iterations, radial):
     """``s ← r − Σ Q A d cos φ(s)`` from ``s = r`` (SPEC §3.3), in the tile frame. The rounds are
     unrolled: one fused loop over the points, faster to run and to compile than a ``fori_loop``."""
@@ -623,9 +637,9 @@ def _newton_raw(c, q, iterations, radial):
         sx, sz = s
         e = _eval(c, q, sx, sz, disp=True, deriv=True, radial=radial)
         ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, sx + e.dx - q.rx, sz + e.dz - q.rz)
-        return sx - ux, sz - uz
+        return _keep(q, sx - ux, sz - uz)
 
-    return jax.lax.fori_loop(0, iterations, body, _fixed_point(c, q, 2, radial))
+    return jax.lax.fori_loop(0, iterations, body, _keep(q, *_fixed_point(c, q, 2, radial)))
 
 
 def _invert_exact(c, q, iterations, radial):
@@ -648,25 +662,28 @@ def _invert_exact(c, q, iterations, radial):
         _, (fx, fz) = jax.jvp(resid, primals, tangents)
         e = _eval(*primals, sx, sz, deriv=True, radial=radial)
         ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, fx, fz)
-        return s, (-ux, -uz)
+        return s, _keep(primals[1], -ux, -uz)
 
     return solve(c, q)
 
 
-def _locate(c, q, cfg: SamplingConfig, radial: bool):
+def _locate(c, q, cfg: SamplingConfig, radial: bool, keep: bool = False):
+    """The particle (local rest point) under ``cfg``'s height mode; ``keep`` when more than one
+    output will be computed from it (see :func:`_keep`)."""
     if cfg.height_mode == HEIGHT_EXACT:
         return _invert_exact(c, q, cfg.exact_iterations, radial)
-    return _fixed_point(c, q, cfg.height_iterations, radial)
+    s = _fixed_point(c, q, cfg.height_iterations, radial)
+    return _keep(q, *s) if keep else s
 
 
 def _stack(x, z):
     return jnp.stack([x, z], axis=-1)
 
 
-def _normal_from(e: _Eval):
+def _normal_from(q: _Query, e: _Eval):
     """Unit normal from ``J`` and ``∇_p Y`` at a particle: ``∇h = J⁻ᵀ ∇_p Y``."""
     hx, hz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, e.gx, e.gz)
-    return _unit_normal(hx, hz)
+    return _unit_normal(*_keep(q, hx, hz))
 
 
 def _unit_normal(hx: Array, hz: Array) -> Array:
@@ -737,9 +754,9 @@ def _height(layers, c, xz, t, cfg, min_wavelength, radial):
 
 def _height_normal(layers, c, xz, t, cfg, min_wavelength, radial):
     q = _prepare(c, xz, t, True, min_wavelength, radial)
-    sx, sz = _locate(c, q, cfg, radial)
+    sx, sz = _locate(c, q, cfg, radial, keep=True)
     e = _eval(c, q, sx, sz, y=True, deriv=True, radial=radial)
-    return e.y, _normal_from(e)
+    return e.y, _normal_from(q, e)
 
 
 def _fd_normal(h0: Array, hx: Array, hz: Array, ddx: Array, ddz: Array) -> Array:
