@@ -57,11 +57,11 @@ def _setup_platform(device: str | None, cpu_devices: int) -> None:
 
 def measure(config, params, state, n: int, devices: int, steps: int, repeats: int) -> dict:
     """Place, compile and time one (fleet, D); ``devices = 0``: the unsharded baseline."""
+    import harness
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    import harness
     from wavejax import fleet, shard
 
     t0 = time.perf_counter()
@@ -115,9 +115,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     _setup_platform(args.device, args.cpu_devices)
-    import jax
-
     import harness
+    import jax
     from run import auto_steps, build_fleet, env_row
 
     platform = jax.devices()[0].platform

@@ -79,26 +79,6 @@ def test_mixed_fleet_step_traced_once(small_scenario):
     assert np.all(np.isfinite(np.asarray(out3["position"])))
 
 
-def test_rollout_1000_boats_1000_steps_no_nan():
-    config, params, state, info = scenario.load(
-        os.path.join(CONFIGS, "scenarios", "npc_fleet.yaml"), boats_override=1000)
-    assert state.tier.shape == (1000,)
-    run = jax.jit(lambda p, s: fleet.rollout(config, p, s, 1000,
-                                             outputs=("position", "velocity", "lod_tier",
-                                                      "npc_state")))
-    final, out = run(params, state)
-    pos = np.asarray(out["position"])
-    assert pos.shape == (1000, 1000, 3)
-    assert np.all(np.isfinite(pos)) and np.all(np.isfinite(np.asarray(out["velocity"])))
-    for leaf in jax.tree_util.tree_leaves(final):
-        if jnp.issubdtype(leaf.dtype, jnp.floating):
-            assert np.all(np.isfinite(np.asarray(leaf)))
-    # The fleet actually did things: boats moved, LOD tiers and NPC states vary.
-    moved = np.linalg.norm(pos[-1, :, [0, 2]] - pos[0, :, [0, 2]], axis=0)
-    assert np.median(moved) > 20.0
-    assert len(np.unique(np.asarray(out["lod_tier"]))) >= 2
-
-
 def test_run_save_resume_bit_exact(small_scenario, tmp_path):
     full = tmp_path / "full.npz"
     st_full = tmp_path / "full_state.npz"

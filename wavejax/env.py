@@ -450,7 +450,7 @@ class WaveEnv(_BraxEnv):
         return self._step(state, jnp.zeros((ACTION_SIZE,), fdt), False)
 
     def _step(self, state: State, action: Array, override: bool) -> State:
-        sp, rw = self.spec, self.spec.rewards
+        sp = self.spec
         b = sp.boat
         cfg, params = self.fleet_config, self.params
         fs0 = state.pipeline_state
@@ -471,40 +471,52 @@ class WaveEnv(_BraxEnv):
         zero = jnp.zeros((), fdt)
         (fs, prog, adv), _ = jax.lax.scan(sub, (fs0, zero, jnp.zeros((), jnp.int32)), None,
                                           length=sp.substeps)
+        reward, done, metrics, reached = self.outcome(fs0, fs, a, prog, adv,
+                                                      state.info["reached"])
+        metrics = {**state.metrics, **metrics}  # keep keys wrappers add (EvalWrapper's 'reward')
+        info = dict(state.info)
+        info["reached"] = reached
+        return state.replace(pipeline_state=fs, obs=self.observe(fs), reward=reward,
+                             done=done, metrics=metrics, info=info)
+
+    def outcome(self, fs0: fleet.FleetState, fs: fleet.FleetState, action: Array,
+                progress_sum: Array, advances: Array, reached: Array):
+        """The task's ``(reward, done, metrics, reached)`` for one env step from ``fs0`` to
+        ``fs`` (Rewards' formulas). ``progress_sum`` (m): the distance gained on the current
+        waypoint summed over the substeps; ``advances``: waypoint advances in the step;
+        ``reached``: the episode's waypoints so far (zeroed here when ``fs0`` is an episode's
+        first state)."""
+        sp, rw = self.spec, self.spec.rewards
+        fdt = fs.body.position.dtype
+        a = jnp.asarray(action, fdt)
         fresh = fs0.step == 0
-        reached = jnp.where(fresh, 0, state.info["reached"]) + adv
+        reached = (jnp.where(fresh, 0, reached) + advances).astype(jnp.int32)
         hit = self.contact(fs) & ~self.contact(fs0)
         fail = self.failed(fs)
         d_new = self._goal_distance(fs)
-        act_cost = rw.action * jnp.sum(a * a)
         lap = jnp.zeros((), bool)
         caught = jnp.zeros((), bool)
         if sp.task == "waypoint":
-            count = route.count
-            lap = reached >= sp.laps * count
-            progress = prog
-            reward = (rw.progress * prog + rw.waypoint * adv.astype(fdt)
+            lap = reached >= sp.laps * self._route.count
+            progress = progress_sum
+            reward = (rw.progress * progress_sum + rw.waypoint * advances.astype(fdt)
                       + rw.lap * lap.astype(fdt) - rw.time)
         elif sp.task == "chase":
-            d_old = self._goal_distance(fs0)
-            progress = d_old - d_new
+            progress = self._goal_distance(fs0) - d_new
             caught = d_new <= sp.catch_radius
             reward = rw.progress * progress + rw.catch * caught.astype(fdt) - rw.time
         else:
             progress = -d_new
             reward = rw.station * jnp.exp(-d_new / sp.station_scale)
-        reward = reward - rw.hit * hit.astype(fdt) - rw.fail * fail.astype(fdt) - act_cost
+        reward = (reward - rw.hit * hit.astype(fdt) - rw.fail * fail.astype(fdt)
+                  - rw.action * jnp.sum(a * a))
         reward = jnp.nan_to_num(reward.astype(fdt), nan=-rw.fail, posinf=0.0, neginf=-rw.fail)
-        done = fail | lap | caught
-        metrics = dict(state.metrics)  # keep keys wrappers add (EvalWrapper's 'reward')
-        metrics.update({"progress": jnp.nan_to_num(progress).astype(fdt),
-                        "waypoints": adv.astype(fdt), "hits": hit.astype(fdt),
-                        "distance": jnp.nan_to_num(d_new).astype(fdt), "lap": lap.astype(fdt),
-                        "caught": caught.astype(fdt), "failed": fail.astype(fdt)})
-        info = dict(state.info)
-        info["reached"] = reached.astype(jnp.int32)
-        return state.replace(pipeline_state=fs, obs=self.observe(fs), reward=reward,
-                             done=done.astype(fdt), metrics=metrics, info=info)
+        done = (fail | lap | caught).astype(fdt)
+        metrics = {"progress": jnp.nan_to_num(progress).astype(fdt),
+                   "waypoints": advances.astype(fdt), "hits": hit.astype(fdt),
+                   "distance": jnp.nan_to_num(d_new).astype(fdt), "lap": lap.astype(fdt),
+                   "caught": caught.astype(fdt), "failed": fail.astype(fdt)}
+        return reward, done, metrics, reached
 
 
 # ============================================================================ evaluation
@@ -548,20 +560,42 @@ def _episode_stats(env: WaveEnv, step_fn: Callable, keys: Array, episode_length:
     return acc
 
 
-def evaluate(env: WaveEnv, policy: Callable[[Array], Array] | None, keys: Array,
-             episode_length: int | None = None) -> dict[str, np.ndarray]:
-    """Per-episode results, one episode per key: ``return``, ``waypoints`` (reached),
-    ``hits`` (new obstacle contacts), ``lap_time`` (s, NaN when not done), ``catch_time`` (s),
-    ``failed``, ``mean_distance`` (m, to the goal), ``steps``, ``episode_time`` (s).
-    ``policy(obs [B, D]) -> action [B, 2]``; ``None``: the PD NPC driver (``pd_step``)."""
+def evaluate(env: WaveEnv, policy: Callable | None, keys: Array,
+             episode_length: int | None = None, params: Any = None) -> dict[str, np.ndarray]:
+    """Per-episode results, one episode per key (the start and the sea come from the key):
+    ``return``, ``waypoints`` (reached), ``hits`` (new obstacle contacts), ``lap_time`` (s, NaN
+    when the lap was not done), ``catch_time`` (s, NaN when not caught), ``failed``,
+    ``mean_distance`` (m, to the goal), ``steps``, ``episode_time`` (s).
+
+    ``policy``: ``None`` (the learner's own PD NPC driver, :meth:`WaveEnv.pd_step`), a function
+    ``obs [B, D] -> action [B, 2]``, or with ``params`` an ``apply(params, obs)`` such as a
+    :class:`BraxPolicy` (then new params reuse the compiled program)."""
     length = int(episode_length or env.spec.episode_length)
-    if policy is None:
-        fn = jax.vmap(env.pd_step)
-    else:
-        def fn(st):
-            return jax.vmap(env.step)(st, policy(st.obs))
-    out = jax.jit(lambda k: _episode_stats(env, fn, k, length))(keys)
+    fn = _evaluator(env, policy, length, params is not None)
+    out = fn(params, keys)
     return {k: np.asarray(v) for k, v in out.items()}
+
+
+_EVALUATORS: dict = {}
+
+
+def _evaluator(env: WaveEnv, policy, length: int, with_params: bool):
+    key = (id(env), policy if with_params or policy is None else id(policy), length, with_params)
+    fn = _EVALUATORS.get(key)
+    if fn is None:
+        def run(params, keys):
+            if policy is None:
+                step = jax.vmap(env.pd_step)
+            elif with_params:
+                def step(st):
+                    return jax.vmap(env.step)(st, policy(params, st.obs))
+            else:
+                def step(st):
+                    return jax.vmap(env.step)(st, policy(st.obs))
+            return _episode_stats(env, step, keys, length)
+
+        fn = _EVALUATORS[key] = jax.jit(run)
+    return fn
 
 
 def summarize(results: dict[str, np.ndarray]) -> dict[str, float]:
@@ -578,12 +612,17 @@ def summarize(results: dict[str, np.ndarray]) -> dict[str, float]:
     return out
 
 
-def compare(env: WaveEnv, policy: Callable[[Array], Array], episodes: int = 32, seed: int = 0,
-            episode_length: int | None = None) -> dict[str, dict[str, float]]:
-    """The learned policy and the PD NPC driver on the same starts and seas (the same keys)."""
+def compare(env: WaveEnv, policy: Callable, params: Any = None, episodes: int = 32,
+            seed: int = 0, episode_length: int | None = None,
+            initial_params: Any = None) -> dict[str, dict[str, float]]:
+    """The learned policy and the PD NPC driver on the same starts and seas (the same keys);
+    with ``initial_params`` also the untrained policy. Returns ``{name: summary}``."""
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
-    return {"policy": summarize(evaluate(env, policy, keys, episode_length)),
-            "pd": summarize(evaluate(env, None, keys, episode_length))}
+    out = {"policy": summarize(evaluate(env, policy, keys, episode_length, params))}
+    if initial_params is not None:
+        out["untrained"] = summarize(evaluate(env, policy, keys, episode_length, initial_params))
+    out["pd"] = summarize(evaluate(env, None, keys, episode_length))
+    return out
 
 
 # ============================================================================ Brax PPO
@@ -591,15 +630,19 @@ def compare(env: WaveEnv, policy: Callable[[Array], Array], episodes: int = 32, 
 
 def install_jax_shim() -> None:
     """Define ``jax.device_put_replicated`` when this jax lacks it (removed in jax 0.10; Brax
-    0.14's PPO still calls it: google/brax issue 671). A replicated stack on a 1-D mesh, as
-    JAX's migration notes suggest. Idempotent; does nothing on a jax that has it."""
+    0.14's PPO still calls it: google/brax issue 671). A stack of copies on a 1-D mesh, as JAX's
+    migration notes suggest. The mesh axis is named ``"i"``, Brax's pmap axis name: pmap outputs
+    carry a sharding on a mesh of that name, and an input sharding that differs (another axis
+    name, or a single-device array) makes the training epoch compile a second time on its second
+    call (measured: about 40 s of CPU for the CI environment). Idempotent; does nothing on a jax
+    that has the function."""
     if hasattr(jax, "device_put_replicated"):
         return
     from jax.sharding import Mesh, NamedSharding
     from jax.sharding import PartitionSpec as P
 
     def device_put_replicated(x, devices):
-        sharding = NamedSharding(Mesh(np.array(devices), ("d",)), P("d"))
+        sharding = NamedSharding(Mesh(np.array(devices), ("i",)), P("i"))
         return jax.tree_util.tree_map(
             lambda y: jax.device_put(jnp.stack([jnp.asarray(y)] * len(devices)), sharding), x)
 
@@ -652,14 +695,19 @@ TRAIN_DEFAULTS = dict(num_timesteps=200_000, num_envs=64, unroll_length=10, batc
 
 @dataclasses.dataclass
 class TrainResult:
-    """``policy``: the BraxPolicy; ``params`` ``(normalizer, policy, value)``; ``make_policy``
-    (Brax's); ``history``: ``[(env steps, metrics)]`` from every evaluation; ``seconds``."""
+    """``policy``: the BraxPolicy; ``params`` ``(normalizer, policy, value)`` after training,
+    ``initial_params`` before it (the untrained network, for comparisons); ``make_policy``
+    (Brax's); ``history``: ``[(env steps, metrics)]`` from every ``progress_fn`` call;
+    ``seconds`` (wall) and ``cpu_seconds`` (process CPU time) of the training call; ``config``:
+    the settings used."""
 
     policy: BraxPolicy
     params: Any
+    initial_params: Any
     make_policy: Callable
     history: list
     seconds: float
+    cpu_seconds: float
     config: dict
 
     def act(self, obs: Array) -> Array:
@@ -700,19 +748,26 @@ def train(env: WaveEnv, progress: bool | Callable = True, **overrides) -> TrainR
         elif callable(progress):
             progress(step, metrics)
 
-    t0 = time.perf_counter()
+    snapshots: list = []
+
+    def params_fn(step, make_policy, params):
+        if not snapshots:
+            snapshots.append(jax.tree_util.tree_map(jnp.array, params))
+
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         make_policy, params, _ = ppo.train(
             environment=env, episode_length=env.spec.episode_length,
-            network_factory=factory, progress_fn=progress_fn, **cfg)
+            network_factory=factory, progress_fn=progress_fn, policy_params_fn=params_fn, **cfg)
     finally:
         if bar is not None:
             bar.close()
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     full = dict(cfg, policy_hidden_layer_sizes=list(pol.policy_hidden_layer_sizes),
                 value_hidden_layer_sizes=list(vh))
-    return TrainResult(policy=pol, params=params, make_policy=make_policy, history=history,
-                       seconds=seconds, config=full)
+    return TrainResult(policy=pol, params=params, initial_params=snapshots[0] if snapshots
+                       else None, make_policy=make_policy, history=history, seconds=seconds,
+                       cpu_seconds=cpu, config=full)
 
 
 def _factory(observation_size, action_size, preprocess_observations_fn, policy: BraxPolicy,

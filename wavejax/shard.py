@@ -150,7 +150,8 @@ def _field_specs(obj, table: dict[str, str], n: int, lead: tuple, name: str):
             if lead_n not in (1, n):
                 raise ValueError(f"{where}: a leading axis of {lead_n}, expected {n} or 1")
         if kind == "boat":
-            out[fname] = jax.tree_util.tree_map(lambda x: _boat_spec(x, n, lead, where), sub)
+            out[fname] = jax.tree_util.tree_map(
+                lambda x, where=where: _boat_spec(x, n, lead, where), sub)
         elif kind == "shared":
             out[fname] = jax.tree_util.tree_map(lambda x: P(), sub)
         else:  # either

@@ -78,7 +78,7 @@ Array = jnp.ndarray
 
 __all__ = [
     "TARGET_KINDS", "LANE_KINDS", "FreeParam", "Target", "Lane", "Structure", "ProblemData",
-    "Problem", "TuneResult", "TuneJob",
+    "Problem", "TuneResult", "TuneJob", "LBFGS",
     "tunable_keys", "param_field", "get_value", "set_value", "free_mask", "split", "merge",
     "make_world", "scan_checkpointed", "checkpointed_rollout", "soft_stay_time",
     "build_problem", "objective", "value_and_grad", "tune", "make_optimizer", "load_tune_file",
@@ -526,11 +526,12 @@ def soft_stay_time(signal: Array, threshold: Array, width: Array, dt: float,
     tends to the last crossing time as ``width → 0`` (first-order unbiased for monotone
     signals). Rows are the outputs of steps 0..T−1 (stamped (n + 1)·dt), so a signal that is
     inside from the first row gives ≈ 0."""
+    # associative_scan, not lax.cummin/cummax: those lower to an O(T²) reduce_window on CPU
     if above:
-        env = jax.lax.cummin(signal, axis=0, reverse=True)
+        env = jax.lax.associative_scan(jnp.minimum, signal, reverse=True, axis=0)
         z = (threshold - env) / width
     else:
-        env = jax.lax.cummax(signal, axis=0, reverse=True)
+        env = jax.lax.associative_scan(jnp.maximum, signal, reverse=True, axis=0)
         z = (env - threshold) / width
     return dt * jnp.sum(jax.nn.sigmoid(z), axis=0)
 
@@ -1104,10 +1105,11 @@ def save_recorded(path: str, position, rotation, throttle, turning, velocity=Non
 def make_optimizer(name: str = "adam", learning_rate: float = 0.05, *,
                    schedule: str = "constant", final_fraction: float = 0.1,
                    steps: int | None = None, clip: float | None = None, **kw):
-    """An optax optimizer by name: ``adam`` (``b1``, ``b2``, ``eps``) or ``sgd`` (``momentum``,
-    ``nesterov``). ``schedule``: ``constant``, ``cosine`` or ``exponential`` decay of the
-    learning rate to ``final_fraction`` of it over ``steps``; ``clip``: clip the global gradient
-    norm first. Learning rates are in normalised coordinates (fractions of a key's range)."""
+    """An optimizer by name: optax's ``adam`` (``b1``, ``b2``, ``eps``) or ``sgd``
+    (``momentum``, ``nesterov``), with ``schedule`` ``constant``, ``cosine`` or ``exponential``
+    (the learning rate decays to ``final_fraction`` of it over ``steps``) and ``clip`` (clip the
+    global gradient norm first); or ``lbfgs`` (:class:`LBFGS`: ``memory``, ``c1``). Learning
+    rates are in normalised coordinates (fractions of a key's range)."""
     import optax
 
     if schedule == "constant" or not steps:
@@ -1118,12 +1120,14 @@ def make_optimizer(name: str = "adam", learning_rate: float = 0.05, *,
         lr = optax.exponential_decay(learning_rate, int(steps), final_fraction)
     else:
         raise ValueError(f"schedule must be constant, cosine or exponential, got {schedule!r}")
+    if name == "lbfgs":
+        return LBFGS(learning_rate=float(learning_rate), **kw)
     if name == "adam":
         opt = optax.adam(lr, **kw)
     elif name == "sgd":
         opt = optax.sgd(lr, **kw)
     else:
-        raise ValueError(f"optimizer must be adam or sgd, got {name!r}")
+        raise ValueError(f"optimizer must be adam, sgd or lbfgs, got {name!r}")
     return optax.chain(optax.clip_by_global_norm(float(clip)), opt) if clip else opt
 
 
@@ -1168,49 +1172,218 @@ def _check_finite(loss, grads, step):
             raise FloatingPointError(f"tune: the gradient of {k!r} is not finite at step {step}")
 
 
+@dataclasses.dataclass(frozen=True)
+class LBFGS:
+    """Per-candidate L-BFGS with a backtracking (Armijo) line search, run on the host (beyond
+    optax's adam/sgd; a line search needs the loss at trial points, which every gradient call
+    gives for all candidates at once). Each candidate keeps its own curvature pairs and step
+    length, so candidates never wait for each other: one gradient call per step, as with adam.
+    ``learning_rate``: the first step (and any step after a reset) moves the largest coordinate
+    by this much (a fraction of a key's range); ``memory``: curvature pairs kept; ``c1``: the
+    Armijo constant. Trial points are projected onto the bounds."""
+
+    learning_rate: float = 0.05
+    memory: int = 10
+    c1: float = 1e-4
+
+
+class _Flat:
+    """Flatten ``{key: [N, ...]}`` coordinates to ``[N, D]`` float64 and back."""
+
+    def __init__(self, u: dict):
+        self.keys = list(u)
+        self.shapes = {k: tuple(np.shape(v)) for k, v in u.items()}
+        self.sizes = {k: int(np.prod(self.shapes[k][1:], dtype=int)) for k in self.keys}
+        self.dtype = {k: np.asarray(v).dtype for k, v in u.items()}
+
+    def flat(self, u: dict) -> np.ndarray:
+        n = self.shapes[self.keys[0]][0]
+        return np.concatenate([np.asarray(u[k], np.float64).reshape(n, -1) for k in self.keys], 1)
+
+    def unflat(self, x: np.ndarray) -> dict:
+        out, i = {}, 0
+        for k in self.keys:
+            j = i + self.sizes[k]
+            out[k] = jnp.asarray(x[:, i:j].reshape(self.shapes[k]), self.dtype[k])
+            i = j
+        return out
+
+    def per_key(self, values: dict) -> np.ndarray:
+        """``[D]`` from one number per key."""
+        return np.concatenate([np.full(self.sizes[k], values[k], np.float64) for k in self.keys])
+
+
+class _LBFGSStepper:
+    def __init__(self, problem: Problem, cfg: LBFGS, u0: dict, frozen: set):
+        self.cfg = cfg
+        self.fl = _Flat(u0)
+        c = problem.data.coords
+        lo, hi = {}, {}
+        for p in problem.structure.free:
+            if p.transform == "linear":
+                off, sc = float(np.asarray(c.offset[p.key])), float(np.asarray(c.scale[p.key]))
+                lo[p.key] = (float(np.asarray(c.lower[p.key])) - off) / sc
+                hi[p.key] = (float(np.asarray(c.upper[p.key])) - off) / sc
+            else:
+                lo[p.key], hi[p.key] = -np.inf, np.inf
+        self.lo, self.hi = self.fl.per_key(lo), self.fl.per_key(hi)
+        self.mask = self.fl.per_key({k: 0.0 if k in frozen else 1.0 for k in self.fl.keys})
+        self.n = self.fl.shapes[self.fl.keys[0]][0]
+        self.acc_u = None  # accepted points [N, D]
+        self.acc_f = None
+        self.acc_g = None
+        self.hist = [[] for _ in range(self.n)]
+        self.d = None
+        self.alpha = np.zeros(self.n)
+
+    def _direction(self, i: int) -> np.ndarray:
+        g = self.acc_g[i] * self.mask
+        q = g.copy()
+        hist = self.hist[i]
+        alphas = []
+        for s, y in reversed(hist):
+            a = (s @ q) / (y @ s)
+            alphas.append(a)
+            q = q - a * y
+        if hist:
+            s, y = hist[-1]
+            q = q * ((s @ y) / (y @ y))
+        for (s, y), a in zip(hist, reversed(alphas)):
+            b = (y @ q) / (y @ s)
+            q = q + s * (a - b)
+        d = -q * self.mask
+        if not np.all(np.isfinite(d)) or d @ g >= 0:
+            self.hist[i] = []
+            d = -g
+        return d
+
+    def _start_step(self, i: int) -> None:
+        d = self._direction(i)
+        self.d[i] = d
+        big = np.max(np.abs(d)) if d.size else 0.0
+        if big == 0 or self.acc_f[i] == 0:
+            self.alpha[i] = 0.0
+        elif not self.hist[i]:
+            self.alpha[i] = self.cfg.learning_rate / big
+        else:
+            self.alpha[i] = 1.0
+
+    def _trial(self, i: int) -> np.ndarray:
+        return np.clip(self.acc_u[i] + self.alpha[i] * self.d[i], self.lo, self.hi)
+
+    def observe(self, u: dict, f: np.ndarray, g: dict) -> dict:
+        x = self.fl.flat(u)
+        gx = self.fl.flat(g)
+        f = np.asarray(f, np.float64)
+        if self.acc_u is None:
+            self.acc_u, self.acc_f, self.acc_g = x.copy(), f.copy(), gx.copy()
+            self.d = np.zeros_like(x)
+            for i in range(self.n):
+                self._start_step(i)
+        else:
+            for i in range(self.n):
+                step = x[i] - self.acc_u[i]
+                if not np.any(step):
+                    self._start_step(i)
+                    continue
+                ok = (np.isfinite(f[i]) and np.all(np.isfinite(gx[i]))
+                      and f[i] <= self.acc_f[i] + self.cfg.c1 * (self.acc_g[i] @ step))
+                if ok:
+                    y = (gx[i] - self.acc_g[i]) * self.mask
+                    if step @ y > 1e-12 * np.linalg.norm(step) * np.linalg.norm(y):
+                        self.hist[i].append((step, y))
+                        self.hist[i] = self.hist[i][-self.cfg.memory:]
+                    self.acc_u[i], self.acc_f[i], self.acc_g[i] = x[i], f[i], gx[i]
+                    self._start_step(i)
+                else:
+                    self.alpha[i] *= 0.5
+                    if self.alpha[i] * np.max(np.abs(self.d[i])) < 1e-12:
+                        self.hist[i] = []
+                        self._start_step(i)
+        trial = np.stack([self._trial(i) for i in range(self.n)])
+        return self.fl.unflat(trial)
+
+    def accepted(self) -> tuple[dict, np.ndarray]:
+        return self.fl.unflat(self.acc_u), self.acc_f
+
+
+class _OptaxStepper:
+    def __init__(self, problem: Problem, optimizer, u0: dict, frozen: set):
+        import optax
+
+        self.state = optimizer.init(u0)
+
+        @jax.jit
+        def update(u, g, state):
+            g = {k: (jnp.zeros_like(v) if k in frozen else v) for k, v in g.items()}
+            upd, state = optimizer.update(g, state, u)
+            return problem.project(optax.apply_updates(u, upd)), state
+
+        self._update = update
+        self.u, self.f = u0, None
+
+    def observe(self, u: dict, f: np.ndarray, g: dict) -> dict:
+        self.u, self.f = u, np.asarray(f)
+        new, self.state = self._update(u, g, self.state)
+        return new
+
+    def accepted(self) -> tuple[dict, np.ndarray]:
+        return self.u, self.f
+
+
 def tune(problem: Problem, optimizer=None, steps: int = 100, *, u0: dict | None = None,
          frozen: Sequence[str] = (), progress: bool = True,
          callback: Callable[[int, float, dict], None] | None = None) -> TuneResult:
-    """Gradient descent on ``problem`` from ``u0`` (default ``problem.u0``) for ``steps``
-    updates with ``optimizer`` (an optax GradientTransformation; default Adam 0.05), projecting
-    onto the bounds after each update. ``frozen``: free keys whose gradient is zeroed (kept at
-    their start; no recompile). A tqdm bar shows the loss."""
-    import optax
+    """Tune ``problem`` from ``u0`` (default ``problem.u0``) with ``steps`` gradient calls.
+
+    ``optimizer``: an optax GradientTransformation (default Adam 0.05; the coordinates are
+    projected onto the bounds after each update) or an :class:`LBFGS`. ``frozen``: free keys kept
+    at their start (their gradient is zeroed; no recompile). A tqdm bar shows the loss (the sum
+    over candidates of each one's current loss); ``callback(step, loss, u)`` after each step.
+    Each candidate's result is its accepted point (adam/sgd: the last one)."""
     from tqdm import tqdm
 
     optimizer = optimizer or make_optimizer()
     u = dict(problem.u0 if u0 is None else u0)
+    start = dict(u)
     frozen = set(frozen)
-    opt_state = optimizer.init(u)
-
-    @jax.jit
-    def update(u, g, opt_state):
-        g = {k: (jnp.zeros_like(v) if k in frozen else v) for k, v in g.items()}
-        upd, opt_state = optimizer.update(g, opt_state, u)
-        return problem.project(optax.apply_updates(u, upd)), opt_state
-
+    if isinstance(optimizer, LBFGS):
+        stepper = _LBFGSStepper(problem, optimizer, u, frozen)
+    else:
+        stepper = _OptaxStepper(problem, optimizer, u, frozen)
     t0 = time.perf_counter()
     history = []
     (loss, aux), g = problem.value_and_grad(u)
     _check_finite(loss, g, 0)
     first = jax.device_get(aux)
+    history.append(np.asarray(first["loss"]))
     bar = tqdm(total=steps, disable=not progress, desc="tune", unit="step")
     bar.set_postfix(loss=f"{float(loss):.4g}")
     for i in range(steps):
-        history.append(np.asarray(aux["loss"]))
-        u, opt_state = update(u, g, opt_state)
+        u = stepper.observe(u, np.asarray(aux["loss"]), g)
         (loss, aux), g = problem.value_and_grad(u)
-        _check_finite(loss, g, i + 1)
-        bar.set_postfix(loss=f"{float(loss):.4g}")
+        per = np.asarray(aux["loss"])
+        if not isinstance(optimizer, LBFGS):
+            _check_finite(loss, g, i + 1)
+        current = per if not isinstance(optimizer, LBFGS) else np.minimum(
+            per, stepper.accepted()[1])
+        history.append(current)
+        bar.set_postfix(loss=f"{float(np.sum(current)):.4g}")
         bar.update(1)
         if callback is not None:
-            callback(i + 1, float(loss), u)
+            callback(i + 1, float(np.sum(current)), u)
     bar.close()
+    if isinstance(optimizer, LBFGS) and steps:
+        stepper.observe(u, np.asarray(aux["loss"]), g)  # accept the last trial if it is better
+        acc, _ = stepper.accepted()
+        if any(not np.array_equal(np.asarray(acc[k]), np.asarray(u[k])) for k in u):
+            u = acc
+            (loss, aux), g = problem.value_and_grad(u)
+        history[-1] = np.asarray(aux["loss"])
     last = jax.device_get(aux)
-    history.append(np.asarray(last["loss"]))
     loss_after = np.asarray(last["loss"])
-    return TuneResult(problem=problem, u0=dict(problem.u0 if u0 is None else u0), u=u,
-                      history=np.stack(history), metrics_before=np.asarray(first["metrics"]),
+    return TuneResult(problem=problem, u0=start, u=u, history=np.stack(history),
+                      metrics_before=np.asarray(first["metrics"]),
                       metrics_after=np.asarray(last["metrics"]),
                       loss_before=np.asarray(first["loss"]), loss_after=loss_after,
                       extra_before=first["extra"], extra_after=last["extra"],
@@ -1538,13 +1711,14 @@ def load_tune_file(path: str, steps: int | None = None, out_dir: str | None = No
     opt_kw = dict(opt_raw)
     oname = opt_kw.pop("name", "adam")
     lr = opt_kw.pop("learning_rate", 0.05)
-    if oname not in ("adam", "sgd"):
-        faults.add("optimizer.name", f"must be adam or sgd, got {oname!r}")
+    if oname not in ("adam", "sgd", "lbfgs"):
+        faults.add("optimizer.name", f"must be adam, sgd or lbfgs, got {oname!r}")
     if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not lr > 0:
         faults.add("optimizer.learning_rate", f"must be a number > 0, got {lr!r}")
         lr = 0.05
-    okeys = {"adam": {"b1", "b2", "eps"}, "sgd": {"momentum", "nesterov"}}.get(oname, set()) | {
-        "clip", "schedule", "final_fraction"}
+    okeys = {"adam": {"b1", "b2", "eps", "clip", "schedule", "final_fraction"},
+             "sgd": {"momentum", "nesterov", "clip", "schedule", "final_fraction"},
+             "lbfgs": {"memory", "c1"}}.get(oname, set())
     if opt_kw.get("schedule", "constant") not in ("constant", "cosine", "exponential"):
         faults.add("optimizer.schedule", "must be constant, cosine or exponential, got "
                                          f"{opt_kw.get('schedule')!r}")
