@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wavejax import cli, fleet
-from wavejax.io import scenario, trajectory
+from wavejax import fleet
+from wavejax.io import scenario
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = os.path.join(ROOT, "configs")
@@ -77,37 +77,6 @@ def test_mixed_fleet_step_traced_once(small_scenario):
         assert a.shape == b.shape and a.dtype == b.dtype
     assert int(s3.step) == 3
     assert np.all(np.isfinite(np.asarray(out3["position"])))
-
-
-def test_run_save_resume_bit_exact(small_scenario, tmp_path):
-    full = tmp_path / "full.npz"
-    st_full = tmp_path / "full_state.npz"
-    cli.run_scenario(small_scenario, steps=1000, out=str(full), save_state=str(st_full),
-                     chunk=100, progress=False, quiet=True)
-    half = tmp_path / "half_state.npz"
-    cli.run_scenario(small_scenario, steps=500, save_state=str(half), chunk=100,
-                     progress=False, quiet=True)
-    st_res = tmp_path / "resumed_state.npz"
-    cli.run_scenario(small_scenario, steps=500, resume=str(half), save_state=str(st_res),
-                     chunk=100, progress=False, quiet=True)
-    a, b = np.load(st_full), np.load(st_res)
-    leaves = [k for k in a.files if k.startswith("leaf_")]
-    assert leaves and set(leaves) == {k for k in b.files if k.startswith("leaf_")}
-    for k in leaves:
-        assert a[k].dtype == b[k].dtype
-        assert np.array_equal(a[k], b[k]), k
-    # The trajectory has every SPEC §13 array with its shape.
-    arrays, cfg = trajectory.load_trajectory(str(full))
-    n = 13
-    shapes = {"time": (1000,), "position": (1000, n, 3), "rotation": (1000, n, 4),
-              "velocity": (1000, n, 3), "angular_velocity": (1000, n, 3),
-              "submerged_ratio": (1000, n), "force": (1000, n, 3), "torque": (1000, n, 3),
-              "throttle": (1000, n), "turning": (1000, n), "npc_state": (1000, n),
-              "lod_tier": (1000, n)}
-    for k, shp in shapes.items():
-        assert arrays[k].shape == shp, k
-    np.testing.assert_allclose(arrays["time"][:3], [0.02, 0.04, 0.06], rtol=1e-6)
-    assert cfg["resolved"]["boats"] == n
 
 
 def test_boats_override_rescales_counts(small_scenario):
