@@ -4,7 +4,6 @@ a long rollout; save and resume bit-exact; every trajectory array with its shape
 import os
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
