@@ -66,7 +66,8 @@ def evaluate(curve: Curve, x: Array) -> Array:
     y = h00 * v0 + h10 * seg * m0f + h01 * v1 + h11 * seg * m1f
     y = jnp.where(stepped, v0, y)
     y = jnp.where(zero_len, v1, y)
-    y = jnp.where(x <= times[0], values[0], y)
+    # Strictly before the first key (at its time, a zero-length first segment gives its right key).
+    y = jnp.where(x < times[0], values[0], y)
     y = jnp.where(x >= times[k - 1], values[k - 1], y)
     return y
 

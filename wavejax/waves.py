@@ -291,17 +291,20 @@ def _inv_2pi(dtype) -> tuple[float, float]:
     return hi, lo
 
 
-def _tile_step(rate: Array, tile: float) -> tuple[Array, Array]:
-    """The phase advance ``rate · tile / 2π`` (cycles) mod 1 as ``step + lo``.
+def _tile_step(rate: Array, tile: float, rate_lo: Array | None = None) -> tuple[Array, Array]:
+    """The phase advance ``(rate + rate_lo) · tile / 2π`` (cycles) mod 1 as ``step + lo``.
 
-    ``step`` is a multiple of 2^-_STEP_BITS in [−½, ½], so ``n · step`` is exact for |n| ≤ 2^15;
-    ``lo`` is the small rest (|lo| ≤ 2^-11). Accurate to ~1e-14 cycles in float32.
+    ``rate + rate_lo`` is a double-float (``k · d`` exactly, say). ``step`` is a multiple of
+    2^-_STEP_BITS in [−½, ½], so ``n · step`` is exact for |n| ≤ 2^15; ``lo`` is the small rest
+    (|lo| ≤ 2^-11). Accurate to ~1e-14 cycles in float32.
     """
     dt = rate.dtype
     c_hi, c_lo = _inv_2pi(dt)
     a = rate * tile  # exact: tile is a power of two
     h, e = _two_prod(a, jnp.asarray(c_hi, dt))
     e = e + a * c_lo
+    if rate_lo is not None:
+        e = e + (rate_lo * tile) * c_hi
     h = h - jnp.round(h)  # exact
     h, e = _two_sum(h, e)
     scale = 2.0**_STEP_BITS
@@ -354,6 +357,25 @@ def _sincos_jvp(primals, tangents):
     return (s, c), (c * dx, -s * dx)
 
 
+def _rsqrt(x: Array) -> Array:
+    """``1/sqrt(x)`` for ``x > 0`` from cheap operations only (the bit-level first guess and
+    Newton steps: 3 in float32, 4 in float64, to full precision). ``lax.rsqrt`` counts as
+    "expensive" to XLA, which then stores each one apart, with a copy of the whole query before
+    it: 6× the run time of the radial layers' derivatives."""
+    if x.dtype == jnp.float64:
+        i = jax.lax.bitcast_convert_type(x, jnp.int64)
+        y = jax.lax.bitcast_convert_type(jnp.int64(0x5FE6EB50C7B537A9) - (i >> 1), jnp.float64)
+        steps = 4
+    else:
+        i = jax.lax.bitcast_convert_type(x, jnp.int32)
+        y = jax.lax.bitcast_convert_type(jnp.int32(0x5F375A86) - (i >> 1), x.dtype)
+        steps = 3
+    h = 0.5 * x
+    for _ in range(steps):
+        y = y * (1.5 - h * y * y)
+    return y
+
+
 # ----------------------------------------------------------------------------- per-call constants
 
 
@@ -383,28 +405,35 @@ class _Consts(NamedTuple):
     st_lo: Any
     offset: Any
     offset_velocity: Any
+    qa_sum: Any  # Σ |Q A|: no particle is farther than this from its query point
+
+
+_SHARED = ("offset", "offset_velocity", "qa_sum")  # not per layer
 
 
 def _consts(layers: Layers) -> _Consts:
     radial = layers.radial
     dx, dz = layers.direction[..., 0], layers.direction[..., 1]
-    kx = jnp.where(radial, 0.0, layers.k * dx)
-    kz = jnp.where(radial, 0.0, layers.k * dz)
+    # k d exactly, as a double-float: its float32 rounding (6e-8) would cost 6e-5 rad at 10 km.
+    kx, kx_lo = _two_prod(layers.k, dx)
+    kz, kz_lo = _two_prod(layers.k, dz)
+    kx, kx_lo, kz, kz_lo = (jnp.where(radial, 0.0, v) for v in (kx, kx_lo, kz, kz_lo))
     o_t = jnp.round(layers.origin / TILE)
     o_r = layers.origin - o_t * TILE
-    sx = _tile_step(kx, TILE)
-    sz = _tile_step(kz, TILE)
+    sx = _tile_step(kx, TILE, kx_lo)
+    sz = _tile_step(kz, TILE, kz_lo)
     st = _tile_step(-layers.omega, TIME_TILE)
     return _Consts(layers.k, layers.omega, layers.amplitude, layers.qa, layers.wavelength, dx, dz,
                    kx, kz, radial, o_t[..., 0], o_t[..., 1], o_r[..., 0], o_r[..., 1], sx[0], sx[1],
-                   sz[0], sz[1], st[0], st[1], layers.offset, layers.offset_velocity)
+                   sz[0], sz[1], st[0], st[1], layers.offset, layers.offset_velocity,
+                   jnp.sum(jnp.abs(layers.qa)))
 
 
 def _unstack(c: _Consts) -> _Consts:
     """Per-layer fields as tuples of 8 scalars (the fast path's layer loop is unrolled)."""
     out = {}
     for name, v in c._asdict().items():
-        if name in ("offset", "offset_velocity"):
+        if name in _SHARED:
             out[name] = v
         else:
             out[name] = tuple(v[..., i] for i in range(NUM_LAYERS))
@@ -412,8 +441,17 @@ def _unstack(c: _Consts) -> _Consts:
 
 
 def _layer_view(c: _Consts, i: int) -> _Consts:
-    return _Consts(**{name: (v if name in ("offset", "offset_velocity") else v[i])
+    return _Consts(**{name: (v if name in _SHARED else v[i])
                       for name, v in c._asdict().items()})
+
+
+def _concrete(x: Array) -> bool:
+    """Whether ``x``'s value is known now (eager, or a JVP of eager values), not under ``jit``."""
+    try:
+        bool(jnp.all(jnp.asarray(x) == jnp.asarray(x)))
+        return True
+    except jax.errors.ConcretizationTypeError:
+        return False
 
 
 def _any_radial(layers: Layers) -> Array:
@@ -431,7 +469,7 @@ def _dispatch(layers: Layers, fn):
     """
     c = _consts(layers)
     pred = _any_radial(layers)
-    if not isinstance(pred, jax.core.Tracer):
+    if _concrete(pred):
         return fn(_unstack(c), bool(pred))
     return jax.lax.cond(pred, lambda cc: fn(_unstack(cc), True),
                         lambda cc: fn(_unstack(cc), False), c)
@@ -540,7 +578,7 @@ def _terms(c: _Consts, beta, amp, qa, rad_x, rad_z, sx, sz, flags, radial) -> di
         relz = (sz - c.oz_r) + rad_z
         rr = relx * relx + relz * relz
         ok = rr > 0
-        inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, rr, 1.0)), 0.0)
+        inv = jnp.where(ok, _rsqrt(jnp.where(ok, rr, 1.0)), 0.0)
         phi = jnp.where(c.radial, beta + c.k * (rr * inv), phi)
         dx = jnp.where(c.radial, jnp.where(ok, relx * inv, 0.0), dx)
         dz = jnp.where(c.radial, jnp.where(ok, relz * inv, 1.0), dz)
@@ -605,41 +643,67 @@ def _solve2(a00, a01, a10, a11, b0, b1):
     return (a11 * b0 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det
 
 
-def _keep(q: _Query, a: Array, b: Array) -> tuple[Array, Array]:
-    """``(a, b)``, computed once and stored.
+def _keep(c: _Consts, *xs):
+    """``xs`` (one array or a pair), computed once and stored.
 
-    XLA:CPU fuses a cheap elementwise chain into every fusion that consumes it. A pair of
-    results each consumed by several outputs (a particle's x and z, two slopes) then has its
-    whole chain (all the layers' sin/cos) recomputed per consumer, and the program's size, so
-    its compile time, grows with it: 33 s and 10× the run time for an analytic normal over radial
-    layers. One complex number holds the pair in one element, and dividing it by a runtime 1 (a
-    division is "expensive", which XLA never duplicates) makes it one stored value. Exact."""
-    one = jax.lax.complex(1.0 + 0.0 * q.rx, 0.0 * q.rx)
-    s = jax.lax.complex(a, b) / one
-    return jnp.real(s), jnp.imag(s)
+    XLA:CPU fuses a cheap elementwise chain into every fusion that consumes it. Results
+    consumed by several outputs (a particle's x and z, two slopes, the four samples of a finite
+    difference) then have their whole chain (every layer's sin/cos, every round) recomputed per
+    consumer, and the program's size, so its compile time, grows with it: 24 s of compile and
+    13× the run time for a finite-difference sample, minutes for derivatives through radial
+    layers. ``optimization_barrier`` does not stop fusion; a ``lax.cond`` does. Its predicate is
+    always true but only known at run time (it comes from the layers, which are unbatched in a
+    fleet ``vmap``), and its branches differ, so XLA keeps it. Where the layers are constants
+    XLA folds it away (correct, only slower to compile); where they are batched it becomes a
+    ``select`` (the same).
+    """
+    k0 = c.k[0] if isinstance(c.k, tuple) else c.k[..., 0]
+    if _concrete(k0):  # eager: nothing is fused (and XLA would fold the cond away)
+        return xs if len(xs) > 1 else xs[0]
+    pred = jnp.all(k0 == k0)
+    # A pair travels as one complex number: one fusion computes both (two outputs would be two
+    # fusions, each with the whole chain).
+    v = jax.lax.complex(*xs) if len(xs) == 2 else xs[0]
+    v = jax.lax.cond(pred, lambda v: v, lambda v: v + 0.0 * v, v)
+    return (jnp.real(v), jnp.imag(v)) if len(xs) == 2 else v
 
 
-def _fixed_point(c, q, iterations, radial):
+def _fixed_point(c, q, iterations, radial, keep_each=False):
     """``s ← r − Σ Q A d cos φ(s)`` from ``s = r`` (SPEC §3.3), in the tile frame. The rounds are
-    unrolled: one fused loop over the points, faster to run and to compile than a ``fori_loop``."""
+    unrolled: for a height alone that is one fused loop over the points, faster to run and to
+    compile than a ``fori_loop``. ``keep_each`` stores every round's particle (:func:`_keep`):
+    under forward-mode AD, without it, XLA's compile time explodes."""
     sx, sz = q.rx, q.rz
     for _ in range(iterations):
         e = _eval(c, q, sx, sz, disp=True, radial=radial)
         sx, sz = q.rx - e.dx, q.rz - e.dz
+        if keep_each:
+            sx, sz = _keep(c, sx, sz)
     return sx, sz
 
 
 def _newton_raw(c, q, iterations, radial):
-    """2 fixed-point rounds, then Newton steps in a ``fori_loop`` (unrolled Newton steps made XLA's
-    compile time explode)."""
+    """2 fixed-point rounds, then Newton steps, in a ``fori_loop`` under ``jit`` (unrolled Newton
+    steps made XLA's compile time explode)."""
 
     def body(_, s):
         sx, sz = s
         e = _eval(c, q, sx, sz, disp=True, deriv=True, radial=radial)
         ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, sx + e.dx - q.rx, sz + e.dz - q.rz)
-        return _keep(q, sx - ux, sz - uz)
+        # The root lies within Σ|QA| of the query: pull a step that leaves that disc back onto
+        # it (only where the map folds, near a radial origin, is there anything to pull).
+        ex, ez = sx - ux - q.rx, sz - uz - q.rz
+        n2 = ex * ex + ez * ez
+        lim = c.qa_sum * c.qa_sum
+        f = jnp.where(n2 > lim, c.qa_sum * _rsqrt(jnp.where(n2 > lim, n2, 1.0)), 1.0)
+        return _keep(c, q.rx + f * ex, q.rz + f * ez)
 
-    return jax.lax.fori_loop(0, iterations, body, _keep(q, *_fixed_point(c, q, 2, radial)))
+    s = _keep(c, *_fixed_point(c, q, 2, radial))
+    if _concrete(c.k[0]):  # eager: a Python loop (a fori_loop would compile its body each call)
+        for i in range(iterations):
+            s = body(i, s)
+        return s
+    return jax.lax.fori_loop(0, iterations, body, s)
 
 
 def _invert_exact(c, q, iterations, radial):
@@ -662,28 +726,29 @@ def _invert_exact(c, q, iterations, radial):
         _, (fx, fz) = jax.jvp(resid, primals, tangents)
         e = _eval(*primals, sx, sz, deriv=True, radial=radial)
         ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, fx, fz)
-        return s, _keep(primals[1], -ux, -uz)
+        return s, _keep(primals[0], -ux, -uz)
 
     return solve(c, q)
 
 
-def _locate(c, q, cfg: SamplingConfig, radial: bool, keep: bool = False):
+def _locate(c, q, cfg: SamplingConfig, radial: bool, keep: bool = False,
+            keep_each: bool = False):
     """The particle (local rest point) under ``cfg``'s height mode; ``keep`` when more than one
-    output will be computed from it (see :func:`_keep`)."""
+    output will be computed from it, ``keep_each`` under forward-mode AD (see :func:`_keep`)."""
     if cfg.height_mode == HEIGHT_EXACT:
         return _invert_exact(c, q, cfg.exact_iterations, radial)
-    s = _fixed_point(c, q, cfg.height_iterations, radial)
-    return _keep(q, *s) if keep else s
+    s = _fixed_point(c, q, cfg.height_iterations, radial, keep_each)
+    return _keep(c, *s) if keep and not keep_each else s
 
 
 def _stack(x, z):
     return jnp.stack([x, z], axis=-1)
 
 
-def _normal_from(q: _Query, e: _Eval):
+def _normal_from(c: _Consts, e: _Eval):
     """Unit normal from ``J`` and ``∇_p Y`` at a particle: ``∇h = J⁻ᵀ ∇_p Y``."""
     hx, hz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, e.gx, e.gz)
-    return _unit_normal(*_keep(q, hx, hz))
+    return _unit_normal(*_keep(c, hx, hz))
 
 
 def _unit_normal(hx: Array, hz: Array) -> Array:
@@ -739,35 +804,67 @@ def height(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig = SamplingCo
 
     ``min_wavelength`` (m, broadcasting against the points) leaves out the layers shorter than it.
     """
-
-    def fn(c, radial):
-        return _height(layers, c, xz, t, cfg, min_wavelength, radial)
-
-    return _dispatch(layers, fn)
+    return _dispatch(layers, lambda c, radial: _height(c, xz, t, cfg, min_wavelength, radial))
 
 
-def _height(layers, c, xz, t, cfg, min_wavelength, radial):
+def _height(c, xz, t, cfg, min_wavelength, radial):
     q = _prepare(c, xz, t, True, min_wavelength, radial)
     sx, sz = _locate(c, q, cfg, radial)
     return _eval(c, q, sx, sz, y=True, radial=radial).y
 
 
-def _height_normal(layers, c, xz, t, cfg, min_wavelength, radial):
+def _height_particle(c, xz, t, cfg, min_wavelength, radial, keep_each=False):
+    """Height and the (stored) particle it came from, with the query."""
     q = _prepare(c, xz, t, True, min_wavelength, radial)
-    sx, sz = _locate(c, q, cfg, radial, keep=True)
-    e = _eval(c, q, sx, sz, y=True, deriv=True, radial=radial)
-    return e.y, _normal_from(q, e)
+    sx, sz = _locate(c, q, cfg, radial, keep=True, keep_each=keep_each)
+    return _eval(c, q, sx, sz, y=True, radial=radial).y, (sx, sz, q)
 
 
-def _fd_normal(h0: Array, hx: Array, hz: Array, ddx: Array, ddz: Array) -> Array:
-    return _unit_normal((hx - h0) / ddx, (hz - h0) / ddz)
+def _analytic_normal(c, particle, radial):
+    sx, sz, q = particle
+    return _normal_from(c, _eval(c, q, sx, sz, deriv=True, radial=radial))
 
 
-def _fd_offsets(xz: Array, delta: float):
-    """The offset points and the offsets as represented (exact differences in float32)."""
-    px = xz + jnp.asarray([delta, 0.0], xz.dtype)
-    pz = xz + jnp.asarray([0.0, delta], xz.dtype)
-    return px, pz, px[..., 0] - xz[..., 0], pz[..., 1] - xz[..., 1]
+def _analytic_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
+    """Height, analytic normal and ``∂h/∂t``: forward-mode AD in ``t`` of the height (through the
+    rounds, or the implicit derivative in the exact mode); the normal at the particle, outside
+    the AD (its derivative is not needed)."""
+    if not need_velocity:
+        h, particle = _height_particle(c, xz, t, cfg, min_wavelength, radial)
+        return h, _analytic_normal(c, particle, radial), None
+    t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
+
+    def f(tt):
+        return _height_particle(c, xz, tt, cfg, min_wavelength, radial, keep_each=True)
+
+    (h, particle), (vv, _) = jax.jvp(f, (t,), (jnp.ones_like(t),))
+    return h, _analytic_normal(c, jax.lax.stop_gradient(particle), radial), vv
+
+
+def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, need_normal=True):
+    """The document's samples in one batched height call (one compiled copy of the query): ``xz``
+    at ``t``, ``xz + (δ, 0)``, ``xz + (0, δ)`` and ``xz`` at ``t − dt``."""
+    t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
+    delta = cfg.normal_sample_offset
+    pts, ts = [xz], [t]
+    if need_normal:
+        pts += [xz + jnp.asarray([delta, 0.0], xz.dtype), xz + jnp.asarray([0.0, delta], xz.dtype)]
+        ts += [t, t]
+    if need_velocity:
+        pts.append(xz)
+        ts.append(t - jnp.asarray(dt, xz.dtype))
+    hs = _height(c, jnp.stack(pts), jnp.stack(ts), cfg, min_wavelength, radial)
+    hs = _keep(c, hs)
+    h0, n, vv = hs[0], None, None
+    if need_normal:
+        # Divide by the offsets as float arithmetic represents them: far out in float32
+        # xz + δ − xz is not δ.
+        ddx = pts[1][..., 0] - xz[..., 0]
+        ddz = pts[2][..., 1] - xz[..., 1]
+        n = _unit_normal((hs[1] - h0) / ddx, (hs[2] - h0) / ddz)
+    if need_velocity:
+        vv = (h0 - hs[-1]) / (t - ts[-1])
+    return h0, n, vv
 
 
 def normal(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig = SamplingConfig(),
@@ -777,10 +874,8 @@ def normal(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig = SamplingCo
 
     def fn(c, radial):
         if cfg.normal_mode == NORMAL_ANALYTIC:
-            return _height_normal(layers, c, xz, t, cfg, min_wavelength, radial)[1]
-        px, pz, ddx, ddz = _fd_offsets(xz, cfg.normal_sample_offset)
-        h0, hx, hz = (_height(layers, c, p, t, cfg, min_wavelength, radial) for p in (xz, px, pz))
-        return _fd_normal(h0, hx, hz, ddx, ddz)
+            return _analytic_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=False)[1]
+        return _fd_sample(c, xz, t, cfg, 0.0, min_wavelength, radial, need_velocity=False)[1]
 
     return _dispatch(layers, fn)
 
@@ -790,14 +885,18 @@ def vertical_velocity(layers: Layers, xz: Array, t: Array, dt: float,
     """Rate of change (m/s) of the height at the fixed world point ``xz`` in ``cfg.normal_mode``:
     ``(h(t) − h(t − dt)) / dt`` (finite difference) or ``∂h/∂t`` (analytic)."""
     xz = jnp.asarray(xz, layers.k.dtype)
-    t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
 
     def fn(c, radial):
-        h = lambda tt: _height(layers, c, xz, tt, cfg, min_wavelength, radial)  # noqa: E731
         if cfg.normal_mode == NORMAL_ANALYTIC:
-            return jax.jvp(h, (t,), (jnp.ones_like(t),))[1]
-        tp = t - jnp.asarray(dt, t.dtype)
-        return (h(t) - h(tp)) / (t - tp)
+            t_ = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
+
+            def h(tt):
+                q = _prepare(c, xz, tt, True, min_wavelength, radial)
+                sx, sz = _locate(c, q, cfg, radial, keep_each=True)
+                return _eval(c, q, sx, sz, y=True, radial=radial).y
+
+            return jax.jvp(h, (t_,), (jnp.ones_like(t_),))[1]
+        return _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_normal=False)[2]
 
     return _dispatch(layers, fn)
 
@@ -807,27 +906,20 @@ def sample(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig, dt: float,
     """Height, normal and vertical velocity at ``xz``, sharing the height sample between them.
 
     Finite-difference mode: 4 height queries per point (``xz`` now, ``xz + (δ, 0)``,
-    ``xz + (0, δ)``, and ``xz`` at ``t − dt``); the differences divide by the offsets as float
-    arithmetic represents them (``(xz + δ) − xz``, ``t − (t − dt)``), which matters far from the
-    origin and late in float32. Analytic mode: one particle search; the normal is the exact normal
-    at the particle found, the velocity the time derivative of the height function in use
-    (forward-mode AD through the rounds, or the implicit derivative in the exact mode).
+    ``xz + (0, δ)``, and ``xz`` at ``t − dt``) in one batched call; the differences divide by the
+    offsets as float arithmetic represents them (``(xz + δ) − xz``, ``t − (t − dt)``), which
+    matters far from the origin and late in float32. Analytic mode: one particle search; the
+    normal is the exact normal at the particle found, the velocity the time derivative of the
+    height function in use (forward-mode AD through the rounds, or the implicit derivative in the
+    exact mode).
     """
     xz = jnp.asarray(xz, layers.k.dtype)
-    t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
 
     def fn(c, radial):
         if cfg.normal_mode == NORMAL_ANALYTIC:
-            def hn(tt):
-                return _height_normal(layers, c, xz, tt, cfg, min_wavelength, radial)
-
-            (h, n), (vv, _) = jax.jvp(hn, (t,), (jnp.ones_like(t),))
-            return WaterSample(height=h, normal=n, vertical_velocity=vv)
-        px, pz, ddx, ddz = _fd_offsets(xz, cfg.normal_sample_offset)
-        tp = t - jnp.asarray(dt, t.dtype)
-        h0, hx, hz, hp = (_height(layers, c, p, tt, cfg, min_wavelength, radial)
-                          for p, tt in ((xz, t), (px, t), (pz, t), (xz, tp)))
-        return WaterSample(height=h0, normal=_fd_normal(h0, hx, hz, ddx, ddz),
-                           vertical_velocity=(h0 - hp) / (t - tp))
+            h, n, vv = _analytic_sample(c, xz, t, cfg, min_wavelength, radial)
+        else:
+            h, n, vv = _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial)
+        return WaterSample(height=h, normal=n, vertical_velocity=vv)
 
     return _dispatch(layers, fn)
