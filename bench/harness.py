@@ -17,7 +17,10 @@ from typing import Any, Callable
 
 import jax
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
+# WAVEJAX_BENCH_RESULTS redirects the JSON lines (the GPU suite writes them straight to $OUT, so
+# that what a run measured comes back even when the run is stopped at its time limit).
+RESULTS = os.environ.get("WAVEJAX_BENCH_RESULTS") or os.path.join(os.path.dirname(__file__),
+                                                                  "results")
 
 
 def environment() -> dict[str, Any]:
@@ -31,7 +34,16 @@ def environment() -> dict[str, Any]:
         "cpu_count": os.cpu_count(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "x64": bool(jax.config.jax_enable_x64),
+        # the host is shared on the development machine: every figure carries the load it ran at
+        "loadavg": _loadavg(),
     }
+
+
+def _loadavg() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
 
 
 def compile_fn(fn: Callable, *args, static_argnums=(), donate_argnums=()):
@@ -67,7 +79,7 @@ def peak_memory_bytes() -> int | None:
 
 def record(name: str, row: dict[str, Any]) -> None:
     os.makedirs(RESULTS, exist_ok=True)
-    row = dict(row, **environment(), timestamp=time.strftime("%Y-%m-%dT%H:%M:%S"))
+    row = dict(environment(), **row, timestamp=time.strftime("%Y-%m-%dT%H:%M:%S"))
     with open(os.path.join(RESULTS, f"{name}.jsonl"), "a") as fh:
         fh.write(json.dumps(row) + "\n")
 

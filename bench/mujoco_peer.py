@@ -115,11 +115,13 @@ def bench(n: int, steps: int, repeats: int = 5, boxes_per_model: int = 64,
             return last
 
         call()  # warm-up
-        times = []
+        times, cpu = [], 0.0
         for _ in range(max(1, repeats)):
+            c0 = time.process_time()
             t0 = time.perf_counter()
             call()
             times.append(time.perf_counter() - t0)
+            cpu += time.process_time() - c0
         final = call()
     med = statistics.median(times)
     # the time stamp of the last state advanced by steps · dt (the rollout ran)
@@ -128,6 +130,7 @@ def bench(n: int, steps: int, repeats: int = 5, boxes_per_model: int = 64,
             "boat_steps_per_s": nbatch * b * steps / med, "boxes_per_model": b,
             "nbatch": nbatch, "nthread": nthread, "simulated_boxes": nbatch * b,
             "time_advanced_s": t_adv, "finite": bool(np.all(np.isfinite(final))),
+            "cpu_s_per_call": cpu / len(times), "cores_busy": cpu / sum(times),
             "mujoco": mujoco.__version__}
 
 

@@ -822,15 +822,18 @@ def bench(p: Params, s0: State, steps: int, repeats: int = 5, warmup: int = 1) -
     n = s0.pos.shape[0]
     for _ in range(warmup):
         rollout(p, s0.copy(), min(steps, 2))
-    times = []
+    times, cpu = [], 0.0
     for _ in range(max(1, repeats)):
         s = s0.copy()
+        c0 = time.process_time()
         t0 = time.perf_counter()
         rollout(p, s, steps)
         times.append(time.perf_counter() - t0)
+        cpu += time.process_time() - c0
     med = float(np.median(times))
     return {"median_s": med, "min_s": float(min(times)), "repeats": len(times),
-            "boat_steps_per_s": n * steps / med}
+            "boat_steps_per_s": n * steps / med, "cpu_s_per_call": cpu / len(times),
+            "cores_busy": cpu / sum(times)}
 
 
 __all__ = ["Params", "State", "from_wavejax", "effective_layers", "heights", "sample_fd",

@@ -226,13 +226,14 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype) -> dict:
         return fleet.rollout(config, params, state, steps, outputs=OUTPUTS)
 
     compiled, compile_s = harness.compile_fn(run, params, state)
-    timing = harness.time_compiled(compiled, params, state, repeats=repeats, warmup=1)
+    timing = timed(compiled, (params, state), repeats)
     final, outs = compiled(params, state)
     finite = bool(jnp.all(jnp.isfinite(final.body.position)))
     row = {
         "bench": "fleet", "variant": variant, "n": n, "steps": steps,
         "dtype": str(jnp.zeros((), dtype).dtype), **timing,
         "boat_steps_per_s": n * steps / timing["median_s"],
+        "boat_steps_per_cpu_s": n * steps / timing["cpu_s_per_call"],
         "compile_s": compile_s, "build_s": build_s, "finite": finite,
         "lod_overflow_max": int(np.max(np.asarray(outs["lod_overflow"]))),
         "collision_overflow_max": int(np.max(np.asarray(outs["collision_overflow"]))),
@@ -244,6 +245,18 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype) -> dict:
     row.update(memory_row(compiled, params, state, outs, n))
     del compiled, final, outs, state, params
     return row
+
+
+def timed(fn, args, repeats: int) -> dict:
+    """``harness.time_compiled`` plus the process CPU time per call (all threads): on a shared
+    machine the wall time measures the scheduler's share as much as the program, the CPU time
+    the work (``cpu_s / median_s`` is how many cores the call kept busy)."""
+    import harness
+
+    c0 = time.process_time()
+    timing = harness.time_compiled(fn, *args, repeats=repeats, warmup=1)
+    cpu = (time.process_time() - c0) / (timing["repeats"] + 1)
+    return dict(timing, cpu_s_per_call=cpu, cores_busy=cpu / timing["median_s"])
 
 
 def memory_row(compiled, params, state, outs, n: int) -> dict:
@@ -304,12 +317,14 @@ def run_peers(n: int, steps: int, repeats: int, dtype, which: tuple[str, ...]) -
                                        np.float64 if "64" in str(dtype) else np.float32)
         k = max(2, min(steps, 200_000 // n + 1))
         r = numpy_peer.bench(p, s, k, repeats)
+        r["boat_steps_per_cpu_s"] = n * k / r["cpu_s_per_call"]
         rows.append({"bench": "peer", "peer": "numpy", "n": n, "steps": k, **r})
     if "mujoco" in which and importlib.util.find_spec("mujoco") is not None:
         import mujoco_peer
 
         k = max(2, min(steps, 400_000 // n + 1))
         r = mujoco_peer.bench(n, k, repeats)
+        r["boat_steps_per_cpu_s"] = r["simulated_boxes"] * k / r["cpu_s_per_call"]
         rows.append({"bench": "peer", "peer": "mujoco", "n": n, **r})
     return rows
 
@@ -419,7 +434,7 @@ def run_accuracy(args, device: str) -> list[dict]:
         vv = np.asarray(s.vertical_velocity, float)
         cosang = np.clip(np.sum(nn * n_ref, -1) / np.linalg.norm(nn, axis=-1), -1, 1)
         ang = np.degrees(np.arccos(cosang))
-        tm = harness.time_compiled(compiled, xz_j, t_j, repeats=args.repeats)
+        tm = timed(compiled, (xz_j, t_j), args.repeats)
         row = {"bench": "accuracy", "mode": name, **kw, "points": m,
                "height_err_max_m": float(np.max(np.abs(h - h_ref))),
                "height_err_rms_m": float(np.sqrt(np.mean((h - h_ref) ** 2))),
@@ -427,13 +442,14 @@ def run_accuracy(args, device: str) -> list[dict]:
                "normal_err_rms_deg": float(np.sqrt(np.mean(ang ** 2))),
                "vvel_err_max_mps": float(np.max(np.abs(vv - v_ref))),
                "sample_median_s": tm["median_s"], "samples_per_s": m / tm["median_s"],
-               "compile_s": comp_s}
+               "samples_per_cpu_s": m / tm["cpu_s_per_call"], "compile_s": comp_s}
         row["meets_targets"] = bool(row["height_err_max_m"] <= TARGETS["height_error_m"]
                                     and row["normal_err_max_deg"] <= TARGETS["normal_error_deg"])
         rows.append(row)
         harness.record(f"accuracy_{device}", dict(row, **env_row()))
     harness.print_table(rows, ["mode", "height_err_max_m", "normal_err_max_deg",
-                               "vvel_err_max_mps", "samples_per_s", "meets_targets"])
+                               "vvel_err_max_mps", "samples_per_s", "samples_per_cpu_s",
+                               "meets_targets"])
     # whole-step throughput: the work unit's mode, the cheapest FD and analytic modes that meet
     # the targets
     ok = [r for r in rows if r["meets_targets"]]
@@ -441,9 +457,9 @@ def run_accuracy(args, device: str) -> list[dict]:
     fd_ok = [r for r in ok if r["normal_mode"] == 0]
     an_ok = [r for r in ok if r["normal_mode"] == 1]
     if fd_ok:
-        pick["fd_at_target"] = max(fd_ok, key=lambda r: r["samples_per_s"])
+        pick["fd_at_target"] = max(fd_ok, key=lambda r: r["samples_per_cpu_s"])
     if an_ok:
-        pick["fastest_at_target"] = max(an_ok, key=lambda r: r["samples_per_s"])
+        pick["fastest_at_target"] = max(an_ok, key=lambda r: r["samples_per_cpu_s"])
     steps = args.steps or auto_steps(args.accuracy_boats)
     full = []
     for role, r in pick.items():
@@ -451,16 +467,20 @@ def run_accuracy(args, device: str) -> list[dict]:
         row.update(role=role, mode=r["mode"])
         full.append(row)
         harness.record(f"accuracy_{device}", dict(row, **env_row()))
-    harness.print_table(full, ["role", "mode", "n", "boat_steps_per_s", "compile_s"])
+    harness.print_table(full, ["role", "mode", "n", "boat_steps_per_s", "boat_steps_per_cpu_s",
+                               "compile_s"])
     by = {r["role"]: r for r in full}
     if "fastest_at_target" in by:
+        fa, pf = by["fastest_at_target"], pick["fastest_at_target"]
         for ref in ("work_unit", "fd_at_target"):
             if ref in by:
-                print(f"fastest mode at target ({by['fastest_at_target']['mode']}) / {ref} "
-                      f"({by[ref]['mode']}): "
-                      f"{by['fastest_at_target']['boat_steps_per_s'] / by[ref]['boat_steps_per_s']:.2f}x"
-                      f" whole step, sampler "
-                      f"{pick['fastest_at_target']['samples_per_s'] / pick[ref]['samples_per_s']:.2f}x")
+                b, pr = by[ref], pick[ref]
+                print(f"fastest mode at target ({fa['mode']}) / {ref} ({b['mode']}): whole step "
+                      f"{fa['boat_steps_per_s'] / b['boat_steps_per_s']:.2f}x wall, "
+                      f"{fa['boat_steps_per_cpu_s'] / b['boat_steps_per_cpu_s']:.2f}x per "
+                      f"CPU-second; sampler {pf['samples_per_s'] / pr['samples_per_s']:.2f}x "
+                      f"wall, {pf['samples_per_cpu_s'] / pr['samples_per_cpu_s']:.2f}x per "
+                      "CPU-second")
     return rows + full
 
 
@@ -480,10 +500,12 @@ def measure_sampling(mode_row: dict, n: int, steps: int, repeats: int) -> dict:
         return fleet.rollout(config, params, state, steps, outputs=())
 
     compiled, compile_s = harness.compile_fn(run, params, state)
-    tm = harness.time_compiled(compiled, params, state, repeats=repeats)
+    tm = timed(compiled, (params, state), repeats)
     jax.block_until_ready(compiled(params, state))
     return {"bench": "accuracy_step", "n": n, "steps": steps, **tm,
-            "boat_steps_per_s": n * steps / tm["median_s"], "compile_s": compile_s, **kw}
+            "boat_steps_per_s": n * steps / tm["median_s"],
+            "boat_steps_per_cpu_s": n * steps / tm["cpu_s_per_call"], "compile_s": compile_s,
+            **kw}
 
 
 # ----------------------------------------------------------------------------- plot
@@ -610,8 +632,8 @@ def main(argv=None) -> int:
     if not args.no_run:
         name = f"run_{device}"
         peers = None if args.peers is None else tuple(args.peers or ("numpy", "mujoco"))
-        cols = ["variant", "n", "steps", "boat_steps_per_s", "median_s", "compile_s",
-                "bytes_per_boat", "finite"]
+        cols = ["variant", "n", "steps", "boat_steps_per_s", "boat_steps_per_cpu_s",
+                "cores_busy", "median_s", "compile_s", "bytes_per_boat", "finite"]
         for variant in variants:
             for n in sorted(sizes):
                 steps = args.steps or auto_steps(n)
@@ -635,8 +657,10 @@ def main(argv=None) -> int:
                         harness.record(name, pr)
                         rows.append(pr)
                         ratio = row["boat_steps_per_s"] / pr["boat_steps_per_s"]
+                        cratio = row["boat_steps_per_cpu_s"] / pr["boat_steps_per_cpu_s"]
                         print(f"   {pr['peer']} peer N={n}: {pr['boat_steps_per_s']:.3e} "
-                              f"boat-steps/s; wavejax / {pr['peer']} = {ratio:.2f}x")
+                              f"boat-steps/s; wavejax / {pr['peer']} = {ratio:.2f}x wall, "
+                              f"{cratio:.2f}x per CPU-second")
         summary(rows)
     if args.accuracy:
         run_accuracy(args, device)
@@ -674,8 +698,9 @@ def summary(rows: list[dict]) -> None:
     import harness
 
     print("\nsummary")
-    harness.print_table(fleet_rows, ["variant", "n", "steps", "boat_steps_per_s", "compile_s",
-                                     "bytes_per_boat", "loadavg"])
+    harness.print_table(fleet_rows, ["variant", "n", "steps", "boat_steps_per_s",
+                                     "boat_steps_per_cpu_s", "compile_s", "bytes_per_boat",
+                                     "loadavg"])
     by = {(r["variant"], r["n"]): r for r in fleet_rows}
     peers = [r for r in rows if r.get("bench") == "peer"]
     if peers:
@@ -683,12 +708,15 @@ def summary(rows: list[dict]) -> None:
         for pr in peers:
             wj = by.get(("work_unit", pr["n"]))
             if wj:
-                ratio_rows.append({"peer": pr["peer"], "n": pr["n"],
-                                   "peer_boat_steps_per_s": pr["boat_steps_per_s"],
-                                   "wavejax_boat_steps_per_s": wj["boat_steps_per_s"],
-                                   "ratio": wj["boat_steps_per_s"] / pr["boat_steps_per_s"]})
+                ratio_rows.append({
+                    "peer": pr["peer"], "n": pr["n"],
+                    "peer_boat_steps_per_s": pr["boat_steps_per_s"],
+                    "wavejax_boat_steps_per_s": wj["boat_steps_per_s"],
+                    "ratio": wj["boat_steps_per_s"] / pr["boat_steps_per_s"],
+                    "ratio_per_cpu_s": (wj.get("boat_steps_per_cpu_s", float("nan"))
+                                        / pr.get("boat_steps_per_cpu_s", float("nan")))})
         harness.print_table(ratio_rows, ["peer", "n", "peer_boat_steps_per_s",
-                                         "wavejax_boat_steps_per_s", "ratio"])
+                                         "wavejax_boat_steps_per_s", "ratio", "ratio_per_cpu_s"])
     for n in sorted({r["n"] for r in fleet_rows}):
         if ("lod", n) in by and ("work_unit", n) in by:
             print(f"LOD 90 % cheap / all full at N={n}: "

@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# The GPU half of the benchmarks (issue 8), for one call of the device tool: every figure goes as
+# a JSON line straight to $OUT (WAVEJAX_BENCH_RESULTS), so what ran comes back even if the call
+# is stopped at its limit. Groups run in order of importance against one deadline.
+#
+#   bash bench/gpu_suite.sh 1    # work unit at 1e6, 1e7, LOD at 1e6, work unit at 1e4, 1e5
+#   bash bench/gpu_suite.sh 2    # analytic / exact at 1e6, the stage profile at 1e6
+#
+# BUDGET_S (default 560) is the wall time the groups may use in all.
+set -u
+PART=${1:-1}
+OUT=${OUT:-/tmp/gpu_out}
+mkdir -p "$OUT"
+export WAVEJAX_BENCH_RESULTS="$OUT" PYTHONUNBUFFERED=1 PYTHONPATH=.
+# Identical programs (the one-boat loader's initial forces) compile once for all children.
+export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
+# 1e7 boats need most of the card; JAX's default preallocation (75 %) is too little.
+export XLA_PYTHON_CLIENT_MEM_FRACTION=0.94
+PY=${PY:-python3}
+START=$(date +%s)
+END=$((START + ${BUDGET_S:-560}))
+LOG="$OUT/log_part$PART.txt"
+
+{
+  nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.max.sm --format=csv
+  $PY -c 'import jax, numpy; print("jax", jax.__version__, "numpy", numpy.__version__, jax.devices())'
+  nproc
+} >"$OUT/machine_part$PART.txt" 2>&1
+cat "$OUT/machine_part$PART.txt"
+
+group() {  # group NAME CMD...: run CMD with what is left of the deadline, or skip it
+  local name=$1; shift
+  local left=$((END - $(date +%s)))
+  if [ "$left" -lt 40 ]; then
+    echo "=== $name: skipped ($left s left)" | tee -a "$LOG"
+    return
+  fi
+  echo "=== $name ($left s left): $*" | tee -a "$LOG"
+  timeout --signal=KILL "$left" "$@" 2>&1 | tee -a "$LOG"
+  echo "=== $name done, rc ${PIPESTATUS[0]}, $(( $(date +%s) - START )) s in" | tee -a "$LOG"
+}
+
+RUN="$PY bench/run.py --device gpu --isolate on --steps 20 --repeats 7"
+if [ "$PART" = 1 ]; then
+  group wu_1e6 $RUN --variants work_unit --sizes 1000000
+  group wu_1e7 $RUN --variants work_unit --sizes 10000000
+  group lod_1e6 $RUN --variants lod --sizes 1000000
+  group wu_small $RUN --variants work_unit --sizes 10000 100000
+else
+  group analytic_exact_1e6 $RUN --variants analytic exact --sizes 1000000
+  group profile_1e6 $PY bench/profile_step.py --device gpu --boats 1000000 --steps 20 --repeats 10
+  group lod_1e5_1e7 $RUN --variants lod --sizes 100000 10000000
+fi
+ls -la "$OUT"
