@@ -75,25 +75,53 @@ __all__ = [
 # fleet ("shared"), or hold per-boat values or broadcast ones ("either": a leaf whose leading axis
 # is N is per boat, any other is shared). Every field must be listed: a new field fails loudly.
 _STATE_FIELDS = {
-    "step": "shared", "body": "boat", "forces": "boat", "last": "boat", "dynamics": "boat",
-    "npc": "boat", "tier": "boat", "align": "boat", "props": "boat", "sea": "shared",
-    "chase": "shared", "mjx": "boat",
+    "step": "shared",
+    "body": "boat",
+    "forces": "boat",
+    "last": "boat",
+    "dynamics": "boat",
+    "npc": "boat",
+    "tier": "boat",
+    "align": "boat",
+    "props": "boat",
+    "sea": "shared",
+    "chase": "shared",
+    "mjx": "boat",
 }
 _PARAMS_FIELDS = {
-    "stats": "stats", "driver": "boat", "route": "boat", "route_index": "boat",
-    "chase_slot": "boat", "chase_boats": "shared", "tracks": "boat", "sea": "shared",
-    "areas": "shared", "obstacles": "shared", "collision": "either", "env": "shared",
-    "nav_grid": "shared", "nav_route_fields": "shared", "sea_point": "shared",
+    "stats": "stats",
+    "driver": "boat",
+    "route": "boat",
+    "route_index": "boat",
+    "chase_slot": "boat",
+    "chase_boats": "shared",
+    "tracks": "boat",
+    "sea": "shared",
+    "areas": "shared",
+    "obstacles": "shared",
+    "collision": "either",
+    "env": "shared",
+    "nav_grid": "shared",
+    "nav_route_fields": "shared",
+    "sea_point": "shared",
     "policy": "shared",  # a learned driver's network weights, one copy per device
 }
 _INPUTS_FIELDS = {
-    "override": "boat", "throttle": "boat", "turning": "boat", "boost_thrust": "boat",
-    "boost_torque_reduction": "boat", "anchor": "boat", "npc_command": "boat",
-    "commands": "boat", "external": "boat", "sea": "shared",
+    "override": "boat",
+    "throttle": "boat",
+    "turning": "boat",
+    "boost_thrust": "boat",
+    "boost_torque_reduction": "boat",
+    "anchor": "boat",
+    "npc_command": "boat",
+    "commands": "boat",
+    "external": "boat",
+    "sea": "shared",
 }
 # Outputs of fleet.step that are one value for the whole fleet; every other output is per boat.
-SHARED_OUTPUTS = frozenset({"time", "amplitude", "tweener_phase", "lod_overflow",
-                            "collision_overflow"})
+SHARED_OUTPUTS = frozenset(
+    {"time", "amplitude", "tweener_phase", "lod_overflow", "collision_overflow"}
+)
 
 
 # ----------------------------------------------------------------------------- mesh
@@ -136,8 +164,10 @@ def _field_specs(obj, table: dict[str, str], n: int, lead: tuple, name: str):
     known = {f.name for f in dataclasses.fields(obj) if not f.metadata.get("static", False)}
     missing = known - set(table)
     if missing:
-        raise TypeError(f"wavejax.shard does not know how to place {name}.{sorted(missing)}: "
-                        f"add them to its field table")
+        raise TypeError(
+            f"wavejax.shard does not know how to place {name}.{sorted(missing)}: "
+            f"add them to its field table"
+        )
     out = {}
     for fname in known:
         kind = table[fname]
@@ -151,10 +181,12 @@ def _field_specs(obj, table: dict[str, str], n: int, lead: tuple, name: str):
                 raise ValueError(f"{where}: a leading axis of {lead_n}, expected {n} or 1")
         if kind == "boat":
             out[fname] = jax.tree_util.tree_map(
-                lambda x, where=where: _boat_spec(x, n, lead, where), sub)
+                lambda x, where=where: _boat_spec(x, n, lead, where), sub
+            )
         elif kind == "shared":
             out[fname] = jax.tree_util.tree_map(lambda x: P(), sub)
         else:  # either
+
             def spec(x):
                 s = np.shape(x)
                 return P(*lead, AXIS) if len(s) > len(lead) and s[len(lead)] == n else P()
@@ -190,8 +222,9 @@ def output_specs(outputs: dict[str, Any], stacked: bool = True) -> dict[str, P]:
 
 def shardings(mesh: Mesh, specs):
     """The NamedSharding pytree of a PartitionSpec pytree on ``mesh``."""
-    return jax.tree_util.tree_map(lambda s: NamedSharding(mesh, s), specs,
-                                  is_leaf=lambda s: isinstance(s, P))
+    return jax.tree_util.tree_map(
+        lambda s: NamedSharding(mesh, s), specs, is_leaf=lambda s: isinstance(s, P)
+    )
 
 
 # ----------------------------------------------------------------------------- placement
@@ -204,7 +237,8 @@ def _check_divisible(n: int, mesh: Mesh) -> None:
         raise ValueError(
             f"a fleet of {n} boats does not divide over {d} devices: pass pad=True to "
             f"shard_fleet (or call shard.pad_fleet) to add {extra} inert boats, or change the "
-            f"fleet size to a multiple of {d}")
+            f"fleet size to a multiple of {d}"
+        )
 
 
 def _put(x, sharding: NamedSharding):
@@ -220,9 +254,14 @@ def place(tree, specs, mesh: Mesh):
     return jax.tree_util.tree_map(_put, tree, sh)
 
 
-def shard_fleet(config: fleet.FleetConfig, params: fleet.FleetParams, state: fleet.FleetState,
-                mesh: Mesh, *, pad: bool = False
-                ) -> tuple[fleet.FleetParams, fleet.FleetState]:
+def shard_fleet(
+    config: fleet.FleetConfig,
+    params: fleet.FleetParams,
+    state: fleet.FleetState,
+    mesh: Mesh,
+    *,
+    pad: bool = False,
+) -> tuple[fleet.FleetParams, fleet.FleetState]:
     """Place ``params`` and ``state`` on ``mesh``: per-boat leaves split along the boat axis,
     shared leaves replicated. N must divide by the mesh size; with ``pad=True`` inert boats are
     appended first (:func:`pad_fleet`), else a fleet that does not divide is refused."""
@@ -247,23 +286,29 @@ def shard_inputs(inputs: fleet.FleetInputs, mesh: Mesh) -> fleet.FleetInputs:
 # ----------------------------------------------------------------------------- padding
 
 
-def _far_row(params: fleet.FleetParams, state: fleet.FleetState, count: int,
-             config: fleet.FleetConfig) -> np.ndarray:
+def _far_row(
+    params: fleet.FleetParams, state: fleet.FleetState, count: int, config: fleet.FleetConfig
+) -> np.ndarray:
     """Positions ``[count, 3]`` for inert boats: a row along +x beyond every boat and obstacle."""
     pos = np.asarray(state.body.position, np.float64)
     reach = float(np.max(np.abs(pos[:, [0, 2]]))) if pos.size else 0.0
     o = params.obstacles
     parts = []
     if o is not None:
-        for c, r in ((o.sphere_center, o.sphere_radius), (o.capsule_a, o.capsule_radius),
-                     (o.capsule_b, o.capsule_radius)):
+        for c, r in (
+            (o.sphere_center, o.sphere_radius),
+            (o.capsule_a, o.capsule_radius),
+            (o.capsule_b, o.capsule_radius),
+        ):
             c, r = np.asarray(c, np.float64), np.asarray(r, np.float64)
             if c.size:
                 parts.append(np.max(np.abs(c[:, [0, 2]]), axis=-1) + r)
         c = np.asarray(o.box_center, np.float64)
         if c.size:
-            parts.append(np.max(np.abs(c[:, [0, 2]]), axis=-1)
-                         + np.linalg.norm(np.asarray(o.box_half_extents, np.float64), axis=-1))
+            parts.append(
+                np.max(np.abs(c[:, [0, 2]]), axis=-1)
+                + np.linalg.norm(np.asarray(o.box_half_extents, np.float64), axis=-1)
+            )
     for p in parts:
         if p.size:
             reach = max(reach, float(np.max(p)))
@@ -274,8 +319,9 @@ def _far_row(params: fleet.FleetParams, state: fleet.FleetState, count: int,
     return np.stack([x0 + spacing * np.arange(count), np.zeros(count), np.zeros(count)], -1)
 
 
-def pad_fleet(config: fleet.FleetConfig, params: fleet.FleetParams, state: fleet.FleetState,
-              multiple: int) -> tuple[fleet.FleetParams, fleet.FleetState]:
+def pad_fleet(
+    config: fleet.FleetConfig, params: fleet.FleetParams, state: fleet.FleetState, multiple: int
+) -> tuple[fleet.FleetParams, fleet.FleetState]:
     """Append inert boats so that N becomes a multiple of ``multiple``.
 
     An inert boat has boat 0's stats, driver ``none``, no chase target, no route, and starts at
@@ -293,8 +339,10 @@ def pad_fleet(config: fleet.FleetConfig, params: fleet.FleetParams, state: fleet
     if extra == 0:
         return params, state
     if config.applier != fleet.APPLIER_MANUAL:
-        raise ValueError("pad_fleet: the MJX applier is built for a fixed number of boats; build "
-                         "the scenario with a multiple of the device count instead")
+        raise ValueError(
+            "pad_fleet: the MJX applier is built for a fixed number of boats; build "
+            "the scenario with a multiple of the device count instead"
+        )
     fdt = state.body.position.dtype
 
     def first(x):
@@ -304,25 +352,37 @@ def pad_fleet(config: fleet.FleetConfig, params: fleet.FleetParams, state: fleet
     pspec = params_specs(params, n)
     is_boat = jax.tree_util.tree_map(lambda s: s != P(), pspec, is_leaf=lambda s: isinstance(s, P))
     sub = jax.tree_util.tree_map(lambda x, b: first(x) if b else x, params, is_boat)
-    sub = sub.replace(driver=jnp.full((extra,), fleet.DRIVER_NONE, jnp.int32),
-                      chase_slot=jnp.full((extra,), -1, jnp.int32),
-                      route=sub.route.replace(count=jnp.zeros_like(sub.route.count)))
+    sub = sub.replace(
+        driver=jnp.full((extra,), fleet.DRIVER_NONE, jnp.int32),
+        chase_slot=jnp.full((extra,), -1, jnp.int32),
+        route=sub.route.replace(count=jnp.zeros_like(sub.route.count)),
+    )
     pos = _far_row(params, state, extra, config)
-    bodies = BodyState(position=jnp.asarray(pos, fdt),
-                       rotation=jnp.tile(jnp.asarray([1.0, 0.0, 0.0, 0.0], fdt), (extra, 1)),
-                       velocity=jnp.zeros((extra, 3), fdt),
-                       angular_velocity=jnp.zeros((extra, 3), fdt))
+    bodies = BodyState(
+        position=jnp.asarray(pos, fdt),
+        rotation=jnp.tile(jnp.asarray([1.0, 0.0, 0.0, 0.0], fdt), (extra, 1)),
+        velocity=jnp.zeros((extra, 3), fdt),
+        angular_velocity=jnp.zeros((extra, 3), fdt),
+    )
     new_params = jax.tree_util.tree_map(
-        lambda a, b, boat: jnp.concatenate([jnp.asarray(a), jnp.asarray(b).astype(
-            jnp.asarray(a).dtype)], 0) if boat else a, params, sub, is_boat)
+        lambda a, b, boat: (
+            jnp.concatenate([jnp.asarray(a), jnp.asarray(b).astype(jnp.asarray(a).dtype)], 0)
+            if boat
+            else a
+        ),
+        params,
+        sub,
+        is_boat,
+    )
     # The inert boats' state: what init_state gives a boat at rest, built without compiling
     # anything; ``last`` (the previous step's ForceResult) is zero: the boat is at rest and its
     # first step computes its forces. A field not named here takes boat 0's rows.
     ring = int(np.shape(state.forces.push_buffer_force)[1])
     fresh = {
         "body": bodies,
-        "forces": jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (extra,) + x.shape),
-                                         forces.init_force_state(ring, fdt)),
+        "forces": jax.tree_util.tree_map(
+            lambda x: jnp.broadcast_to(x, (extra,) + x.shape), forces.init_force_state(ring, fdt)
+        ),
         "last": jax.tree_util.tree_map(lambda x: jnp.zeros_like(first(x)), state.last),
         "dynamics": jax.vmap(dynamics.init_dynamics_state)(bodies),
         "npc": jax.vmap(drivers.init_npc_state)(sub.route),
@@ -339,7 +399,8 @@ def pad_fleet(config: fleet.FleetConfig, params: fleet.FleetParams, state: fleet
         if add is None:
             add = jax.tree_util.tree_map(first, cur)
         fields[f.name] = jax.tree_util.tree_map(
-            lambda a, b: jnp.concatenate([a, jnp.asarray(b).astype(a.dtype)], 0), cur, add)
+            lambda a, b: jnp.concatenate([a, jnp.asarray(b).astype(a.dtype)], 0), cur, add
+        )
     return new_params, state.replace(**fields)
 
 
@@ -361,8 +422,10 @@ def pad_inputs(inputs: fleet.FleetInputs, n_total: int) -> fleet.FleetInputs:
     for f in dataclasses.fields(inputs):
         if _INPUTS_FIELDS[f.name] == "boat":
             fields[f.name] = jax.tree_util.tree_map(
-                lambda a, b: jnp.concatenate([jnp.asarray(a), b.astype(jnp.asarray(a).dtype)],
-                                             ax), getattr(inputs, f.name), getattr(none, f.name))
+                lambda a, b: jnp.concatenate([jnp.asarray(a), b.astype(jnp.asarray(a).dtype)], ax),
+                getattr(inputs, f.name),
+                getattr(none, f.name),
+            )
     return inputs.replace(**fields)
 
 
@@ -375,6 +438,7 @@ def unpad(tree, n: int, axis: int = 0):
     elif isinstance(tree, fleet.FleetParams):
         spec = params_specs(tree, int(np.shape(tree.driver)[0]))
     else:
+
         def cut(x):
             s = np.shape(x)
             if len(s) > axis and s[axis] > n:
@@ -383,8 +447,11 @@ def unpad(tree, n: int, axis: int = 0):
 
         return jax.tree_util.tree_map(cut, tree)
     return jax.tree_util.tree_map(
-        lambda x, s: jax.lax.slice_in_dim(x, 0, n, axis=0) if s != P() else x, tree, spec,
-        is_leaf=lambda s: isinstance(s, P))
+        lambda x, s: jax.lax.slice_in_dim(x, 0, n, axis=0) if s != P() else x,
+        tree,
+        spec,
+        is_leaf=lambda s: isinstance(s, P),
+    )
 
 
 # ----------------------------------------------------------------------------- programs
@@ -395,8 +462,14 @@ def _constrain(tree, specs, mesh: Mesh):
 
 
 @functools.partial(jax.jit, static_argnames=("config", "mesh"))
-def sharded_step(config: fleet.FleetConfig, params: fleet.FleetParams, state: fleet.FleetState,
-                 inputs: fleet.FleetInputs | None = None, *, mesh: Mesh):
+def sharded_step(
+    config: fleet.FleetConfig,
+    params: fleet.FleetParams,
+    state: fleet.FleetState,
+    inputs: fleet.FleetInputs | None = None,
+    *,
+    mesh: Mesh,
+):
     """:func:`wavejax.fleet.step` over ``mesh``: the arguments and results constrained to the
     fleet's shardings (per-boat along ``"boats"``, shared replicated); GSPMD does the rest."""
     n = num_boats(state)
@@ -406,15 +479,23 @@ def sharded_step(config: fleet.FleetConfig, params: fleet.FleetParams, state: fl
     state = _constrain(state, state_specs(state), mesh)
     inputs = _constrain(inputs, inputs_specs(inputs, n), mesh)
     new, out = fleet.step(config, params, state, inputs)
-    return (_constrain(new, state_specs(new), mesh),
-            _constrain(out, output_specs(out, stacked=False), mesh))
+    return (
+        _constrain(new, state_specs(new), mesh),
+        _constrain(out, output_specs(out, stacked=False), mesh),
+    )
 
 
 @functools.partial(jax.jit, static_argnames=("config", "num_steps", "outputs", "mesh"))
-def sharded_rollout(config: fleet.FleetConfig, params: fleet.FleetParams,
-                    state: fleet.FleetState, num_steps: int,
-                    inputs: fleet.FleetInputs | None = None,
-                    outputs: tuple[str, ...] | None = None, *, mesh: Mesh):
+def sharded_rollout(
+    config: fleet.FleetConfig,
+    params: fleet.FleetParams,
+    state: fleet.FleetState,
+    num_steps: int,
+    inputs: fleet.FleetInputs | None = None,
+    outputs: tuple[str, ...] | None = None,
+    *,
+    mesh: Mesh,
+):
     """:func:`wavejax.fleet.rollout` over ``mesh`` (``config``, ``num_steps``, ``outputs`` and
     ``mesh`` static). Arguments placed by :func:`shard_fleet` / :func:`shard_inputs` stay where
     they are; others are resharded inside the program. The final state keeps the fleet's
@@ -427,4 +508,3 @@ def sharded_rollout(config: fleet.FleetConfig, params: fleet.FleetParams,
         inputs = _constrain(inputs, inputs_specs(inputs, n), mesh)
     final, outs = fleet.rollout(config, params, state, num_steps, inputs, outputs)
     return _constrain(final, state_specs(final), mesh), _constrain(outs, output_specs(outs), mesh)
-
