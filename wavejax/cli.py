@@ -46,7 +46,7 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
         return run
 
     chunk = max(1, min(chunk, n_steps))
-    runners: dict[int, object] = {}
+    runners = _runner_cache(config, params, state)
     collected: dict[str, list] = {k: [] for k in keys + ("time",)}
     compile_s = 0.0
     t0 = time.perf_counter()
@@ -89,6 +89,27 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
     if not quiet:
         print(json.dumps(summary))
     return summary
+
+
+# Compiled chunk runners of earlier runs in this process, keyed by the static config and the
+# shapes of (params, state): a resumed run, or a second run of the same scenario, reuses them
+# instead of compiling again (the same executable also keeps a resumed run bit-exact).
+_RUNNERS: dict = {}
+
+
+def _runner_cache(config, params, state) -> dict:
+    import jax
+
+    leaves, treedef = jax.tree_util.tree_flatten((params, state))
+    try:
+        key = (config, treedef, tuple((x.shape, str(x.dtype), bool(getattr(x, "weak_type", False)))
+                                      for x in leaves))
+        hash(key)
+    except TypeError:  # an unhashable static field: no sharing
+        return {}
+    if len(_RUNNERS) > 8:
+        _RUNNERS.clear()
+    return _RUNNERS.setdefault(key, {})
 
 
 def main(argv: list[str] | None = None) -> int:

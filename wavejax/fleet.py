@@ -505,6 +505,30 @@ step_jit = jax.jit(step, static_argnums=(0,))
 # ----------------------------------------------------------------------------- initial state
 
 
+@functools.partial(jax.jit, static_argnums=(0,))
+def _initial_result(config: FleetConfig, params: FleetParams, sea_state, bodies: BodyState,
+                    fstate) -> ForceResult:
+    """Every boat's ForceResult at its initial pose (water at t = 0, no pending forces).
+
+    Jitted at module level with ``config`` static, so that loading the same scenario again (a
+    resumed run, a test) reuses the compiled program instead of compiling a new closure; op-by-op
+    dispatch of the vmapped force computation would be very slow on the host."""
+    n = bodies.position.shape[0]
+    fdt = bodies.position.dtype
+    stats, s_axis = _boat_axis(params.stats, n)
+    layers, l_axis = _layers_for(config, params, sea_state, bodies.position)
+    zero_p = Pending.zeros((n,), fdt)
+
+    def first(st, lay, b, fs, pend):
+        res, _ = forces.compute_forces(st.hull, st.forces, st.filters, b, lay,
+                                       jnp.zeros((), fdt), fs, pend, config.dt, config.sampling,
+                                       params.env, config.features)
+        return res
+
+    return jax.vmap(first, in_axes=(s_axis, l_axis, 0, 0, 0))(stats, layers, bodies, fstate,
+                                                               zero_p)
+
+
 def init_state(config: FleetConfig, params: FleetParams, bodies: BodyState, reference,
                ring_size: int = forces.DEFAULT_RING_SIZE, chase=None, mjx_state=None,
                tiers=None) -> FleetState:
@@ -517,20 +541,9 @@ def init_state(config: FleetConfig, params: FleetParams, bodies: BodyState, refe
     fdt = bodies.position.dtype
     stats, s_axis = _boat_axis(params.stats, n)
     sea_state = sea.init_sea(reference, params.sea)
-    layers, l_axis = _layers_for(config, params, sea_state, bodies.position)
     fs0 = forces.init_force_state(ring_size, fdt)
     fstate = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), fs0)
-    zero_p = Pending.zeros((n,), fdt)
-
-    def first(st, lay, b, fs, pend):
-        res, _ = forces.compute_forces(st.hull, st.forces, st.filters, b, lay,
-                                       jnp.zeros((), fdt), fs, pend, config.dt, config.sampling,
-                                       params.env, config.features)
-        return res
-
-    # Jitted: op-by-op dispatch of the vmapped force computation is very slow on the host.
-    last = jax.jit(jax.vmap(first, in_axes=(s_axis, l_axis, 0, 0, 0)))(stats, layers, bodies,
-                                                                        fstate, zero_p)
+    last = _initial_result(config, params, sea_state, bodies, fstate)
     dyn = jax.vmap(dynamics.init_dynamics_state)(bodies)
     npc = jax.vmap(drivers.init_npc_state)(params.route)
     pst = jax.vmap(props.init_props, in_axes=(s_axis,))(stats.props) if s_axis == 0 else \
