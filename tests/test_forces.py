@@ -1094,6 +1094,7 @@ ZERO_GRAD_OK = {
     "wave_push_min_magnitude",
     "wave_push_angle_dot_min",
     "wave_push_angle_dot_max",
+    "min_wavelength",  # a threshold on the layers: piecewise constant
     "inertia",
     "size",
     "custom_params",

@@ -142,6 +142,9 @@ class ForceParams:
     drag_reference: Array = param(DRAG_WORLD, kind="enum", enum=("world", "current", "water"))
     wind_drag_coefficient: Array = param(0.0, rule=">=0")
     wind_area: Array = param(0.0, unit="m2", rule=">=0")
+    # The object-size filter (issue 2): wave layers shorter than this are left out of every water
+    # sample of the boat, so a big hull does not jitter on ripples. 0 = off (the design).
+    min_wavelength: Array = param(0.0, unit="m", rule=">=0")
 
 
 @struct.dataclass
@@ -216,6 +219,9 @@ class ForceFeatures:
     per_probe_push: bool = struct.field(static=True, default=True)
     center_of_mass_push: bool = struct.field(static=True, default=True)
     water_velocity: bool = struct.field(static=True, default=True)
+    # Pass ``ForceParams.min_wavelength`` to the sampler. Off by default here (a fleet whose
+    # boats all have 0 skips the per-layer mask); ``compute_forces(features=None)`` turns it on.
+    min_wavelength: bool = struct.field(static=True, default=False)
 
 
 def features_for(fp: ForceParams) -> ForceFeatures:
@@ -226,6 +232,7 @@ def features_for(fp: ForceParams) -> ForceFeatures:
         per_probe_push=bool(np.any(mode == PER_PROBE)),
         center_of_mass_push=bool(np.any(mode == CENTER_OF_MASS)),
         water_velocity=bool(np.any(ref == DRAG_WATER)),
+        min_wavelength=bool(np.any(np.asarray(fp.min_wavelength) > 0)),
     )
 
 
@@ -544,7 +551,8 @@ def compute_forces(
     dtype = body.velocity.dtype
     cfg = cfg if cfg is not None else waves.SamplingConfig()
     env = env if env is not None else Environment()
-    features = features if features is not None else ForceFeatures()
+    features = features if features is not None else ForceFeatures(min_wavelength=True)
+    mw = fp.min_wavelength if features.min_wavelength else 0.0
     current = jnp.asarray(env.current, dtype)
     wind = jnp.asarray(env.wind, dtype)
     pos = jnp.asarray(hull.probe_position, dtype)
@@ -572,15 +580,15 @@ def compute_forces(
         if features.per_probe_push:
             # one batched query: the probes, plus the centre of mass when its push is needed
             pts = jnp.concatenate([xz, com_xz[None]]) if features.center_of_mass_push else xz
-            s = waves.sample(layers, pts, t, cfg, dt)
+            s = waves.sample(layers, pts, t, cfg, dt, mw)
             heights, p_normal, p_vw = s.height[:n_p], s.normal[:n_p], s.vertical_velocity[:n_p]
             if features.center_of_mass_push:
                 com_sample = (s.normal[n_p], s.vertical_velocity[n_p])
         else:
-            heights = waves.height(layers, xz, t, cfg)
+            heights = waves.height(layers, xz, t, cfg, mw)
             p_normal = p_vw = None
             if features.center_of_mass_push:
-                s = waves.sample(layers, com_xz, t, cfg, dt)
+                s = waves.sample(layers, com_xz, t, cfg, dt, mw)
                 com_sample = (s.normal, s.vertical_velocity)
 
     with jax.named_scope("probe_forces"):
@@ -616,8 +624,8 @@ def compute_forces(
     with jax.named_scope("horizontal_drag"):
         v_ref = jnp.where(fp.drag_reference == DRAG_WORLD, 0.0, 1.0) * current
         if features.water_velocity:
-            p = waves.surface_point(layers, com_xz, t, cfg)
-            dxdt, _ = waves.gerstner_velocity(layers, p, t)
+            p = waves.surface_point(layers, com_xz, t, cfg, mw)
+            dxdt, _ = waves.gerstner_velocity(layers, p, t, mw)
             wv = dxdt + layers.offset_velocity
             orbital = jnp.stack([wv[0], jnp.zeros_like(wv[0]), wv[1]])
             v_ref = v_ref + jnp.where(fp.drag_reference == DRAG_WATER, 1.0, 0.0) * orbital

@@ -841,11 +841,16 @@ def save_boat_asset(
     path: str | os.PathLike, stats, name: str | None = None, script_guid: str = BOAT_STATS_GUID
 ) -> None:
     """Write a boat as a BoatStats ``.asset`` (``name``: m_Name, default the file's stem)."""
+    _write_asset(path, name, lambda nm: boat_asset_text(stats, nm, script_guid))
+
+
+def _write_asset(path: str | os.PathLike, name: str | None, text_for) -> None:
+    """Write ``text_for(name)`` to ``path`` (``name`` defaults to the file's stem), LF endings."""
     path = os.fspath(path)
     name = name or os.path.splitext(os.path.basename(path))[0]
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with open(path, "w", encoding="utf-8", newline="\n") as fh:
-        fh.write(boat_asset_text(stats, name, script_guid))
+        fh.write(text_for(name))
 
 
 _UNITY_HEADER_KEYS = {
@@ -1271,11 +1276,7 @@ def save_profile_asset(
     path: str | os.PathLike, profile, name: str | None = None, script_guid: str = WAVE_PROFILE_GUID
 ) -> None:
     """Write a WaveProfile (or its file-form mapping, which keeps layer names) as an asset."""
-    path = os.fspath(path)
-    name = name or os.path.splitext(os.path.basename(path))[0]
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w", encoding="utf-8", newline="\n") as fh:
-        fh.write(profile_asset_text(profile, name, script_guid))
+    _write_asset(path, name, lambda nm: profile_asset_text(profile, nm, script_guid))
 
 
 # ============================================================================ conversion

@@ -776,22 +776,26 @@ def gerstner(layers: Layers, p: Array, t: Array) -> tuple[Array, Array]:
     return _dispatch(layers, fn)
 
 
-def gerstner_velocity(layers: Layers, p: Array, t: Array) -> tuple[Array, Array]:
-    """Particle velocity ``(dX/dt [..., 2], dY/dt [...])`` at rest point ``p`` (profile frame)."""
+def gerstner_velocity(layers: Layers, p: Array, t: Array,
+                      min_wavelength: Array = 0.0) -> tuple[Array, Array]:
+    """Particle velocity ``(dX/dt [..., 2], dY/dt [...])`` at rest point ``p`` (profile frame),
+    leaving out the layers shorter than ``min_wavelength`` (m)."""
 
     def fn(c, radial):
-        q = _prepare(c, p, t, False, 0.0, radial)
+        q = _prepare(c, p, t, False, min_wavelength, radial)
         e = _eval(c, q, q.rx, q.rz, vel=True, radial=radial)
         return _stack(e.vx, e.vz), e.vy
 
     return _dispatch(layers, fn)
 
 
-def surface_point(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig) -> Array:
-    """The rest point (profile frame) of the particle above ``xz`` under ``cfg``'s height mode."""
+def surface_point(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig,
+                  min_wavelength: Array = 0.0) -> Array:
+    """The rest point (profile frame) of the particle above ``xz`` under ``cfg``'s height mode,
+    leaving out the layers shorter than ``min_wavelength`` (m)."""
 
     def fn(c, radial):
-        q = _prepare(c, xz, t, True, 0.0, radial)
+        q = _prepare(c, xz, t, True, min_wavelength, radial)
         sx, sz = _locate(c, q, cfg, radial)
         return _stack(q.nx * TILE + sx, q.nz * TILE + sz)
 
