@@ -734,10 +734,7 @@ def test_settles_at_max_speed_on_calm_water():
     submersion: the horizontal speed settles within 2 % of max_speed, for linear and quadratic
     drag (two boats of one vmapped rollout). Composes this module with WaterForces and the
     manual applier in the fleet step's order: dynamics, forces, integrate."""
-    forces = pytest.importorskip("wavejax.forces")
-    applier = pytest.importorskip("wavejax.applier")
-    filters = pytest.importorskip("wavejax.filters")
-    waves = pytest.importorskip("wavejax.waves")
+    from wavejax import applier, filters, forces, waves
 
     hull = struct.to_arrays(wh.HullParams())
     fps = [

@@ -46,9 +46,11 @@ stepped: they are returned as given and their MJX state follows them.
 Depenetration cap (beyond the design, as Unity's ``Rigidbody.maxDepenetrationVelocity``): a soft
 contact spring that finds a boat deep inside an obstacle (spawned there, handed over from a cheap
 tier) would fling it out at hundreds of m/s. After each MuJoCo substep the boat's speed may exceed
-neither its contact-free speed (``|v + F/m h|``) nor ``max_depenetration_velocity``, whichever is
-larger; likewise its angular speed against ``max_depenetration_velocity / |size/2|``. A capped or
-masked boat has its pose integrated from the capped velocities exactly as MuJoCo's Euler does.
+neither its contact-free speed (``|v + F/m h|``, with a rounding slack of ``CAP_ROUNDING``) nor
+``max_depenetration_velocity``, whichever is larger; likewise its angular speed against its
+contact-free angular speed (MuJoCo's Euler step of the body-frame rate, gyroscopic term
+included) and ``max_depenetration_velocity / |size/2|``. A capped or masked boat has its pose
+integrated from the capped velocities exactly as MuJoCo's Euler does.
 """
 
 from __future__ import annotations
@@ -80,6 +82,12 @@ __all__ = ["MJXOptions", "MJXStatic", "MJXState", "options_from_dict", "contact_
            "body_from_qpos"]
 
 BOAT_BODY = 1  # body id of the boat (0 is the world)
+# Relative slack of the contact-free speeds in the depenetration cap: float32 rounding of
+# MuJoCo's own step (a few ulps) must not trip the cap of a boat that touches nothing. It
+# must stay tiny: a boat kept in contact above max_depenetration_velocity would otherwise
+# gain this factor every substep (a 1 % slack let a boat pushed out of a wall ratchet from
+# 10.1 to 10.4 m/s in 15 steps).
+CAP_ROUNDING = 1e-5
 
 
 # ----------------------------------------------------------------------------- options
@@ -362,7 +370,7 @@ def _static_difference(a, b, path: str = "") -> str:
     if isinstance(a, (tuple, list)):
         if len(a) != len(b):
             return path
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
             w = _static_difference(x, y, f"{path}[{i}]")
             if w:
                 return w
@@ -387,7 +395,7 @@ def _stack_models(models: list) -> tuple[Any, Any]:
         lv, _ = jax.tree_util.tree_flatten(m)
         where = _static_difference(models[0], m)
         if where or len(lv) != len(leaves0) or any(
-                np.shape(x) != np.shape(y) for x, y in zip(lv, leaves0)):
+                np.shape(x) != np.shape(y) for x, y in zip(lv, leaves0, strict=True)):
             raise ValueError(f"boat kinds give MJX models of different static structure "
                              f"({where or 'leaf shapes'}); this applier needs one structure for "
                              f"every kind")
@@ -511,17 +519,18 @@ def _boat_step(static: MJXStatic, model, hull, ap, st: MJXState, body: BodyState
         d, ncon = carry
         p0, v0 = d.qpos, d.qvel
         q0 = p0[3:7]
-        w0 = wm.rotate(q0, v0[3:6])
         v_free = v0[:3] + force / mass * h
-        w_free = w0 + wm.rotate(q0, wm.rotate_inv(q0, torque) / moments) * h
+        # MuJoCo's Euler step of the body-frame rate without contacts, gyroscopic bias included
+        wb0 = v0[3:6]
+        wb_free = wb0 + (wm.rotate_inv(q0, torque) - wm.cross(wb0, moments * wb0)) / moments * h
         d = mjx.step(model, d)
         q1 = d.qpos[3:7]
         v1 = d.qvel[:3]
         w1 = wm.rotate(q1, d.qvel[3:6])
-        sv = jnp.minimum(1.0, wm.safe_div(jnp.maximum(wm.safe_norm(v_free), vcap),
-                                          wm.safe_norm(v1), 1.0))
-        sw = jnp.minimum(1.0, wm.safe_div(jnp.maximum(wm.safe_norm(w_free), wcap),
-                                          wm.safe_norm(w1), 1.0))
+        vlim = jnp.maximum(wm.safe_norm(v_free) * (1.0 + CAP_ROUNDING), vcap)
+        wlim = jnp.maximum(wm.safe_norm(wb_free) * (1.0 + CAP_ROUNDING), wcap)
+        sv = jnp.minimum(1.0, wm.safe_div(vlim, wm.safe_norm(v1), 1.0))
+        sw = jnp.minimum(1.0, wm.safe_div(wlim, wm.safe_norm(w1), 1.0))
         v1 = jnp.where(mask_p, v1 * sv, 0.0)
         w1 = jnp.where(mask_r, w1 * sw, 0.0)
         fix = (sv < 1.0) | (sw < 1.0) | ~all_masks
@@ -575,7 +584,7 @@ def fleet_step(mjx_static: MJXStatic, stats, stats_axis, mjx_state: MJXState, bo
         leaves, tdef = jax.tree_util.tree_flatten(model)
         ax = jax.tree_util.tree_flatten(axes, is_leaf=lambda x: x is None)[0]
         model = tdef.unflatten([x if a is None else jnp.take(x, idx, axis=0)
-                                for x, a in zip(leaves, ax)])
+                                for x, a in zip(leaves, ax, strict=True)])
     dtype = bodies.position.dtype
     force = result.force.astype(dtype)
     torque = result.torque.astype(dtype)
