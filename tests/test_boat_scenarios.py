@@ -3,8 +3,10 @@
 1. An obstacle field: 64 NPCs on ping-pong lanes, each lane blocked by a rock (sphere, rotated
    box or capsule), in the reference sea, collisions on. With navigation every boat completes at
    least 3 route legs and no boat ever overlaps a rock (checked independently with the
-   collisions narrow phase at every recorded step); with ``navigation: false`` the same boats
-   steer straight into the rocks: many more contacts, boats pinned on rocks and fewer legs.
+   collisions narrow phase at every recorded step); with navigation off (every boat's
+   ``NPCParams.navigation`` false: the same compiled program, each boat steering straight at its
+   waypoint as without a grid) the same boats run into the rocks: many more contacts, boats
+   pinned on rocks and fewer legs.
 2. A chase: a player boat on a recorded input track is detected, chased and rammed by a slower
    NPC and outruns it beyond ``escape_radius``; a second NPC on a short leash
    (``max_chase_radius``) gives up next to its target and the cooldown, not the distance, keeps
@@ -109,7 +111,7 @@ COLUMN_GAP = 50.0               # m of open water between the columns' lane ends
 FIELD_STEPS = 2000              # 40 s of simulated time
 
 
-def _field_data(nav: bool) -> dict:
+def _field_data() -> dict:
     routes, rocks, boats = {}, [], []
     pitch = 2 * HALF_LANE + COLUMN_GAP
     k = 0
@@ -134,14 +136,29 @@ def _field_data(nav: bool) -> dict:
     return {"dt": DT, "steps": FIELD_STEPS, "seed": 0,
             "sea": {"profile": "waves/reference.yaml", "height_iterations": 3},
             "boat_types": {"npc": "boats/npc.yaml"}, "routes": routes, "obstacles": rocks,
-            "collisions": True, "navigation": nav, "boats": boats}
+            "collisions": True, "navigation": True, "boats": boats}
 
 
-def _field_run(nav: bool) -> dict:
+@pytest.fixture(scope="module")
+def field_program():
+    """The obstacle field loaded once and its rollout compiled once: the navigation-off run is
+    the same program with every boat's ``NPCParams.navigation`` off (a traced per-boat flag:
+    the boat steers straight at its waypoint, exactly as without a grid, SPEC §9)."""
     path = os.path.join(CONFIGS, "scenarios", "obstacle_field.yaml")  # anchors relative paths
-    config, params, state, _ = scenario.load_data(_field_data(nav), path)
-    assert config.navigation is nav and (params.nav_grid is not None) is nav
-    final, out = _rollout(config, params, state, FIELD_STEPS)
+    config, params, state, _ = scenario.load_data(_field_data(), path)
+    assert config.navigation and params.nav_grid is not None
+    run = jax.jit(lambda p, s: fleet.rollout(config, p, s, FIELD_STEPS,
+                                             outputs=("position", "rotation", "npc_state")))
+    return params, state, run
+
+
+def _field_run(program, nav: bool) -> dict:
+    params, state, run = program
+    npc = params.stats.npc
+    params = params.replace(stats=params.stats.replace(
+        npc=npc.replace(navigation=jnp.full_like(npc.navigation, nav))))
+    final, out = run(params, state)
+    out = {k: np.asarray(v) for k, v in out.items()}
     n = state.tier.shape[0]
     half = 0.5 * np.broadcast_to(np.asarray(params.stats.hull.size), (n, 3))
     depth = np.asarray(_max_obstacle_depth(jnp.asarray(out["position"]),
@@ -160,13 +177,13 @@ def _field_run(nav: bool) -> dict:
 
 
 @pytest.fixture(scope="module")
-def field_nav():
-    return _field_run(True)
+def field_nav(field_program):
+    return _field_run(field_program, True)
 
 
 @pytest.fixture(scope="module")
-def field_straight():
-    return _field_run(False)
+def field_straight(field_program):
+    return _field_run(field_program, False)
 
 
 TOUCH = 0.05  # m: a boat nearer than this to a rock counts as in contact (resting: skin 0.01)
