@@ -23,6 +23,7 @@ from wavejax import math as wm
 from wavejax import mjx_applier as M
 from wavejax.body import BodyState, Pending
 from wavejax.io import scenario
+from wavejax.io.config import ConfigError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = os.path.join(ROOT, "configs")
@@ -48,6 +49,18 @@ def test_options_are_validated():
     msg = str(err.value)
     for key in ("mjx.substeps", "mjx.iterations", "mjx.colour", "mjx.solimp"):
         assert key in msg
+
+
+def test_scenario_applier_key_is_validated(tmp_path):
+    """``applier: manual | dynamic`` per scenario; anything else is refused with the file, the
+    key and the rule (before any boat is built)."""
+    path = tmp_path / "bad.yaml"
+    data = {"boat_types": {"npc": os.path.join(CONFIGS, "boats", "npc.yaml")},
+            "applier": "rigidbody", "boats": [{"type": "npc"}]}
+    with pytest.raises(ConfigError) as err:
+        scenario.load_data(data, str(path))
+    msg = str(err.value)
+    assert "bad.yaml" in msg and "applier" in msg and "manual or dynamic" in msg, msg
 
 
 def test_bounciness_maps_to_a_damping_ratio():
@@ -400,6 +413,9 @@ def test_boats_driven_into_a_wall_stop_and_do_not_tunnel(wall_run):
         assert v_in > 8.0, f"boat {i} arrived at {v_in} m/s"
         assert vel[t_hit:t_hit + 10, i, 2].min() <= 0.0, f"boat {i} did not stop"
         e = -vel[t_hit:, i, 2].min() / v_in
+        stop = int(np.argmax(vel[t_hit:, i, 2] <= 0.0))
+        print(f"\nboat {i}: arrived at {v_in:.2f} m/s, stopped after {stop} steps, restitution "
+              f"{e:.3f}, penetration {front.max() - WALL_FACE:.3f} m")
         assert 0.3 < e < 0.75, f"boat {i} bounced back at {e} of its speed (bounciness 0.5)"
         assert front.max() - WALL_FACE < 0.6, f"boat {i} penetrated {front.max() - WALL_FACE}"
         assert corners[..., 2].max() < WALL_BACK
@@ -414,7 +430,10 @@ def test_a_boat_inside_an_obstacle_leaves_at_the_depenetration_cap(wall_run):
     out, params, final = wall_run["out"], wall_run["params"], wall_run["final"]
     pos, rot, vel = (np.asarray(out[k]) for k in ("position", "rotation", "velocity"))
     speed = np.linalg.norm(vel[:, 4], axis=-1)
-    assert speed.max() <= 10.0 + 0.2
+    print(f"\nboat 4: max speed {speed.max():.4f} m/s (cap 10)")
+    # measured 9.9998: the limit plus float32 rounding (a cap slack that compounds per substep
+    # showed here as 10.1 in the first step, 10.4 after 15)
+    assert speed.max() <= 10.0 + 0.01
     assert speed[:10].max() > 5.0                       # it was pushed out
     size = np.broadcast_to(np.asarray(params.stats.hull.size), (pos.shape[1], 3))[4]
     z = np.asarray(_hull_corners(pos[-1, 4], rot[-1, 4], size))[:, 2]
