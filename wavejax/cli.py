@@ -126,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--no-progress", action="store_true")
     _add_tune_parser(sub)
     _add_render_view_parsers(sub)
+    _add_train_env_parser(sub)
     args = p.parse_args(argv)
     from wavejax.io.config import ConfigError
 
@@ -135,6 +136,9 @@ def main(argv: list[str] | None = None) -> int:
                          args.save_state, args.resume, args.chunk, not args.no_progress)
         elif args.cmd == "tune":
             tune_file(args.tune, args.steps, args.out, not args.no_progress)
+        elif args.cmd == "train-env":
+            train_env_file(args.env, args.timesteps, args.num_envs, args.seed, args.out,
+                           args.eval_episodes, not args.no_progress)
         elif args.cmd in ("render", "view"):
             return _render_view(args)
     except ConfigError as exc:
@@ -225,6 +229,32 @@ def tune_file(path: str, steps: int | None = None, out: str | None = None,
         jax.config.update("jax_enable_x64", True)
     job = tune.load_tune_file(path, steps=steps, out_dir=out)
     return tune.run_job(job, progress=progress, quiet=quiet)
+
+
+# ----------------------------------------------------------------------------- wavejax train-env
+
+
+def _add_train_env_parser(sub) -> None:
+    t = sub.add_parser("train-env", help="train a learned driver with Brax PPO (docs/env.md) and "
+                                         "compare it with the PD NPC driver")
+    t.add_argument("env", help="an env file, e.g. configs/env/waypoint.yaml")
+    t.add_argument("--timesteps", type=int, default=None, help="env steps (default: the file's)")
+    t.add_argument("--num-envs", type=int, default=None)
+    t.add_argument("--seed", type=int, default=None)
+    t.add_argument("--out", default=None, help="output folder (default: runs/<file name>)")
+    t.add_argument("--eval-episodes", type=int, default=None,
+                   help="evaluation episodes per driver (default: the file's; 0: none)")
+    t.add_argument("--no-progress", action="store_true")
+
+
+def train_env_file(path: str, timesteps: int | None = None, num_envs: int | None = None,
+                   seed: int | None = None, out: str | None = None,
+                   eval_episodes: int | None = None, progress: bool = True,
+                   quiet: bool = False) -> dict:
+    """``wavejax train-env ENV.yaml``: see :func:`wavejax.env.train_file`."""
+    from wavejax import env as wenv
+
+    return wenv.train_file(path, timesteps, num_envs, seed, out, eval_episodes, progress, quiet)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -60,9 +60,29 @@ Array = jnp.ndarray
 TASKS = ("waypoint", "chase", "station")
 POLICY_FORMAT = "wavejax-policy-1"
 
-__all__ = ["TASKS", "Rewards", "EnvSpec", "WaveEnv", "load", "from_data", "install_jax_shim",
-           "train", "BraxPolicy", "save_policy", "load_policy", "attach_policy", "evaluate",
-           "compare", "OBS_NAMES", "OBS_SIZE", "ACTION_SIZE"]
+__all__ = [
+    "TASKS",
+    "Rewards",
+    "EnvSpec",
+    "WaveEnv",
+    "load",
+    "from_data",
+    "install_jax_shim",
+    "train",
+    "BraxPolicy",
+    "save_policy",
+    "load_policy",
+    "attach_policy",
+    "wrapped",
+    "evaluate",
+    "summarize",
+    "compare",
+    "train_file",
+    "report_table",
+    "OBS_NAMES",
+    "OBS_SIZE",
+    "ACTION_SIZE",
+]
 
 
 # ============================================================================ specification
@@ -123,15 +143,48 @@ class EnvSpec:
     obs: ObsSpec = ObsSpec()
 
 
-ENV_KEYS = {"boat", "substeps", "episode_length", "laps", "spawn", "sea_offset", "sea_random",
-            "surface_spawn", "arena_radius", "capsize_angle", "catch_radius", "station_scale",
-            "hit_margin", "reward", "observation"}
+ENV_KEYS = {
+    "boat",
+    "substeps",
+    "episode_length",
+    "laps",
+    "spawn",
+    "sea_offset",
+    "sea_random",
+    "surface_spawn",
+    "arena_radius",
+    "capsize_angle",
+    "catch_radius",
+    "station_scale",
+    "hit_margin",
+    "reward",
+    "observation",
+}
 SPAWN_KEYS = {"center", "radius", "yaw", "yaw_jitter"}
-TRAIN_KEYS = {"num_timesteps", "num_envs", "unroll_length", "batch_size", "num_minibatches",
-              "num_updates_per_batch", "learning_rate", "entropy_cost", "discounting",
-              "reward_scaling", "normalize_observations", "num_evals", "num_eval_envs",
-              "num_resets_per_eval", "clipping_epsilon", "gae_lambda", "max_grad_norm", "seed",
-              "policy_hidden_layer_sizes", "value_hidden_layer_sizes", "deterministic_eval"}
+TRAIN_KEYS = {
+    "num_timesteps",
+    "num_envs",
+    "unroll_length",
+    "batch_size",
+    "num_minibatches",
+    "num_updates_per_batch",
+    "learning_rate",
+    "entropy_cost",
+    "discounting",
+    "reward_scaling",
+    "normalize_observations",
+    "num_evals",
+    "num_eval_envs",
+    "num_resets_per_eval",
+    "clipping_epsilon",
+    "gae_lambda",
+    "max_grad_norm",
+    "seed",
+    "policy_hidden_layer_sizes",
+    "value_hidden_layer_sizes",
+    "deterministic_eval",
+    "run_evals",
+}
 EVAL_KEYS = {"episodes", "seed"}
 
 
@@ -147,11 +200,17 @@ def _spec_from_dict(raw: dict, task: str, faults: cfgio.Faults) -> EnvSpec:
     def num(key, v, rule="", whole=False):
         return scn._num(faults, key, v, rule, allow_int_only=whole)
 
-    for k, rule, whole in (("boat", ">=0", True), ("substeps", ">=1", True),
-                           ("episode_length", ">=1", True), ("laps", ">=1", True),
-                           ("sea_offset", ">=0", False), ("arena_radius", ">0", False),
-                           ("catch_radius", ">0", False), ("station_scale", ">0", False),
-                           ("hit_margin", ">=0", False)):
+    for k, rule, whole in (
+        ("boat", ">=0", True),
+        ("substeps", ">=1", True),
+        ("episode_length", ">=1", True),
+        ("laps", ">=1", True),
+        ("sea_offset", ">=0", False),
+        ("arena_radius", ">0", False),
+        ("catch_radius", ">0", False),
+        ("station_scale", ">0", False),
+        ("hit_margin", ">=0", False),
+    ):
         if k in raw:
             v = num(f"env.{k}", raw[k], rule, whole)
             if v is not None:
@@ -237,7 +296,11 @@ def from_data(data: dict, path: str, dtype=None, **env_overrides) -> WaveEnv:
     config, params, state, info = scn.load_data(data, path, dtype=dtype)
     if env_overrides:
         spec = dataclasses.replace(spec, **env_overrides)
-    env = WaveEnv(config, params, state, spec, path=path)
+    try:
+        env = WaveEnv(config, params, state, spec, path=path)
+    except ValueError as exc:
+        faults.add("env", str(exc))
+        faults.raise_if_any()
     env.train_config = dict(train_raw) if isinstance(train_raw, dict) else {}
     env.eval_config = dict(eval_raw) if isinstance(eval_raw, dict) else {}
     env.scenario_info = info
@@ -265,8 +328,14 @@ class WaveEnv(_BraxEnv):
     with the override off.
     """
 
-    def __init__(self, config: fleet.FleetConfig, params: fleet.FleetParams,
-                 state: fleet.FleetState, spec: EnvSpec, path: str | None = None):
+    def __init__(
+        self,
+        config: fleet.FleetConfig,
+        params: fleet.FleetParams,
+        state: fleet.FleetState,
+        spec: EnvSpec,
+        path: str | None = None,
+    ):
         n = int(state.tier.shape[0])
         b = spec.boat
         if not 0 <= b < n:
@@ -294,8 +363,7 @@ class WaveEnv(_BraxEnv):
         self.train_config: dict = {}
         self.eval_config: dict = {}
         self.scenario_info: dict = {}
-        stats_b = jax.tree_util.tree_map(lambda x: x[b] if x.shape[0] == n else x[0],
-                                         params.stats)
+        stats_b = jax.tree_util.tree_map(lambda x: x[b] if x.shape[0] == n else x[0], params.stats)
         self._half = 0.5 * stats_b.hull.size
         self._skin = jnp.asarray(params.collision.skin_width).reshape(-1)[0]
         self._route = _take(params.route, b)
@@ -352,20 +420,32 @@ class WaveEnv(_BraxEnv):
             position=body.position.at[b].set(pos),
             rotation=body.rotation.at[b].set(wm.quat_from_yaw(yaw).astype(fdt)),
             velocity=body.velocity.at[b].set(jnp.zeros((3,), fdt)),
-            angular_velocity=body.angular_velocity.at[b].set(jnp.zeros((3,), fdt)))
-        return fleet.init_state(self.fleet_config, self.params, bodies, ref,
-                                ring_size=self._ring, chase=tmpl.chase, mjx_state=tmpl.mjx)
+            angular_velocity=body.angular_velocity.at[b].set(jnp.zeros((3,), fdt)),
+        )
+        return fleet.init_state(
+            self.fleet_config,
+            self.params,
+            bodies,
+            ref,
+            ring_size=self._ring,
+            chase=tmpl.chase,
+            mjx_state=tmpl.mjx,
+        )
 
     def reset(self, rng: Array) -> State:
         fs = self.start(rng)
         fdt = fs.body.position.dtype
         z = jnp.zeros((), fdt)
-        metrics = {k: z for k in ("progress", "waypoints", "hits", "distance", "lap", "caught",
-                                  "failed")}
+        metrics = {
+            k: z for k in ("progress", "waypoints", "hits", "distance", "lap", "caught", "failed")
+        }
         metrics["distance"] = self._goal_distance(fs)
-        info = {"reached": jnp.zeros((), jnp.int32)}
-        return State(pipeline_state=fs, obs=self.observe(fs), reward=z, done=z,
-                     metrics=metrics, info=info)
+        # "pd": drive the learner with its own PD NPC driver (the action is ignored). A traced
+        # flag in the state, so one compiled (wrapped, batched) step serves policy and baseline.
+        info = {"reached": jnp.zeros((), jnp.int32), "pd": jnp.zeros((), bool)}
+        return State(
+            pipeline_state=fs, obs=self.observe(fs), reward=z, done=z, metrics=metrics, info=info
+        )
 
     # ---- observation
     def targets(self, fs: fleet.FleetState) -> tuple[Array, Array, Array]:
@@ -392,9 +472,19 @@ class WaveEnv(_BraxEnv):
             layers = _take(layers, b)
         t = fs.step.astype(fdt) * jnp.asarray(cfg.dt, fdt)
         goal, after, gvel = self.targets(fs)
-        obs = policy_driver.observe(self.spec.obs, _take(fs.body, b), fs.dynamics.throttle[b],
-                                    fs.dynamics.turning[b], goal, after, gvel, layers, t,
-                                    cfg.sampling, self.params.obstacles)
+        obs = policy_driver.observe(
+            self.spec.obs,
+            _take(fs.body, b),
+            fs.dynamics.throttle[b],
+            fs.dynamics.turning[b],
+            goal,
+            after,
+            gvel,
+            layers,
+            t,
+            cfg.sampling,
+            self.params.obstacles,
+        )
         return jnp.clip(jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0), -10.0, 10.0)
 
     def _goal_distance(self, fs: fleet.FleetState) -> Array:
@@ -409,14 +499,21 @@ class WaveEnv(_BraxEnv):
         o = self.params.obstacles
         half = self._half
         _, ds = jax.vmap(coll.box_sphere, in_axes=(None, None, None, 0, 0))(
-            pos, half, rot, o.sphere_center, o.sphere_radius)
+            pos, half, rot, o.sphere_center, o.sphere_radius
+        )
         _, db = jax.vmap(coll.box_box, in_axes=(None, None, None, 0, 0, 0))(
-            pos, half, rot, o.box_center, o.box_half_extents, o.box_rotation)
+            pos, half, rot, o.box_center, o.box_half_extents, o.box_rotation
+        )
         _, dc = jax.vmap(coll.box_capsule, in_axes=(None, None, None, 0, 0, 0))(
-            pos, half, rot, o.capsule_a, o.capsule_b, o.capsule_radius)
-        d = jnp.concatenate([jnp.where(o.sphere_mask, ds, -jnp.inf),
-                             jnp.where(o.box_mask, db, -jnp.inf),
-                             jnp.where(o.capsule_mask, dc, -jnp.inf)])
+            pos, half, rot, o.capsule_a, o.capsule_b, o.capsule_radius
+        )
+        d = jnp.concatenate(
+            [
+                jnp.where(o.sphere_mask, ds, -jnp.inf),
+                jnp.where(o.box_mask, db, -jnp.inf),
+                jnp.where(o.capsule_mask, dc, -jnp.inf),
+            ]
+        )
         return jnp.max(d) + self._skin + self.spec.hit_margin > 0.0
 
     def failed(self, fs: fleet.FleetState) -> Array:
@@ -431,25 +528,35 @@ class WaveEnv(_BraxEnv):
         return (~finite) | (up_y < math.cos(self.spec.capsize_angle)) | far
 
     # ---- step
-    def _inputs(self, action: Array, override: bool, fdt) -> fleet.FleetInputs:
+    def _inputs(self, action: Array, override, fdt) -> fleet.FleetInputs:
         b, n = self.spec.boat, self.num_boats
         inp = fleet.no_inputs(n, fdt)
-        if not override:
-            return inp
-        return inp.replace(override=jnp.zeros((n,), bool).at[b].set(True),
-                           throttle=jnp.zeros((n,), fdt).at[b].set(action[0]),
-                           turning=jnp.zeros((n,), fdt).at[b].set(action[1]))
+        return inp.replace(
+            override=jnp.zeros((n,), bool).at[b].set(jnp.asarray(override, bool)),
+            throttle=jnp.zeros((n,), fdt).at[b].set(action[0]),
+            turning=jnp.zeros((n,), fdt).at[b].set(action[1]),
+        )
 
     def step(self, state: State, action: Array) -> State:
-        """One env step: the action held for ``substeps`` fleet steps."""
-        return self._step(state, action, True)
+        """One env step: the action held for ``substeps`` fleet steps (the learner's PD NPC
+        driver instead when ``state.info["pd"]`` is true)."""
+        pd = state.info.get("pd", None)
+        return self._step(state, action, True if pd is None else ~jnp.asarray(pd, bool))
 
     def pd_step(self, state: State, action: Array | None = None) -> State:
         """One env step driven by the learner's own PD NPC driver (the action is ignored)."""
         fdt = state.pipeline_state.body.position.dtype
         return self._step(state, jnp.zeros((ACTION_SIZE,), fdt), False)
 
-    def _step(self, state: State, action: Array, override: bool) -> State:
+    @staticmethod
+    def with_pd(state: State, pd) -> State:
+        """``state`` with its ``info["pd"]`` flag set (a bool, or ``[B]`` for a batch): from
+        then on :meth:`step` drives with the PD NPC driver where it is true. Brax's wrappers
+        carry the flag through (AutoReset keeps it)."""
+        pd = jnp.broadcast_to(jnp.asarray(pd, bool), state.reward.shape)
+        return state.replace(info={**state.info, "pd": pd})
+
+    def _step(self, state: State, action: Array, override) -> State:
         sp = self.spec
         b = sp.boat
         cfg, params = self.fleet_config, self.params
@@ -469,18 +576,31 @@ class WaveEnv(_BraxEnv):
             return (fs2, prog, adv), None
 
         zero = jnp.zeros((), fdt)
-        (fs, prog, adv), _ = jax.lax.scan(sub, (fs0, zero, jnp.zeros((), jnp.int32)), None,
-                                          length=sp.substeps)
-        reward, done, metrics, reached = self.outcome(fs0, fs, a, prog, adv,
-                                                      state.info["reached"])
+        (fs, prog, adv), _ = jax.lax.scan(
+            sub, (fs0, zero, jnp.zeros((), jnp.int32)), None, length=sp.substeps
+        )
+        reward, done, metrics, reached = self.outcome(fs0, fs, a, prog, adv, state.info["reached"])
         metrics = {**state.metrics, **metrics}  # keep keys wrappers add (EvalWrapper's 'reward')
         info = dict(state.info)
         info["reached"] = reached
-        return state.replace(pipeline_state=fs, obs=self.observe(fs), reward=reward,
-                             done=done, metrics=metrics, info=info)
+        return state.replace(
+            pipeline_state=fs,
+            obs=self.observe(fs),
+            reward=reward,
+            done=done,
+            metrics=metrics,
+            info=info,
+        )
 
-    def outcome(self, fs0: fleet.FleetState, fs: fleet.FleetState, action: Array,
-                progress_sum: Array, advances: Array, reached: Array):
+    def outcome(
+        self,
+        fs0: fleet.FleetState,
+        fs: fleet.FleetState,
+        action: Array,
+        progress_sum: Array,
+        advances: Array,
+        reached: Array,
+    ):
         """The task's ``(reward, done, metrics, reached)`` for one env step from ``fs0`` to
         ``fs`` (Rewards' formulas). ``progress_sum`` (m): the distance gained on the current
         waypoint summed over the substeps; ``advances``: waypoint advances in the step;
@@ -499,8 +619,12 @@ class WaveEnv(_BraxEnv):
         if sp.task == "waypoint":
             lap = reached >= sp.laps * self._route.count
             progress = progress_sum
-            reward = (rw.progress * progress_sum + rw.waypoint * advances.astype(fdt)
-                      + rw.lap * lap.astype(fdt) - rw.time)
+            reward = (
+                rw.progress * progress_sum
+                + rw.waypoint * advances.astype(fdt)
+                + rw.lap * lap.astype(fdt)
+                - rw.time
+            )
         elif sp.task == "chase":
             progress = self._goal_distance(fs0) - d_new
             caught = d_new <= sp.catch_radius
@@ -508,94 +632,117 @@ class WaveEnv(_BraxEnv):
         else:
             progress = -d_new
             reward = rw.station * jnp.exp(-d_new / sp.station_scale)
-        reward = (reward - rw.hit * hit.astype(fdt) - rw.fail * fail.astype(fdt)
-                  - rw.action * jnp.sum(a * a))
+        reward = (
+            reward
+            - rw.hit * hit.astype(fdt)
+            - rw.fail * fail.astype(fdt)
+            - rw.action * jnp.sum(a * a)
+        )
         reward = jnp.nan_to_num(reward.astype(fdt), nan=-rw.fail, posinf=0.0, neginf=-rw.fail)
         done = (fail | lap | caught).astype(fdt)
-        metrics = {"progress": jnp.nan_to_num(progress).astype(fdt),
-                   "waypoints": advances.astype(fdt), "hits": hit.astype(fdt),
-                   "distance": jnp.nan_to_num(d_new).astype(fdt), "lap": lap.astype(fdt),
-                   "caught": caught.astype(fdt), "failed": fail.astype(fdt)}
+        metrics = {
+            "progress": jnp.nan_to_num(progress).astype(fdt),
+            "waypoints": advances.astype(fdt),
+            "hits": hit.astype(fdt),
+            "distance": jnp.nan_to_num(d_new).astype(fdt),
+            "lap": lap.astype(fdt),
+            "caught": caught.astype(fdt),
+            "failed": fail.astype(fdt),
+        }
         return reward, done, metrics, reached
 
 
 # ============================================================================ evaluation
 
 
-def _episode_stats(env: WaveEnv, step_fn: Callable, keys: Array, episode_length: int) -> dict:
-    """Run one episode per key (no auto-reset; each stops counting at its first ``done``)."""
-    st = jax.vmap(env.reset)(keys)
-    n = keys.shape[0]
-    fdt = st.reward.dtype
-    nan = jnp.full((n,), jnp.nan, fdt)
-    acc0 = {"return": jnp.zeros((n,), fdt), "waypoints": jnp.zeros((n,), fdt),
-            "hits": jnp.zeros((n,), fdt), "distance_sum": jnp.zeros((n,), fdt),
-            "steps": jnp.zeros((n,), fdt), "lap_time": nan, "catch_time": nan,
-            "failed": jnp.zeros((n,), bool), "active": jnp.ones((n,), bool)}
-    step_dt = env.dt
+def wrapped(env: WaveEnv, episode_length: int | None = None):
+    """``(wrapped_env, reset, step)``: ``env`` wrapped by Brax (``brax.envs.training.wrap``:
+    Vmap, Episode of ``episode_length`` (default the spec's), AutoReset) and its jitted
+    ``reset(keys [B, 2])`` and ``step(state, actions [B, 2])``. Cached on the env, so every
+    caller (the evaluation, tests, notebooks) shares one compilation per batch size."""
+    from brax.envs import training as brax_training
 
-    def body(carry, _):
-        st, acc = carry
-        nst = step_fn(st)
-        act = acc["active"]
-        m = nst.metrics
-        t = nst.pipeline_state.step.astype(fdt) * jnp.asarray(env.fleet_config.dt, fdt)
-        new = dict(acc)
-        add = lambda k, v: jnp.where(act, acc[k] + v, acc[k])  # noqa: E731
-        new["return"] = add("return", nst.reward)
-        new["waypoints"] = add("waypoints", m["waypoints"])
-        new["hits"] = add("hits", m["hits"])
-        new["distance_sum"] = add("distance_sum", m["distance"])
-        new["steps"] = add("steps", jnp.ones_like(nst.reward))
-        new["lap_time"] = jnp.where(act & (m["lap"] > 0), t, acc["lap_time"])
-        new["catch_time"] = jnp.where(act & (m["caught"] > 0), t, acc["catch_time"])
-        new["failed"] = acc["failed"] | (act & (m["failed"] > 0))
-        new["active"] = act & (nst.done <= 0)
-        return (nst, new), None
-
-    (_, acc), _ = jax.lax.scan(body, (st, acc0), None, length=episode_length)
-    acc["mean_distance"] = acc["distance_sum"] / jnp.maximum(acc["steps"], 1.0)
-    del acc["distance_sum"], acc["active"]
-    acc["episode_time"] = acc["steps"] * step_dt
-    return acc
+    length = int(episode_length or env.spec.episode_length)
+    cache = env.__dict__.setdefault("_wrapped", {})
+    if length not in cache:
+        w = brax_training.wrap(env, episode_length=length)
+        cache[length] = (w, jax.jit(w.reset), jax.jit(w.step))
+    return cache[length]
 
 
-def evaluate(env: WaveEnv, policy: Callable | None, keys: Array,
-             episode_length: int | None = None, params: Any = None) -> dict[str, np.ndarray]:
+def _policy_fn(env: WaveEnv, policy: Callable, with_params: bool):
+    """A jitted ``(params, obs [B, D]) -> action [B, 2]`` for ``policy``, cached on the env
+    (a BraxPolicy hashes by value, a function by identity)."""
+    cache = env.__dict__.setdefault("_policy_fns", {})
+    key = (policy, with_params)
+    if key not in cache:
+        if with_params:
+            cache[key] = jax.jit(lambda p, o: policy(p, o))
+        else:
+            cache[key] = jax.jit(lambda p, o: policy(o))
+    return cache[key]
+
+
+def _plain(tree):
+    """``tree`` with every array copied to a default (single-device) array."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)), tree)
+
+
+def evaluate(
+    env: WaveEnv,
+    policy: Callable | None,
+    keys: Array,
+    episode_length: int | None = None,
+    params: Any = None,
+) -> dict[str, np.ndarray]:
     """Per-episode results, one episode per key (the start and the sea come from the key):
     ``return``, ``waypoints`` (reached), ``hits`` (new obstacle contacts), ``lap_time`` (s, NaN
     when the lap was not done), ``catch_time`` (s, NaN when not caught), ``failed``,
-    ``mean_distance`` (m, to the goal), ``steps``, ``episode_time`` (s).
+    ``mean_distance`` (m, to the goal, averaged over the episode's steps), ``steps``,
+    ``episode_time`` (s).
 
-    ``policy``: ``None`` (the learner's own PD NPC driver, :meth:`WaveEnv.pd_step`), a function
+    ``policy``: ``None`` (the learner's own PD NPC driver: ``info["pd"]`` set), a function
     ``obs [B, D] -> action [B, 2]``, or with ``params`` an ``apply(params, obs)`` such as a
-    :class:`BraxPolicy` (then new params reuse the compiled program)."""
+    :class:`BraxPolicy`. The episodes run through :func:`wrapped`'s compiled step (shared by
+    every driver and every params value: one compilation per batch size), each counted up to
+    its first ``done`` (the Episode wrapper's time limit included)."""
     length = int(episode_length or env.spec.episode_length)
-    fn = _evaluator(env, policy, length, params is not None)
-    out = fn(params, keys)
-    return {k: np.asarray(v) for k, v in out.items()}
-
-
-_EVALUATORS: dict = {}
-
-
-def _evaluator(env: WaveEnv, policy, length: int, with_params: bool):
-    key = (id(env), policy if with_params or policy is None else id(policy), length, with_params)
-    fn = _EVALUATORS.get(key)
-    if fn is None:
-        def run(params, keys):
-            if policy is None:
-                step = jax.vmap(env.pd_step)
-            elif with_params:
-                def step(st):
-                    return jax.vmap(env.step)(st, policy(params, st.obs))
-            else:
-                def step(st):
-                    return jax.vmap(env.step)(st, policy(st.obs))
-            return _episode_stats(env, step, keys, length)
-
-        fn = _EVALUATORS[key] = jax.jit(run)
-    return fn
+    _, reset, step = wrapped(env, length)
+    keys = jnp.asarray(keys)
+    n = int(keys.shape[0])
+    st = WaveEnv.with_pd(reset(keys), policy is None)
+    act_fn = None if policy is None else _policy_fn(env, policy, params is not None)
+    # Plain single-device copies: PPO's params carry a sharding on its one-device "i" mesh,
+    # which the actions would inherit, and a step input with another sharding recompiles the
+    # step (measured: about 30 CPU-s per driver for the CI env).
+    params = _plain(params)
+    zeros = jnp.zeros((n, ACTION_SIZE), st.reward.dtype)
+    acc = {k: np.zeros(n) for k in ("return", "waypoints", "hits", "distance_sum", "steps")}
+    acc["lap_time"] = np.full(n, np.nan)
+    acc["catch_time"] = np.full(n, np.nan)
+    acc["failed"] = np.zeros(n, bool)
+    active = np.ones(n, bool)
+    for _ in range(length):
+        st = step(st, zeros if act_fn is None else act_fn(params, st.obs))
+        m, done, rew, steps = jax.device_get((st.metrics, st.done, st.reward, st.info["steps"]))
+        t = np.asarray(steps, np.float64) * env.dt  # env steps of this episode so far, in s
+        for k, v in (
+            ("return", rew),
+            ("waypoints", m["waypoints"]),
+            ("hits", m["hits"]),
+            ("distance_sum", m["distance"]),
+            ("steps", 1.0),
+        ):
+            acc[k] = np.where(active, acc[k] + v, acc[k])
+        acc["lap_time"] = np.where(active & (m["lap"] > 0), t, acc["lap_time"])
+        acc["catch_time"] = np.where(active & (m["caught"] > 0), t, acc["catch_time"])
+        acc["failed"] = acc["failed"] | (active & (m["failed"] > 0))
+        active = active & ~(np.asarray(done) > 0)
+        if not active.any():
+            break
+    acc["mean_distance"] = acc.pop("distance_sum") / np.maximum(acc["steps"], 1.0)
+    acc["episode_time"] = acc["steps"] * env.dt
+    return acc
 
 
 def summarize(results: dict[str, np.ndarray]) -> dict[str, float]:
@@ -612,9 +759,15 @@ def summarize(results: dict[str, np.ndarray]) -> dict[str, float]:
     return out
 
 
-def compare(env: WaveEnv, policy: Callable, params: Any = None, episodes: int = 32,
-            seed: int = 0, episode_length: int | None = None,
-            initial_params: Any = None) -> dict[str, dict[str, float]]:
+def compare(
+    env: WaveEnv,
+    policy: Callable,
+    params: Any = None,
+    episodes: int = 32,
+    seed: int = 0,
+    episode_length: int | None = None,
+    initial_params: Any = None,
+) -> dict[str, dict[str, float]]:
     """The learned policy and the PD NPC driver on the same starts and seas (the same keys);
     with ``initial_params`` also the untrained policy. Returns ``{name: summary}``."""
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
@@ -644,7 +797,8 @@ def install_jax_shim() -> None:
     def device_put_replicated(x, devices):
         sharding = NamedSharding(Mesh(np.array(devices), ("i",)), P("i"))
         return jax.tree_util.tree_map(
-            lambda y: jax.device_put(jnp.stack([jnp.asarray(y)] * len(devices)), sharding), x)
+            lambda y: jax.device_put(jnp.stack([jnp.asarray(y)] * len(devices)), sharding), x
+        )
 
     jax.device_put_replicated = device_put_replicated
 
@@ -677,20 +831,39 @@ def _networks(p: BraxPolicy, value_hidden_layer_sizes: tuple[int, ...] = (64, 64
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.types import identity_observation_preprocessor
 
-    pre = running_statistics.normalize if p.normalize_observations else \
-        identity_observation_preprocessor
+    pre = (
+        running_statistics.normalize
+        if p.normalize_observations
+        else identity_observation_preprocessor
+    )
     return ppo_networks.make_ppo_networks(
-        p.observation_size, p.action_size, preprocess_observations_fn=pre,
+        p.observation_size,
+        p.action_size,
+        preprocess_observations_fn=pre,
         policy_hidden_layer_sizes=p.policy_hidden_layer_sizes,
-        value_hidden_layer_sizes=value_hidden_layer_sizes)
+        value_hidden_layer_sizes=value_hidden_layer_sizes,
+    )
 
 
-TRAIN_DEFAULTS = dict(num_timesteps=200_000, num_envs=64, unroll_length=10, batch_size=64,
-                      num_minibatches=4, num_updates_per_batch=4, learning_rate=3e-4,
-                      entropy_cost=1e-3, discounting=0.97, reward_scaling=1.0,
-                      normalize_observations=True, num_evals=5, num_eval_envs=32,
-                      deterministic_eval=True, seed=0, policy_hidden_layer_sizes=(32, 32),
-                      value_hidden_layer_sizes=(64, 64))
+TRAIN_DEFAULTS = dict(
+    num_timesteps=200_000,
+    num_envs=64,
+    unroll_length=10,
+    batch_size=64,
+    num_minibatches=4,
+    num_updates_per_batch=4,
+    learning_rate=3e-4,
+    entropy_cost=1e-3,
+    discounting=0.97,
+    reward_scaling=1.0,
+    normalize_observations=True,
+    num_evals=5,
+    num_eval_envs=32,
+    deterministic_eval=True,
+    seed=0,
+    policy_hidden_layer_sizes=(32, 32),
+    value_hidden_layer_sizes=(64, 64),
+)
 
 
 @dataclasses.dataclass
@@ -727,8 +900,10 @@ def train(env: WaveEnv, progress: bool | Callable = True, **overrides) -> TrainR
     cfg = dict(TRAIN_DEFAULTS)
     cfg.update(getattr(env, "train_config", {}) or {})
     cfg.update(overrides)
-    pol = BraxPolicy(policy_hidden_layer_sizes=tuple(cfg.pop("policy_hidden_layer_sizes")),
-                     normalize_observations=bool(cfg["normalize_observations"]))
+    pol = BraxPolicy(
+        policy_hidden_layer_sizes=tuple(cfg.pop("policy_hidden_layer_sizes")),
+        normalize_observations=bool(cfg["normalize_observations"]),
+    )
     vh = tuple(cfg.pop("value_hidden_layer_sizes"))
     factory = functools.partial(_factory, policy=pol, value_hidden_layer_sizes=vh)
     history: list = []
@@ -741,8 +916,10 @@ def train(env: WaveEnv, progress: bool | Callable = True, **overrides) -> TrainR
     def progress_fn(step, metrics):
         history.append((int(step), {k: float(np.asarray(v)) for k, v in metrics.items()}))
         if bar is not None:
+            if int(step) > bar.total:  # PPO rounds the steps up to whole training epochs
+                bar.total = int(step)
             bar.update(int(step) - bar.n)
-            r = metrics.get("eval/episode_reward")
+            r = metrics.get("eval/episode_reward", metrics.get("episode/sum_reward"))
             if r is not None:
                 bar.set_postfix(eval_return=f"{float(r):.2f}")
         elif callable(progress):
@@ -757,34 +934,60 @@ def train(env: WaveEnv, progress: bool | Callable = True, **overrides) -> TrainR
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         make_policy, params, _ = ppo.train(
-            environment=env, episode_length=env.spec.episode_length,
-            network_factory=factory, progress_fn=progress_fn, policy_params_fn=params_fn, **cfg)
+            environment=env,
+            episode_length=env.spec.episode_length,
+            network_factory=factory,
+            progress_fn=progress_fn,
+            policy_params_fn=params_fn,
+            **cfg,
+        )
     finally:
         if bar is not None:
             bar.close()
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-    full = dict(cfg, policy_hidden_layer_sizes=list(pol.policy_hidden_layer_sizes),
-                value_hidden_layer_sizes=list(vh))
-    return TrainResult(policy=pol, params=params, initial_params=snapshots[0] if snapshots
-                       else None, make_policy=make_policy, history=history, seconds=seconds,
-                       cpu_seconds=cpu, config=full)
+    full = dict(
+        cfg,
+        policy_hidden_layer_sizes=list(pol.policy_hidden_layer_sizes),
+        value_hidden_layer_sizes=list(vh),
+    )
+    return TrainResult(
+        policy=pol,
+        params=_plain(params),
+        initial_params=_plain(snapshots[0]) if snapshots else None,
+        make_policy=make_policy,
+        history=history,
+        seconds=seconds,
+        cpu_seconds=cpu,
+        config=full,
+    )
 
 
-def _factory(observation_size, action_size, preprocess_observations_fn, policy: BraxPolicy,
-             value_hidden_layer_sizes, **kw):
+def _factory(
+    observation_size,
+    action_size,
+    preprocess_observations_fn,
+    policy: BraxPolicy,
+    value_hidden_layer_sizes,
+    **kw,
+):
     from brax.training.agents.ppo import networks as ppo_networks
 
     return ppo_networks.make_ppo_networks(
-        observation_size, action_size, preprocess_observations_fn=preprocess_observations_fn,
+        observation_size,
+        action_size,
+        preprocess_observations_fn=preprocess_observations_fn,
         policy_hidden_layer_sizes=policy.policy_hidden_layer_sizes,
-        value_hidden_layer_sizes=value_hidden_layer_sizes, **kw)
+        value_hidden_layer_sizes=value_hidden_layer_sizes,
+        **kw,
+    )
 
 
 # ============================================================================ policy files
 
 
-def save_policy(path: str, result: TrainResult, env: WaveEnv | None = None,
-                extra: dict | None = None) -> str:
+def save_policy(
+    path: str, result: TrainResult, env: WaveEnv | None = None, extra: dict | None = None
+) -> str:
     """Write a policy file (a pickle of plain NumPy arrays and Python values): the network
     description, ``params = (normalizer, policy)`` as NumPy pytrees, the observation scales,
     the task and the training settings. Read it back with :func:`load_policy`."""
@@ -842,13 +1045,136 @@ def load_policy(path: str) -> LoadedPolicy:
     return LoadedPolicy(policy=pol, params=params, spec=spec, meta=blob)
 
 
-def attach_policy(config: fleet.FleetConfig, params: fleet.FleetParams, policy: LoadedPolicy,
-                  boats=None) -> tuple[fleet.FleetConfig, fleet.FleetParams]:
+def attach_policy(
+    config: fleet.FleetConfig, params: fleet.FleetParams, policy: LoadedPolicy, boats=None
+) -> tuple[fleet.FleetConfig, fleet.FleetParams]:
     """Let the learned policy drive boats of a fleet (driver code DRIVER_POLICY): ``boats``
     (indices; default: the boats whose driver is already ``policy``) switch to it; the rest keep
     their drivers, so PD and learned boats mix in one fleet."""
     drv = params.driver
     if boats is not None:
         drv = drv.at[jnp.asarray(list(boats), jnp.int32)].set(fleet.DRIVER_POLICY)
-    return (config.replace(policy=policy.driver()),
-            params.replace(driver=drv, policy=policy.params))
+    return (
+        config.replace(policy=policy.driver()),
+        params.replace(driver=drv, policy=policy.params),
+    )
+
+
+# ============================================================================ wavejax train-env
+
+
+def _json_safe(x):
+    if isinstance(x, dict):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    return x
+
+
+def report_table(comparison: dict[str, dict[str, float]]) -> str:
+    """A Markdown table of :func:`compare`'s summaries (one column per driver)."""
+    rows = [
+        ("return", "mean return"),
+        ("waypoints", "waypoints reached"),
+        ("lap_rate", "laps completed"),
+        ("lap_time", "lap time (s)"),
+        ("catch_rate", "caught"),
+        ("catch_time", "time to catch (s)"),
+        ("mean_distance", "mean distance to goal (m)"),
+        ("hits", "obstacle hits / episode"),
+        ("failed_rate", "failed (capsized, left the arena)"),
+    ]
+    names = list(comparison)
+    out = ["| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for key, label in rows:
+        vals = []
+        for n in names:
+            v = comparison[n].get(key, float("nan"))
+            vals.append("–" if v is None or not np.isfinite(v) else f"{v:.3g}")
+        out.append(f"| {label} | " + " | ".join(vals) + " |")
+    return "\n".join(out) + "\n"
+
+
+def train_file(
+    path: str,
+    timesteps: int | None = None,
+    num_envs: int | None = None,
+    seed: int | None = None,
+    out: str | None = None,
+    eval_episodes: int | None = None,
+    progress: bool = True,
+    quiet: bool = False,
+    env: WaveEnv | None = None,
+) -> dict:
+    """``wavejax train-env ENV.yaml``: train with Brax PPO (progress bar), save the policy, then
+    evaluate it, the untrained network and the PD NPC driver on the same starts and seas.
+    Writes ``OUT/policy.pkl``, ``OUT/report.json`` and ``OUT/report.md``; prints and returns a
+    JSON summary. ``out`` defaults to ``runs/<file name>``. ``env``: the environment already
+    loaded from ``path`` (its compiled evaluation step is reused)."""
+    import json
+
+    env = load(path) if env is None else env
+    over: dict[str, Any] = {}
+    if timesteps is not None:
+        over["num_timesteps"] = int(timesteps)
+    if num_envs is not None:
+        over["num_envs"] = int(num_envs)
+    if seed is not None:
+        over["seed"] = int(seed)
+    res = train(env, progress=progress, **over)
+    out = out or os.path.join("runs", os.path.splitext(os.path.basename(path))[0])
+    os.makedirs(out, exist_ok=True)
+    pol_path = save_policy(os.path.join(out, "policy.pkl"), res, env)
+    ev = env.eval_config or {}
+    episodes = int(eval_episodes if eval_episodes is not None else ev.get("episodes", 32))
+    c0, t0 = time.process_time(), time.perf_counter()
+    comparison = {}
+    if episodes > 0:
+        comparison = compare(
+            env,
+            res.policy,
+            (res.params[0], res.params[1]),
+            episodes=episodes,
+            seed=int(ev.get("seed", 0)),
+            initial_params=(res.initial_params[0], res.initial_params[1])
+            if res.initial_params is not None
+            else None,
+        )
+    eval_cpu, eval_s = time.process_time() - c0, time.perf_counter() - t0
+    summary = {
+        "env": path,
+        "task": env.spec.task,
+        "timesteps": res.config["num_timesteps"],
+        "trained_steps": res.history[-1][0] if res.history else 0,
+        "train_seconds": round(res.seconds, 2),
+        "train_cpu_seconds": round(res.cpu_seconds, 2),
+        "eval_seconds": round(eval_s, 2),
+        "eval_cpu_seconds": round(eval_cpu, 2),
+        "device": jax.devices()[0].device_kind,
+        "policy": pol_path,
+        "comparison": comparison,
+    }
+    report = dict(
+        summary,
+        train=res.config,
+        history=res.history[-5:],
+        episode_length=env.spec.episode_length,
+        env_dt=env.dt,
+    )
+    with open(os.path.join(out, "report.json"), "w") as f:
+        json.dump(_json_safe(report), f, indent=1)
+    with open(os.path.join(out, "report.md"), "w") as f:
+        f.write(
+            f"# {env.spec.task}: {path}\n\n{res.config['num_timesteps']} env steps, "
+            f"{res.seconds:.0f} s ({jax.devices()[0].device_kind}); {episodes} evaluation "
+            f"episodes of {env.spec.episode_length * env.dt:.0f} s, same starts and seas for "
+            "every driver.\n\n" + (report_table(comparison) if comparison else "")
+        )
+    summary["report"] = os.path.join(out, "report.json")
+    if not quiet:
+        print(json.dumps(_json_safe(summary)))
+    return summary

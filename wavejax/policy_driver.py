@@ -62,18 +62,44 @@ from wavejax.body import BodyState
 Array = jnp.ndarray
 
 OBS_NAMES = (
-    "speed_forward", "speed_right", "speed_up", "yaw_rate", "throttle", "turning",
-    "goal_sin", "goal_cos", "goal_distance", "after_sin", "after_cos", "after_distance",
-    "goal_velocity_forward", "goal_velocity_right",
-    "wave_height", "freeboard", "wave_slope_forward", "wave_slope_right",
-    "tilt_forward", "tilt_right",
-    "obstacle_clearance", "obstacle_sin", "obstacle_cos",
+    "speed_forward",
+    "speed_right",
+    "speed_up",
+    "yaw_rate",
+    "throttle",
+    "turning",
+    "goal_sin",
+    "goal_cos",
+    "goal_distance",
+    "after_sin",
+    "after_cos",
+    "after_distance",
+    "goal_velocity_forward",
+    "goal_velocity_right",
+    "wave_height",
+    "freeboard",
+    "wave_slope_forward",
+    "wave_slope_right",
+    "tilt_forward",
+    "tilt_right",
+    "obstacle_clearance",
+    "obstacle_sin",
+    "obstacle_cos",
 )
 OBS_SIZE = len(OBS_NAMES)
 ACTION_SIZE = 2  # throttle, turning
 
-__all__ = ["ObsSpec", "PolicyDriver", "OBS_NAMES", "OBS_SIZE", "ACTION_SIZE", "observe",
-           "targets", "fleet_actions", "heading_frame"]
+__all__ = [
+    "ObsSpec",
+    "PolicyDriver",
+    "OBS_NAMES",
+    "OBS_SIZE",
+    "ACTION_SIZE",
+    "observe",
+    "targets",
+    "fleet_actions",
+    "heading_frame",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,9 +142,19 @@ def _bearing(fwd: Array, right: Array, to: Array) -> tuple[Array, Array, Array]:
     return wm.dot(u, right), wm.dot(u, fwd), d
 
 
-def observe(spec: ObsSpec, body: BodyState, throttle: Array, turning: Array, goal: Array,
-            after: Array, goal_velocity: Array, layers: waves.Layers, t: Array,
-            sampling: waves.SamplingConfig, obstacles: shapes.Shapes | None) -> Array:
+def observe(
+    spec: ObsSpec,
+    body: BodyState,
+    throttle: Array,
+    turning: Array,
+    goal: Array,
+    after: Array,
+    goal_velocity: Array,
+    layers: waves.Layers,
+    t: Array,
+    sampling: waves.SamplingConfig,
+    obstacles: shapes.Shapes | None,
+) -> Array:
     """The observation ``[OBS_SIZE]`` of one boat (module docstring). ``goal``, ``after``,
     ``goal_velocity``: (x, z) ``[2]`` (m, m/s); ``throttle``/``turning``: the smoothed inputs
     (``DynamicsState``); ``layers`` and ``t`` (s): the sea this boat samples."""
@@ -149,28 +185,44 @@ def observe(spec: ObsSpec, body: BodyState, throttle: Array, turning: Array, goa
         s_obs = jnp.where(some, s_o, 0.0)
         c_obs = jnp.where(some, c_o, 0.0)
 
-    obs = jnp.stack([
-        wm.dot(vh, fwd) / spec.speed_scale,
-        wm.dot(vh, right) / spec.speed_scale,
-        v[1] / spec.speed_scale,
-        body.angular_velocity[1] / spec.yaw_rate_scale,
-        throttle, turning,
-        s_goal, c_goal, d_goal / (d_goal + ds),
-        s_after, c_after, d_after / (d_after + ds),
-        wm.dot(goal_velocity, fwd) / spec.speed_scale,
-        wm.dot(goal_velocity, right) / spec.speed_scale,
-        h[0] / spec.wave_scale,
-        (body.position[1] - h[0]) / spec.wave_scale,
-        (h[1] - h[2]) / (2.0 * r),
-        (h[3] - h[4]) / (2.0 * r),
-        wm.dot(up_h, fwd), wm.dot(up_h, right),
-        clear, s_obs, c_obs,
-    ]).astype(fdt)
+    obs = jnp.stack(
+        [
+            wm.dot(vh, fwd) / spec.speed_scale,
+            wm.dot(vh, right) / spec.speed_scale,
+            v[1] / spec.speed_scale,
+            body.angular_velocity[1] / spec.yaw_rate_scale,
+            throttle,
+            turning,
+            s_goal,
+            c_goal,
+            d_goal / (d_goal + ds),
+            s_after,
+            c_after,
+            d_after / (d_after + ds),
+            wm.dot(goal_velocity, fwd) / spec.speed_scale,
+            wm.dot(goal_velocity, right) / spec.speed_scale,
+            h[0] / spec.wave_scale,
+            (body.position[1] - h[0]) / spec.wave_scale,
+            (h[1] - h[2]) / (2.0 * r),
+            (h[3] - h[4]) / (2.0 * r),
+            wm.dot(up_h, fwd),
+            wm.dot(up_h, right),
+            clear,
+            s_obs,
+            c_obs,
+        ]
+    ).astype(fdt)
     return obs
 
 
-def targets(spec: ObsSpec, npc: drivers.NPCState, route: drivers.Route, position: Array,
-            target_position: Array, target_velocity: Array) -> tuple[Array, Array, Array]:
+def targets(
+    spec: ObsSpec,
+    npc: drivers.NPCState,
+    route: drivers.Route,
+    position: Array,
+    target_position: Array,
+    target_velocity: Array,
+) -> tuple[Array, Array, Array]:
     """``(goal [2], after [2], goal_velocity [2])`` of one NPC-like boat from its NPC state
     (module docstring). ``position``, ``target_*``: ``[3]`` world (the chase target's)."""
     xz = lambda v: jnp.stack([v[0], v[2]])  # noqa: E731
@@ -188,19 +240,32 @@ def targets(spec: ObsSpec, npc: drivers.NPCState, route: drivers.Route, position
     return goal, after, gvel
 
 
-def fleet_actions(driver: PolicyDriver, policy_params: Any, body: BodyState, throttle: Array,
-                  turning: Array, npc: drivers.NPCState, route: drivers.Route,
-                  target_position: Array, target_velocity: Array, layers: waves.Layers,
-                  layers_axis: int | None, t: Array, sampling: waves.SamplingConfig,
-                  obstacles: shapes.Shapes | None) -> tuple[Array, Array]:
+def fleet_actions(
+    driver: PolicyDriver,
+    policy_params: Any,
+    body: BodyState,
+    throttle: Array,
+    turning: Array,
+    npc: drivers.NPCState,
+    route: drivers.Route,
+    target_position: Array,
+    target_velocity: Array,
+    layers: waves.Layers,
+    layers_axis: int | None,
+    t: Array,
+    sampling: waves.SamplingConfig,
+    obstacles: shapes.Shapes | None,
+) -> tuple[Array, Array]:
     """The policy's ``(throttle [N], turning [N])`` for every boat of a fleet (the fleet masks
     them to the DRIVER_POLICY boats). Arguments carry a leading ``N`` axis, except ``layers``
     (``layers_axis``: None when shared), ``t``, ``policy_params`` and ``obstacles``."""
     spec = driver.spec
     goal, after, gvel = jax.vmap(lambda n, r, p, tp, tv: targets(spec, n, r, p, tp, tv))(
-        npc, route, body.position, target_position, target_velocity)
+        npc, route, body.position, target_position, target_velocity
+    )
     obs = jax.vmap(observe, in_axes=(None, 0, 0, 0, 0, 0, 0, layers_axis, None, None, None))(
-        spec, body, throttle, turning, goal, after, gvel, layers, t, sampling, obstacles)
+        spec, body, throttle, turning, goal, after, gvel, layers, t, sampling, obstacles
+    )
     act = jax.vmap(driver.apply, in_axes=(None, 0))(policy_params, obs)
     act = jnp.clip(jnp.nan_to_num(act.astype(body.position.dtype)), -1.0, 1.0)
     return act[:, 0], act[:, 1]
