@@ -46,12 +46,21 @@ def _loadavg() -> list[float] | None:
         return None
 
 
+# Process CPU seconds (all threads) of the last compile_fn call: on a shared host the wall time
+# of a compile measures the scheduler's share as much as the compiler.
+LAST_COMPILE_CPU_S = float("nan")
+
+
 def compile_fn(fn: Callable, *args, static_argnums=(), donate_argnums=()):
     """Return ``(compiled, seconds)`` for ``jit(fn)`` on these arguments."""
+    global LAST_COMPILE_CPU_S
+    c0 = time.process_time()
     t0 = time.perf_counter()
     compiled = jax.jit(fn, static_argnums=static_argnums,
                        donate_argnums=donate_argnums).lower(*args).compile()
-    return compiled, time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    LAST_COMPILE_CPU_S = time.process_time() - c0
+    return compiled, wall
 
 
 def time_compiled(compiled, *args, repeats: int = 5, warmup: int = 1) -> dict[str, float]:

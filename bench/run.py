@@ -87,6 +87,13 @@ def _setup_platform(device: str | None, dtype: str) -> None:
         os.environ.setdefault("JAX_PLATFORMS", "cuda")
     if dtype == "float64":
         os.environ["JAX_ENABLE_X64"] = "1"
+    # A compilation cache private to this invocation (and its children): the one-boat loader
+    # programs that every fleet build repeats compile once, while every timed rollout (a new
+    # shape or variant each) still compiles in full, so compile_s stays honest.
+    if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+        import tempfile
+
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="wavejax_bench_cache_")
 
 
 # ----------------------------------------------------------------------------- fleets
@@ -226,6 +233,7 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype) -> dict:
         return fleet.rollout(config, params, state, steps, outputs=OUTPUTS)
 
     compiled, compile_s = harness.compile_fn(run, params, state)
+    compile_cpu_s = harness.LAST_COMPILE_CPU_S
     timing = timed(compiled, (params, state), repeats)
     final, outs = compiled(params, state)
     finite = bool(jnp.all(jnp.isfinite(final.body.position)))
@@ -234,7 +242,8 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype) -> dict:
         "dtype": str(jnp.zeros((), dtype).dtype), **timing,
         "boat_steps_per_s": n * steps / timing["median_s"],
         "boat_steps_per_cpu_s": n * steps / timing["cpu_s_per_call"],
-        "compile_s": compile_s, "build_s": build_s, "finite": finite,
+        "compile_s": compile_s, "compile_cpu_s": compile_cpu_s, "build_s": build_s,
+        "finite": finite,
         "lod_overflow_max": int(np.max(np.asarray(outs["lod_overflow"]))),
         "collision_overflow_max": int(np.max(np.asarray(outs["collision_overflow"]))),
         "lod_capacity": int(config.lod_capacity),
