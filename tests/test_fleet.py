@@ -1,5 +1,6 @@
-"""The fleet step (SPEC §12) and `wavejax run` (SPEC §13): one program, traced once; no NaN over
-a long rollout; save and resume bit-exact; every trajectory array with its shape."""
+"""The fleet step (SPEC §12): one program, traced once for a mixed fleet, whose carry keeps its
+tree, shapes and dtypes. The long rollout, save and resume and the trajectory file are in
+test_fleet_long.py."""
 
 import os
 
@@ -77,7 +78,5 @@ def test_mixed_fleet_step_traced_once(small_scenario):
     assert int(s3.step) == 3
     assert np.all(np.isfinite(np.asarray(out3["position"])))
 
-
-def test_boats_override_rescales_counts(small_scenario):
-    _, _, state, _ = scenario.load(small_scenario, boats_override=40)
-    assert state.tier.shape == (40,)
+# `--boats` rescaling is checked through the command line in test_fleet_long.py (the 13-boat
+# rescale of the NPC fleet), which needs no extra compile of its own.

@@ -171,6 +171,14 @@ def test_trajectory_has_every_spec_array(runs):
     assert cfg["resolved"]["boats"] == n and cfg["resolved"]["steps"] == t
     assert cfg["name"] == "npc_fleet" and cfg["dt"] == 0.02
     dt = 0.02
+    # `--boats 13` keeps the explicit player and rescales the counts 400 / 300 / 299 to 12 boats
+    # in proportion (5, 4, 3): after one step each boat is still in its entry's spawn disk.
+    p0 = arrays["position"][0].astype(np.float64)[:, [0, 2]]
+    disks = [((0.0, 40.0), 260.0, range(1, 6)), ((-260.0, 0.0), 120.0, range(6, 10)),
+             ((240.0, 0.0), 140.0, range(10, 13))]
+    for centre, radius, boats in disks:
+        r = np.linalg.norm(p0[list(boats)] - np.asarray(centre), axis=-1)
+        assert np.all(r <= radius + 1.0), (centre, r)
     # T rows, no row for the initial state: row k is the state after step k + 1.
     np.testing.assert_allclose(arrays["time"], dt * np.arange(1, t + 1), rtol=1e-6)
     res, _ = trajectory.load_trajectory(runs["res.npz"])

@@ -505,24 +505,23 @@ step_jit = jax.jit(step, static_argnums=(0,))
 # ----------------------------------------------------------------------------- initial state
 
 
-@functools.partial(jax.jit, static_argnums=(0,))
-def _initial_result(config: FleetConfig, params: FleetParams, sea_state, bodies: BodyState,
-                    fstate) -> ForceResult:
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
+def _initial_result(dt: float, sampling, features, s_axis, l_axis, stats, layers, env,
+                    bodies: BodyState, fstate) -> ForceResult:
     """Every boat's ForceResult at its initial pose (water at t = 0, no pending forces).
 
-    Jitted at module level with ``config`` static, so that loading the same scenario again (a
-    resumed run, a test) reuses the compiled program instead of compiling a new closure; op-by-op
-    dispatch of the vmapped force computation would be very slow on the host."""
+    Jitted at module level and keyed only on what WaterForces reads (``dt``, the sampling
+    config, the force features, the batch axes) and the shapes, so that loading a scenario again
+    (a resumed run, a test), or another scenario with the same boats, reuses the compiled program
+    instead of compiling a new closure; op-by-op dispatch of the vmapped force computation would
+    be very slow on the host."""
     n = bodies.position.shape[0]
     fdt = bodies.position.dtype
-    stats, s_axis = _boat_axis(params.stats, n)
-    layers, l_axis = _layers_for(config, params, sea_state, bodies.position)
     zero_p = Pending.zeros((n,), fdt)
 
     def first(st, lay, b, fs, pend):
         res, _ = forces.compute_forces(st.hull, st.forces, st.filters, b, lay,
-                                       jnp.zeros((), fdt), fs, pend, config.dt, config.sampling,
-                                       params.env, config.features)
+                                       jnp.zeros((), fdt), fs, pend, dt, sampling, env, features)
         return res
 
     return jax.vmap(first, in_axes=(s_axis, l_axis, 0, 0, 0))(stats, layers, bodies, fstate,
@@ -543,7 +542,9 @@ def init_state(config: FleetConfig, params: FleetParams, bodies: BodyState, refe
     sea_state = sea.init_sea(reference, params.sea)
     fs0 = forces.init_force_state(ring_size, fdt)
     fstate = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), fs0)
-    last = _initial_result(config, params, sea_state, bodies, fstate)
+    layers, l_axis = _layers_for(config, params, sea_state, bodies.position)
+    last = _initial_result(config.dt, config.sampling, config.features, s_axis, l_axis, stats,
+                           layers, params.env, bodies, fstate)
     dyn = jax.vmap(dynamics.init_dynamics_state)(bodies)
     npc = jax.vmap(drivers.init_npc_state)(params.route)
     pst = jax.vmap(props.init_props, in_axes=(s_axis,))(stats.props) if s_axis == 0 else \
