@@ -442,24 +442,33 @@ def test_policy_drives_inside_a_mixed_fleet(trained):
     inp = fleet.no_inputs(2)
     s_a, _ = step(cfg_a, par_a, state, inp)
 
-    npc1 = _take_j(state.npc, 1)
-    goal, after, gvel = policy_driver.targets(
-        pol.spec, npc1, _take_j(params.route, 1), state.body.position[1], jnp.zeros(3), jnp.zeros(3)
-    )
-    obs = policy_driver.observe(
-        pol.spec,
-        _take_j(state.body, 1),
-        state.dynamics.throttle[1],
-        state.dynamics.turning[1],
-        goal,
-        after,
-        gvel,
-        waves.effective_layers(state.sea.active),
-        0.0,
-        config.sampling,
-        params.obstacles,
-    )
-    act = np.clip(np.asarray(pol.act(obs)), -1, 1)
+    def policy_input(state):
+        """Boat 1's observation from policy_driver's functions, and the policy's action."""
+        goal, after, gvel = policy_driver.targets(
+            pol.spec,
+            _take_j(state.npc, 1),
+            _take_j(params.route, 1),
+            state.body.position[1],
+            jnp.zeros(3),
+            jnp.zeros(3),
+        )
+        obs = policy_driver.observe(
+            pol.spec,
+            _take_j(state.body, 1),
+            state.dynamics.throttle[1],
+            state.dynamics.turning[1],
+            goal,
+            after,
+            gvel,
+            waves.effective_layers(state.sea.active),
+            jnp.zeros(()),
+            config.sampling,
+            params.obstacles,
+        )
+        return pol.act(obs)
+
+    # Jitted, as the fleet and the env compute it (one small program, not op-by-op dispatch).
+    act = np.clip(np.asarray(jax.jit(policy_input)(state)), -1, 1)
     assert np.all(np.isfinite(act)) and np.any(np.abs(act) > 1e-3)
     # The same config (policy attached, one compilation), boat 1 back on the NPC driver with
     # the policy's inputs given through the override.
