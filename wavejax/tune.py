@@ -68,10 +68,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wavejax import boats, curves, drivers, fleet, forces, sea, shapes, struct, waves
+from wavejax import boats, curves, drivers, dynamics, fleet, forces, sea, shapes, struct, waves
 from wavejax import collisions as coll
 from wavejax import math as wm
-from wavejax.body import BodyState
+from wavejax.body import BodyState, Pending
 from wavejax.io import config as cfgio
 
 Array = jnp.ndarray
@@ -332,7 +332,7 @@ def _set_curve_values(keys: Array, vals: Array, n: int, linear: bool) -> Array:
     return jnp.take(real, idx, axis=-2)
 
 
-# ----------------------------------------------------------------------------- normalised coordinates
+# ----------------------------------------------------------------------------- coordinates
 
 
 @struct.dataclass
@@ -391,14 +391,6 @@ def _apply(free: tuple[FreeParam, ...], stats: boats.BoatStats, x: dict) -> boat
             leaf = get_value(stats, p.key)
             stats = set_value(stats, p.key, x[p.key].astype(leaf.dtype))
     return stats
-
-
-def _read(free: tuple[FreeParam, ...], stats: boats.BoatStats) -> dict:
-    x = {}
-    for p in free:
-        v = get_value(stats, p.key)
-        x[p.key] = _curve_values(v.keys, p.curve_keys) if p.kind == "curve" else v
-    return x
 
 
 # ----------------------------------------------------------------------------- the world
@@ -599,7 +591,8 @@ def _metric(spec: MetricSpec, lanes: tuple[Lane, ...], outs: dict, stats: boats.
                 sig = jnp.degrees(_elevation(wm.forward(lane_out(i, "rotation"))))[w0:]
             dev = sig - jnp.mean(sig, axis=0)
             vals.append(_safe_sqrt(jnp.mean(dev * dev, axis=0)))
-        return jnp.mean(jnp.stack(vals), axis=0), extra
+        per_sea = jnp.stack(vals)  # [S, N]: the expectation over the random seas is its mean
+        return jnp.mean(per_sea, axis=0), {"per_sea": per_sea}
     if kind == "trajectory":
         ref_p, ref_q = refs["position"], refs["rotation"]  # [T, 3], [T, 4]
         p = lane_out(lane_i, "position")
@@ -667,6 +660,41 @@ class ProblemData:
     refs: tuple
 
 
+LEAN_STEP = True
+
+
+def tune_step(config: fleet.FleetConfig, params: fleet.FleetParams, state: fleet.FleetState,
+              throttle: Array, turning: Array) -> tuple[fleet.FleetState, dict[str, Array]]:
+    """:func:`wavejax.fleet.step` for a tuning world (:func:`make_world`: drivers ``none``, inputs
+    by override ``throttle``/``turning [N]``, no commands, no external forces, no LOD, no
+    collisions, manual applier): the sea step and the physics stage (BoatDynamics, water forces,
+    integrator), the same functions in the same order. The stages it leaves out do not move such
+    a boat (the NPC state machine's output is discarded by the override, props only animate), but
+    their gradients would be traced, transposed and compiled; leaving them out makes the
+    gradient program several times smaller. Same values as ``fleet.step`` (tested); the returned
+    state's ``npc``, ``props``, ``align`` and ``tier`` are carried unchanged."""
+    n_boats = state.tier.shape[0]
+    dt = config.dt
+    fdt = state.body.position.dtype
+    n = state.step
+    t = n.astype(fdt) * jnp.asarray(dt, fdt)
+    stats, s_axis = fleet._boat_axis(params.stats, n_boats)
+    ref = params.sea_point
+    sea_state = sea.sea_step(params.sea, state.sea, sea.no_commands(fdt), ref, params.areas, dt)
+    layers, l_axis = fleet._layers_for(config, params, sea_state, state.body.position)
+    zero = jnp.zeros((n_boats,), fdt)
+    dyn_inputs = dynamics.DynamicsInputs(
+        throttle=throttle.astype(fdt), turning=turning.astype(fdt), boost_thrust=zero,
+        boost_torque_reduction=zero, anchor=jnp.zeros((n_boats,), jnp.int32))
+    body, fstate, result, dyn = fleet._physics(
+        config, stats, s_axis, layers, l_axis, params, state.body, state.forces, state.last,
+        state.dynamics, dyn_inputs, Pending.zeros((n_boats,), fdt), t)
+    new = state.replace(step=n + 1, body=body, forces=fstate, last=result, dynamics=dyn,
+                        sea=sea_state)
+    return new, {"position": body.position, "rotation": body.rotation,
+                 "velocity": body.velocity, "angular_velocity": body.angular_velocity}
+
+
 def _run_lanes(structure: Structure, params: fleet.FleetParams, ld: LaneData) -> dict:
     config = structure.config
     n = structure.num_candidates
@@ -686,6 +714,9 @@ def _run_lanes(structure: Structure, params: fleet.FleetParams, ld: LaneData) ->
 
         def f(s, x):
             th, tu = x
+            if LEAN_STEP:
+                return tune_step(config, params, s, jnp.broadcast_to(th, (n,)),
+                                 jnp.broadcast_to(tu, (n,)))
             inp = base.replace(throttle=jnp.broadcast_to(th, (n,)),
                                turning=jnp.broadcast_to(tu, (n,)))
             s, out = fleet.step(config, params, s, inp)
@@ -711,7 +742,7 @@ def objective(structure: Structure, u: dict, data: ProblemData):
     params = data.params.replace(stats=stats)
     outs = _run_lanes(structure, params, data.lanes)
     vals, extras = [], []
-    for spec, ref in zip(structure.metrics, data.refs):
+    for spec, ref in zip(structure.metrics, data.refs, strict=True):
         v, e = _metric(spec, structure.lanes, outs, stats, structure.config.dt, ref)
         vals.append(v)
         extras.append(e)
@@ -738,7 +769,6 @@ class Problem:
     data: ProblemData
     u0: dict
     targets: tuple[Target, ...]
-    boat_names: tuple[str, ...] = ()
 
     # -- coordinates
     def decode(self, u: dict) -> dict:
@@ -767,9 +797,9 @@ class Problem:
         """The same problem with new target values (file units) and/or weights (no recompile)."""
         tg = list(self.targets)
         if values is not None:
-            tg = [dataclasses.replace(t, value=float(v)) for t, v in zip(tg, values)]
+            tg = [dataclasses.replace(t, value=float(v)) for t, v in zip(tg, values, strict=True)]
         if weights is not None:
-            tg = [dataclasses.replace(t, weight=float(w)) for t, w in zip(tg, weights)]
+            tg = [dataclasses.replace(t, weight=float(w)) for t, w in zip(tg, weights, strict=True)]
         val, scale, lin, quad = _target_arrays(tg, self.data.value.dtype)
         data = self.data.replace(value=val, scale=scale, linear=lin, quadratic=quad)
         return dataclasses.replace(self, data=data, targets=tuple(tg))
@@ -826,6 +856,12 @@ def _lane_for(target: Target, dt: float) -> tuple[list[Lane], dict[str, Any]]:
     return lanes, mopt
 
 
+def _calm(lane: Lane) -> bool:
+    """Whether a lane runs on flat water (no sea lanes; trajectories with ``sea: calm``)."""
+    return lane.kind in ("straight", "turn", "drop") or (
+        lane.kind == "trajectory" and lane.opt("sea", "calm") in (None, "calm"))
+
+
 def _profile_for(spec: Any, base_file: str | None) -> waves.WaveProfile:
     if spec in (None, "calm"):
         return waves.calm_profile()
@@ -845,8 +881,7 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
                   targets: Sequence[Target], *, num_candidates: int | None = None,
                   dt: float = 0.02, sampling: waves.SamplingConfig | None = None,
                   bounds: str = "project", chunk: int | None = None, dtype=None,
-                  base_file: str | None = None, recorded: dict | None = None,
-                  names: Sequence[str] = ()) -> Problem:
+                  base_file: str | None = None, recorded: dict | None = None) -> Problem:
     """Build a problem (host side; everything is validated here, nothing inside the trace).
 
     ``stats``: one BoatStats (replicated over ``num_candidates``, default 1) or a list (one per
@@ -1011,10 +1046,17 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
                         throttle=jnp.asarray(th, fdt), turning=jnp.asarray(tu, fdt),
                         profile=prof)
 
-    per_lane = [lane_data(ln, ex) for ln, ex in zip(lanes, lane_extra)]
+    per_lane = [lane_data(ln, ex) for ln, ex in zip(lanes, lane_extra, strict=True)]
     ld = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *per_lane)
 
     config, params = make_world(fs, n, dt, sampling, fdt)
+    if all(_calm(ln) for ln in lanes):
+        # Flat water: every sampling mode gives height 0, normal +Y and vertical velocity 0, so
+        # the wave push and the water-velocity drag are exactly 0: leave their samples out (the
+        # same dynamics, a much smaller program) and sample the height naively.
+        config = config.replace(features=forces.ForceFeatures(False, False, False),
+                                sampling=waves.SamplingConfig(height_iterations=0,
+                                                              normal_mode=waves.NORMAL_ANALYTIC))
     if chunk is not None and int(chunk) < 0:
         k = -1
     else:
@@ -1025,11 +1067,10 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
     data = ProblemData(params=params, lanes=ld, coords=coords, value=val, scale=sc, linear=lin,
                        quadratic=quad, refs=tuple(refs))
     u0 = _project(free_t, coords, _encode(free_t, coords, x0))
-    return Problem(structure=structure, data=data, u0=u0, targets=tuple(targets),
-                   boat_names=tuple(names))
+    return Problem(structure=structure, data=data, u0=u0, targets=tuple(targets))
 
 
-# ----------------------------------------------------------------------------- recorded trajectories
+# ----------------------------------------------------------------------------- recordings
 
 
 def load_recorded(path: str, boat: int = 0, steps: int | None = None,
@@ -1248,7 +1289,7 @@ class _LBFGSStepper:
         if hist:
             s, y = hist[-1]
             q = q * ((s @ y) / (y @ y))
-        for (s, y), a in zip(hist, reversed(alphas)):
+        for (s, y), a in zip(hist, reversed(alphas), strict=True):
             b = (y @ q) / (y @ s)
             q = q + s * (a - b)
         d = -q * self.mask
@@ -1462,7 +1503,8 @@ def report_dict(result: TuneResult) -> dict[str, Any]:
                    "upper": hi if math.isfinite(hi) else None, "transform": p.transform,
                    "before": np.asarray(vb[p.key][b], float).tolist(), "after": a.tolist(),
                    "within_bounds": bool(np.all(a >= lo - tol) and np.all(a <= hi + tol)),
-                   "at_bound": bool(np.any(np.abs(a - lo) <= tol) or np.any(np.abs(a - hi) <= tol))})
+                   "at_bound": bool(np.any(np.abs(a - lo) <= tol)
+                                    or np.any(np.abs(a - hi) <= tol))})
     return {"best_candidate": b, "candidates": pr.structure.num_candidates,
             "steps": result.steps, "seconds": round(result.seconds, 3),
             "loss_before": float(result.loss_before[b]), "loss_after": float(result.loss_after[b]),
@@ -1479,11 +1521,15 @@ def _fmt(x) -> str:
 
 
 def report_markdown(rep: dict) -> str:
-    lines = [f"# Tuning report", "",
+    lines = ["# Tuning report", "",
              f"{rep['candidates']} candidate(s), {rep['steps']} steps in {rep['seconds']:.1f} s; "
              f"best candidate {rep['best_candidate']}: loss {rep['loss_before']:.4g} → "
-             f"{rep['loss_after']:.4g}.", "",
-             "| target | unit | value | before | after | error before | error after | met |",
+             f"{rep['loss_after']:.4g}.", ""]
+    if rep["candidates"] > 1:
+        la = rep["loss_after_all"]
+        lines += ["Final loss per candidate: " + ", ".join(f"{x:.3g}" for x in la[:32])
+                  + (f", … ({len(la)} in all)" if len(la) > 32 else "") + ".", ""]
+    lines += ["| target | unit | value | before | after | error before | error after | met |",
              "|---|---|---|---|---|---|---|---|"]
     for t in rep["targets"]:
         if "error_after" in t:
@@ -1499,12 +1545,14 @@ def report_markdown(rep: dict) -> str:
                          f"{t['rotation_rms_before']:.4g} → {t['rotation_rms_after']:.4g} deg)")
             lines.append(f"| {t['target']} ({t['mode']}){extra} | {t['unit']} | — | "
                          f"{_fmt(t['before'])} | {_fmt(t['after'])} | — | — | — |")
-    lines += ["", "| parameter | unit | lower | upper | before | after | within bounds | at bound |",
+    lines += ["", "| parameter | unit | lower | upper | before | after | within bounds "
+                  "| at bound |",
               "|---|---|---|---|---|---|---|---|"]
     for p in rep["params"]:
         lines.append(f"| {p['key']} | {p['unit']} | {_fmt(p['lower'])} | {_fmt(p['upper'])} | "
                      f"{_fmt(p['before'])} | {_fmt(p['after'])} | "
-                     f"{'yes' if p['within_bounds'] else 'NO'} | {'yes' if p['at_bound'] else 'no'} |")
+                     f"{'yes' if p['within_bounds'] else 'NO'} | "
+                     f"{'yes' if p['at_bound'] else 'no'} |")
     lines += ["", "![loss](loss.png)", ""]
     return "\n".join(lines)
 
@@ -1539,8 +1587,10 @@ def write_outputs(result: TuneResult, out_dir: str, boat_file: str = "tuned_boat
     into ``out_dir``; returns their paths."""
     os.makedirs(out_dir, exist_ok=True)
     rep = report_dict(result)
-    paths = {"boat": os.path.join(out_dir, boat_file), "report": os.path.join(out_dir, "report.md"),
-             "json": os.path.join(out_dir, "report.json"), "plot": os.path.join(out_dir, "loss.png")}
+    paths = {"boat": os.path.join(out_dir, boat_file),
+             "report": os.path.join(out_dir, "report.md"),
+             "json": os.path.join(out_dir, "report.json"),
+             "plot": os.path.join(out_dir, "loss.png")}
     stats = result.best_stats()
     header = (f"Tuned by `wavejax tune {source}` (candidate {result.best}, loss "
               f"{rep['loss_before']:.4g} -> {rep['loss_after']:.4g}).\n"
