@@ -51,49 +51,59 @@ def table(rows: list[dict], cols: list[tuple[str, str]]) -> str:
 
 
 def fleet_tables(rows: list[dict]) -> str:
-    last: dict = {}
-    for r in rows:
-        if r.get("bench") == "fleet" and "error" not in r:
-            last[(r["variant"], r["n"])] = r
-        elif r.get("bench") == "peer":
-            last[(f"peer:{r['peer']}", r["n"])] = r
-    fl = [r for k, r in sorted(last.items(), key=lambda kv: (kv[0][0], kv[0][1]))
-          if not k[0].startswith("peer:")]
-    for r in fl:
+    """Every fleet measurement (repeats kept: on a shared host they differ), the peers each
+    against the work-unit row of its own invocation (the last one before it at the same N), and
+    each variant against the work-unit row nearest in time at the same N."""
+    fl = sorted((r for r in rows if r.get("bench") == "fleet" and "error" not in r),
+                key=lambda r: (r["variant"], r["n"], r["timestamp"]))
+    peers = [r for r in rows if r.get("bench") == "peer"]
+    for r in fl + peers:
         r["la1"] = (r.get("loadavg") or [None])[0]
-        r["mb"] = (r.get("bytes_per_boat") or 0) / 1e3 if r.get("bytes_per_boat") else None
+        r["mb"] = r["bytes_per_boat"] / 1e3 if r.get("bytes_per_boat") else None
+        r["time"] = r["timestamp"][11:16]
     out = [table(fl, [("variant", "variant"), ("N", "n"), ("K", "steps"),
                       ("boat-steps/s", "boat_steps_per_s"),
                       ("boat-steps per CPU-s", "boat_steps_per_cpu_s"),
                       ("cores busy", "cores_busy"), ("compile (s)", "compile_s"),
                       ("compile CPU (s)", "compile_cpu_s"), ("kB/boat", "mb"),
-                      ("device", "device_kind"), ("load (1 min)", "la1")])]
+                      ("device", "device_kind"), ("load (1 min)", "la1"), ("UTC", "time")])]
+    wu = [r for r in fl if r["variant"] == "work_unit"]
     pr = []
-    for (k, n), r in sorted(last.items(), key=lambda kv: (kv[0][1], kv[0][0])):
-        if k.startswith("peer:"):
-            wj = last.get(("work_unit", n))
-            pr.append({"peer": r["peer"], "n": n, "bs": r["boat_steps_per_s"],
-                       "bcs": r.get("boat_steps_per_cpu_s"),
-                       "wj": wj["boat_steps_per_s"] if wj else None,
-                       "ratio": wj["boat_steps_per_s"] / r["boat_steps_per_s"] if wj else None,
-                       "cratio": (wj["boat_steps_per_cpu_s"] / r["boat_steps_per_cpu_s"]
-                                  if wj and r.get("boat_steps_per_cpu_s") else None),
-                       "la1": (r.get("loadavg") or [None])[0]})
+    for r in sorted(peers, key=lambda r: (r["n"], r["timestamp"], r["peer"])):
+        before = [w for w in wu if w["n"] == r["n"] and w["timestamp"] <= r["timestamp"]]
+        wj = before[-1] if before else None
+        pr.append({"peer": r["peer"], "n": r["n"], "bs": r["boat_steps_per_s"],
+                   "bcs": r.get("boat_steps_per_cpu_s"),
+                   "wj": wj["boat_steps_per_s"] if wj else None,
+                   "ratio": wj["boat_steps_per_s"] / r["boat_steps_per_s"] if wj else None,
+                   "cratio": (wj["boat_steps_per_cpu_s"] / r["boat_steps_per_cpu_s"]
+                              if wj and r.get("boat_steps_per_cpu_s") else None),
+                   "la1": r["la1"], "time": r["time"]})
     if pr:
         out.append(table(pr, [("peer", "peer"), ("N", "n"), ("peer boat-steps/s", "bs"),
                               ("peer per CPU-s", "bcs"), ("wavejax boat-steps/s", "wj"),
                               ("wavejax / peer (wall)", "ratio"),
-                              ("wavejax / peer (CPU-s)", "cratio"), ("load", "la1")]))
+                              ("wavejax / peer (CPU-s)", "cratio"), ("load", "la1"),
+                              ("UTC", "time")]))
     rat = []
-    for (v, n), r in sorted(last.items()):
-        if v in ("analytic", "exact", "lod", "collisions", "mjx") and ("work_unit", n) in last:
-            b = last[("work_unit", n)]
-            rat.append({"v": v, "n": n, "w": r["boat_steps_per_s"] / b["boat_steps_per_s"],
-                        "c": r["boat_steps_per_cpu_s"] / b["boat_steps_per_cpu_s"]})
+    for r in fl:
+        same = [w for w in wu if w["n"] == r["n"]]
+        if r["variant"] == "work_unit" or not same:
+            continue
+        b = min(same, key=lambda w: abs(_secs(w["timestamp"]) - _secs(r["timestamp"])))
+        rat.append({"v": r["variant"], "n": r["n"], "w": r["boat_steps_per_s"] / b["boat_steps_per_s"],
+                    "c": r["boat_steps_per_cpu_s"] / b["boat_steps_per_cpu_s"],
+                    "t": f"{r['time']} / {b['time']}"})
     if rat:
         out.append(table(rat, [("variant / work_unit", "v"), ("N", "n"), ("wall", "w"),
-                               ("per CPU-s", "c")]))
+                               ("per CPU-s", "c"), ("UTC (variant / work unit)", "t")]))
     return "\n\n".join(out)
+
+
+def _secs(ts: str) -> float:
+    import datetime
+
+    return datetime.datetime.fromisoformat(ts).timestamp()
 
 
 def generic(rows: list[dict], keys: list[str]) -> str:

@@ -533,29 +533,37 @@ def plot(results_dir: Path, out_dir: Path) -> list[Path]:
         if not rows:
             continue
         device = f.stem[len("run_"):]
-        series: dict[str, dict[int, float]] = {}
-        kinds = set()
+        # wall and per-CPU-second figures side by side: on a shared host the first measures the
+        # scheduler's share as much as the program, the second the work (see docs/benchmarks.md)
+        series: dict[str, dict[int, tuple]] = {}
+        kinds, loads = set(), []
         for r in rows:
-            if r.get("bench") == "fleet":
+            if r.get("bench") == "fleet" and "error" not in r:
                 key = f"wavejax {r['variant']}"
             elif r.get("bench") == "peer":
                 key = f"{r['peer']} peer"
             else:
                 continue
             kinds.add(r.get("device_kind", ""))
-            series.setdefault(key, {})[int(r["n"])] = float(r["boat_steps_per_s"])  # last wins
-        fig, ax = plt.subplots(figsize=(7, 4.5))
-        for key, pts in sorted(series.items()):
-            ns = sorted(pts)
-            ax.plot(ns, [pts[n] for n in ns], marker="o", label=key,
-                    linestyle="--" if "peer" in key else "-")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("fleet size N (boats)")
-        ax.set_ylabel("boat-steps per second")
-        ax.set_title(f"wavejax work unit, {device}: {', '.join(sorted(k for k in kinds if k))}")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
+            if r.get("loadavg"):
+                loads.append(r["loadavg"][0])
+            series.setdefault(key, {})[int(r["n"])] = (  # last wins
+                float(r["boat_steps_per_s"]), float(r.get("boat_steps_per_cpu_s") or "nan"))
+        fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
+        for j, (ax, what) in enumerate(zip(axes, ("wall clock", "per CPU-second (all threads)"))):
+            for key, pts in sorted(series.items()):
+                ns = sorted(pts)
+                ax.plot(ns, [pts[n][j] for n in ns], marker="o", label=key,
+                        linestyle="--" if "peer" in key else "-")
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_xlabel("fleet size N (boats)")
+            ax.set_title(f"boat-steps/s, {what}")
+            ax.grid(True, which="both", alpha=0.3)
+        axes[0].set_ylabel("boat-steps per second")
+        axes[1].legend(fontsize=8)
+        load = f", load average {min(loads):.1f}-{max(loads):.1f}" if loads else ""
+        fig.suptitle(f"{device}: {', '.join(sorted(k for k in kinds if k))}{load}")
         fig.tight_layout()
         path = out_dir / f"boat_steps_{device}.png"
         fig.savefig(path, dpi=120)
