@@ -285,7 +285,9 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
         slot = params.chase_slot
         has_target = slot >= 0
         tgt_idx = params.chase_boats[jnp.maximum(slot, 0)]
-        tgt_pos = body.position[tgt_idx]
+        # The T targets' positions, gathered once and then read per boat (the values of
+        # body.position[tgt_idx]): on a sharded fleet only T rows cross devices, not N.
+        tgt_pos = body.position[params.chase_boats][jnp.maximum(slot, 0)]
         if config.navigation:
             view = navigation.nav_view(params.nav_grid, params.nav_route_fields, chase,
                                        params.route_index, jnp.maximum(slot, 0))
