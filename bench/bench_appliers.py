@@ -20,7 +20,10 @@ shared: the wall time depends on the load). Rows are printed as a table and appe
 lines to ``bench/results/appliers.jsonl``.
 
 XLA flags: ``--xla_cpu_multi_thread_eigen=false`` is added (LIBRARY-NOTES: vmapped ``mjx.step``
-hung at random at N ≥ 4,096 on this CPU without it); it applies to every row alike.
+hung at random at N ≥ 4,096 on this CPU without it); it applies to every row alike. Here the
+MJX rows at 10,000 boats still deadlocked on two cores with it (every XLA worker idle, the host
+waiting in ``block_until_ready``); they were run pinned to one core (``taskset -c 0``), which the
+rows record as ``cores_used``.
 
     JAX_PLATFORMS=cpu python bench/bench_appliers.py [--sizes 1000 10000] [--steps 10]
 """
@@ -40,7 +43,6 @@ import dataclasses  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 
-import jax  # noqa: E402
 import yaml  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -92,7 +94,8 @@ def bench_one(applier: str, collisions: bool, boats: int, steps: int, repeats: i
     row = dict(bench="appliers", applier=applier, collisions=bool(collisions), boats=n,
                steps=steps, dtype="float32", load_s=load_s, compile_s=compile_s, **timing,
                boat_steps_per_s=n * steps / timing["median_s"], cpu_s=cpu_s,
-               load_avg=os.getloadavg()[0], obstacles=3, lod=False)
+               load_avg=os.getloadavg()[0], cores_used=len(os.sched_getaffinity(0)),
+               obstacles=3, lod=False)
     if config.mjx is not None:
         row["mjx_options"] = dataclasses.asdict(config.mjx.options)
         row["mjx_contact_slots"] = config.mjx.ncon
