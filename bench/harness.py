@@ -102,6 +102,6 @@ def print_table(rows: list[dict[str, Any]], columns: list[str]) -> None:
     cells = [[fmt(r.get(c, "")) for c in columns] for r in rows]
     widths = [max(len(c), *(len(x[i]) for x in cells)) if cells else len(c)
               for i, c in enumerate(columns)]
-    print("  ".join(c.rjust(w) for c, w in zip(columns, widths)))
+    print("  ".join(c.rjust(w) for c, w in zip(columns, widths, strict=True)))
     for x in cells:
-        print("  ".join(v.rjust(w) for v, w in zip(x, widths)))
+        print("  ".join(v.rjust(w) for v, w in zip(x, widths, strict=True)))

@@ -662,7 +662,7 @@ def _push_pipeline(p: Params, s: State, raw_f, raw_t, hdg):
     if p.angle_enabled:
         dot = np.sum(hdg * _normalize(cl_f), axis=-1)
         done = np.zeros(n_b, bool)
-        for lo, hi, m in zip(p.band_min, p.band_max, p.band_mult):
+        for lo, hi, m in zip(p.band_min, p.band_max, p.band_mult, strict=True):
             hit = ~done & (lo <= dot) & (dot <= hi)
             mult = np.where(hit, m, mult)
             done |= hit

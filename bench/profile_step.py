@@ -86,10 +86,10 @@ def stage_functions(config, params, state, inputs):
     """``[(name, compiled, args, compile_s)]``: the step's stages as separate jitted functions,
     chained on real data. Every array (params, state, the time) is an argument, never a
     captured constant, so XLA cannot fold what the real step cannot."""
+    import harness
     import jax
     import jax.numpy as jnp
 
-    import harness
     from wavejax import applier as app
     from wavejax import collisions as coll
     from wavejax import drivers, dynamics, forces, lod, props, sea, waves
@@ -220,10 +220,10 @@ def main(argv=None) -> int:
     elif args.device == "gpu":
         os.environ.setdefault("JAX_PLATFORMS", "cuda")
 
-    import jax
-
     import harness
+    import jax
     import run as bench_run
+
     from wavejax import fleet
 
     n = args.boats
@@ -240,31 +240,37 @@ def main(argv=None) -> int:
                                          **progs, **bench_run.env_row()})
 
     rows = []
-    t_full = harness.time_compiled(step_c, params, state, inputs, repeats=args.repeats)
+    t_full = bench_run.timed(step_c, (params, state, inputs), args.repeats)
     ro_compile = progs["rollout_backend_compile_s"]
-    t_ro = harness.time_compiled(ro, params, state, repeats=max(5, args.repeats // 2))
+    t_ro = bench_run.timed(ro, (params, state), max(5, args.repeats // 2))
     per_step_ro = t_ro["median_s"] / args.steps
+    cpu_step_ro = t_ro["cpu_s_per_call"] / args.steps
     rows.append({"stage": "full step (jit, one call)", "ms": 1e3 * t_full["median_s"],
-                 "compile_s": step_compile})
+                 "cpu_ms": 1e3 * t_full["cpu_s_per_call"], "compile_s": step_compile})
     rows.append({"stage": f"full step (in a {args.steps}-step rollout)", "ms": 1e3 * per_step_ro,
-                 "compile_s": ro_compile})
-    total = 0.0
+                 "cpu_ms": 1e3 * cpu_step_ro, "compile_s": ro_compile})
+    total = total_cpu = 0.0
     for name, c, fargs, comp in stage_functions(config, params, state, inputs):
-        tm = harness.time_compiled(c, *fargs, repeats=args.repeats)
-        rows.append({"stage": name, "ms": 1e3 * tm["median_s"], "compile_s": comp})
+        tm = bench_run.timed(c, fargs, args.repeats)
+        rows.append({"stage": name, "ms": 1e3 * tm["median_s"],
+                     "cpu_ms": 1e3 * tm["cpu_s_per_call"], "compile_s": comp})
         if not name.startswith("  "):
             total += tm["median_s"]
-    rows.append({"stage": "sum of the stages", "ms": 1e3 * total, "compile_s": 0.0})
+            total_cpu += tm["cpu_s_per_call"]
+    rows.append({"stage": "sum of the stages", "ms": 1e3 * total, "cpu_ms": 1e3 * total_cpu,
+                 "compile_s": 0.0})
     samp = next(r for r in rows if r["stage"].startswith("  water"))
     frc = next(r for r in rows if r["stage"].startswith("forces"))
     rows.insert(rows.index(frc) + 1, {"stage": "  forces excl. sampling",
-                                      "ms": frc["ms"] - samp["ms"], "compile_s": 0.0})
+                                      "ms": frc["ms"] - samp["ms"],
+                                      "cpu_ms": frc["cpu_ms"] - samp["cpu_ms"], "compile_s": 0.0})
     for r in rows:
-        r["pct_of_step"] = 100.0 * r["ms"] / (1e3 * per_step_ro)
+        r["pct_of_step_cpu"] = 100.0 * r["cpu_ms"] / (1e3 * cpu_step_ro)
         r["boat_steps_per_s"] = n / (r["ms"] * 1e-3) if r["ms"] > 0 else float("inf")
         harness.record(f"profile_{device}", {"bench": "stage", "variant": args.variant, "n": n,
                                              **r, **bench_run.env_row()})
-    harness.print_table(rows, ["stage", "ms", "pct_of_step", "boat_steps_per_s", "compile_s"])
+    harness.print_table(rows, ["stage", "ms", "cpu_ms", "pct_of_step_cpu", "boat_steps_per_s",
+                               "compile_s"])
 
     if args.trace:
         with jax.profiler.trace(args.trace):

@@ -1,4 +1,4 @@
-"""Markdown tables of the JSON lines in bench/results/ (for docs/benchmarks.md and docs/sharding.md).
+"""Markdown tables of the JSON lines in bench/results/ (docs/benchmarks.md, docs/sharding.md).
 
     python bench/report.py [--results bench/results] [--since 2026-12-14T02:00]
 
@@ -91,7 +91,8 @@ def fleet_tables(rows: list[dict]) -> str:
         if r["variant"] == "work_unit" or not same:
             continue
         b = min(same, key=lambda w: abs(_secs(w["timestamp"]) - _secs(r["timestamp"])))
-        rat.append({"v": r["variant"], "n": r["n"], "w": r["boat_steps_per_s"] / b["boat_steps_per_s"],
+        rat.append({"v": r["variant"], "n": r["n"],
+                    "w": r["boat_steps_per_s"] / b["boat_steps_per_s"],
                     "c": r["boat_steps_per_cpu_s"] / b["boat_steps_per_cpu_s"],
                     "t": f"{r['time']} / {b['time']}"})
     if rat:

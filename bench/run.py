@@ -217,11 +217,11 @@ def auto_steps(n: int) -> int:
 
 def measure(variant: str, n: int, steps: int, repeats: int, dtype) -> dict:
     """Build, compile and time one (variant, N); returns the JSON row."""
+    import harness
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    import harness
     from wavejax import fleet
 
     t0 = time.perf_counter()
@@ -403,13 +403,12 @@ def accuracy_modes():
 
 
 def run_accuracy(args, device: str) -> list[dict]:
+    import harness
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    import harness
     from wavejax import waves
-
     from wavejax.io import config as cfgio
     from wavejax.io import scenario
 
@@ -495,9 +494,9 @@ def run_accuracy(args, device: str) -> list[dict]:
 
 def measure_sampling(mode_row: dict, n: int, steps: int, repeats: int) -> dict:
     """The work unit's whole step with the sampling mode of an accuracy row."""
+    import harness
     import jax
 
-    import harness
     from wavejax import fleet, waves
 
     config, params, state, _ = build_fleet("work_unit", n)
@@ -550,7 +549,8 @@ def plot(results_dir: Path, out_dir: Path) -> list[Path]:
             series.setdefault(key, {})[int(r["n"])] = (  # last wins
                 float(r["boat_steps_per_s"]), float(r.get("boat_steps_per_cpu_s") or "nan"))
         fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
-        for j, (ax, what) in enumerate(zip(axes, ("wall clock", "per CPU-second (all threads)"))):
+        whats = ("wall clock", "per CPU-second (all threads)")
+        for j, (ax, what) in enumerate(zip(axes, whats, strict=True)):
             for key, pts in sorted(series.items()):
                 ns = sorted(pts)
                 ax.plot(ns, [pts[n][j] for n in ns], marker="o", label=key,
@@ -614,10 +614,9 @@ def main(argv=None) -> int:
         return 0
 
     _setup_platform(args.device, args.dtype)
+    import harness
     import jax
     import jax.numpy as jnp
-
-    import harness
 
     dtype = jnp.float64 if args.dtype == "float64" else jnp.float32
     platform = jax.devices()[0].platform
@@ -736,8 +735,8 @@ def summary(rows: list[dict]) -> None:
                                          "wavejax_boat_steps_per_s", "ratio", "ratio_per_cpu_s"])
     for n in sorted({r["n"] for r in fleet_rows}):
         if ("lod", n) in by and ("work_unit", n) in by:
-            print(f"LOD 90 % cheap / all full at N={n}: "
-                  f"{by[('lod', n)]['boat_steps_per_s'] / by[('work_unit', n)]['boat_steps_per_s']:.2f}x")
+            ratio = by[("lod", n)]["boat_steps_per_s"] / by[("work_unit", n)]["boat_steps_per_s"]
+            print(f"LOD 90 % cheap / all full at N={n}: {ratio:.2f}x")
     worst = max(r["compile_s"] for r in fleet_rows)
     print(f"longest compile: {worst:.1f} s (target ≤ {TARGETS['compile_s']:.0f} s)")
 

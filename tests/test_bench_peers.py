@@ -1,13 +1,13 @@
 """The benchmark peers compute what they claim (bench/numpy_peer.py, bench/mujoco_peer.py).
 
 The NumPy peer is checked against ``wavejax.fleet.step`` from the same initial state (a small
-work-unit fleet from the scenario loader), step by step: positions, rotations, velocities,
-forces, torques, submerged ratios and the NPC inputs. In float64 the two programs must agree to
-round-off (they evaluate the same formulas; wavejax splits phases into tiles, the peer does not,
-which changes the rounding only). In float32 the tolerances follow from float32 rounding: a boat's
-vertical force is a sum of ~1e4 N terms (rounding ~1e-3 N each), and a height difference of
-~1e-5 m between the tiled and the naive phase moves buoyancy by 19.62 · 1000 N/m · 1e-5 m / 8
-probes ≈ 0.03 N per probe; the positions integrate those forces for a few steps.
+work-unit fleet from the scenario loader), step by step in float32: positions, rotations,
+velocities, forces, torques, submerged ratios and the NPC inputs. The tolerances follow from
+float32 rounding: a boat's vertical force is a sum of ~1e4 N terms (rounding ~1e-3 N each), and a
+height difference of ~1e-5 m between the tiled and the naive phase moves buoyancy by
+19.62 · 1000 N/m · 1e-5 m / 8 probes ≈ 0.03 N per probe; the positions integrate those forces for
+a few steps. In float64 the initial WaterForces (which the loader computes anyway) must agree to
+round-off: the same formulas, rounded differently only where wavejax tiles the phases.
 """
 
 import os
@@ -23,6 +23,7 @@ if BENCH not in sys.path:
 
 import numpy_peer  # noqa: E402
 import run as bench_run  # noqa: E402
+
 from wavejax import fleet, waves  # noqa: E402
 from wavejax.io import scenario  # noqa: E402
 
@@ -144,7 +145,8 @@ def test_tiled_fleet_matches_the_loader(loaded32):
     config, params, state, info = bench_run.build_fleet("work_unit", N_BOATS)
     l_config, l_params, l_state, _ = loaded32
     assert config == l_config
-    for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(l_params)):
+    for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(l_params),
+                    strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert jax.tree_util.tree_structure(state) == jax.tree_util.tree_structure(l_state)
     r = np.linalg.norm(np.asarray(state.body.position)[:, [0, 2]], axis=-1)
