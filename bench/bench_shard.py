@@ -10,7 +10,8 @@ density). For each device count D it is placed on a 1-D mesh of the first D devi
 real boats are counted), a rollout of K steps (``shard.sharded_rollout``) is compiled apart
 (``lower(...).compile()``, the compile time), one warm-up call is discarded and the median of
 ``--repeats`` calls, each ended by ``block_until_ready``, gives ``boat-steps/s = N · K /
-median``. ``unsharded`` is the plain ``fleet.rollout`` on device 0, the baseline of D = 1.
+median``; three more calls give the process CPU time per boat-step (``cpu_us_per_boat_step``).
+``unsharded`` is the plain ``fleet.rollout`` on device 0, the baseline of D = 1.
 
 Strong scaling at a fixed N: ``speedup = rate(D) / rate(D0)`` and ``efficiency = speedup · D0 /
 D``, D0 the smallest device count measured at that size (1 unless it did not fit). A row is
@@ -50,8 +51,11 @@ def _setup_platform(device: str | None, cpu_devices: int) -> None:
         os.environ.setdefault("JAX_PLATFORMS", "cuda")
     if device == "cpu" or (device is None and os.environ.get("JAX_PLATFORMS") == "cpu"):
         flag = f"--xla_force_host_platform_device_count={cpu_devices}"
-        flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
-                 if not f.startswith("--xla_force_host_platform_device_count")]
+        flags = [
+            f
+            for f in os.environ.get("XLA_FLAGS", "").split()
+            if not f.startswith("--xla_force_host_platform_device_count")
+        ]
         os.environ["XLA_FLAGS"] = " ".join(flags + [flag])
 
 
@@ -76,41 +80,81 @@ def measure(config, params, state, n: int, devices: int, steps: int, repeats: in
 
         def run(p, s):
             return shard.sharded_rollout(config, p, s, steps, outputs=OUTPUTS, mesh=mesh)
+
     jax.block_until_ready((p, s))
     place_s = time.perf_counter() - t0
     compiled, compile_s = harness.compile_fn(run, p, s)
     timing = harness.time_compiled(compiled, p, s, repeats=repeats, warmup=1)
+    # Process CPU time of the same calls: on CPU it tells extra work (replicated parts of the
+    # partitioned program) from waiting (devices that share cores wait for one another).
+    c0 = time.process_time()
+    for _ in range(3):
+        jax.block_until_ready(compiled(p, s))
+    cpu_s = (time.process_time() - c0) / 3
     final, outs = compiled(p, s)
     finite = bool(jnp.all(jnp.isfinite(final.body.position)))
-    row = {"bench": "shard", "n": n, "devices": devices,
-           "mode": "unsharded" if devices == 0 else "sharded",
-           "padded_n": shard.num_boats(s), "steps": steps, **timing,
-           "boat_steps_per_s": n * steps / timing["median_s"],
-           "compile_s": compile_s, "place_s": place_s, "finite": finite,
-           "collision_overflow_max": int(np.max(np.asarray(outs["collision_overflow"]))),
-           "dtype": str(state.body.position.dtype)}
+    row = {
+        "bench": "shard",
+        "n": n,
+        "devices": devices,
+        "mode": "unsharded" if devices == 0 else "sharded",
+        "padded_n": shard.num_boats(s),
+        "steps": steps,
+        **timing,
+        "boat_steps_per_s": n * steps / timing["median_s"],
+        "cpu_s": cpu_s,
+        "cpu_us_per_boat_step": 1e6 * cpu_s / (n * steps),
+        "compile_s": compile_s,
+        "place_s": place_s,
+        "finite": finite,
+        "collision_overflow_max": int(np.max(np.asarray(outs["collision_overflow"]))),
+        "dtype": str(state.body.position.dtype),
+    }
     del compiled, final, outs, p, s
     return row
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--device", choices=("cpu", "gpu"), default=None,
-                    help="JAX platform (default: whatever JAX picks)")
-    ap.add_argument("--devices", type=int, nargs="+", default=list(DEVICE_COUNTS),
-                    help="device counts to measure (those beyond the machine's are skipped)")
-    ap.add_argument("--cpu-devices", type=int, default=8,
-                    help="forced CPU devices (--device cpu)")
-    ap.add_argument("--sizes", type=int, nargs="+", default=None,
-                    help=f"fleet sizes (default CPU {list(CPU_SIZES)}, GPU {list(GPU_SIZES)})")
-    ap.add_argument("--variants", nargs="+", default=["work_unit", "collisions"],
-                    help="bench/run.py variants (default: work_unit collisions)")
-    ap.add_argument("--steps", type=int, default=0,
-                    help="steps per timed call (default: bench/run.py's clip(2e6 / N, 2, 100))")
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--device",
+        choices=("cpu", "gpu"),
+        default=None,
+        help="JAX platform (default: whatever JAX picks)",
+    )
+    ap.add_argument(
+        "--devices",
+        type=int,
+        nargs="+",
+        default=list(DEVICE_COUNTS),
+        help="device counts to measure (those beyond the machine's are skipped)",
+    )
+    ap.add_argument("--cpu-devices", type=int, default=8, help="forced CPU devices (--device cpu)")
+    ap.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        default=None,
+        help=f"fleet sizes (default CPU {list(CPU_SIZES)}, GPU {list(GPU_SIZES)})",
+    )
+    ap.add_argument(
+        "--variants",
+        nargs="+",
+        default=["work_unit", "collisions"],
+        help="bench/run.py variants (default: work_unit collisions)",
+    )
+    ap.add_argument(
+        "--steps",
+        type=int,
+        default=0,
+        help="steps per timed call (default: bench/run.py's clip(2e6 / N, 2, 100))",
+    )
     ap.add_argument("--repeats", type=int, default=5, help="timed calls per figure (≥ 5)")
-    ap.add_argument("--no-baseline", action="store_true",
-                    help="skip the unsharded fleet.rollout baseline")
+    ap.add_argument(
+        "--no-baseline", action="store_true", help="skip the unsharded fleet.rollout baseline"
+    )
     ap.add_argument("--tag", default="", help="suffix of the results file name")
     args = ap.parse_args(argv)
 
@@ -126,15 +170,28 @@ def main(argv=None) -> int:
     counts = [d for d in args.devices if d <= jax.device_count()]
     skipped = [d for d in args.devices if d > jax.device_count()]
     env = harness.environment()
-    print(f"device {env['device_kind']} ({env['platform']} x{env['device_count']}), jax "
-          f"{env['jax']}, XLA_FLAGS={env['xla_flags']!r}, load average {env_row().get('loadavg')}")
+    print(
+        f"device {env['device_kind']} ({env['platform']} x{env['device_count']}), jax "
+        f"{env['jax']}, XLA_FLAGS={env['xla_flags']!r}, load average {env_row().get('loadavg')}"
+    )
     if skipped:
         print(f"skipping device counts {skipped}: only {jax.device_count()} devices")
     if args.repeats < 5:
         print(f"note: --repeats {args.repeats} is below the protocol's 5")
     name = f"shard_{device}"
-    cols = ["variant", "n", "mode", "devices", "steps", "boat_steps_per_s", "median_s",
-            "speedup", "efficiency", "compile_s"]
+    cols = [
+        "variant",
+        "n",
+        "mode",
+        "devices",
+        "steps",
+        "boat_steps_per_s",
+        "median_s",
+        "speedup",
+        "efficiency",
+        "cpu_us_per_boat_step",
+        "compile_s",
+    ]
     rows = []
     for variant in args.variants:
         for n in sorted(sizes):
@@ -151,8 +208,17 @@ def main(argv=None) -> int:
                 except Exception as exc:  # noqa: BLE001 - e.g. out of memory on one device
                     msg = f"{type(exc).__name__}: {str(exc)[:300]}"
                     print(f"{variant} N={n} D={d}: failed: {msg}")
-                    harness.record(name, {"bench": "shard", "variant": variant, "n": n,
-                                          "devices": d, "error": msg, **env_row()})
+                    harness.record(
+                        name,
+                        {
+                            "bench": "shard",
+                            "variant": variant,
+                            "n": n,
+                            "devices": d,
+                            "error": msg,
+                            **env_row(),
+                        },
+                    )
                     continue
                 row["variant"] = variant
                 if d > 0:
