@@ -87,7 +87,9 @@ def main(argv=None) -> int:
                "s_per_grad_step": t["median_s"], "min_s": t["min_s"], "repeats": t["repeats"],
                "boat_steps_per_grad_step": bsteps,
                "us_per_boat_step": 1e6 * t["median_s"] / bsteps,
-               "temp_bytes": temp_bytes(compiled), "peak_device_bytes": harness.peak_memory_bytes()}
+               "temp_bytes": temp_bytes(compiled), "peak_device_bytes": harness.peak_memory_bytes(),
+               "load_avg_1m": os.getloadavg()[0],
+               "step_fn": "tune.tune_step" if tune.LEAN_STEP else "fleet.step"}
         rows.append(row)
         harness.record("tune", row)
         print(f"{n} candidates: {t['median_s']:.3f} s per gradient step "

@@ -27,8 +27,9 @@ target kind        unit        test ("lane") and measurement
 =================  ==========  ===============================================================
 
 Every test of a problem is one *lane*; the lanes run as a ``lax.scan`` over one fleet rollout
-(:func:`wavejax.fleet.step` scanned), and every candidate boat is one boat of that fleet (the
-fleet axis carries the candidates: N boats, each with its own stats, no collisions). So a
+(:func:`tune_step`, the sea and physics stages of :func:`wavejax.fleet.step`, scanned), and every
+candidate boat is one boat of that fleet (the fleet axis carries the candidates: N boats, each
+with its own stats, no collisions). So a
 problem traces and compiles one program, whatever its number of targets, candidates or seas; new
 target values, weights, bounds, starting stats or recorded trajectories never recompile (they are
 traced data); new free keys, target kinds, lane durations, ``dt`` or the candidate count do.
