@@ -473,8 +473,12 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     wcap = max([len(routes[r][0]) for r in route_list] + [1])
     route_objs = {r: drivers.make_route(routes[r][0], routes[r][1], wcap, fdt) for r in route_list}
     empty_route = drivers.make_route(np.zeros((0, 2)), False, wcap, fdt)
-    per_boat_routes = [route_objs[r] if r else empty_route for r in route_names]
-    route = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *per_boat_routes)
+    # The distinct routes stacked on the host, then gathered per boat: a jnp.stack of N routes
+    # compiles one N-operand concatenate per leaf (6.5 minutes of XLA compile at 10,000 boats).
+    uniq = [route_objs[r] for r in route_list] + [empty_route]
+    which = np.asarray([route_list.index(r) if r else len(route_list) for r in route_names])
+    route = jax.tree_util.tree_map(
+        lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])[which]), *uniq)
     route_index = jnp.asarray([route_list.index(r) if r else 0 for r in route_names], jnp.int32)
     chase_boats_list = sorted({c for c in chase_t if c is not None})
     chase_slot = jnp.asarray([chase_boats_list.index(c) if c is not None else -1 for c in chase_t],
