@@ -12,54 +12,19 @@
   the cheap tiers' zero forces and finite-difference velocities.
 """
 
-import heapq
-import math
 import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_navigation import dijkstra  # the float64 reference of the distance fields
 
 from wavejax import cli, drivers, fleet
 from wavejax.io import scenario, trajectory
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NPC_FLEET = os.path.join(ROOT, "configs", "scenarios", "npc_fleet.yaml")
-SQ2 = math.sqrt(2.0)
-
-
-def dijkstra(blocked, goal_ij, cell):
-    """Float64 shortest 8-neighbour paths (straight ``cell``, diagonal ``cell·√2``) over free
-    cells with the no-corner-cutting rule; the goal cell is passable even when blocked."""
-    h, w = blocked.shape
-    free = ~blocked
-    passable = free.copy()
-    passable[goal_ij] = True
-    dist = np.full((h, w), np.inf)
-    dist[goal_ij] = 0.0
-    pq = [(0.0, goal_ij)]
-    while pq:
-        d, (i, j) = heapq.heappop(pq)
-        if d > dist[i, j]:
-            continue
-        for di in (-1, 0, 1):
-            for dj in (-1, 0, 1):
-                if di == dj == 0:
-                    continue
-                ni, nj = i + di, j + dj
-                if not (0 <= ni < h and 0 <= nj < w) or not passable[ni, nj]:
-                    continue
-                if di and dj:
-                    if not (free[i + di, j] and free[i, j + dj]):
-                        continue
-                    cost = cell * SQ2
-                else:
-                    cost = cell
-                if d + cost < dist[ni, nj]:
-                    dist[ni, nj] = d + cost
-                    heapq.heappush(pq, (d + cost, (ni, nj)))
-    return dist
 
 
 def test_rollout_1000_boats_1000_steps_no_nan():
