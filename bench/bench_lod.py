@@ -59,16 +59,13 @@ def build(n: int, capacity: int, seed: int = 0):
     """``(config, params, state)`` of the LOD fleet with ``n`` boats (LOD on, ``capacity``).
 
     The scenario is loaded with one boat and its per-boat parameters tiled to N (every boat is the
-    same type; the loader's per-boat Python loop is slow beyond ~10^4 boats)."""
+    same type)."""
     import json
 
-    import jax
-    import jax.numpy as jnp
+    import harness
     import numpy as np
 
     from wavejax import fleet, forces, lod
-    from wavejax import math as wm
-    from wavejax.body import BodyState
     from wavejax.io import config as cfgio
     from wavejax.io import scenario
 
@@ -90,15 +87,7 @@ def build(n: int, capacity: int, seed: int = 0):
     yaw = rng.uniform(-np.pi, np.pi, n)
     fdt = state1.body.position.dtype
 
-    def tile(x):
-        return jnp.asarray(np.repeat(np.asarray(x)[:1], n, axis=0))
-
-    params = params.replace(driver=tile(params.driver), route=jax.tree_util.tree_map(
-        tile, params.route), route_index=tile(params.route_index),
-        chase_slot=tile(params.chase_slot), tracks=jax.tree_util.tree_map(tile, params.tracks))
-    bodies = BodyState(position=jnp.asarray(pos, fdt),
-                       rotation=wm.quat_from_yaw(jnp.asarray(yaw, fdt)),
-                       velocity=jnp.zeros((n, 3), fdt), angular_velocity=jnp.zeros((n, 3), fdt))
+    params, bodies = harness.tile_fleet(params, pos, yaw, fdt)
     d = np.linalg.norm(pos - pos[0], axis=-1)
     d1, d2 = LOD["distances"]
     tiers = np.where(d > d2, lod.SINGLE_POINT, np.where(d > d1, lod.TRIANGLE_SAMPLE,

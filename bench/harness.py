@@ -105,3 +105,28 @@ def print_table(rows: list[dict[str, Any]], columns: list[str]) -> None:
     print("  ".join(c.rjust(w) for c, w in zip(columns, widths, strict=True)))
     for x in cells:
         print("  ".join(v.rjust(w) for v, w in zip(x, widths, strict=True)))
+
+
+def tile_fleet(params, pos, yaw, dtype):
+    """A one-boat fleet's per-boat driver params tiled to ``N = len(pos)`` boats, and the N
+    bodies at rest at ``pos [N, 3]`` with yaw ``yaw [N]`` (rad). Returns ``(params, bodies)``.
+
+    Building N boats this way costs no per-boat host work (the scenario loader is run for one)."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from wavejax import math as wm
+    from wavejax.body import BodyState
+
+    n = len(pos)
+
+    def tile(x):
+        return jnp.asarray(np.repeat(np.asarray(x)[:1], n, axis=0))
+
+    params = params.replace(driver=tile(params.driver), route=jax.tree_util.tree_map(
+        tile, params.route), route_index=tile(params.route_index),
+        chase_slot=tile(params.chase_slot), tracks=jax.tree_util.tree_map(tile, params.tracks))
+    bodies = BodyState(position=jnp.asarray(pos, dtype),
+                       rotation=wm.quat_from_yaw(jnp.asarray(yaw, dtype)),
+                       velocity=jnp.zeros((n, 3), dtype), angular_velocity=jnp.zeros((n, 3), dtype))
+    return params, bodies

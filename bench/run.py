@@ -155,13 +155,11 @@ def spawn(variant: str, n: int, seed: int = 0):
 def build_fleet(variant: str, n: int, dtype=None, seed: int = 0):
     """``(config, params, state, info)`` of a variant with ``n`` boats (see the module docstring).
     """
-    import jax
+    import harness
     import jax.numpy as jnp
     import numpy as np
 
     from wavejax import fleet, forces, lod
-    from wavejax import math as wm
-    from wavejax.body import BodyState
     from wavejax.io import scenario
 
     fdt = dtype or jnp.zeros(()).dtype
@@ -170,15 +168,7 @@ def build_fleet(variant: str, n: int, dtype=None, seed: int = 0):
                                                       dtype=fdt)
     pos, yaw = spawn(variant, n, seed)
 
-    def tile(x):
-        return jnp.asarray(np.repeat(np.asarray(x)[:1], n, axis=0))
-
-    params = params.replace(driver=tile(params.driver), route=jax.tree_util.tree_map(
-        tile, params.route), route_index=tile(params.route_index),
-        chase_slot=tile(params.chase_slot), tracks=jax.tree_util.tree_map(tile, params.tracks))
-    bodies = BodyState(position=jnp.asarray(pos, fdt),
-                       rotation=wm.quat_from_yaw(jnp.asarray(yaw, fdt)),
-                       velocity=jnp.zeros((n, 3), fdt), angular_velocity=jnp.zeros((n, 3), fdt))
+    params, bodies = harness.tile_fleet(params, pos, yaw, fdt)
     tiers = None
     if config.lod:
         d = np.linalg.norm(pos - pos[config.lod_reference], axis=-1)
