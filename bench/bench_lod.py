@@ -55,8 +55,9 @@ LOD = {"reference": 0, "distances": [100.0, 250.0], "hysteresis": 10.0}
 OUTPUTS = ("lod_overflow", "lod_tier")
 
 
-def build(n: int, capacity: int, seed: int = 0):
-    """``(config, params, state)`` of the LOD fleet with ``n`` boats (LOD on, ``capacity``).
+def build(n: int, capacity: int, seed: int = 0, triangle_capacity: int = 0):
+    """``(config, params, state)`` of the LOD fleet with ``n`` boats (LOD on, ``capacity``,
+    ``triangle_capacity``).
 
     The scenario is loaded with one boat and its per-boat parameters tiled to N (every boat is the
     same type)."""
@@ -70,7 +71,7 @@ def build(n: int, capacity: int, seed: int = 0):
     from wavejax.io import scenario
 
     data = json.loads(json.dumps(cfgio.read_yaml(str(WORK_UNIT))))
-    data["lod"] = dict(LOD, capacity=int(capacity))
+    data["lod"] = dict(LOD, capacity=int(capacity), triangle_capacity=int(triangle_capacity))
     config, params, state1, _ = scenario.load_data(data, str(WORK_UNIT), boats_override=1)
     rng = np.random.default_rng(seed)
 
@@ -122,7 +123,8 @@ def measure(name: str, config, params, state, steps: int, repeats: int) -> dict:
     final, outs = compiled(params, state)
     tiers = np.asarray(outs["lod_tier"])
     row = {"bench": "lod", "config": name, "n": n, "steps": steps,
-           "lod": bool(config.lod), "lod_capacity": int(config.lod_capacity), **timing,
+           "lod": bool(config.lod), "lod_capacity": int(config.lod_capacity),
+           "lod_triangle_capacity": int(config.lod_triangle_capacity), **timing,
            "cpu_s_per_call": cpu, "cores_busy": cpu / timing["median_s"],
            "boat_steps_per_s": n * steps / timing["median_s"],
            "boat_steps_per_cpu_s": n * steps / cpu, "compile_s": compile_s,
@@ -142,61 +144,22 @@ def measure(name: str, config, params, state, steps: int, repeats: int) -> dict:
 
 
 def scope_profile(config, params, state, steps: int, trace_dir: str) -> list[dict]:
-    """Where the fused LOD step's time goes: a ``jax.profiler`` trace of two rollout calls, each
-    XLA thunk's time summed by the ``jax.named_scope`` of ``wavejax.fleet.step`` (commands, sea,
-    drivers, lod, physics, applier, cheap_tiers, props) that its HLO metadata names (a fusion
-    takes the scope most of its ops come from). Thunk times are wall times on the profiled
-    threads, so on a loaded machine they include waits; the shares are what to read."""
-    import collections
-    import glob
-    import gzip
-    import json
-    import re
-
+    """Where the fused LOD step's time goes: :func:`harness.trace_breakdown` of two rollout
+    calls, by the named scopes of ``wavejax.fleet.step`` (commands, sea, drivers, lod, physics,
+    applier, cheap_tiers, props). The shares are what to read."""
     import jax
 
+    import harness
     from wavejax import fleet
 
     def run(p, s):
         return fleet.rollout(config, p, s, steps, outputs=OUTPUTS)
 
     compiled = jax.jit(run).lower(params, state).compile()
-    jax.block_until_ready(compiled(params, state))
-    with jax.profiler.trace(trace_dir, create_perfetto_trace=True):
-        for _ in range(2):
-            jax.block_until_ready(compiled(params, state))
-    txt = compiled.as_text()
-    scope_re = re.compile(r'op_name="[^"]*closed_call/(\w+)')
-    comp_scope = {}
-    for m in re.finditer(r"\n%?([\w.\-]+) [^\n]*\{\n(.*?)\n\}", txt, re.S):
-        ops = collections.Counter(scope_re.findall(m.group(2)))
-        if ops:
-            comp_scope[m.group(1)] = ops.most_common(1)[0][0]
-    inst_scope = {}
-    for m in re.finditer(r"%([\w.\-]+) = [^\n]*", txt):
-        line = m.group(0)
-        c = re.search(r"calls=%([\w.\-]+)", line)
-        sc = scope_re.search(line)
-        if c and c.group(1) in comp_scope:
-            inst_scope[m.group(1)] = comp_scope[c.group(1)]
-        elif sc:
-            inst_scope[m.group(1)] = sc.group(1)
-    path = sorted(glob.glob(os.path.join(trace_dir, "**", "*.trace.json.gz"), recursive=True))[-1]
-    with gzip.open(path) as fh:
-        trace = json.load(fh)
-    events = trace["traceEvents"] if isinstance(trace, dict) else trace
-    total = collections.Counter()
-    for e in events:
-        name = e.get("name", "")
-        # Leaf thunks only: the executor, Python frames and control-flow containers (cond,
-        # while) hold other thunks and would count them twice.
-        if e.get("ph") != "X" or name.startswith(("ThunkExecutor", "$", "Pjit", "end:", "cond",
-                                                   "while", "Common")):
-            continue
-        total[inst_scope.get(name, "other")] += e.get("dur", 0)
-    all_us = sum(total.values()) or 1
+    tb = harness.trace_breakdown(compiled, (params, state), 2, trace_dir)
+    all_us = tb["device_us"] or 1
     return [{"scope": k, "ms_per_step": v / 1e3 / (2 * steps), "share": v / all_us}
-            for k, v in total.most_common()]
+            for k, v in tb["scopes"].most_common()]
 
 
 def main(argv=None) -> int:
@@ -206,6 +169,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--capacity", type=float, default=0.11,
                     help="lod_capacity as a fraction of N (10 %% of the boats are full physics)")
+    ap.add_argument("--triangle-capacity", type=float, default=0.11,
+                    help="lod_triangle_capacity as a fraction of N (0: every boat computes the "
+                         "triangle target)")
     ap.add_argument("--masked", action="store_true", help="also time lod_capacity 0")
     ap.add_argument("--profile", action="store_true",
                     help="also trace the LOD step and split its time by named scope")
@@ -222,16 +188,19 @@ def main(argv=None) -> int:
     n = args.boats
     cap = int(math.ceil(args.capacity * n))
     t0 = time.perf_counter()
-    config, params, state = build(n, cap)
+    tri_cap = int(math.ceil(args.triangle_capacity * n))
+    config, params, state = build(n, cap, triangle_capacity=tri_cap)
     jax.block_until_ready(state)
     build_s = time.perf_counter() - t0
     device = jax.devices()[0].platform
     load = [round(x, 2) for x in os.getloadavg()]
     print(f"built {n} boats in {build_s:.1f} s; load average {load}", flush=True)
 
-    configs = [("full", config.replace(lod=False, lod_capacity=0)), ("lod", config)]
+    configs = [("full", config.replace(lod=False, lod_capacity=0, lod_triangle_capacity=0)),
+               ("lod", config)]
     if args.masked:
-        configs.insert(1, ("lod_masked", config.replace(lod_capacity=0)))
+        configs.insert(1, ("lod_masked", config.replace(lod_capacity=0,
+                                                        lod_triangle_capacity=0)))
     rows = []
     for name, cfg in configs:
         row = measure(name, cfg, params, state, args.steps, args.repeats)
@@ -242,7 +211,8 @@ def main(argv=None) -> int:
     for r in rows:
         r["speedup_vs_full"] = base["median_s"] / r["median_s"]
         r["cpu_speedup_vs_full"] = base["cpu_s_per_call"] / r["cpu_s_per_call"]
-    harness.print_table(rows, ["config", "n", "lod_capacity", "full_fraction", "median_s",
+    harness.print_table(rows, ["config", "n", "lod_capacity", "lod_triangle_capacity",
+                               "full_fraction", "median_s",
                                "boat_steps_per_s", "boat_steps_per_cpu_s", "speedup_vs_full",
                                "cpu_speedup_vs_full", "compile_s", "xla_bytes_per_boat",
                                "state_bytes_per_boat", "lod_overflow_max"])

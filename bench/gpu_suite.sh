@@ -4,7 +4,9 @@
 # is stopped at its limit. Groups run in order of importance against one deadline.
 #
 #   bash bench/gpu_suite.sh 1    # work unit at 1e6, 1e7, LOD at 1e6, work unit at 1e4, 1e5
-#   bash bench/gpu_suite.sh 2    # analytic / exact at 1e6, the stage profile at 1e6
+#   bash bench/gpu_suite.sh 2    # op traces of the work unit and LOD at 1e6, analytic / exact at 1e6
+#   bash bench/gpu_suite.sh 3    # the stage profile at 1e6, LOD at 1e5 and 1e7
+#   bash bench/gpu_suite.sh 4    # the short call: the work unit timed and traced at 1e6, LOD at 1e6
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -46,8 +48,15 @@ if [ "$PART" = 1 ]; then
   group wu_1e7 $RUN --variants work_unit --sizes 10000000
   group lod_1e6 $RUN --variants lod --sizes 1000000
   group wu_small $RUN --variants work_unit --sizes 10000 100000
-else
+elif [ "$PART" = 4 ]; then
+  # The short call: the work unit timed and traced at 1e6 (the baseline), then LOD at 1e6.
+  group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30 --steps 20 --repeats 7
+  group lod_1e6 $RUN --variants lod --sizes 1000000
+elif [ "$PART" = 2 ]; then
+  group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
+  group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30
   group analytic_exact_1e6 $RUN --variants analytic exact --sizes 1000000
+else
   group profile_1e6 $PY bench/profile_step.py --device gpu --boats 1000000 --steps 20 --repeats 10
   group lod_1e5_1e7 $RUN --variants lod --sizes 100000 10000000
 fi

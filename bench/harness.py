@@ -130,3 +130,77 @@ def tile_fleet(params, pos, yaw, dtype):
                        rotation=wm.quat_from_yaw(jnp.asarray(yaw, dtype)),
                        velocity=jnp.zeros((n, 3), dtype), angular_velocity=jnp.zeros((n, 3), dtype))
     return params, bodies
+
+
+def trace_breakdown(compiled, args, calls: int, trace_dir: str):
+    """Where a compiled program's time goes: a ``jax.profiler`` trace of ``calls`` calls of
+    ``compiled(*args)`` (after one untraced warm-up), each leaf event's time summed by op and by
+    the ``jax.named_scope`` of ``wavejax.fleet.step`` its HLO metadata names (a fusion takes the
+    scope most of its ops come from).
+
+    On a GPU only the device's own events (its kernels and copies) count; on CPU the thunks of
+    the host threads (wall time on each thread, so on a loaded machine they include waits).
+    Returns ``{"scopes": Counter(scope -> µs), "ops": Counter(op -> µs), "op_counts":
+    Counter(op -> events), "op_scope": {op: scope}, "events": n, "device_us": sum, "wall_s": the traced calls' wall}``.
+    """
+    import collections
+    import glob
+    import gzip
+    import re
+
+    jax.block_until_ready(compiled(*args))
+    t0 = time.perf_counter()
+    with jax.profiler.trace(trace_dir, create_perfetto_trace=True):
+        for _ in range(calls):
+            jax.block_until_ready(compiled(*args))
+    wall = time.perf_counter() - t0
+    txt = compiled.as_text()
+    scope_re = re.compile(r'op_name="[^"]*closed_call/(\w+)')
+    comp_scope = {}
+    for m in re.finditer(r"\n%?([\w.\-]+) [^\n]*\{\n(.*?)\n\}", txt, re.S):
+        ops = collections.Counter(scope_re.findall(m.group(2)))
+        if ops:
+            comp_scope[m.group(1)] = ops.most_common(1)[0][0]
+    inst_scope = {}
+    for m in re.finditer(r"%([\w.\-]+) = [^\n]*", txt):
+        line = m.group(0)
+        c = re.search(r"calls=%([\w.\-]+)", line)
+        sc = scope_re.search(line)
+        if c and c.group(1) in comp_scope:
+            inst_scope[m.group(1)] = comp_scope[c.group(1)]
+        elif sc:
+            inst_scope[m.group(1)] = sc.group(1)
+    path = sorted(glob.glob(os.path.join(trace_dir, "**", "*.trace.json.gz"), recursive=True))[-1]
+    with gzip.open(path) as fh:
+        trace = json.load(fh)
+    events = trace["traceEvents"] if isinstance(trace, dict) else trace
+    pname = {e.get("pid"): str(e.get("args", {}).get("name", "")) for e in events
+             if e.get("ph") == "M" and e.get("name") == "process_name"}
+    gpu_pids = {p for p, nm in pname.items() if "GPU" in nm or "gpu" in nm}
+    scopes, ops, counts = collections.Counter(), collections.Counter(), collections.Counter()
+    op_scope = {}
+    n_events = 0
+    for e in events:
+        name = e.get("name", "")
+        if e.get("ph") != "X":
+            continue
+        if gpu_pids:
+            if e.get("pid") not in gpu_pids:
+                continue
+            op = str(e.get("args", {}).get("hlo_op", "") or name)
+        else:
+            # Leaf thunks only: the executor, Python frames and control-flow containers (cond,
+            # while) hold other thunks and would count them twice.
+            if name.startswith(("ThunkExecutor", "$", "Pjit", "end:", "cond", "while",
+                                "Common")):
+                continue
+            op = name
+        dur = e.get("dur", 0)
+        n_events += 1
+        ops[op] += dur
+        counts[op] += 1
+        op_scope[op] = inst_scope.get(op, inst_scope.get(name, "other"))
+        scopes[op_scope[op]] += dur
+    return {"scopes": scopes, "ops": ops, "op_counts": counts, "op_scope": op_scope,
+            "events": n_events,
+            "device_us": sum(ops.values()), "wall_s": wall}

@@ -21,7 +21,7 @@ Variants (all derived from ``bench/work_unit.yaml``, the work unit):
 - ``exact``: ``height_mode: exact`` (Newton to convergence) with analytic normals;
 - ``lod``: 10 % of the boats spawned within 80 m of the LOD reference boat (boat 0, at the
   origin), 90 % in a disk 2 km away (radius 1 km, all beyond the second LOD distance), LOD
-  distances [100, 250] m, hysteresis 10 m, ``lod.capacity`` = 12 % of N (the full-physics boats
+  distances [100, 250] m, hysteresis 10 m, ``lod.capacity`` and ``lod.triangle_capacity`` = 12 % of N (the full-physics boats
   are compacted into that buffer, so the cheap tiers are actually cheap);
 - ``collisions``: ``collisions: true`` (box–box depenetration between boats, grid broad phase),
   with the spawn radius scaled as ``300 m · sqrt(N / 4096)`` so the density stays that of the
@@ -117,7 +117,8 @@ def variant_data(variant: str, n: int) -> dict:
         sea["normal_mode"] = "analytic"
     elif variant == "lod":
         data["lod"] = {"reference": 0, "distances": [100, 250], "hysteresis": 10,
-                       "capacity": max(1, int(math.ceil(LOD_CAPACITY_FRACTION * n)))}
+                       "capacity": max(1, int(math.ceil(LOD_CAPACITY_FRACTION * n))),
+                       "triangle_capacity": max(1, int(math.ceil(LOD_CAPACITY_FRACTION * n)))}
     elif variant == "collisions":
         data["collisions"] = True
     elif variant == "mjx":
@@ -237,6 +238,7 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype) -> dict:
         "lod_overflow_max": int(np.max(np.asarray(outs["lod_overflow"]))),
         "collision_overflow_max": int(np.max(np.asarray(outs["collision_overflow"]))),
         "lod_capacity": int(config.lod_capacity),
+        "lod_triangle_capacity": int(config.lod_triangle_capacity),
     }
     if config.lod:
         tiers = np.asarray(final.tier)

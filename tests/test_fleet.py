@@ -80,3 +80,48 @@ def test_mixed_fleet_step_traced_once(small_scenario):
 
 # `--boats` rescaling is checked through the command line in test_fleet_long.py (the 13-boat
 # rescale of the NPC fleet), which needs no extra compile of its own.
+
+
+def _with_lod(path, **lod):
+    from wavejax.io import config as cfgio
+
+    data = cfgio.read_yaml(path)
+    data["lod"] = dict(data["lod"], **lod)
+    config, params, state, _ = scenario.load_data(data, path)
+    return config, params, state
+
+
+def test_compacted_lod_equals_masked_lod(small_scenario):
+    """The compacted buffers (``lod.capacity``, ``lod.triangle_capacity``) change the cost, not
+    the result: the same fleet with every tier present gives the masked run's states, and a
+    buffer too small counts its overflow instead of failing."""
+    steps = 60
+    # Distances [20, 45] over a 60 m spawn disk: all three tiers at once.
+    runs = {}
+    for name, caps in {"masked": {}, "compact": {"capacity": 8, "triangle_capacity": 8},
+                       "tiny": {"capacity": 1, "triangle_capacity": 1}}.items():
+        config, params, state = _with_lod(small_scenario, distances=[20, 45], **caps)
+        run = jax.jit(lambda p, s, c=config: fleet.rollout(
+            c, p, s, steps, outputs=("lod_tier", "lod_overflow", "position")))
+        runs[name] = jax.device_get(run(params, state))
+    (fm, om), (fc, oc), (ft, ot) = runs["masked"], runs["compact"], runs["tiny"]
+    tiers = np.asarray(om["lod_tier"])
+    assert {0, 1, 2} <= set(np.unique(tiers).tolist())
+    np.testing.assert_array_equal(tiers, np.asarray(oc["lod_tier"]))
+    assert int(np.max(oc["lod_overflow"])) == 0
+    for a, b in zip(jax.tree_util.tree_leaves(fm), jax.tree_util.tree_leaves(fc)):
+        if np.issubdtype(np.asarray(a).dtype, np.floating):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=2e-4, atol=2e-4)
+        else:
+            np.testing.assert_array_equal(np.asarray(b), np.asarray(a))
+    # One slot per buffer for ~4 full and ~4 triangle boats: overflow counted, nothing breaks.
+    # Each boat that ran a cheaper path than its tier is counted once: the full-physics boats
+    # beyond the one slot, and the tier-1 boats that missed the triangle slot (at most all of
+    # them, at least all but one).
+    over = np.asarray(ot["lod_overflow"])
+    t_tiny = np.asarray(ot["lod_tier"])
+    n_full, n_tri = np.sum(t_tiny == 0, axis=1), np.sum(t_tiny == 1, axis=1)
+    base = np.maximum(n_full - 1, 0)
+    assert np.all(over >= base + np.maximum(n_tri - 1, 0)) and np.all(over <= base + n_tri)
+    assert np.max(over) > 0
+    assert np.all(np.isfinite(np.asarray(ft.body.position)))

@@ -73,3 +73,61 @@ def test_quaternions_against_numpy(x64, rng):
     # heading of a vertical boat falls back to +Z.
     up = wm.quat_from_axis_angle(jnp.asarray([1.0, 0, 0]), -np.pi / 2)
     np.testing.assert_allclose(wm.heading(up), [0, 0, 1], atol=1e-9)
+
+
+def _np_slerp(q0, q1, t):
+    d = float(q0 @ q1)
+    if d < 0:
+        q1, d = -q1, -d
+    th = np.arccos(min(d, 1.0))
+    out = (np.sin((1 - t) * th) * q0 + np.sin(t * th) * q1) / np.sin(th)
+    return out / np.linalg.norm(out)
+
+
+def test_fast_atan2_wrap_and_slerp_in_float32(rng):
+    """The vectorisable float32 atan2 (and the acos and slerp built on it) against float64
+    NumPy: random points over 12 decades, the axes, the origin, and finite gradients at 0."""
+    n = 50_000
+    y = np.concatenate([rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6, n),
+                        [0, 0, 0, 1, -1, 1, -1, 0, 1e-30, -1e-30, 3]]).astype(np.float32)
+    x = np.concatenate([rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6, n),
+                        [0, 1, -1, 0, 0, 1, -1, -1, 1, -1, 3]]).astype(np.float32)
+    got = np.asarray(jax.jit(wm.atan2)(y, x))
+    assert got.dtype == np.float32
+    ref = np.arctan2(y.astype(np.float64), x.astype(np.float64))
+    assert np.max(np.abs(got - ref)) < 3e-7
+    g = jax.grad(lambda a, b: wm.atan2(a, b), argnums=(0, 1))
+    np.testing.assert_array_equal(np.asarray(g(0.0, 0.0)), [0.0, 0.0])
+    np.testing.assert_allclose(np.asarray(g(1.0, 2.0)), [0.4, -0.2], rtol=1e-5)
+    # acos through atan2 stays within float32 rounding of the clamped value.
+    c = np.linspace(-1, 1, 20001).astype(np.float32)
+    ref_c = np.arccos(np.clip(c.astype(np.float64), -1 + 1e-7, 1 - 1e-7))
+    assert np.max(np.abs(np.asarray(wm.safe_acos(c)) - ref_c)) < 5e-5
+    assert np.max(np.abs(np.asarray(wm.safe_acos(c))[500:-500] - ref_c[500:-500])) < 1e-6
+    # wrap_angle lands in [-π, π] and agrees with atan2(sin, cos).
+    a = rng.uniform(-7, 7, 1000)
+    w = np.asarray(wm.wrap_angle(jnp.asarray(a, jnp.float32)))
+    assert np.all(np.abs(w) <= np.pi + 1e-6)
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=2e-6)
+    np.testing.assert_allclose(np.sin(w), np.sin(a), atol=2e-6)
+    # slerp (two trigonometric calls) against the three-sine formula in float64.
+    for _ in range(50):
+        q0, q1 = rng.normal(size=4), rng.normal(size=4)
+        q0, q1 = q0 / np.linalg.norm(q0), q1 / np.linalg.norm(q1)
+        t = float(rng.uniform())
+        got = np.asarray(wm.slerp(jnp.asarray(q0, jnp.float32), jnp.asarray(q1, jnp.float32), t))
+        np.testing.assert_allclose(got, _np_slerp(q0, q1, t), atol=2e-6)
+
+
+def test_swing_about_up_is_the_swing_of_swing_twist(x64, rng):
+    up = jnp.asarray([0.0, 1.0, 0.0])
+    for _ in range(20):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        sw, _ = wm.swing_twist(jnp.asarray(q), up)
+        got = np.asarray(wm.swing_about_up(jnp.asarray(q)))
+        np.testing.assert_allclose(got, np.asarray(sw), atol=1e-12)
+        assert got[2] == 0.0
+    # A 180° swing (w = y = 0): the twist is the identity, the swing q itself.
+    q = np.asarray([0.0, 0.6, 0.0, 0.8])
+    np.testing.assert_allclose(np.asarray(wm.swing_about_up(jnp.asarray(q))), q)

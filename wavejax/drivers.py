@@ -51,6 +51,8 @@ __all__ = [
     "steering",
     "throttle_law",
     "npc_step",
+    "npc_update",
+    "npc_inputs",
     "fallback_move",
 ]
 
@@ -228,7 +230,7 @@ def _signed_angle(hd: Array, to: Array) -> Array:
     cr = hd[1] * to[0] - hd[0] * to[1]
     dt = hd[0] * to[0] + hd[1] * to[1]
     nz = (cr != 0) | (dt != 0)
-    return jnp.where(nz, jnp.arctan2(jnp.where(nz, cr, 0.0), jnp.where(nz, dt, 1.0)), 0.0)
+    return jnp.where(nz, wm.atan2(jnp.where(nz, cr, 0.0), jnp.where(nz, dt, 1.0)), 0.0)
 
 
 def steering(npc: NPCParams, alpha: Array, yaw_rate: Array) -> Array:
@@ -249,25 +251,23 @@ def throttle_law(npc: NPCParams, distance: Array, alignment: Array, alpha: Array
     return jnp.maximum(a, b)
 
 
-def npc_step(
+def npc_update(
     npc: NPCParams,
     state: NPCState,
     route: Route,
     body: BodyState,
-    last: ForceResult,
     target_position: Array,
     target_valid: Array,
     command: Array,
     nav: nav_.NavView | None,
     dt: Array,
-) -> tuple[NPCState, Array, Array, Array, Array]:
-    """One NPCBoatDriver step for one boat (SPEC §9).
+) -> tuple[NPCState, Array, Array, Array]:
+    """The NPC state machine of :func:`npc_step` for one boat (steps 1-4 of SPEC §9 and the
+    target): cooldown, command, transitions, waypoint advance, the goal and the steering target.
 
-    ``target_position [3]``: the chase target's position; ``target_valid`` (bool): whether there
-    is one; ``command`` (int32: none 0, anchor 1, resume 2); ``nav``: a :class:`NavView` or
-    ``None`` (no grid: steer straight). Returns ``(state, throttle, turning, anchor_cmd,
-    steer_target_xz [2])``; ``anchor_cmd`` (keep 0, drop 1, raise 2) goes to BoatDynamics (drop on
-    the step that enters anchor, raise on the step that leaves it).
+    Returns ``(state, anchor_cmd, steer_target_xz [2], goal_xz [2])``; the PD laws
+    (:func:`npc_inputs`) read the last two. A boat whose physics is off (LOD) needs only this:
+    its fallback move steers toward ``steer_target_xz``.
     """
     fdt = body.position.dtype
     dt = jnp.asarray(dt, fdt)
@@ -309,7 +309,7 @@ def npc_step(
     wi = jnp.where(arrived, ni, wi)
     wdir = jnp.where(arrived, nd, state.direction)
 
-    # 5. inputs for the new state.
+    # 5. the target for the new state.
     wp = route.waypoints[wi]
     wnext, _ = next_waypoint(wi, wdir, route)
     wp2 = route.waypoints[wnext]
@@ -339,18 +339,6 @@ def npc_step(
         nav_target = jnp.where(chasing & (d_target <= npc.ram_distance), tgt, nav_target)
         steer_to = jnp.where(npc.navigation, nav_target, goal)
 
-    hd = _heading_xz(body.rotation)
-    to = steer_to - pos
-    alpha = _signed_angle(hd, to)
-    yaw_rate = last.angular_velocity[1]
-    turning = steering(npc, alpha, yaw_rate)
-    alignment = wm.dot(hd, wm.safe_normalize(to, fallback=hd))
-    distance = wm.safe_norm(goal - pos)
-    throttle = throttle_law(npc, distance, alignment, alpha)
-
-    drive = (s == FOLLOW_PATH) | (s == CHASE)
-    throttle = jnp.where(drive, throttle, 0.0)
-    turning = jnp.where(drive, turning, 0.0)
     anchor_cmd = jnp.where(
         (s == ANCHOR) & (prev != ANCHOR),
         ANCHOR_DROP,
@@ -359,28 +347,75 @@ def npc_step(
     new = NPCState(
         state=s, waypoint=wi.astype(jnp.int32), direction=wdir.astype(jnp.int32), cooldown=cooldown
     )
-    return new, throttle, turning, anchor_cmd.astype(jnp.int32), steer_to
+    return new, anchor_cmd.astype(jnp.int32), steer_to, goal
+
+
+def npc_inputs(
+    npc: NPCParams, npc_state: Array, body: BodyState, last: ForceResult, steer_to: Array,
+    goal: Array,
+) -> tuple[Array, Array]:
+    """The PD laws of :func:`npc_step` for one boat: ``(throttle, turning)`` toward ``steer_to
+    [2]`` with the distance to ``goal [2]`` (both from :func:`npc_update`), zero unless
+    ``npc_state`` (int) is follow_path or chase. The yaw rate is ``last.angular_velocity.y``."""
+    pos = _xz(body.position)
+    hd = _heading_xz(body.rotation)
+    to = steer_to - pos
+    alpha = _signed_angle(hd, to)
+    yaw_rate = last.angular_velocity[1]
+    turning = steering(npc, alpha, yaw_rate)
+    alignment = wm.dot(hd, wm.safe_normalize(to, fallback=hd))
+    distance = wm.safe_norm(goal - pos)
+    throttle = throttle_law(npc, distance, alignment, alpha)
+    drive = (npc_state == FOLLOW_PATH) | (npc_state == CHASE)
+    return jnp.where(drive, throttle, 0.0), jnp.where(drive, turning, 0.0)
+
+
+def npc_step(
+    npc: NPCParams,
+    state: NPCState,
+    route: Route,
+    body: BodyState,
+    last: ForceResult,
+    target_position: Array,
+    target_valid: Array,
+    command: Array,
+    nav: nav_.NavView | None,
+    dt: Array,
+) -> tuple[NPCState, Array, Array, Array, Array]:
+    """One NPCBoatDriver step for one boat (SPEC §9): :func:`npc_update` then :func:`npc_inputs`.
+
+    ``target_position [3]``: the chase target's position; ``target_valid`` (bool): whether there
+    is one; ``command`` (int32: none 0, anchor 1, resume 2); ``nav``: a :class:`NavView` or
+    ``None`` (no grid: steer straight). Returns ``(state, throttle, turning, anchor_cmd,
+    steer_target_xz [2])``; ``anchor_cmd`` (keep 0, drop 1, raise 2) goes to BoatDynamics (drop on
+    the step that enters anchor, raise on the step that leaves it).
+    """
+    new, anchor_cmd, steer_to, goal = npc_update(
+        npc, state, route, body, target_position, target_valid, command, nav, dt)
+    throttle, turning = npc_inputs(npc, new.state, body, last, steer_to, goal)
+    return new, throttle, turning, anchor_cmd, steer_to
 
 
 def fallback_move(
-    npc: NPCParams, body: BodyState, target_xz: Array, dt: Array
+    npc: NPCParams, body: BodyState, target_xz: Array, dt: Array, yaw: Array | None = None
 ) -> tuple[Array, Array]:
     """The NPC's move when its physics is off (LOD): ``move_towards`` on (x, z) toward
     ``target_xz`` at ``fallback_move_speed``, and the yaw turned toward the target by at most
     ``fallback_turn_speed · dt`` along the shorter way (kept when the target is reached).
-    Returns ``(position_xz [2], yaw)`` (rad); height and tilt come from SimpleWaterAlign."""
+    Returns ``(position_xz [2], yaw)`` (rad); height and tilt come from SimpleWaterAlign.
+    ``yaw``: the boat's current yaw when the caller has it already (``yaw_of(body.rotation)``)."""
     fdt = body.position.dtype
     dt = jnp.asarray(dt, fdt)
     pos = _xz(body.position)
     target_xz = jnp.asarray(target_xz, fdt)
     new_xz = wm.move_towards_vec(pos, target_xz, npc.fallback_move_speed * dt)
-    yaw = wm.yaw_of(body.rotation)
+    yaw = wm.yaw_of(body.rotation) if yaw is None else jnp.asarray(yaw, fdt)
     to = target_xz - pos
     far = wm.safe_norm(to) > 1e-6
-    want = jnp.arctan2(jnp.where(far, to[0], 0.0), jnp.where(far, to[1], 1.0))
-    delta = jnp.arctan2(jnp.sin(want - yaw), jnp.cos(want - yaw))
+    want = wm.atan2(jnp.where(far, to[0], 0.0), jnp.where(far, to[1], 1.0))
+    delta = wm.wrap_angle(want - yaw)
     max_d = npc.fallback_turn_speed * dt
     step = jnp.clip(delta, -max_d, max_d)
     new_yaw = jnp.where(far, yaw + step, yaw)
-    new_yaw = jnp.arctan2(jnp.sin(new_yaw), jnp.cos(new_yaw))
+    new_yaw = wm.wrap_angle(new_yaw)
     return new_xz, new_yaw

@@ -108,7 +108,7 @@ def capsizing_prevention(
     u = wm.up(q)
     c = jnp.cross(u, jnp.asarray(wm.UP, u.dtype))
     # atan2(|up × Y|, up·Y): exact at both ends (acos loses ~sqrt(eps) there), finite gradients.
-    tilt = jnp.arctan2(wm.safe_norm(c), u[..., 1])
+    tilt = wm.atan2(wm.safe_norm(c), u[..., 1])
     e = wm.smoothstep(filt.capsizing_min_angle, filt.capsizing_max_angle, tilt)
     axis = wm.safe_normalize(c)  # exactly upright: 0 (tilt 0, no axis, no torque)
     upside_down = (jnp.sum(c * c) == 0) & (u[..., 1] < 0)

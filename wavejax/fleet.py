@@ -49,7 +49,11 @@ class FleetConfig:
     ``max_collision_iterations``; ``navigation`` (grid present); ``lod`` (tiers on);
     ``lod_capacity`` (0: masked compute; C > 0: full-physics boats are compacted into a buffer of
     C, boats beyond it are counted in ``outputs['lod_overflow']`` and take the cheap path for that
-    step); ``per_boat_amplitude`` (each boat samples the sea with the IDW amplitude at its own
+    step); ``lod_triangle_capacity`` (0: every boat computes the triangle target of
+    SimpleWaterAlign; C > 0: the boats in triangle mode are compacted into a buffer of C, those
+    beyond it take the single-point target that step; a tier-1 boat among them is counted in
+    ``lod_overflow`` too, which so counts each boat that ran a cheaper path than its tier);
+    ``per_boat_amplitude`` (each boat samples the sea with the IDW amplitude at its own
     position); ``player`` (the boat index of the wave manager's reference point, -1: the fixed
     ``params.sea_point``); ``lod_reference`` (boat index); ``policy`` (a
     ``policy_driver.PolicyDriver`` or ``None``: the learned driver of the DRIVER_POLICY boats;
@@ -67,6 +71,7 @@ class FleetConfig:
     navigation: bool = struct.field(static=True, default=False)
     lod: bool = struct.field(static=True, default=False)
     lod_capacity: int = struct.field(static=True, default=0)
+    lod_triangle_capacity: int = struct.field(static=True, default=0)
     per_boat_amplitude: bool = struct.field(static=True, default=False)
     player: int = struct.field(static=True, default=-1)
     lod_reference: int = struct.field(static=True, default=0)
@@ -197,6 +202,19 @@ def _select(mask: Array, a, b):
     return jax.tree_util.tree_map(sel, a, b)
 
 
+def _compaction(mask: Array, capacity: int):
+    """``(idx [C], valid [C], gather)``: the first ``capacity`` boats where ``mask`` holds (fill
+    ``N``, not valid) and a function taking those rows of any ``[N, ...]`` array."""
+    n = mask.shape[0]
+    (idx,) = jnp.nonzero(mask, size=capacity, fill_value=n)
+    gi = jnp.minimum(idx, n - 1)
+
+    def gather(x):
+        return jnp.take(x, gi, axis=0)
+
+    return idx, idx < n, gather
+
+
 def _track_value(steps: Array, values: Array, n: Array) -> Array:
     """Value of held-key tracks ``[N, K]`` at step ``n`` (0 before the first key)."""
     active = steps <= n
@@ -275,6 +293,30 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
         sea_state = sea.sea_step(params.sea, state.sea, inputs.sea, ref, params.areas, dt)
         layers, l_axis = _layers_for(config, params, sea_state, body.position)
 
+    with jax.named_scope("lod"):
+        # The tiers read only the positions, so they are set before the drivers: the PD laws then
+        # run only for the boats that will be simulated (the order of SPEC §12 is unchanged in
+        # effect: nothing the drivers compute reaches the tiers).
+        if config.lod:
+            ref_pos = body.position[config.lod_reference]
+            dist = wm.safe_norm(body.position - ref_pos)
+            tier = jax.vmap(lod.update_tier, in_axes=(0, 0, s_axis))(state.tier, dist, stats.lod)
+        else:
+            tier = state.tier
+        full = tier == 0
+        compact = config.lod and 0 < config.lod_capacity < n_boats
+        if compact:
+            # The full-physics boats, compacted into a static buffer of lod_capacity rows.
+            idx, valid, gather = _compaction(full, config.lod_capacity)
+            lod_overflow = jnp.sum(full) - jnp.sum(valid)
+            scatter_idx = jnp.where(valid, idx, n_boats)  # out of range: dropped by mode="drop"
+            st_c = stats if s_axis is None else jax.tree_util.tree_map(gather, stats)
+            lay_c = layers if l_axis is None else jax.tree_util.tree_map(gather, layers)
+            simulated = jnp.zeros((n_boats,), bool).at[scatter_idx].set(True, mode="drop")
+        else:
+            simulated = full if config.lod else jnp.ones((n_boats,), bool)
+            lod_overflow = jnp.zeros((), jnp.int32)
+
     with jax.named_scope("drivers"):
         chase = state.chase
         if config.navigation and chase is not None:
@@ -291,18 +333,25 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
         if config.navigation:
             view = navigation.nav_view(params.nav_grid, params.nav_route_fields, chase,
                                        params.route_index, jnp.maximum(slot, 0))
-            npc_fn = jax.vmap(drivers.npc_step,
-                              in_axes=(s_axis, 0, 0, 0, 0, 0, 0, 0, navigation.nav_in_axes(),
-                                       None))
-            npc_state, th_npc, tu_npc, anc_npc, steer_xz = npc_fn(
-                stats.npc, state.npc, params.route, body, state.last, tgt_pos, has_target,
-                inputs.npc_command, view, dt)
+            nav_axes = navigation.nav_in_axes()
         else:
-            npc_fn = jax.vmap(drivers.npc_step,
-                              in_axes=(s_axis, 0, 0, 0, 0, 0, 0, 0, None, None))
-            npc_state, th_npc, tu_npc, anc_npc, steer_xz = npc_fn(
-                stats.npc, state.npc, params.route, body, state.last, tgt_pos, has_target,
-                inputs.npc_command, None, dt)
+            view, nav_axes = None, None
+        npc_fn = jax.vmap(drivers.npc_update, in_axes=(s_axis, 0, 0, 0, 0, 0, 0, nav_axes, None))
+        npc_state, anc_npc, steer_xz, goal_xz = npc_fn(
+            stats.npc, state.npc, params.route, body, tgt_pos, has_target, inputs.npc_command,
+            view, dt)
+        pd_fn = jax.vmap(drivers.npc_inputs, in_axes=(s_axis, 0, 0, 0, 0, 0))
+        if compact:
+            # The PD laws feed only BoatDynamics, which runs on the buffer: a boat outside it
+            # keeps its dynamics state, so its inputs would be thrown away.
+            th_c, tu_c = pd_fn(st_c.npc, *jax.tree_util.tree_map(
+                gather, (npc_state.state, body, state.last, steer_xz, goal_xz)))
+            zeros = jnp.zeros((n_boats,), th_c.dtype)
+            th_npc = zeros.at[scatter_idx].set(th_c, mode="drop")
+            tu_npc = zeros.at[scatter_idx].set(tu_c, mode="drop")
+        else:
+            th_npc, tu_npc = pd_fn(stats.npc, npc_state.state, body, state.last, steer_xz,
+                                   goal_xz)
         is_input = params.driver == DRIVER_INPUT
         if config.policy is not None:
             # Learned boats run the NPC state machine (waypoints, chase, anchor) and take their
@@ -334,51 +383,35 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
             boost_thrust=inputs.boost_thrust, boost_torque_reduction=inputs.boost_torque_reduction,
             anchor=anchor.astype(jnp.int32))
 
-    with jax.named_scope("lod"):
-        if config.lod:
-            ref_pos = body.position[config.lod_reference]
-            dist = wm.safe_norm(body.position - ref_pos)
-            tier = jax.vmap(lod.update_tier, in_axes=(0, 0, s_axis))(state.tier, dist, stats.lod)
-        else:
-            tier = state.tier
-        full = tier == 0
-
     with jax.named_scope("physics"):
-        if config.lod and 0 < config.lod_capacity < n_boats:
-            cap = config.lod_capacity
-            (idx,) = jnp.nonzero(full, size=cap, fill_value=n_boats)
-            valid = idx < n_boats
-            lod_overflow = jnp.sum(full) - jnp.sum(valid)
-            gi = jnp.minimum(idx, n_boats - 1)
-
-            def g(x):
-                return jnp.take(x, gi, axis=0)
-
-            st_c = stats if s_axis is None else jax.tree_util.tree_map(g, stats)
-            lay_c = layers if l_axis is None else jax.tree_util.tree_map(g, layers)
+        if compact:
             out = _physics(config, st_c, s_axis, lay_c, l_axis, params,
-                           jax.tree_util.tree_map(g, body),
-                           jax.tree_util.tree_map(g, state.forces),
-                           jax.tree_util.tree_map(g, state.last),
-                           jax.tree_util.tree_map(g, state.dynamics),
-                           jax.tree_util.tree_map(g, dyn_inputs),
-                           jax.tree_util.tree_map(g, inputs.external), t)
-            scatter_idx = jnp.where(valid, idx, n_boats)  # out of range: dropped by mode="drop"
+                           *jax.tree_util.tree_map(gather, (
+                               body, state.forces, state.last, state.dynamics, dyn_inputs,
+                               inputs.external)), t)
 
             def s(base, new):
                 return base.at[scatter_idx].set(new, mode="drop")
 
-            phys_body = jax.tree_util.tree_map(s, body, out[0])
+            # Without MJX and collisions nothing reads the whole fleet's physics body or result
+            # before the cheap tiers: scatter the buffer straight into the cheap-tier values
+            # there (one pass over the fleet instead of a scatter and a select).
+            direct = config.applier == APPLIER_MANUAL and not config.collisions
+            phys_body = None if direct else jax.tree_util.tree_map(s, body, out[0])
             fstate = jax.tree_util.tree_map(s, state.forces, out[1])
-            result = jax.tree_util.tree_map(s, state.last, out[2])
+            result = None if direct else jax.tree_util.tree_map(s, state.last, out[2])
             dyn = jax.tree_util.tree_map(s, state.dynamics, out[3])
-            simulated = jnp.zeros((n_boats,), bool).at[scatter_idx].set(True, mode="drop")
         else:
+            direct = False
             phys_body, fstate, result, dyn = _physics(
                 config, stats, s_axis, layers, l_axis, params, body, state.forces, state.last,
                 state.dynamics, dyn_inputs, inputs.external, t)
-            simulated = full
-            lod_overflow = jnp.zeros((), jnp.int32)
+            if config.lod:
+                # Masked compute: a cheap-tier boat's wave-push memory and dynamics state stay
+                # as they were, as in the compacted buffer (WaterForces and dynamics run only
+                # for full-physics boats, SPEC §11).
+                fstate = _select(simulated, fstate, state.forces)
+                dyn = _select(simulated, dyn, state.dynamics)
 
     with jax.named_scope("applier"):
         mjx_state = state.mjx
@@ -402,31 +435,60 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
     with jax.named_scope("cheap_tiers"):
         if config.lod:
             cheap = ~simulated
-            xz_new, yaw_new = jax.vmap(drivers.fallback_move, in_axes=(s_axis, 0, 0, None))(
-                stats.npc, body, steer_xz, dt)
+            yaw_now = wm.yaw_of(body.rotation)
+            xz_new, yaw_new = jax.vmap(drivers.fallback_move, in_axes=(s_axis, 0, 0, None, 0))(
+                stats.npc, body, steer_xz, dt, yaw_now)
             # Non-NPC boats in a cheap tier coast with their horizontal velocity.
             coast = body.position[:, jnp.asarray([0, 2])] + body.velocity[:, jnp.asarray([0, 2])] * dt
             xz_new = jnp.where(is_npc[:, None], xz_new, coast)
-            yaw_new = jnp.where(is_npc, yaw_new, wm.yaw_of(body.rotation))
-            mode = lod.align_mode(tier)
+            yaw_new = jnp.where(is_npc, yaw_new, yaw_now)
             pos_new = jnp.stack([xz_new[:, 0], body.position[:, 1], xz_new[:, 1]], -1)
             tri = jax.vmap(triangle_points, in_axes=(s_axis,))(stats.hull) if s_axis == 0 else \
                 triangle_points(stats.hull)
             align_prev = _select(state.tier == 0, lod.init_align(body.position, body.rotation),
                                  state.align)
-            align = jax.vmap(lod.simple_water_align,
-                             in_axes=(s_axis, 0, 0, 0, 0, l_axis, None, s_axis, None, None))(
-                stats.lod, mode, align_prev, pos_new, yaw_new, layers, t, tri,
-                config.sampling, dt)
+            # Every boat gets the single-point target (one height query); the boats in triangle
+            # mode (tier 1, or a tier-0 boat that did not fit the physics buffer) get the
+            # triangle's (three more), computed in a buffer of lod_triangle_capacity rows when
+            # that is set, so that single-point boats cost one query, not four.
+            target_h = jax.vmap(lod.single_target, in_axes=(s_axis, 0, l_axis, None, None))(
+                stats.lod, pos_new, layers, t, config.sampling)
+            is_tri = cheap & (lod.align_mode(tier) == lod.ALIGN_TRIANGLE)
+            ident = wm.quat_identity((n_boats,), dtype=fdt)
+            tri_cap = config.lod_triangle_capacity
+            if 0 < tri_cap < n_boats:
+                tidx, tvalid, tgather = _compaction(is_tri, tri_cap)
+                tsc = jnp.where(tvalid, tidx, n_boats)
+                in_buf = jnp.zeros((n_boats,), bool).at[tsc].set(True, mode="drop")
+                # Counted once per boat: a tier-0 boat already counted for the physics buffer
+                # is not counted again when it also misses this one.
+                lod_overflow = lod_overflow + jnp.sum(is_tri & ~in_buf & (tier != 0))
+                tri_h, tri_sw = _triangle_targets(
+                    config, tgather(pos_new), tgather(yaw_new),
+                    layers if l_axis is None else jax.tree_util.tree_map(tgather, layers), l_axis,
+                    t, tri if s_axis is None else tgather(tri), s_axis)
+                target_h = target_h.at[tsc].set(tri_h, mode="drop")
+                target_sw = ident.at[tsc].set(tri_sw, mode="drop")
+            else:
+                tri_h, tri_sw = _triangle_targets(config, pos_new, yaw_new, layers, l_axis, t, tri,
+                                                  s_axis)
+                target_h = jnp.where(is_tri, tri_h, target_h)
+                target_sw = jnp.where(is_tri[:, None], tri_sw, ident)
+            align = jax.vmap(lod.follow_targets, in_axes=(s_axis, 0, 0, 0, 0, None))(
+                stats.lod, align_prev, target_h, target_sw, yaw_new, dt)
             pos_cheap = pos_new.at[:, 1].set(align.height)
             vel_cheap = (pos_cheap - body.position) / dt
             cheap_body = BodyState(position=pos_cheap, rotation=align.rotation,
                                    velocity=vel_cheap, angular_velocity=jnp.zeros_like(vel_cheap))
-            body_out = _select(cheap, cheap_body, phys_body)
             # A cheap boat's "last" result keeps its force memory but reads its fallback motion.
             last_cheap = state.last.replace(velocity=vel_cheap,
                                             angular_velocity=jnp.zeros_like(vel_cheap))
-            result_out = _select(cheap, last_cheap, result)
+            if direct:
+                body_out = jax.tree_util.tree_map(s, cheap_body, out[0])
+                result_out = jax.tree_util.tree_map(s, last_cheap, out[2])
+            else:
+                body_out = _select(cheap, cheap_body, phys_body)
+                result_out = _select(cheap, last_cheap, result)
             align = _select(cheap, align, lod.init_align(body_out.position, body_out.rotation))
         else:
             body_out = phys_body
@@ -467,6 +529,21 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
                                else jnp.zeros((), jnp.int32)),
     }
     return new_state, outputs
+
+
+def _triangle_targets(config: FleetConfig, position, yaw, layers, l_axis, t, tri, s_axis):
+    """SimpleWaterAlign's triangle targets ``(height [B], swing [B, 4])`` for B boats.
+
+    With one shared sea the 3·B heights are queried as one ``[3, B]`` batch: boats along the
+    minor axis, where XLA:CPU vectorises (a ``[B, 3]`` batch ran 10× slower per query here)."""
+    pts = jax.vmap(lod.triangle_world_points, in_axes=(0, 0, s_axis))(position, yaw, tri)
+    if l_axis is None:
+        xz = jnp.swapaxes(pts[..., jnp.asarray([0, 2])], 0, 1)  # [3, B, 2]
+        h = waves.height(layers, xz, t, config.sampling).T  # [B, 3]
+    else:
+        h = jax.vmap(waves.height, in_axes=(l_axis, 0, None, None))(
+            layers, pts[..., jnp.asarray([0, 2])], t, config.sampling)
+    return jax.vmap(lod.triangle_plane)(position, pts, h)
 
 
 def _max_speed(st: boats.BoatStats) -> Array:

@@ -467,7 +467,7 @@ def wave_push_pipeline(
     cl_f = jnp.where(valid, sm_f, below_f)
     cl_t = jnp.where(valid, sm_t, below_t)
     # c. strength × the first matching angle band
-    d = jnp.sum(heading * wm.safe_normalize(cl_f))
+    d = wm.dot(heading, wm.safe_normalize(cl_f))
     nb = fp.wave_push_angle_dot_min.shape[-1]
     inband = (
         (jnp.arange(nb) < fp.wave_push_angle_count)
@@ -505,7 +505,7 @@ def wave_push_pipeline(
 
 def _horizontal_drag(fp: ForceParams, v_rel: Array, hdg: Array) -> Array:
     vh = wm.flatten_y(v_rel)
-    fwd = jnp.sum(vh * hdg) * hdg
+    fwd = wm.dot(vh, hdg) * hdg
     lat = vh - fwd
     lin = -fp.forward_drag * fwd - fp.lateral_drag * lat
     quad = -fp.forward_drag * wm.safe_norm(fwd) * fwd - fp.lateral_drag * wm.safe_norm(lat) * lat

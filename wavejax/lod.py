@@ -30,6 +30,11 @@ __all__ = [
     "init_align",
     "simple_water_align",
     "align_targets",
+    "single_target",
+    "triangle_target",
+    "triangle_world_points",
+    "triangle_plane",
+    "follow_targets",
 ]
 
 FULL_PHYSICS, TRIANGLE_SAMPLE, SINGLE_POINT = 0, 1, 2
@@ -94,6 +99,54 @@ def init_align(position: Array, rotation: Array) -> AlignState:
     return AlignState(height=position[..., 1], rotation=jnp.asarray(rotation, position.dtype))
 
 
+def single_target(params: LODParams, position: Array, layers: waves.Layers, t: Array,
+                  cfg: waves.SamplingConfig) -> Array:
+    """The single-point target height (m): the water height at the origin's (x, z) plus
+    ``bob_amplitude · sin(2π bob_frequency t + bob_phase)``; its target swing is the identity.
+    One height query."""
+    position = jnp.asarray(position)
+    h = waves.height(layers, position[jnp.asarray([0, 2])], t, cfg)
+    bob = params.bob_amplitude * jnp.sin(2.0 * jnp.pi * params.bob_frequency * t + params.bob_phase)
+    return (h + bob).astype(position.dtype)
+
+
+def triangle_world_points(position: Array, yaw: Array, triangle_points: Array) -> Array:
+    """The three ``triangle_points [3, 3]`` (boat frame) placed by the yaw alone:
+    ``position + rotate(yaw, p)``, ``[3, 3]`` (m; only x, z are read)."""
+    position = jnp.asarray(position)
+    q_yaw = wm.quat_from_yaw(jnp.asarray(yaw, position.dtype))
+    return position + wm.rotate(q_yaw, jnp.asarray(triangle_points, position.dtype))
+
+
+def triangle_plane(position: Array, points: Array, heights: Array) -> tuple[Array, Array]:
+    """``(height, swing [4])`` of the plane through the water points ``(points.x, heights,
+    points.z)`` (``points [3, 3]``, ``heights [3]``): its height above the origin's (x, z) and
+    the shortest-arc rotation from +Y to its upward normal (upright, at the mean height, for a
+    degenerate or vertical plane)."""
+    position = jnp.asarray(position)
+    dtype = position.dtype
+    p = jnp.stack([points[:, 0], heights, points[:, 2]], axis=-1)  # the water points, [3, 3]
+    n = jnp.cross(p[1] - p[0], p[2] - p[0])
+    n = jnp.where(n[1] < 0, -n, n)
+    up = jnp.asarray(wm.UP, dtype)
+    n = wm.safe_normalize(n, fallback=up)
+    ny = jnp.where(n[1] > 1e-6, n[1], 1.0)
+    plane_h = p[0, 1] - (n[0] * (position[0] - p[0, 0]) + n[2] * (position[2] - p[0, 2])) / ny
+    plane_h = jnp.where(n[1] > 1e-6, plane_h, jnp.mean(heights))
+    return plane_h.astype(dtype), wm.rotation_between(up, n).astype(dtype)
+
+
+def triangle_target(position: Array, yaw: Array, layers: waves.Layers, t: Array,
+                    triangle_points: Array, cfg: waves.SamplingConfig) -> tuple[Array, Array]:
+    """The triangle targets ``(height, swing [4])``: the water heights at the
+    :func:`triangle_world_points` give a plane (:func:`triangle_plane`): the target height is
+    the plane's height above the origin's (x, z) and the target swing the shortest-arc rotation
+    from +Y to the plane's upward normal. Three height queries."""
+    pts = triangle_world_points(position, yaw, triangle_points)
+    h = waves.height(layers, pts[:, jnp.asarray([0, 2])], t, cfg)  # [3]
+    return triangle_plane(position, pts, h)
+
+
 def align_targets(
     params: LODParams,
     mode: Array,
@@ -104,35 +157,33 @@ def align_targets(
     triangle_points: Array,
     cfg: waves.SamplingConfig,
 ) -> tuple[Array, Array]:
-    """The unsmoothed targets ``(height, swing [4])`` of :func:`simple_water_align`.
-
-    Triangle: the three ``triangle_points [3, 3]`` (boat frame; their y is ignored) are placed by
-    the yaw alone (``position + rotate(yaw, p)``), the water heights there give a plane, the
-    target height is the plane's height above the origin's (x, z) and the target swing the
-    shortest-arc rotation from +Y to the plane's upward normal. Single: the height at the origin
-    plus ``bob_amplitude · sin(2π bob_frequency t + bob_phase)``, swing identity (upright).
-    Both are computed (4 height queries in one batch) and ``mode`` selects.
-    """
+    """The unsmoothed targets ``(height, swing [4])`` of :func:`simple_water_align`: those of
+    :func:`triangle_target` (mode triangle) or of :func:`single_target` with an identity swing
+    (mode single; upright). Both are computed and ``mode`` selects; the fleet step instead
+    computes the triangle only for the boats that need it."""
     position = jnp.asarray(position)
     dtype = position.dtype
-    q_yaw = wm.quat_from_yaw(jnp.asarray(yaw, dtype))
-    pts = position + wm.rotate(q_yaw, jnp.asarray(triangle_points, dtype))  # [3, 3]
-    xz = jnp.concatenate([pts[:, jnp.asarray([0, 2])], position[None, jnp.asarray([0, 2])]], 0)
-    h = waves.height(layers, xz, t, cfg)  # [4]
-    p = jnp.stack([pts[:, 0], h[:3], pts[:, 2]], axis=-1)  # the water points, [3, 3]
-    n = jnp.cross(p[1] - p[0], p[2] - p[0])
-    n = jnp.where(n[1] < 0, -n, n)
-    up = jnp.asarray(wm.UP, dtype)
-    n = wm.safe_normalize(n, fallback=up)
-    ny = jnp.where(n[1] > 1e-6, n[1], 1.0)
-    plane_h = p[0, 1] - (n[0] * (position[0] - p[0, 0]) + n[2] * (position[2] - p[0, 2])) / ny
-    plane_h = jnp.where(n[1] > 1e-6, plane_h, jnp.mean(h[:3]))
-    swing_tri = wm.rotation_between(up, n)
-    bob = params.bob_amplitude * jnp.sin(2.0 * jnp.pi * params.bob_frequency * t + params.bob_phase)
+    tri_h, tri_swing = triangle_target(position, yaw, layers, t, triangle_points, cfg)
+    one_h = single_target(params, position, layers, t, cfg)
     single = jnp.asarray(mode) == ALIGN_SINGLE
-    target_h = jnp.where(single, h[3] + bob, plane_h)
-    target_swing = jnp.where(single, wm.quat_identity(dtype=dtype), swing_tri)
+    target_h = jnp.where(single, one_h, tri_h)
+    target_swing = jnp.where(single, wm.quat_identity(dtype=dtype), tri_swing)
     return target_h.astype(dtype), target_swing.astype(dtype)
+
+
+def follow_targets(params: LODParams, align_state: AlignState, target_h: Array,
+                   target_swing: Array, yaw: Array, dt: Array) -> AlignState:
+    """The smoothing of :func:`simple_water_align`: the height follows ``target_h`` by
+    ``a = 1 − exp(−align_speed · dt)``, the rotation's swing (split about +Y) slerps toward
+    ``target_swing`` by ``a`` and the twist is replaced by ``yaw`` (rad)."""
+    target_h = jnp.asarray(target_h)
+    dtype = target_h.dtype
+    a = wm.exp_blend(jnp.asarray(dt, dtype), params.align_speed)
+    height = align_state.height + (target_h - align_state.height) * a
+    swing_cur = wm.swing_about_up(jnp.asarray(align_state.rotation, dtype))
+    swing = wm.slerp(swing_cur, target_swing, a)
+    rotation = wm.quat_normalize(wm.quat_mul(swing, wm.quat_from_yaw(jnp.asarray(yaw, dtype))))
+    return AlignState(height=height.astype(dtype), rotation=rotation.astype(dtype))
 
 
 def simple_water_align(
@@ -159,11 +210,4 @@ def simple_water_align(
     target_h, target_swing = align_targets(
         params, mode, position, yaw, layers, t, triangle_points, cfg
     )
-    dtype = target_h.dtype
-    a = wm.exp_blend(jnp.asarray(dt, dtype), params.align_speed)
-    height = align_state.height + (target_h - align_state.height) * a
-    up = jnp.asarray(wm.UP, dtype)
-    swing_cur, _ = wm.swing_twist(jnp.asarray(align_state.rotation, dtype), up)
-    swing = wm.slerp(swing_cur, target_swing, a)
-    rotation = wm.quat_normalize(wm.quat_mul(swing, wm.quat_from_yaw(jnp.asarray(yaw, dtype))))
-    return AlignState(height=height.astype(dtype), rotation=rotation.astype(dtype))
+    return follow_targets(params, align_state, target_h, target_swing, yaw, dt)

@@ -63,10 +63,45 @@ def safe_pow(x: Array, p: Array) -> Array:
     return jnp.where(ok, jnp.power(jnp.where(ok, x, 1.0), p), jnp.where(p == 0, 1.0, 0.0))
 
 
+def atan2(y: Array, x: Array) -> Array:
+    """``atan2(y, x)`` (rad, in [−π, π]; 0 at the origin) that XLA can vectorise.
+
+    XLA:CPU evaluates ``jnp.arctan2`` and ``jnp.arccos`` element by element (≈ 14 ns each here,
+    four times a ``sin``), and the cheap LOD tiers and drivers take several per boat and step. In
+    float32 this is the octant reduction ``a = min(|x|, |y|) / max(|x|, |y|)``, the further
+    reduction ``(a − 1) / (a + 1)`` above tan(π/8), and Cephes' degree-9 odd polynomial for
+    ``atan`` on |t| ≤ tan(π/8): within 2.5e-7 rad of the float64 value (tests/test_math.py). Other
+    dtypes use ``jnp.arctan2``. Gradients are finite everywhere (0 at the origin).
+    """
+    y = jnp.asarray(y)
+    x = jnp.asarray(x)
+    dtype = jnp.result_type(y, x)
+    if dtype != jnp.float32:
+        return jnp.arctan2(y, x)
+    y = y.astype(dtype)
+    x = x.astype(dtype)
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    hi = jnp.maximum(ax, ay)
+    lo = jnp.minimum(ax, ay)
+    ok = hi > 0
+    a = jnp.where(ok, lo / jnp.where(ok, hi, 1.0), 0.0)  # in [0, 1]
+    big = a > 0.41421356237309503  # tan(π/8)
+    t = jnp.where(big, (a - 1.0) / (a + 1.0), a)
+    z = t * t
+    p = (((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z
+         - 3.33329491539e-1) * z * t + t
+    r = jnp.where(big, 0.7853981633974483 + p, p)  # atan(a), in [0, π/4]
+    r = jnp.where(ay > ax, 1.5707963267948966 - r, r)
+    r = jnp.where(x < 0, 3.141592653589793 - r, r)
+    return jnp.where(y < 0, -r, r)
+
+
 def safe_acos(x: Array) -> Array:
-    """``acos`` clamped to [-1, 1] with the gradient kept finite at the ends."""
+    """``acos`` clamped to [-1, 1] with the gradient kept finite at the ends
+    (``atan2(sqrt(1 − x²), x)``, vectorisable in float32, see :func:`atan2`)."""
     eps = 1e-7
-    return jnp.arccos(jnp.clip(x, -1.0 + eps, 1.0 - eps))
+    x = jnp.clip(x, -1.0 + eps, 1.0 - eps)
+    return atan2(jnp.sqrt((1.0 - x) * (1.0 + x)), x)
 
 
 def cross(a: Array, b: Array) -> Array:
@@ -108,6 +143,14 @@ def move_towards_vec(current: Array, target: Array, max_delta: Array) -> Array:
 
 def lerp(a: Array, b: Array, t: Array) -> Array:
     return a + (b - a) * t
+
+
+def wrap_angle(x: Array) -> Array:
+    """The angle ``x`` (rad) wrapped to [−π, π] (as ``atan2(sin x, cos x)``, without the three
+    transcendentals)."""
+    x = jnp.asarray(x)
+    two_pi = jnp.asarray(2.0 * jnp.pi, x.dtype)
+    return x - two_pi * jnp.round(x / two_pi)
 
 
 def exp_blend(dt: Array, speed: Array) -> Array:
@@ -233,16 +276,20 @@ def quat_from_matrix(m: Array) -> Array:
 
 
 def slerp(q0: Array, q1: Array, t: Array) -> Array:
-    """Spherical interpolation along the shorter arc; falls back to nlerp for nearby rotations."""
+    """Spherical interpolation along the shorter arc; falls back to nlerp for nearby rotations.
+
+    ``sin((1 − t)θ) / sin θ = cos tθ − cos θ · sin tθ / sin θ``: two trigonometric calls (tθ)
+    besides the angle itself, instead of three sines."""
     t = jnp.asarray(t)[..., None]
-    d = jnp.sum(q0 * q1, axis=-1, keepdims=True)
+    d = dot(q0, q1)[..., None]
     q1 = jnp.where(d < 0, -q1, q1)
     d = jnp.abs(d)
     near = d > 0.9995
-    theta = safe_acos(jnp.where(near, 0.5, d))
-    s = jnp.sin(theta)
-    a = jnp.sin((1 - t) * theta) / s
+    dc = jnp.where(near, 0.5, d)
+    s = jnp.sqrt((1.0 - dc) * (1.0 + dc))  # sin θ
+    theta = atan2(s, dc)
     b = jnp.sin(t * theta) / s
+    a = jnp.cos(t * theta) - dc * b
     out = jnp.where(near, (1 - t) * q0 + t * q1, a * q0 + b * q1)
     return quat_normalize(out)
 
@@ -272,15 +319,14 @@ def heading(q: Array) -> Array:
 def yaw_of(q: Array) -> Array:
     """Yaw (rad) of the heading: atan2(x, z) of forward."""
     f = forward(q)
-    return jnp.arctan2(f[..., 0], f[..., 2])
+    return atan2(f[..., 0], f[..., 2])
 
 
 def signed_angle_y(from_dir: Array, to_dir: Array) -> Array:
     """Signed angle (rad) about +Y from one horizontal direction to another; + turns right."""
-    a = jnp.arctan2(from_dir[..., 0], from_dir[..., 2])
-    b = jnp.arctan2(to_dir[..., 0], to_dir[..., 2])
-    d = b - a
-    return jnp.arctan2(jnp.sin(d), jnp.cos(d))
+    a = atan2(from_dir[..., 0], from_dir[..., 2])
+    b = atan2(to_dir[..., 0], to_dir[..., 2])
+    return wrap_angle(b - a)
 
 
 def swing_twist(q: Array, axis: Array) -> tuple[Array, Array]:
@@ -290,17 +336,30 @@ def swing_twist(q: Array, axis: Array) -> tuple[Array, Array]:
     vanishes (a 180° swing) the twist is the identity.
     """
     axis = jnp.broadcast_to(axis, q.shape[:-1] + (3,))
-    proj = jnp.sum(q[..., 1:] * axis, axis=-1, keepdims=True) * axis
+    proj = dot(q[..., 1:], axis)[..., None] * axis
     twist = jnp.concatenate([q[..., :1], proj], axis=-1)
     twist = quat_normalize(twist)
     swing = quat_mul(q, quat_conj(twist))
     return swing, twist
 
 
+def swing_about_up(q: Array) -> Array:
+    """The swing of :func:`swing_twist` about +Y, written out: with the twist
+    ``(w, 0, y, 0) / n`` (``n = sqrt(w² + y²)``), ``q ⊗ conj(twist) = (w c + y s, x c + z s, 0,
+    z c − x s)``, ``c = w / n``, ``s = y / n``; ``q`` itself when ``n = 0`` (a 180° swing)."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    n2 = w * w + y * y
+    ok = n2 > 0
+    inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+    c = jnp.where(ok, w * inv, 1.0)
+    s = y * inv
+    return jnp.stack([w * c + y * s, x * c + z * s, jnp.where(ok, 0.0, y), z * c - x * s], -1)
+
+
 def rotation_between(a: Array, b: Array) -> Array:
     """Shortest-arc quaternion that rotates unit vector ``a`` onto unit vector ``b``."""
     c = jnp.cross(a, b)
-    d = jnp.sum(a * b, axis=-1, keepdims=True)
+    d = dot(a, b)[..., None]
     q = jnp.concatenate([1.0 + d, c], axis=-1)
     # Opposite vectors: any perpendicular axis (choose one that is not parallel to a).
     alt_axis = jnp.where(jnp.abs(a[..., :1]) < 0.9, jnp.asarray([1.0, 0, 0], a.dtype),

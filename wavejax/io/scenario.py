@@ -14,7 +14,8 @@ Choices where SPEC is silent (also in docs/scenarios.md):
   routes, obstacles and boats plus a margin, ``cell`` 4 m, obstacles inflated by the largest hull
   half-diagonal + 1 m.
 - ``lod`` absent: every boat is full physics. ``lod.capacity`` (beyond the design): compact the
-  full-physics boats into a buffer of that many (see FleetConfig).
+  full-physics boats into a buffer of that many; ``lod.triangle_capacity``: likewise the boats
+  whose SimpleWaterAlign samples the triangle (see FleetConfig).
 """
 
 from __future__ import annotations
@@ -310,17 +311,21 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
 
     lod_raw = data.get("lod", None)
     lod_on = lod_raw is not None
-    lod_ref, lod_cap, lod_d, lod_h = 0, 0, None, None
+    lod_ref, lod_cap, lod_tri_cap, lod_d, lod_h = 0, 0, 0, None, None
     if lod_on:
         if not isinstance(lod_raw, dict):
             faults.add("lod", "must be a map {reference, distances, hysteresis}")
             lod_raw = {}
-        for k in sorted(set(lod_raw) - {"reference", "distances", "hysteresis", "capacity"}):
-            faults.add(f"lod.{k}", "unknown key (known: capacity, distances, hysteresis, reference)")
+        for k in sorted(set(lod_raw) - {"reference", "distances", "hysteresis", "capacity",
+                                         "triangle_capacity"}):
+            faults.add(f"lod.{k}", "unknown key (known: capacity, distances, hysteresis, "
+                                   "reference, triangle_capacity)")
         lod_ref = _num(faults, "lod.reference", lod_raw.get("reference", 0), ">=0",
                        allow_int_only=True) or 0
         lod_cap = _num(faults, "lod.capacity", lod_raw.get("capacity", 0), ">=0",
                        allow_int_only=True) or 0
+        lod_tri_cap = _num(faults, "lod.triangle_capacity", lod_raw.get("triangle_capacity", 0),
+                           ">=0", allow_int_only=True) or 0
         if "distances" in lod_raw:
             lod_d = _vec(faults, "lod.distances", lod_raw["distances"], 2, ">=0")
             if lod_d is not None and lod_d[0] > lod_d[1]:
@@ -570,6 +575,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         dt=float(dt), sampling=sampling, features=features, applier=applier_kind,
         collisions=coll_on, broad_phase=bp, max_collision_iterations=int(mci),
         navigation=grid is not None, lod=lod_on, lod_capacity=int(lod_cap),
+        lod_triangle_capacity=int(lod_tri_cap),
         per_boat_amplitude=per_boat_amp,
         player=-1 if player is None else int(player), lod_reference=int(lod_ref))
     bodies = BodyState(position=jnp.asarray(pos, fdt), rotation=wm.quat_normalize(

@@ -1,0 +1,95 @@
+"""Where a variant's fused rollout spends its time, op by op and scope by scope (issue 8).
+
+    python bench/trace_ops.py [--variant work_unit] [--boats 1000000] [--steps 10]
+                              [--calls 2] [--top 25] [--device cpu|gpu] [--repeats R]
+
+The fleet of ``bench/run.py``'s variant is built, a ``--steps`` rollout compiled, and
+``--calls`` calls traced with ``jax.profiler`` (:func:`harness.trace_breakdown`). Printed: the
+time per step by the named scopes of ``wavejax.fleet.step``, the ``--top`` ops (GPU: kernels and
+copies by their HLO op; CPU: thunks) with their share and events per step, the events per step
+and, on a GPU, how busy the device was (kernel time over wall time: well below 1 means the step
+waits on launches rather than on arithmetic or memory). One JSON line goes to
+``bench/results/trace_<device>.jsonl``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+for _p in (str(HERE.parent), str(HERE)):
+    if _p not in sys.path:
+        sys.path.insert(0, _p)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--variant", default="work_unit")
+    ap.add_argument("--boats", type=int, default=1_000_000)
+    ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--calls", type=int, default=2)
+    ap.add_argument("--top", type=int, default=25)
+    ap.add_argument("--device", choices=("cpu", "gpu"), default=None)
+    ap.add_argument("--repeats", type=int, default=0,
+                    help="also time the rollout first (median of this many calls, ≥ 5)")
+    ap.add_argument("--no-record", action="store_true")
+    args = ap.parse_args(argv)
+
+    import run as bench_run
+
+    bench_run._setup_platform(args.device, "float32")
+    import jax
+
+    import harness
+    from wavejax import fleet
+
+    t0 = time.perf_counter()
+    config, params, state, _ = bench_run.build_fleet(args.variant, args.boats)
+    jax.block_until_ready(state)
+    print(f"built {args.boats} boats ({args.variant}) in {time.perf_counter() - t0:.1f} s",
+          flush=True)
+
+    def run(p, s):
+        return fleet.rollout(config, p, s, args.steps, outputs=bench_run.OUTPUTS)
+
+    compiled, compile_s = harness.compile_fn(run, params, state)
+    timing = {}
+    if args.repeats:
+        timing = harness.time_compiled(compiled, params, state, repeats=max(5, args.repeats))
+        timing["boat_steps_per_s"] = args.boats * args.steps / timing["median_s"]
+        print(f"untraced: {timing['boat_steps_per_s']:.4g} boat-steps/s "
+              f"(median of {timing['repeats']} calls of {args.steps} steps)", flush=True)
+    tb = harness.trace_breakdown(compiled, (params, state), args.calls,
+                                 tempfile.mkdtemp(prefix="wavejax_trace_"))
+    per_step = args.calls * args.steps
+    dev_us = tb["device_us"] or 1.0
+    wall_ms = 1e3 * tb["wall_s"] / per_step
+    scopes = [{"scope": k, "ms_per_step": v / 1e3 / per_step, "share": v / dev_us}
+              for k, v in tb["scopes"].most_common()]
+    ops = [{"op": k, "scope": tb["op_scope"].get(k, "other"),
+            "ms_per_step": v / 1e3 / per_step, "share": v / dev_us,
+            "events_per_step": tb["op_counts"][k] / per_step}
+           for k, v in tb["ops"].most_common(args.top)]
+    device = jax.devices()[0]
+    print(f"{device.device_kind}: {wall_ms:.3f} ms per step wall (traced), "
+          f"{dev_us / 1e3 / per_step:.3f} ms of events per step, "
+          f"{tb['events'] / per_step:.0f} events per step, compile {compile_s:.1f} s")
+    harness.print_table(scopes, ["scope", "ms_per_step", "share"])
+    harness.print_table(ops, ["op", "scope", "ms_per_step", "share", "events_per_step"])
+    if not args.no_record:
+        harness.record(f"trace_{device.platform}", {
+            "bench": "trace", "variant": args.variant, "n": args.boats, "steps": args.steps,
+            "wall_ms_per_step": wall_ms, "event_ms_per_step": dev_us / 1e3 / per_step,
+            "events_per_step": tb["events"] / per_step, "compile_s": compile_s, **timing,
+            "scopes_ms_per_step": {r["scope"]: r["ms_per_step"] for r in scopes},
+            "top_ops": ops})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
