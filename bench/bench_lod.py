@@ -105,10 +105,9 @@ def tree_bytes(tree) -> int:
 
 
 def measure(name: str, config, params, state, steps: int, repeats: int) -> dict:
-    import jax
+    import harness
     import numpy as np
 
-    import harness
     from wavejax import fleet
 
     n = int(state.tier.shape[0])
@@ -147,9 +146,9 @@ def scope_profile(config, params, state, steps: int, trace_dir: str) -> list[dic
     """Where the fused LOD step's time goes: :func:`harness.trace_breakdown` of two rollout
     calls, by the named scopes of ``wavejax.fleet.step`` (commands, sea, drivers, lod, physics,
     applier, cheap_tiers, props). The shares are what to read."""
+    import harness
     import jax
 
-    import harness
     from wavejax import fleet
 
     def run(p, s):
@@ -181,9 +180,8 @@ def main(argv=None) -> int:
     if args.repeats < 5:
         ap.error("--repeats must be at least 5 (the median of five or more)")
 
-    import jax
-
     import harness
+    import jax
 
     n = args.boats
     cap = int(math.ceil(args.capacity * n))

@@ -141,7 +141,8 @@ def trace_breakdown(compiled, args, calls: int, trace_dir: str):
     On a GPU only the device's own events (its kernels and copies) count; on CPU the thunks of
     the host threads (wall time on each thread, so on a loaded machine they include waits).
     Returns ``{"scopes": Counter(scope -> µs), "ops": Counter(op -> µs), "op_counts":
-    Counter(op -> events), "op_scope": {op: scope}, "events": n, "device_us": sum, "wall_s": the traced calls' wall}``.
+    Counter(op -> events), "op_scope": {op: scope}, "events": n, "device_us": sum,
+    "wall_s": the traced calls' wall}``.
     """
     import collections
     import glob

@@ -21,8 +21,9 @@ Variants (all derived from ``bench/work_unit.yaml``, the work unit):
 - ``exact``: ``height_mode: exact`` (Newton to convergence) with analytic normals;
 - ``lod``: 10 % of the boats spawned within 80 m of the LOD reference boat (boat 0, at the
   origin), 90 % in a disk 2 km away (radius 1 km, all beyond the second LOD distance), LOD
-  distances [100, 250] m, hysteresis 10 m, ``lod.capacity`` and ``lod.triangle_capacity`` = 12 % of N (the full-physics boats
-  are compacted into that buffer, so the cheap tiers are actually cheap);
+  distances [100, 250] m, hysteresis 10 m, ``lod.capacity`` and ``lod.triangle_capacity`` =
+  12 % of N (the full-physics boats and the triangle-sampling boats are compacted into those
+  buffers, so the cheap tiers are actually cheap);
 - ``collisions``: ``collisions: true`` (box–box depenetration between boats, grid broad phase),
   with the spawn radius scaled as ``300 m · sqrt(N / 4096)`` so the density stays that of the
   4,096-boat work unit (at a fixed 300 m disk, 10^5 boats would overlap everywhere);

@@ -15,7 +15,6 @@ waits on launches rather than on arithmetic or memory). One JSON line goes to
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 import time
@@ -43,9 +42,9 @@ def main(argv=None) -> int:
     import run as bench_run
 
     bench_run._setup_platform(args.device, "float32")
+    import harness
     import jax
 
-    import harness
     from wavejax import fleet
 
     t0 = time.perf_counter()

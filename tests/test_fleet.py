@@ -109,7 +109,7 @@ def test_compacted_lod_equals_masked_lod(small_scenario):
     assert {0, 1, 2} <= set(np.unique(tiers).tolist())
     np.testing.assert_array_equal(tiers, np.asarray(oc["lod_tier"]))
     assert int(np.max(oc["lod_overflow"])) == 0
-    for a, b in zip(jax.tree_util.tree_leaves(fm), jax.tree_util.tree_leaves(fc)):
+    for a, b in zip(jax.tree_util.tree_leaves(fm), jax.tree_util.tree_leaves(fc), strict=True):
         if np.issubdtype(np.asarray(a).dtype, np.floating):
             np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=2e-4, atol=2e-4)
         else:
