@@ -442,6 +442,9 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
             coast = body.position[:, jnp.asarray([0, 2])] + body.velocity[:, jnp.asarray([0, 2])] * dt
             xz_new = jnp.where(is_npc[:, None], xz_new, coast)
             yaw_new = jnp.where(is_npc, yaw_new, yaw_now)
+            # Materialise the move: XLA:CPU would otherwise recompute it inside every component
+            # of the quaternions built from it (a concatenate fusion per output slice).
+            xz_new, yaw_new = jax.lax.optimization_barrier((xz_new, yaw_new))
             pos_new = jnp.stack([xz_new[:, 0], body.position[:, 1], xz_new[:, 1]], -1)
             tri = jax.vmap(triangle_points, in_axes=(s_axis,))(stats.hull) if s_axis == 0 else \
                 triangle_points(stats.hull)
