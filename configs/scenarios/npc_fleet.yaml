@@ -24,7 +24,7 @@ obstacles:
   - {shape: capsule, a: [120, 0, 20], b: [160, 0, 60], radius: 6}
 applier: manual
 collisions: true
-lod: {reference: 0, distances: [120, 300], hysteresis: 10}
+lod: {reference: 0, distances: [120, 300], hysteresis: 10, capacity: 350, triangle_capacity: 800}
 player: 0
 boats:
   - type: player
