@@ -203,16 +203,25 @@ def _select(mask: Array, a, b):
 
 
 def _compaction(mask: Array, capacity: int):
-    """``(idx [C], valid [C], gather)``: the first ``capacity`` boats where ``mask`` holds (fill
-    ``N``, not valid) and a function taking those rows of any ``[N, ...]`` array."""
+    """A static buffer of the first ``capacity`` boats where ``mask [N]`` holds.
+
+    Returns ``(gather, scatter, member)``: ``gather(tree)`` takes the buffer's rows of every
+    ``[N, ...]`` leaf; ``scatter(base, new)`` writes a buffer tree back into an ``[N, ...]`` tree
+    (empty slots are dropped); ``member [N]`` marks the boats in the buffer, so
+    ``mask & ~member`` are those that did not fit."""
     n = mask.shape[0]
     (idx,) = jnp.nonzero(mask, size=capacity, fill_value=n)
     gi = jnp.minimum(idx, n - 1)
+    sc = jnp.where(idx < n, idx, n)  # out of range: dropped by mode="drop"
 
-    def gather(x):
-        return jnp.take(x, gi, axis=0)
+    def gather(tree):
+        return jax.tree_util.tree_map(lambda x: jnp.take(x, gi, axis=0), tree)
 
-    return idx, idx < n, gather
+    def scatter(base, new):
+        return jax.tree_util.tree_map(lambda b, x: b.at[sc].set(x, mode="drop"), base, new)
+
+    member = jnp.zeros((n,), bool).at[sc].set(True, mode="drop")
+    return gather, scatter, member
 
 
 def _track_value(steps: Array, values: Array, n: Array) -> Array:
@@ -307,12 +316,10 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
         compact = config.lod and 0 < config.lod_capacity < n_boats
         if compact:
             # The full-physics boats, compacted into a static buffer of lod_capacity rows.
-            idx, valid, gather = _compaction(full, config.lod_capacity)
-            lod_overflow = jnp.sum(full) - jnp.sum(valid)
-            scatter_idx = jnp.where(valid, idx, n_boats)  # out of range: dropped by mode="drop"
-            st_c = stats if s_axis is None else jax.tree_util.tree_map(gather, stats)
-            lay_c = layers if l_axis is None else jax.tree_util.tree_map(gather, layers)
-            simulated = jnp.zeros((n_boats,), bool).at[scatter_idx].set(True, mode="drop")
+            gather, scatter, simulated = _compaction(full, config.lod_capacity)
+            lod_overflow = jnp.sum(full & ~simulated)
+            st_c = stats if s_axis is None else gather(stats)
+            lay_c = layers if l_axis is None else gather(layers)
         else:
             simulated = full if config.lod else jnp.ones((n_boats,), bool)
             lod_overflow = jnp.zeros((), jnp.int32)
@@ -344,11 +351,10 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
         if compact:
             # The PD laws feed only BoatDynamics, which runs on the buffer: a boat outside it
             # keeps its dynamics state, so its inputs would be thrown away.
-            th_c, tu_c = pd_fn(st_c.npc, *jax.tree_util.tree_map(
-                gather, (npc_state.state, body, state.last, steer_xz, goal_xz)))
+            th_c, tu_c = pd_fn(st_c.npc, *gather(
+                (npc_state.state, body, state.last, steer_xz, goal_xz)))
             zeros = jnp.zeros((n_boats,), th_c.dtype)
-            th_npc = zeros.at[scatter_idx].set(th_c, mode="drop")
-            tu_npc = zeros.at[scatter_idx].set(tu_c, mode="drop")
+            th_npc, tu_npc = scatter((zeros, zeros), (th_c, tu_c))
         else:
             th_npc, tu_npc = pd_fn(stats.npc, npc_state.state, body, state.last, steer_xz,
                                    goal_xz)
@@ -386,21 +392,16 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
     with jax.named_scope("physics"):
         if compact:
             out = _physics(config, st_c, s_axis, lay_c, l_axis, params,
-                           *jax.tree_util.tree_map(gather, (
-                               body, state.forces, state.last, state.dynamics, dyn_inputs,
-                               inputs.external)), t)
-
-            def s(base, new):
-                return base.at[scatter_idx].set(new, mode="drop")
-
+                           *gather((body, state.forces, state.last, state.dynamics, dyn_inputs,
+                                    inputs.external)), t)
             # Without MJX and collisions nothing reads the whole fleet's physics body or result
             # before the cheap tiers: scatter the buffer straight into the cheap-tier values
             # there (one pass over the fleet instead of a scatter and a select).
             direct = config.applier == APPLIER_MANUAL and not config.collisions
-            phys_body = None if direct else jax.tree_util.tree_map(s, body, out[0])
-            fstate = jax.tree_util.tree_map(s, state.forces, out[1])
-            result = None if direct else jax.tree_util.tree_map(s, state.last, out[2])
-            dyn = jax.tree_util.tree_map(s, state.dynamics, out[3])
+            phys_body = None if direct else scatter(body, out[0])
+            fstate = scatter(state.forces, out[1])
+            result = None if direct else scatter(state.last, out[2])
+            dyn = scatter(state.dynamics, out[3])
         else:
             direct = False
             phys_body, fstate, result, dyn = _physics(
@@ -460,18 +461,15 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
             ident = wm.quat_identity((n_boats,), dtype=fdt)
             tri_cap = config.lod_triangle_capacity
             if 0 < tri_cap < n_boats:
-                tidx, tvalid, tgather = _compaction(is_tri, tri_cap)
-                tsc = jnp.where(tvalid, tidx, n_boats)
-                in_buf = jnp.zeros((n_boats,), bool).at[tsc].set(True, mode="drop")
+                tgather, tscatter, in_buf = _compaction(is_tri, tri_cap)
                 # Counted once per boat: a tier-0 boat already counted for the physics buffer
                 # is not counted again when it also misses this one.
                 lod_overflow = lod_overflow + jnp.sum(is_tri & ~in_buf & (tier != 0))
                 tri_h, tri_sw = _triangle_targets(
                     config, tgather(pos_new), tgather(yaw_new),
-                    layers if l_axis is None else jax.tree_util.tree_map(tgather, layers), l_axis,
+                    layers if l_axis is None else tgather(layers), l_axis,
                     t, tri if s_axis is None else tgather(tri), s_axis)
-                target_h = target_h.at[tsc].set(tri_h, mode="drop")
-                target_sw = ident.at[tsc].set(tri_sw, mode="drop")
+                target_h, target_sw = tscatter((target_h, ident), (tri_h, tri_sw))
             else:
                 tri_h, tri_sw = _triangle_targets(config, pos_new, yaw_new, layers, l_axis, t, tri,
                                                   s_axis)
@@ -487,8 +485,8 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
             last_cheap = state.last.replace(velocity=vel_cheap,
                                             angular_velocity=jnp.zeros_like(vel_cheap))
             if direct:
-                body_out = jax.tree_util.tree_map(s, cheap_body, out[0])
-                result_out = jax.tree_util.tree_map(s, last_cheap, out[2])
+                body_out = scatter(cheap_body, out[0])
+                result_out = scatter(last_cheap, out[2])
             else:
                 body_out = _select(cheap, cheap_body, phys_body)
                 result_out = _select(cheap, last_cheap, result)
