@@ -70,7 +70,7 @@ def atan2(y: Array, x: Array) -> Array:
     four times a ``sin``), and the cheap LOD tiers and drivers take several per boat and step. In
     float32 this is the octant reduction ``a = min(|x|, |y|) / max(|x|, |y|)``, the further
     reduction ``(a − 1) / (a + 1)`` above tan(π/8), and Cephes' degree-9 odd polynomial for
-    ``atan`` on |t| ≤ tan(π/8): within 2.5e-7 rad of the float64 value (tests/test_math.py). Other
+    ``atan`` on |t| ≤ tan(π/8): within 2.6e-7 rad of the float64 value (tests/test_math.py). Other
     dtypes use ``jnp.arctan2``. Gradients are finite everywhere (0 at the origin).
     """
     y = jnp.asarray(y)
