@@ -37,6 +37,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=0,
                     help="also time the rollout first (median of this many calls, ≥ 5)")
     ap.add_argument("--no-record", action="store_true")
+    ap.add_argument("--save", default=None,
+                    help="folder to write the optimised HLO and the raw trace to (gzipped)")
     args = ap.parse_args(argv)
 
     import run as bench_run
@@ -63,8 +65,10 @@ def main(argv=None) -> int:
         timing["boat_steps_per_s"] = args.boats * args.steps / timing["median_s"]
         print(f"untraced: {timing['boat_steps_per_s']:.4g} boat-steps/s "
               f"(median of {timing['repeats']} calls of {args.steps} steps)", flush=True)
-    tb = harness.trace_breakdown(compiled, (params, state), args.calls,
-                                 tempfile.mkdtemp(prefix="wavejax_trace_"))
+    trace_dir = tempfile.mkdtemp(prefix="wavejax_trace_")
+    tb = harness.trace_breakdown(compiled, (params, state), args.calls, trace_dir)
+    if args.save:
+        save_artifacts(compiled, trace_dir, Path(args.save), f"{args.variant}_{args.boats}")
     per_step = args.calls * args.steps
     dev_us = tb["device_us"] or 1.0
     wall_ms = 1e3 * tb["wall_s"] / per_step
@@ -88,6 +92,20 @@ def main(argv=None) -> int:
             "scopes_ms_per_step": {r["scope"]: r["ms_per_step"] for r in scopes},
             "top_ops": ops})
     return 0
+
+
+def save_artifacts(compiled, trace_dir: str, out: Path, tag: str) -> None:
+    """Write ``compiled``'s optimised HLO and the newest trace under ``out``, gzipped, for
+    reading off the machine that ran them."""
+    import gzip
+    import shutil
+
+    out.mkdir(parents=True, exist_ok=True)
+    with gzip.open(out / f"hlo_{tag}.txt.gz", "wt") as fh:
+        fh.write(compiled.as_text())
+    traces = sorted(Path(trace_dir).rglob("*.trace.json.gz"))
+    if traces:
+        shutil.copy(traces[-1], out / f"trace_{tag}.json.gz")
 
 
 if __name__ == "__main__":
