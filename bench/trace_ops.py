@@ -37,6 +37,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=0,
                     help="also time the rollout first (median of this many calls, ≥ 5)")
     ap.add_argument("--no-record", action="store_true")
+    ap.add_argument("--keep", choices=("on", "off"), default="on",
+                    help="off: waves._keep stores nothing (an experiment: it exists for "
+                         "XLA:CPU's fusion; does the GPU need it?)")
+    ap.add_argument("--trace", choices=("on", "off"), default="on")
     ap.add_argument("--save", default=None,
                     help="folder to write the optimised HLO and the raw trace to (gzipped)")
     args = ap.parse_args(argv)
@@ -47,7 +51,10 @@ def main(argv=None) -> int:
     import harness
     import jax
 
-    from wavejax import fleet
+    from wavejax import fleet, waves
+
+    if args.keep == "off":
+        waves._keep = lambda c, *xs: xs if len(xs) > 1 else xs[0]
 
     t0 = time.perf_counter()
     config, params, state, _ = bench_run.build_fleet(args.variant, args.boats)
@@ -65,6 +72,12 @@ def main(argv=None) -> int:
         timing["boat_steps_per_s"] = args.boats * args.steps / timing["median_s"]
         print(f"untraced: {timing['boat_steps_per_s']:.4g} boat-steps/s "
               f"(median of {timing['repeats']} calls of {args.steps} steps)", flush=True)
+    if args.trace == "off":
+        if not args.no_record and timing:
+            harness.record(f"trace_{jax.devices()[0].platform}", {
+                "bench": "timing", "variant": args.variant, "n": args.boats,
+                "steps": args.steps, "keep": args.keep, "compile_s": compile_s, **timing})
+        return 0
     trace_dir = tempfile.mkdtemp(prefix="wavejax_trace_")
     tb = harness.trace_breakdown(compiled, (params, state), args.calls, trace_dir)
     if args.save:
@@ -86,7 +99,7 @@ def main(argv=None) -> int:
     harness.print_table(ops, ["op", "scope", "ms_per_step", "share", "events_per_step"])
     if not args.no_record:
         harness.record(f"trace_{device.platform}", {
-            "bench": "trace", "variant": args.variant, "n": args.boats, "steps": args.steps,
+            "bench": "trace", "variant": args.variant, "keep": args.keep, "n": args.boats, "steps": args.steps,
             "wall_ms_per_step": wall_ms, "event_ms_per_step": dev_us / 1e3 / per_step,
             "events_per_step": tb["events"] / per_step, "compile_s": compile_s, **timing,
             "scopes_ms_per_step": {r["scope"]: r["ms_per_step"] for r in scopes},
