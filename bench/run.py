@@ -427,16 +427,18 @@ def run_accuracy(args, device: str) -> list[dict]:
         if args.modes and name not in args.modes and name != "fd(δ=0.5)/iter3":
             continue
         cfg = waves.SamplingConfig(**kw)
+        # The layers are an argument, as in the fleet step (where they come from the profile
+        # each step): closed over, they are constants XLA folds, and waves._keep with them.
         compiled, comp_s = harness.compile_fn(
-            lambda p, tt, cfg=cfg: waves.sample(layers, p, tt, cfg, dt), xz_j, t_j)
-        s = compiled(xz_j, t_j)
+            lambda lay, p, tt, cfg=cfg: waves.sample(lay, p, tt, cfg, dt), layers, xz_j, t_j)
+        s = compiled(layers, xz_j, t_j)
         h = np.asarray(s.height, float)
         nn = np.asarray(s.normal, float)
         vv = np.asarray(s.vertical_velocity, float)
         cosang = np.clip(np.sum(nn * n_ref, -1) / np.linalg.norm(nn, axis=-1), -1, 1)
         ang = np.degrees(np.arccos(cosang))
-        tm = timed(compiled, (xz_j, t_j), args.repeats)
-        row = {"bench": "accuracy", "mode": name, **kw, "points": m,
+        tm = timed(compiled, (layers, xz_j, t_j), args.repeats)
+        row = {"bench": "accuracy", "layers": "argument", "mode": name, **kw, "points": m,
                "height_err_max_m": float(np.max(np.abs(h - h_ref))),
                "height_err_rms_m": float(np.sqrt(np.mean((h - h_ref) ** 2))),
                "normal_err_max_deg": float(np.max(ang)),
