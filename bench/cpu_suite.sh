@@ -14,7 +14,7 @@ step $PY bench/profile_step.py --device cpu --boats 4096 --steps 20 --repeats 10
 step $PY bench/bench_shard.py --device cpu --sizes 4096 --variants work_unit --steps 10
 step $R --variants work_unit --sizes 100 1000 10000 --peers
 step $R --variants work_unit --sizes 1000000
-step $R --no-run --accuracy --accuracy-boats 4096 --modes "fd(δ=0.5)/iter3" "fd(δ=0.005)/iter3" "fd(δ=0.005)/exact" "analytic/iter1" "analytic/iter2" "analytic/iter3" "analytic/iter4" "analytic/exact"
+step $R --no-run --accuracy --accuracy-boats 4096 --modes "fd(δ=0.5)/iter3" "fd(δ=0.005)/iter4" "fd(δ=0.005)/iter5" "fd(δ=0.005)/exact" "analytic/iter4" "analytic/iter5" "analytic/exact"
 step $R --variants mjx --sizes 1000
 step $PY bench/mujoco_peer.py --sizes 4096 --boxes-per-model 1 16 64 256
 step $PY bench/profile_step.py --device cpu --boats 4096 --variant lod --steps 20 --repeats 10
