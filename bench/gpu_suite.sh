@@ -9,7 +9,7 @@
 #   bash bench/gpu_suite.sh 4    # the short call: the work unit timed and traced at 1e6, LOD at 1e6
 #   bash bench/gpu_suite.sh 5    # the shortest: the work unit timed and traced at 1e6
 #   bash bench/gpu_suite.sh 6    # the work unit and LOD at 1e6, timed and traced, HLO and traces saved
-#   bash bench/gpu_suite.sh 7    # 6, then the work unit without waves._keep (timed, traced)
+#   bash bench/gpu_suite.sh 7    # 6, then the work unit without waves._keep (timed)
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -65,8 +65,8 @@ elif [ "$PART" = 6 ]; then
 elif [ "$PART" = 7 ]; then
   TR="$PY bench/trace_ops.py --device gpu --boats 1000000 --top 40 --steps 10 --repeats 5"
   group trace_wu_1e6 $TR --variant work_unit --save "$OUT/art"
-  group nokeep_wu_1e6 $TR --variant work_unit --keep off --save "$OUT/art_nokeep"
   group trace_lod_1e6 $TR --variant lod --save "$OUT/art"
+  group nokeep_wu_1e6 $TR --variant work_unit --keep off --trace off
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30
