@@ -58,15 +58,15 @@ elif [ "$PART" = 4 ]; then
 elif [ "$PART" = 5 ]; then
   # The shortest call: the work unit timed and traced at 1e6.
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30 --steps 10 --repeats 5
-elif [ "$PART" = 6 ]; then
-  # Timed and traced at 1e6, the optimised HLO and the raw traces kept for reading offline.
-  group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 40 --steps 10 --repeats 5 --save "$OUT/art"
-  group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 40 --steps 10 --repeats 5 --save "$OUT/art"
-elif [ "$PART" = 7 ]; then
+elif [ "$PART" = 6 ] || [ "$PART" = 7 ]; then
+  # Timed and traced at 1e6, the optimised HLO and the raw traces kept for reading offline;
+  # part 7 then times the work unit without waves._keep.
   TR="$PY bench/trace_ops.py --device gpu --boats 1000000 --top 40 --steps 10 --repeats 5"
   group trace_wu_1e6 $TR --variant work_unit --save "$OUT/art"
   group trace_lod_1e6 $TR --variant lod --save "$OUT/art"
-  group nokeep_wu_1e6 $TR --variant work_unit --keep off --trace off
+  if [ "$PART" = 7 ]; then
+    group nokeep_wu_1e6 $TR --variant work_unit --keep off --trace off
+  fi
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30

@@ -44,6 +44,8 @@ def main(argv=None) -> int:
     ap.add_argument("--save", default=None,
                     help="folder to write the optimised HLO and the raw trace to (gzipped)")
     args = ap.parse_args(argv)
+    if args.trace == "off" and not args.repeats:
+        ap.error("--trace off measures nothing without --repeats")
 
     import run as bench_run
 
@@ -72,16 +74,18 @@ def main(argv=None) -> int:
         timing["boat_steps_per_s"] = args.boats * args.steps / timing["median_s"]
         print(f"untraced: {timing['boat_steps_per_s']:.4g} boat-steps/s "
               f"(median of {timing['repeats']} calls of {args.steps} steps)", flush=True)
+    device = jax.devices()[0]
+    row = {"variant": args.variant, "keep": args.keep, "n": args.boats, "steps": args.steps,
+           "compile_s": compile_s, **timing}
     if args.trace == "off":
-        if not args.no_record and timing:
-            harness.record(f"trace_{jax.devices()[0].platform}", {
-                "bench": "timing", "variant": args.variant, "n": args.boats,
-                "steps": args.steps, "keep": args.keep, "compile_s": compile_s, **timing})
+        if not args.no_record:
+            harness.record(f"trace_{device.platform}", {"bench": "timing", **row})
         return 0
     trace_dir = tempfile.mkdtemp(prefix="wavejax_trace_")
     tb = harness.trace_breakdown(compiled, (params, state), args.calls, trace_dir)
     if args.save:
-        save_artifacts(compiled, trace_dir, Path(args.save), f"{args.variant}_{args.boats}")
+        tag = f"{args.variant}_{args.boats}" + ("_nokeep" if args.keep == "off" else "")
+        save_artifacts(compiled, trace_dir, Path(args.save), tag)
     per_step = args.calls * args.steps
     dev_us = tb["device_us"] or 1.0
     wall_ms = 1e3 * tb["wall_s"] / per_step
@@ -91,7 +95,6 @@ def main(argv=None) -> int:
             "ms_per_step": v / 1e3 / per_step, "share": v / dev_us,
             "events_per_step": tb["op_counts"][k] / per_step}
            for k, v in tb["ops"].most_common(args.top)]
-    device = jax.devices()[0]
     print(f"{device.device_kind}: {wall_ms:.3f} ms per step wall (traced), "
           f"{dev_us / 1e3 / per_step:.3f} ms of events per step, "
           f"{tb['events'] / per_step:.0f} events per step, compile {compile_s:.1f} s")
@@ -99,9 +102,9 @@ def main(argv=None) -> int:
     harness.print_table(ops, ["op", "scope", "ms_per_step", "share", "events_per_step"])
     if not args.no_record:
         harness.record(f"trace_{device.platform}", {
-            "bench": "trace", "variant": args.variant, "keep": args.keep, "n": args.boats, "steps": args.steps,
+            "bench": "trace", **row,
             "wall_ms_per_step": wall_ms, "event_ms_per_step": dev_us / 1e3 / per_step,
-            "events_per_step": tb["events"] / per_step, "compile_s": compile_s, **timing,
+            "events_per_step": tb["events"] / per_step,
             "scopes_ms_per_step": {r["scope"]: r["ms_per_step"] for r in scopes},
             "top_ops": ops})
     return 0
