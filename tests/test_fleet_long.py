@@ -179,3 +179,37 @@ def test_trajectory_has_every_spec_array(runs):
     fd = (pos[1:] - pos[:-1]) / dt
     c = cheap[1:]
     np.testing.assert_allclose(arrays["velocity"][1:][c], fd[c], atol=5e-3)
+
+
+# ----------------------------------------------------------------------------- LOD buffers
+
+
+def test_boats_rescale_grows_lod_buffers():
+    """``--boats N`` above the file's 1,000 boats scales the buffers (350 and 800) by N / 1,000,
+    rounded up; below it they keep the file's sizes."""
+    for n, cap, tri in ((None, 350, 800), (2999, 1050, 2400), (13, 350, 800)):
+        config, _, state, _ = scenario.load(NPC_FLEET, boats_override=n)
+        assert state.tier.shape[0] == (n or 1000)
+        assert (config.lod_capacity, config.lod_triangle_capacity) == (cap, tri), n
+
+
+def test_run_summary_counts_lod_overflow(tmp_path, capsys):
+    """A physics buffer of 2 in a 60-boat fleet: the run's ``lod_overflow`` is, step by step, the
+    tier-0 boats beyond the first 2 (the triangle buffer holds the whole fleet, so nothing else
+    overflows), read back from the written tiers."""
+    import yaml
+
+    data = yaml.safe_load(open(NPC_FLEET))
+    data["lod"].update(capacity=2, triangle_capacity=60)
+    configs = os.path.dirname(os.path.dirname(NPC_FLEET))
+    data["sea"]["profile"] = os.path.join(configs, data["sea"]["profile"])
+    data["boat_types"] = {k: os.path.join(configs, v) for k, v in data["boat_types"].items()}
+    path = tmp_path / "npc_fleet_small_buffer.yaml"
+    path.write_text(yaml.safe_dump(data))
+    summary = cli.run_scenario(str(path), steps=30, boats=60, out=str(tmp_path / "t.npz"),
+                               progress=False, quiet=False)
+    arrays, _ = trajectory.load_trajectory(str(tmp_path / "t.npz"))
+    tier0 = np.sum(arrays["lod_tier"] == 0, axis=1)
+    want = int(np.sum(np.maximum(tier0 - 2, 0)))
+    assert want > 0 and summary["lod_overflow"] == want
+    assert "cheaper path than their LOD tier" in capsys.readouterr().err

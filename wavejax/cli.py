@@ -38,16 +38,20 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
     n_boats = int(state.tier.shape[0])
     load_s = time.perf_counter() - t_load
     keys = TRAJECTORY_KEYS
+    # With LOD buffers, count the boat-steps that ran a cheaper path than their tier.
+    buffered = config.lod and (config.lod_capacity > 0 or config.lod_triangle_capacity > 0)
+    extra = ("time", "lod_overflow") if buffered else ("time",)
 
     def make_chunk(k):
         @jax.jit
         def run(params, state):
-            return fleet.rollout(config, params, state, k, outputs=keys + ("time",))
+            return fleet.rollout(config, params, state, k, outputs=keys + extra)
         return run
 
     chunk = max(1, min(chunk, n_steps))
     runners = _runner_cache(config, params, state)
     collected: dict[str, list] = {k: [] for k in keys + ("time",)}
+    overflow = 0
     compile_s = 0.0
     t0 = time.perf_counter()
     done = 0
@@ -62,6 +66,8 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
         outs = jax.device_get(outs)
         for name in collected:
             collected[name].append(np.asarray(outs[name]))
+        if buffered:
+            overflow += int(np.sum(outs["lod_overflow"]))
         done += k
         bar.update(k)
         if not np.all(np.isfinite(outs["position"])):
@@ -76,6 +82,13 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
                "compile_s": round(compile_s, 3), "run_s": round(wall, 3),
                "boat_steps_per_s": (n_boats * n_steps / wall) if wall > 0 else float("nan"),
                "device": jax.devices()[0].device_kind}
+    if buffered:
+        summary["lod_overflow"] = overflow
+        if overflow and not quiet:
+            print(f"wavejax: {overflow} boat-steps ran a cheaper path than their LOD tier (the "
+                  f"buffers hold {config.lod_capacity} full-physics and "
+                  f"{config.lod_triangle_capacity} triangle boats): raise lod.capacity / "
+                  "lod.triangle_capacity", file=sys.stderr)
     if out:
         cfg = dict(info["config"], resolved={"boats": n_boats, "steps": n_steps,
                                              "start_step": start_step, "dt": info["dt"],

@@ -15,7 +15,9 @@ Choices where SPEC is silent (also in docs/scenarios.md):
   half-diagonal + 1 m.
 - ``lod`` absent: every boat is full physics. ``lod.capacity`` (beyond the design): compact the
   full-physics boats into a buffer of that many; ``lod.triangle_capacity``: likewise the boats
-  whose SimpleWaterAlign samples the triangle (see FleetConfig).
+  whose SimpleWaterAlign samples the triangle (see FleetConfig). ``--boats N`` above the file's
+  fleet scales both by N / (the file's fleet), rounded up, so each keeps its share; below it they
+  keep the file's sizes, since a small fleet's random spawn can crowd the near tier.
 """
 
 from __future__ import annotations
@@ -369,7 +371,8 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             driver = "none"
         entries.append((i, b, int(count), driver))
 
-    # --boats N: rescale the count entries.
+    # --boats N: rescale the count entries (and below, the LOD buffers by the same ratio).
+    n_file = sum(e[2] for e in entries)
     if boats_override is not None:
         fixed = sum(c for _, b, c, _ in entries if "count" not in b)
         scal = [e for e in entries if "count" in e[1]]
@@ -571,6 +574,13 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         cell_size=float(coll_raw.get("cell_size", max(10.0, 2.0 * max_half + 0.5))),
         cell_capacity=int(coll_raw.get("cell_capacity", 8)),
         max_neighbors=int(coll_raw.get("max_neighbors", 8)))
+    if boats_override is not None and n_file > 0:
+        # A buffer sized for the file's fleet overflows in a larger one: it grows with the fleet
+        # (its share, rounded up). It never shrinks below the file's size: in a small fleet,
+        # random spawns can fill the near tier far above its average share.
+        n_now = len(pos)
+        lod_cap, lod_tri_cap = (max(int(c), math.ceil(int(c) * n_now / n_file)) if c else 0
+                                for c in (lod_cap, lod_tri_cap))
     config = fleet.FleetConfig(
         dt=float(dt), sampling=sampling, features=features, applier=applier_kind,
         collisions=coll_on, broad_phase=bp, max_collision_iterations=int(mci),
