@@ -39,9 +39,6 @@ def _layer(data, i, **kv):
 
 
 BAD = {
-    "wavelength zero": (lambda d: _layer(d, 0, wavelength=0.0), "layers[0].wavelength", "> 0"),
-    "wavelength negative": (lambda d: _layer(d, 2, wavelength=-3.0), "layers[2].wavelength",
-                            "> 0"),
     "negative amplitude": (lambda d: _layer(d, 1, amplitude=-0.5), "layers[1].amplitude", ">= 0"),
     "negative steepness": (lambda d: _layer(d, 3, steepness=-0.1), "layers[3].steepness", ">= 0"),
     "nine layers": (lambda d: {**d, "layers": d["layers"] + [d["layers"][0]]}, "layers",
@@ -85,11 +82,33 @@ def test_bad_wave_file_names_file_key_and_rule(tmp_path, case):
 
 
 def test_all_faults_reported_together(tmp_path):
-    d = _layer(_layer(_base(), 0, wavelength=-1.0), 1, amplitude=-1.0)
+    d = _layer(_layer(_base(), 0, steepness=-1.0), 1, amplitude=-1.0)
     with pytest.raises(ConfigError) as ei:
         load_profile(_write(tmp_path, d))
     keys = {k for _, k, _ in ei.value.faults}
-    assert {"layers[0].wavelength", "layers[1].amplitude"} <= keys
+    assert {"layers[0].steepness", "layers[1].amplitude"} <= keys
+
+
+def test_wavelength_zero_or_negative_loads_as_a_disabled_layer(tmp_path):
+    """SPEC §3.1: a layer with wavelength ≤ 0 counts as disabled. The file loads, those layers
+    get A = 0 with finite k and ω, and the surface equals the reference file's with the same
+    layers set ``enabled: false`` (at points and a time away from zero)."""
+    d = _layer(_layer(_base(), 0, wavelength=0.0), 2, wavelength=-3.0)
+    prof = load_profile(_write(tmp_path, d))
+    lay = waves.effective_layers(prof)
+    a = np.asarray(lay.amplitude)
+    assert a[0] == 0.0 and a[2] == 0.0 and np.all(a[[1, 3, 4, 5, 6, 7]] > 0)
+    assert np.all(np.isfinite(np.asarray(lay.k))) and np.all(np.isfinite(np.asarray(lay.omega)))
+    # The same file with enabled: false on those layers (their wavelengths left as they were).
+    off = _base()
+    for i in (0, 2):
+        off["layers"][i]["enabled"] = False
+    ref = load_profile(_write(tmp_path, off))
+    xz = np.array([[3.0, -7.0], [40.0, 12.5], [-150.0, 80.0]])
+    h = np.asarray(waves.height(lay, xz, 12.3))
+    h_ref = np.asarray(waves.height(waves.effective_layers(ref), xz, 12.3))
+    np.testing.assert_allclose(h, h_ref, rtol=0, atol=1e-6)
+    assert np.max(np.abs(h)) > 0.05  # the other layers still make waves
 
 
 def test_a_good_radial_layer_loads(tmp_path):

@@ -291,7 +291,8 @@ def check_profile_dict(data: dict, faults: Faults, prefix: str = ""):
         for k in sorted(set(lay) - _LAYER_KEYS):
             faults.add(lp + k, f"unknown key (known: {', '.join(sorted(_LAYER_KEYS))})")
         out: dict[str, Any] = {}
-        rules = {"wavelength": ">0", "amplitude": ">=0", "steepness": ">=0", "direction": ""}
+        # SPEC §3.1: a layer with wavelength ≤ 0 counts as disabled (so it loads, and is off).
+        rules = {"wavelength": "", "amplitude": ">=0", "steepness": ">=0", "direction": ""}
         for k, rule in rules.items():
             if k not in lay:
                 if k in ("wavelength", "amplitude"):
