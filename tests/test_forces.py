@@ -58,7 +58,7 @@ def np_layers(layers):
 def np_dir_phase(L, p, t):
     rel = p[..., None, :] - L["origin"]
     r = np.sqrt(np.sum(rel * rel, -1))
-    d_rad = np.where(r[..., None] > 0, rel / np.where(r > 0, r, 1)[..., None], [0.0, 1.0])
+    d_rad = np.where(r[..., None] > 0, rel / np.where(r > 0, r, 1)[..., None], [0.0, 0.0])
     d = np.where(L["radial"][..., None], d_rad, L["direction"])
     dist = np.where(L["radial"], r, np.sum(L["direction"] * p[..., None, :], -1))
     return d, L["k"] * dist - L["omega"] * np.asarray(t)[..., None]

@@ -543,6 +543,11 @@ def test_gradients_safe_at_a_radial_origin(x64):
     # point at the origin are not.
     x, y = waves.gerstner(lay, jnp.asarray(o), 0.0)
     assert np.all(np.isfinite(np.asarray(x))) and np.isfinite(float(y))
+    # At the origin d = 0: the radial layer moves the particle by nothing (only the other
+    # layers' displacement remains: the same point minus that layer's amplitude).
+    lay0 = lay.replace(amplitude=lay.amplitude.at[3].set(0.0), qa=lay.qa.at[3].set(0.0))
+    x0, _ = waves.gerstner(lay0, jnp.asarray(o), 0.0)
+    np.testing.assert_allclose(np.asarray(x), np.asarray(x0), rtol=0, atol=1e-12)
     g = jax.grad(lambda p: waves.gerstner(lay, p, 0.0)[1])(jnp.asarray(o))
     assert np.all(np.isfinite(np.asarray(g)))
     cfg = waves.SamplingConfig(normal_mode=waves.NORMAL_ANALYTIC)

@@ -581,7 +581,9 @@ def _terms(c: _Consts, beta, amp, qa, rad_x, rad_z, sx, sz, flags, radial) -> di
         inv = jnp.where(ok, _rsqrt(jnp.where(ok, rr, 1.0)), 0.0)
         phi = jnp.where(c.radial, beta + c.k * (rr * inv), phi)
         dx = jnp.where(c.radial, jnp.where(ok, relx * inv, 0.0), dx)
-        dz = jnp.where(c.radial, jnp.where(ok, relz * inv, 1.0), dz)
+        # At the origin itself the direction is undefined: d = 0 (the particle is not pushed and
+        # the slope is 0 there, the apex of the rings), not an arbitrary axis.
+        dz = jnp.where(c.radial, jnp.where(ok, relz * inv, 0.0), dz)
         inv_r = jnp.where(c.radial, inv, 0.0)
     sn, cs = _sincos(phi)  # an unused one is dead code
     out = {}
