@@ -313,6 +313,26 @@ def test_state_machine_transitions():
     assert int(st.state) == dr.CHASE and int(anc) == 2
 
 
+def test_cooldown_a_multiple_of_dt_ends_on_its_step():
+    """SPEC §9: `cooldown −= dt` first, re-detection once it is over. 0.1 s at dt 0.02 is 5
+    steps: the 5th step after the escape detects again (float32, where 5 subtractions of 0.02
+    from 0.1 do not land exactly on 0), and a 5 s cooldown the 250th."""
+    for cd, steps in ((0.1, 5), (5.0, 250)):
+        npc, _ = make_npc(chase_cooldown=cd)
+        route = dr.make_route(SQUARE, capacity=6)
+        st = dr.init_npc_state(route)
+        boat, near = (30.0, 20.0), (30.0, 45.0)
+        st, *_ = step(npc, st, route, boat, target=near)
+        assert int(st.state) == dr.CHASE
+        st, *_ = step(npc, st, route, boat, target=(30.0, 70.5))  # escape: the cooldown starts
+        assert int(st.state) == dr.FOLLOW_PATH
+        n = 0
+        while int(st.state) != dr.CHASE and n < steps + 5:
+            st, *_ = step(npc, st, route, boat, target=near)
+            n += 1
+        assert n == steps, (cd, n)
+
+
 def test_idle_without_route():
     npc, _ = make_npc(chase_cooldown=0.5)
     route = dr.make_route([], capacity=6)

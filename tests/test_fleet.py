@@ -125,3 +125,45 @@ def test_compacted_lod_equals_masked_lod(small_scenario):
     assert np.all(over >= base + np.maximum(n_tri - 1, 0)) and np.all(over <= base + n_tri)
     assert np.max(over) > 0
     assert np.all(np.isfinite(np.asarray(ft.body.position)))
+
+
+CHEAP = """
+dt: 0.02
+steps: 30
+seed: 0
+sea: {{profile: {configs}/waves/reference.yaml}}
+boat_types: {{player: {configs}/boats/player.yaml, npc: {configs}/boats/npc.yaml}}
+routes: {{loop: {{waypoints: [[0, 0], [200, 0], [200, 200]], ping_pong: false}}}}
+lod: {{reference: 0, distances: [100, 250], hysteresis: 10}}
+boats:
+  - {{type: player, position: [0, 0, 0], driver: none}}
+  - {{type: npc, position: [400, 0, 400], chase_target: 0}}
+  - {{type: npc, position: [-400, 0, 400], route: loop}}
+  - {{type: npc, position: [-400, 0, -400], route: loop}}
+"""
+
+
+def test_idle_and_anchored_npcs_stand_still_in_a_cheap_tier(tmp_path):
+    """SPEC §9: idle and anchor feed zero input, so with physics off (LOD) their fallback move
+    stands still, while an NPC on its route moves toward its waypoint at
+    ``fallback_move_speed``. An anchor dropped in a cheap tier is down (at the boat's position)
+    when physics resumes."""
+    p = tmp_path / "cheap.yaml"
+    p.write_text(CHEAP.format(configs=CONFIGS))
+    config, params, state, _ = scenario.load(str(p))
+    n = 4
+    anchor_boat_2 = fleet.no_inputs(n).replace(npc_command=np.array([0, 0, 1, 0], np.int32))
+    s, out = fleet.step_jit(config, params, state, anchor_boat_2)
+    np.testing.assert_array_equal(np.asarray(out["lod_tier"])[1:], [2, 2, 2])
+    np.testing.assert_array_equal(np.asarray(out["npc_state"]), [0, 0, 3, 1])
+    assert bool(s.dynamics.anchored[2]) and not bool(s.dynamics.anchored[3])
+    p0 = np.asarray(state.body.position, np.float64)
+    np.testing.assert_allclose(np.asarray(s.dynamics.anchor_point[2]), p0[2], atol=1e-4)
+    for _ in range(29):
+        s, out = fleet.step_jit(config, params, s, fleet.no_inputs(n))
+    xz = np.asarray(out["position"], np.float64)[:, [0, 2]]
+    np.testing.assert_array_equal(xz[1:3], p0[1:3][:, [0, 2]])  # idle, anchored: not a mm
+    speed = float(np.asarray(params.stats.npc.fallback_move_speed).reshape(-1)[3])
+    moved = np.linalg.norm(xz[3] - p0[3][[0, 2]])
+    np.testing.assert_allclose(moved, speed * 30 * 0.02, rtol=1e-4)
+    assert bool(s.dynamics.anchored[2])

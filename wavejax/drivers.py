@@ -280,6 +280,9 @@ def npc_update(
 
     # 1. cooldown.
     cooldown = jnp.maximum(state.cooldown - dt, 0.0)
+    # A float sum of dt may land a hair above 0 on the step the cooldown ends (5 s at dt 0.02:
+    # step 251 instead of 250): within a thousandth of a step it is over.
+    cooldown = jnp.where(cooldown <= 1e-3 * dt, 0.0, cooldown)
 
     # 2. the command.
     s = prev

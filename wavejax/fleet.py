@@ -413,6 +413,15 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
                 # for full-physics boats, SPEC §11).
                 fstate = _select(simulated, fstate, state.forces)
                 dyn = _select(simulated, dyn, state.dynamics)
+        if config.lod:
+            # A cheap-tier boat keeps its dynamics state, but not at the price of an anchor
+            # command: dropped (or raised) there, the anchor holds when physics resumes.
+            cmd, cheap_now = dyn_inputs.anchor, ~simulated
+            drop = cheap_now & (cmd == dynamics.ANCHOR_DROP)
+            lift = cheap_now & (cmd == dynamics.ANCHOR_RAISE)
+            dyn = dyn.replace(
+                anchored=jnp.where(drop, True, jnp.where(lift, False, dyn.anchored)),
+                anchor_point=jnp.where(drop[:, None], body.position, dyn.anchor_point))
 
     with jax.named_scope("applier"):
         mjx_state = state.mjx
@@ -441,6 +450,11 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
                 stats.npc, body, steer_xz, dt, yaw_now)
             # Non-NPC boats in a cheap tier coast with their horizontal velocity.
             coast = body.position[:, jnp.asarray([0, 2])] + body.velocity[:, jnp.asarray([0, 2])] * dt
+            # Idle and anchored NPCs feed zero input (SPEC §9): their fallback move stands still.
+            still = (npc_state.state == drivers.IDLE) | (npc_state.state == drivers.ANCHOR)
+            xz_new = jnp.where((is_npc & still)[:, None], body.position[:, jnp.asarray([0, 2])],
+                               xz_new)
+            yaw_new = jnp.where(is_npc & still, yaw_now, yaw_new)
             xz_new = jnp.where(is_npc[:, None], xz_new, coast)
             yaw_new = jnp.where(is_npc, yaw_new, yaw_now)
             # Materialise the move: XLA:CPU would otherwise recompute it inside every component
