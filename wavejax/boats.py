@@ -16,6 +16,7 @@ out of sync. A boat file (``configs/boats/*.yaml``) holds SPEC §14's leaf keys 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from typing import Any
 
@@ -56,8 +57,12 @@ GROUPS: tuple[tuple[str, type], ...] = (
     ("lod", lod.LODParams),
 )
 
+# SPEC §14's NPC route keys: not BoatStats (a route is fleet data, ``FleetParams.route``). In a
+# boat file or a scenario boat's ``overrides`` they give those boats their own route (the scenario
+# loader, ``wavejax.io.scenario``); here they are only checked.
+ROUTE_KEYS = ("route_waypoints", "ping_pong")
 SPECIAL_KEYS = {"probe_preset", "probe_half_size", "probe_height", "probes", "filters",
-                "wave_push_angle_bands", "props", "name", "description"}
+                "wave_push_angle_bands", "props", "name", "description", *ROUTE_KEYS}
 PROP_KEYS = {"input", "mode", "spin_speed", "spin_ramp_up", "spin_ramp_down", "idle_turn_spin",
              "max_angle", "angle_speed"}
 
@@ -157,6 +162,27 @@ def _props(data: dict, faults: cfgio.Faults) -> props.PropParams | None:
     return props.PropParams(**{k: tuple(v) for k, v in cols.items()})
 
 
+def check_route_keys(data: dict, faults: cfgio.Faults, prefix: str = ""):
+    """``(waypoints [[x, z], ...] or None, ping_pong or None)`` of a boat mapping's
+    ``route_waypoints`` / ``ping_pong``, each fault added (the key and the rule)."""
+    wps, pp = data.get("route_waypoints"), data.get("ping_pong")
+    if wps is not None:
+        ok = isinstance(wps, list) and len(wps) > 0 and all(
+            isinstance(w, (list, tuple)) and len(w) == 2
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                    and math.isfinite(float(x)) for x in w) for w in wps)
+        if not ok:
+            faults.add(prefix + "route_waypoints", f"must be a non-empty list of [x, z] finite "
+                                                   f"numbers, got {wps!r}")
+            wps = None
+        else:
+            wps = [[float(x) for x in w] for w in wps]
+    if pp is not None and not isinstance(pp, bool):
+        faults.add(prefix + "ping_pong", f"must be true or false, got {pp!r}")
+        pp = None
+    return wps, pp
+
+
 def stats_from_dict(data: dict, faults: cfgio.Faults, base: BoatStats | None = None,
                     ring_size: int = forces.DEFAULT_RING_SIZE) -> BoatStats | None:
     """Validate a boat mapping (file units) into BoatStats (Python values), or ``None``."""
@@ -200,6 +226,7 @@ def stats_from_dict(data: dict, faults: cfgio.Faults, base: BoatStats | None = N
                                for k, v in bands.items()})
     groups["forces"] = fp
     pr = _props(data, faults)
+    check_route_keys(data, faults)
     if faults.items:
         return None
     stats = BoatStats(props=pr, **groups)

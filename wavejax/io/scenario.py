@@ -194,6 +194,44 @@ def _track(faults, key, raw, dt):
     return steps, vals
 
 
+def _own_route(faults, k: str, b: dict, tdata: dict, routes: dict) -> dict:
+    """A boat entry with SPEC §14's ``route_waypoints`` / ``ping_pong`` (in its ``overrides``, or
+    in its type's boat file) gets a route of its own, added to ``routes`` under the entry's key;
+    the entry returned names it as its ``route`` and its overrides lose those keys.
+
+    Precedence: the overrides' ``route_waypoints``, else the entry's named ``route``, else the
+    boat file's ``route_waypoints``; ``ping_pong`` from the overrides, else from where the
+    waypoints came (a named route's own, the boat file's), else false. Naming both a ``route``
+    and overrides' ``route_waypoints`` is refused."""
+    ov = b.get("overrides") or {}
+    if not isinstance(ov, dict):
+        return b  # refused where the overrides are read
+    ov_w, ov_p = boats.check_route_keys(ov, faults, f"{k}.overrides.")
+    if ov_w is None and ov_p is None and ("route" in b or "route_waypoints" not in tdata):
+        return b
+    b = dict(b, overrides={x: v for x, v in ov.items() if x not in boats.ROUTE_KEYS})
+    if ov_w is not None and "route" in b:
+        faults.add(f"{k}.overrides.route_waypoints", "give either route or "
+                   "overrides.route_waypoints, not both")
+        return b
+    if ov_w is not None:
+        wps, pp = ov_w, False
+    elif "route" in b:
+        if b["route"] not in routes:
+            return b  # an unknown route: refused by the caller
+        wps, pp = routes[b["route"]]
+    else:
+        wps, pp = boats.check_route_keys(tdata, cfgio.Faults(""))  # the file's own faults later
+        if wps is None:
+            return b
+        pp = bool(tdata.get("ping_pong", False)) if isinstance(tdata.get("ping_pong"), bool) \
+            else False
+    pp = ov_p if ov_p is not None else pp
+    name = f"<{k}>"
+    routes[name] = ([list(w) for w in wps], bool(pp))
+    return dict(b, route=name)
+
+
 def load(path: str, boats_override: int | None = None, dtype=None):
     """Load a scenario: returns ``(config, params, state, info)`` where ``info`` holds the
     resolved config (JSON-able), ``steps``, ``seed`` and the boat names."""
@@ -359,6 +397,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
                                     f"{b.get('type')!r}")
             continue
         count = _num(faults, f"{k}.count", b.get("count", 1), ">=1", allow_int_only=True) or 1
+        b = _own_route(faults, k, b, type_data.get(b["type"], {}), routes)
         if "route" in b and b["route"] not in routes and b["route"] not in routes_raw:
             faults.add(f"{k}.route", f"must name one of routes ({', '.join(routes_raw)}), got "
                                      f"{b['route']!r}")
@@ -405,7 +444,8 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             ov = {}
         key = (b["type"], tuple(sorted((kk, repr(vv)) for kk, vv in ov.items())))
         if key not in kinds:
-            tdata = dict(type_data.get(b["type"], {}), **ov)
+            tdata = {kk: vv for kk, vv in dict(type_data.get(b["type"], {}), **ov).items()
+                     if kk not in boats.ROUTE_KEYS}  # routes were taken by _own_route
             if "probes" not in tdata and "probe_preset" not in tdata:
                 tdata["probe_preset"] = "square8"
             if lod_d is not None:
