@@ -80,3 +80,27 @@ def test_bad_route_keys_are_refused(tmp_path, case):
     assert line.strip().startswith(path), line
     rule = {"both": "not both", "bad_points": "list of [x, z]", "bad_flag": "true or false"}
     assert rule[case] in line, line
+
+
+def test_dt_under_sea_or_at_the_top(tmp_path):
+    """SPEC §13: the "sea and sampling" keys (dt among them) go under sea:; the example has dt at
+    the top. Either is read; two that differ are refused."""
+    path = str(tmp_path / "s.yaml")
+    boats = [{"type": "npc", "position": [0, 0, 0]}]
+    d = _data(boats)
+    del d["dt"]
+    d["sea"]["dt"] = 0.01
+    config, _, _, info = scenario.load_data(d, path)
+    assert config.dt == 0.01 and info["dt"] == 0.01
+    d["dt"] = 0.01
+    assert scenario.load_data(d, path)[0].dt == 0.01
+    d["dt"] = 0.02
+    with pytest.raises(cfgio.ConfigError) as ei:
+        scenario.load_data(d, path)
+    assert "sea.dt: differs from the top-level dt" in str(ei.value)
+    d = _data(boats)
+    del d["dt"]
+    d["sea"]["dt"] = -1.0
+    with pytest.raises(cfgio.ConfigError) as ei:
+        scenario.load_data(d, path)
+    assert "sea.dt" in str(ei.value) and "> 0" in str(ei.value)

@@ -41,7 +41,7 @@ TOP_KEYS = {"dt", "steps", "seed", "sea", "boat_types", "routes", "obstacles", "
             "collisions", "collision", "lod", "boats", "navigation", "environment", "name",
             "description", "sea_point", "player", "mjx"}
 SEA_SAMPLING_KEYS = {"profile", "height_mode", "height_iterations", "normal_mode",
-                     "normal_sample_offset", "influence_areas", "exact_iterations"}
+                     "normal_sample_offset", "influence_areas", "exact_iterations", "dt"}
 BOAT_KEYS = {"type", "position", "yaw", "rotation", "velocity", "angular_velocity", "driver",
              "inputs", "overrides", "count", "spawn", "route", "chase_target", "name"}
 
@@ -246,7 +246,14 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     faults = cfgio.Faults(path)
     for k in sorted(set(data) - TOP_KEYS):
         faults.add(k, f"unknown key (known: {', '.join(sorted(TOP_KEYS))})")
-    dt = _num(faults, "dt", data.get("dt", 0.02), ">0") or 0.02
+    # SPEC §13 puts §14's "sea and sampling" keys, dt among them, under sea:, and its example
+    # puts dt at the top: either is read; both must agree.
+    sea_in = data.get("sea") if isinstance(data.get("sea"), dict) else {}
+    if "dt" in sea_in and "dt" in data and sea_in["dt"] != data["dt"]:
+        faults.add("sea.dt", f"differs from the top-level dt ({sea_in['dt']!r} against "
+                             f"{data['dt']!r}): give one")
+    dt_key = "sea.dt" if "dt" in sea_in and "dt" not in data else "dt"
+    dt = _num(faults, dt_key, data.get("dt", sea_in.get("dt", 0.02)), ">0") or 0.02
     steps = _num(faults, "steps", data.get("steps", 1000), ">=1", allow_int_only=True) or 1
     seed = _num(faults, "seed", data.get("seed", 0), ">=0", allow_int_only=True) or 0
     fdt = dtype or jnp.zeros(()).dtype
