@@ -21,6 +21,7 @@ import pytest
 from test_navigation import dijkstra  # the float64 reference of the distance fields
 
 from wavejax import cli, drivers, fleet
+from wavejax.boats import SPECIAL_KEYS
 from wavejax.io import scenario, trajectory
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -135,6 +136,25 @@ def test_trajectory_has_every_spec_array(runs):
         assert np.all(np.isfinite(arrays[k])), k
     assert cfg["resolved"]["boats"] == n and cfg["resolved"]["steps"] == t
     assert cfg["name"] == "npc_fleet" and cfg["dt"] == 0.02
+    # The resolved config (SPEC §13): the entries' counts after --boats, every boat kind's stats
+    # in file units with the boat file's values, the routes and the switches.
+    res = cfg["resolved"]
+    assert [e["count"] for e in res["boat_entries"]] == [1, 5, 4, 3]
+    assert [e["kind"] for e in res["boat_entries"]] == [0, 1, 1, 1]
+    assert [e["route"] for e in res["boat_entries"]] == [None, "loop", "west", "east"]
+    import yaml
+    for kind, name in ((0, "player"), (1, "npc")):
+        with open(os.path.join(ROOT, "configs", "boats", f"{name}.yaml")) as fh:
+            filed = yaml.safe_load(fh)
+        scalars = {k: v for k, v in filed.items() if isinstance(v, (int, float))
+                   and not isinstance(v, bool) and k not in SPECIAL_KEYS}
+        assert len(scalars) > 5
+        for k, v in scalars.items():
+            assert res["boat_kinds"][kind][k] == pytest.approx(v, rel=1e-6), (name, k)
+    assert res["routes"]["west"] == {"waypoints": [[-260.0, -200.0], [-260.0, 200.0]],
+                                     "ping_pong": True}
+    assert res["lod_capacity"] == 350 and res["collisions"] and res["sampling"][
+        "height_iterations"] == 3 and res["sea"]["ocean_influence_radius"] == 60.0
     dt = 0.02
     # `--boats 13` keeps the explicit player and rescales the counts 400 / 300 / 299 to 12 boats
     # in proportion (5, 4, 3): after one step each boat is still in its entry's spawn disk.

@@ -337,33 +337,38 @@ def fleet_stats(types: list[BoatStats], type_index, dtype=None) -> BoatStats:
     return take(stacked, type_index)
 
 
+def params_to_file_dict(obj, cls) -> dict[str, Any]:
+    """The file form (file units, degrees; plain Python values) of the parameter fields of
+    ``obj``, an instance of the dataclass ``cls`` (one boat or one sea: no fleet axis)."""
+    out: dict[str, Any] = {}
+    for f in struct.param_fields(cls):
+        v = getattr(obj, f.name)
+        md = f.metadata
+        if md["kind"] == "curve":
+            out[f.name] = curves.to_spec(curves.Curve(np.asarray(v.keys)))
+            continue
+        a = np.asarray(v)
+        if md["unit"] in ("deg", "deg/s"):
+            a = np.degrees(a)
+        if md["kind"] == "bool":
+            out[f.name] = bool(a)
+        elif md["kind"] in ("int", "enum"):
+            out[f.name] = int(a)
+        elif md["kind"] == "mask3":
+            out[f.name] = [bool(x) for x in a.reshape(-1)]
+        elif a.ndim:
+            out[f.name] = [float(x) for x in a.reshape(-1)]
+        else:
+            x = float(a)
+            out[f.name] = x if math.isfinite(x) else str(x)
+    return out
+
+
 def to_yaml_dict(stats: BoatStats) -> dict[str, Any]:
     """The file form (file units, degrees) of one boat's stats (no fleet axis)."""
-    import math
-
     out: dict[str, Any] = {}
     for attr, cls in GROUPS:
-        grp = getattr(stats, attr)
-        for f in struct.param_fields(cls):
-            v = getattr(grp, f.name)
-            md = f.metadata
-            if md["kind"] == "curve":
-                out[f.name] = curves.to_spec(curves.Curve(np.asarray(v.keys)))
-                continue
-            a = np.asarray(v)
-            if md["unit"] in ("deg", "deg/s"):
-                a = np.degrees(a)
-            if md["kind"] == "bool":
-                out[f.name] = bool(a)
-            elif md["kind"] in ("int", "enum"):
-                out[f.name] = int(a)
-            elif md["kind"] == "mask3":
-                out[f.name] = [bool(x) for x in a.reshape(-1)]
-            elif a.ndim:
-                out[f.name] = [float(x) for x in a.reshape(-1)]
-            else:
-                x = float(a)
-                out[f.name] = x if math.isfinite(x) else str(x)
+        out.update(params_to_file_dict(getattr(stats, attr), cls))
     h = stats.hull
     w = np.asarray(h.probe_weight).reshape(-1)
     pos = np.asarray(h.probe_position).reshape(-1, 3)

@@ -22,6 +22,7 @@ Choices where SPEC is silent (also in docs/scenarios.md):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from typing import Any
@@ -192,6 +193,32 @@ def _track(faults, key, raw, dt):
         steps.append(int(math.ceil(float(t) / dt - 1e-9)))
         vals.append(float(v))
     return steps, vals
+
+
+def _resolved(entries, kinds, kind_stats, routes, config, sea_params) -> dict:
+    """What the file resolved to, for the trajectory's ``config`` (SPEC §13), JSON-ready: each
+    boat entry with its count after ``--boats``, its kind (index into ``boat_kinds``), route and
+    driver; every kind's BoatStats in file units (the boat file with its defaults and overrides);
+    the routes; the sampling and the static switches."""
+    def kind_of(b):
+        ov = b.get("overrides", {}) or {}
+        return kinds.get((b["type"], tuple(sorted((kk, repr(vv)) for kk, vv in ov.items()))))
+
+    return {
+        "boat_entries": [{"entry": i, "type": b["type"], "count": int(c), "kind": kind_of(b),
+                          "route": b.get("route"), "driver": d} for i, b, c, d in entries],
+        "boat_kinds": [boats.to_yaml_dict(st) for st in kind_stats],
+        "routes": {r: {"waypoints": [[float(x) for x in w] for w in wps], "ping_pong": bool(pp)}
+                   for r, (wps, pp) in sorted(routes.items())},
+        "sampling": {f.name: getattr(config.sampling, f.name)
+                     for f in dataclasses.fields(config.sampling)},
+        "sea": boats.params_to_file_dict(sea_params, sea.SeaParams),
+        "applier": config.applier, "collisions": bool(config.collisions),
+        "navigation": bool(config.navigation), "lod": bool(config.lod),
+        "lod_capacity": int(config.lod_capacity),
+        "lod_triangle_capacity": int(config.lod_triangle_capacity),
+        "player": int(config.player), "lod_reference": int(config.lod_reference),
+    }
 
 
 def _own_route(faults, k: str, b: dict, tdata: dict, routes: dict) -> dict:
@@ -659,7 +686,8 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
                              mjx_state=mjx_state)
     info = {"steps": int(steps), "seed": int(seed), "dt": float(dt), "num_boats": n,
             "config": data, "file": os.path.abspath(path), "types": list(type_data),
-            "type_index": type_idx}
+            "type_index": type_idx,
+            "resolved": _resolved(entries, kinds, kind_stats, routes, config, sea_params)}
 
     return config, params, state, info
 
