@@ -104,3 +104,19 @@ def test_dt_under_sea_or_at_the_top(tmp_path):
     with pytest.raises(cfgio.ConfigError) as ei:
         scenario.load_data(d, path)
     assert "sea.dt" in str(ei.value) and "> 0" in str(ei.value)
+
+
+def test_overrides_replace_the_probe_layout(tmp_path):
+    """A boat's ``overrides: {probes: ...}`` replaces its file's ``probe_preset`` (npc.yaml has
+    square8) instead of being refused as "both"; the weights are normalised (SPEC §4)."""
+    probes = [{"position": [0.0, 0.0, 1.0], "weight": 1.0},
+              {"position": [0.5, 0.0, -1.0], "weight": 3.0}]
+    boats = [{"type": "npc", "position": [0, 0, 0], "overrides": {"probes": probes}},
+             {"type": "npc", "position": [9, 0, 0]}]
+    _, params, _, _ = scenario.load_data(_data(boats), str(tmp_path / "s.yaml"))
+    w = np.asarray(params.stats.hull.probe_weight)
+    pos = np.asarray(params.stats.hull.probe_position)
+    np.testing.assert_allclose(w[0][:2], [0.25, 0.75], rtol=1e-6)
+    assert np.all(w[0][2:] == 0.0)
+    np.testing.assert_allclose(pos[0][:2], [[0.0, 0.0, 1.0], [0.5, 0.0, -1.0]], atol=1e-6)
+    assert np.sum(w[1] > 0) == 8  # the other boat keeps square8

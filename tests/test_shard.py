@@ -254,3 +254,49 @@ def test_inputs_specs_and_padding():
     assert out["position"].shape == (5, 13, 3) and out["time"].shape == (5,)
     with pytest.raises(ValueError, match="cannot be padded"):
         shard.pad_inputs(padded, 8)
+
+
+# ----------------------------------------------------------------------------- wavejax run
+
+
+RUN_SCENARIO = """
+dt: 0.02
+steps: 10
+seed: 1
+sea: {{profile: {configs}/waves/reference.yaml, height_iterations: 2}}
+boat_types: {{npc: {configs}/boats/npc.yaml}}
+routes: {{loop: {{waypoints: [[-30, -30], [30, -30], [30, 30]], ping_pong: false}}}}
+boats:
+  - {{type: npc, count: 5, spawn: {{center: [0, 0, 0], radius: 40}}, route: loop}}
+"""
+
+
+def test_wavejax_run_shards_over_every_device(tmp_path):
+    """SPEC §12: with more than one device present ``wavejax run`` shards the fleet axis. On 2
+    forced CPU devices the 5-boat fleet is padded to 6; the trajectory and the saved state hold
+    the 5 real boats and equal the single-device run's (float32, to a few ulps)."""
+    from wavejax import cli
+    from wavejax.io import trajectory
+
+    scn = tmp_path / "five.yaml"
+    scn.write_text(RUN_SCENARIO.format(configs=os.path.join(ROOT, "configs")))
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu", PYTHONPATH=ROOT)
+    two, state2 = str(tmp_path / "two.npz"), str(tmp_path / "two_state.npz")
+    proc = subprocess.run([sys.executable, "-m", "wavejax", "run", str(scn), "--out", two,
+                           "--save-state", state2, "--no-progress"], env=env, cwd=str(tmp_path),
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["devices"] == 2 and summary["boats"] == 5
+    one = str(tmp_path / "one.npz")
+    assert cli.run_scenario(str(scn), out=one, progress=False, quiet=True)["devices"] == 1
+    a, _ = trajectory.load_trajectory(one)
+    b, _ = trajectory.load_trajectory(two)
+    for k in ("position", "rotation", "velocity", "force", "npc_state", "lod_tier", "time"):
+        assert a[k].shape == b[k].shape, k
+        scale = max(1.0, float(np.max(np.abs(a[k]))))
+        assert np.max(np.abs(a[k].astype(np.float64) - b[k])) <= 1e-5 * scale, k
+    st = np.load(state2)
+    lead = [st[f].shape[:1] for f in st.files if f.startswith("leaf_")]
+    assert (5,) in lead and (6,) not in lead  # the padding boat is not saved

@@ -228,10 +228,18 @@ def test_bad_boat_asset_names_the_field(tmp_path, old, new, expect):
         assert e in msg, msg
 
 
+def test_wavelength_zero_in_an_asset_is_a_disabled_layer(tmp_path):
+    """SPEC §3.1: a layer with wavelength ≤ 0 counts as disabled; in an asset too."""
+    path = _edit(PROFILE_ASSET, tmp_path, "    waveLength: 30\n", "    waveLength: 0\n")
+    prof = unity.load_profile_asset(path)
+    assert float(np.asarray(prof.wavelength)[1]) == 0.0
+    amp = np.asarray(waves.effective_layers(prof).amplitude)
+    assert amp[1] == 0.0 and amp[0] > 0 and amp[2] > 0
+
+
 @pytest.mark.parametrize(
     "old,new,expect",
     [
-        ("    waveLength: 30\n", "    waveLength: 0\n", ["layers[1].waveLength", "must be > 0"]),
         ("    amplitude: 0.25\n", "    amplitude: -0.25\n", ["layers[2].amplitude", ">= 0"]),
         ("  steepnessClamping: 1\n", "  steepnessClamping: yes\n", ["steepnessClamping", "0 or 1"]),
         ("    mode: 0\n", "    mode: 3\n", ["layers[0].mode", "directional or radial"]),

@@ -18,9 +18,14 @@ TRAJECTORY_KEYS = ("position", "rotation", "velocity", "angular_velocity", "subm
 def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
                  out: str | None = None, save_state: str | None = None,
                  resume: str | None = None, chunk: int = 100, progress: bool = True,
-                 quiet: bool = False) -> dict:
+                 quiet: bool = False, devices: int | None = None) -> dict:
     """Simulate a scenario with a progress bar; write the trajectory (and state). Returns a
-    summary dict (steps, boats, seconds, boat-steps per second, compile seconds, files)."""
+    summary dict (steps, boats, seconds, boat-steps per second, compile seconds, files).
+
+    With more than one device present (and ``devices`` not 1) the fleet axis is sharded over the
+    first ``devices`` of them (default: all), SPEC §12 (``wavejax.shard``): inert boats pad the
+    fleet to a multiple of the device count and are left out of the trajectory and the saved
+    state."""
     import jax
     import numpy as np
     from tqdm import tqdm
@@ -36,6 +41,15 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
         state, meta = trajectory.load_state(resume, state)
         start_step = int(meta.get("step", 0))
     n_boats = int(state.tier.shape[0])
+    n_dev = len(jax.devices()) if devices is None else int(devices)
+    if not 1 <= n_dev <= len(jax.devices()):
+        raise ValueError(f"--devices {devices}: {len(jax.devices())} device(s) present")
+    mesh = None
+    if n_dev > 1:
+        from wavejax import shard
+
+        mesh = shard.fleet_mesh(n_dev)
+        params, state = shard.shard_fleet(config, params, state, mesh, pad=True)
     load_s = time.perf_counter() - t_load
     keys = TRAJECTORY_KEYS
     # With LOD buffers, count the boat-steps that ran a cheaper path than their tier.
@@ -45,11 +59,14 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
     def make_chunk(k):
         @jax.jit
         def run(params, state):
+            if mesh is not None:
+                return shard.sharded_rollout(config, params, state, k, outputs=keys + extra,
+                                             mesh=mesh)
             return fleet.rollout(config, params, state, k, outputs=keys + extra)
         return run
 
     chunk = max(1, min(chunk, n_steps))
-    runners = _runner_cache(config, params, state)
+    runners = _runner_cache(config, params, state) if mesh is None else {}
     collected: dict[str, list] = {k: [] for k in keys + ("time",)}
     overflow = 0
     compile_s = 0.0
@@ -65,12 +82,13 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
         state, outs = runners[k](params, state)
         outs = jax.device_get(outs)
         for name in collected:
-            collected[name].append(np.asarray(outs[name]))
+            a = np.asarray(outs[name])
+            collected[name].append(a[:, :n_boats] if a.ndim > 1 else a)  # padding dropped
         if buffered:
             overflow += int(np.sum(outs["lod_overflow"]))
         done += k
         bar.update(k)
-        if not np.all(np.isfinite(outs["position"])):
+        if not np.all(np.isfinite(collected["position"][-1])):
             bar.close()
             raise FloatingPointError(f"non-finite positions by step {start_step + done}")
     bar.close()
@@ -81,7 +99,7 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
                "start_step": start_step, "load_s": round(load_s, 3),
                "compile_s": round(compile_s, 3), "run_s": round(wall, 3),
                "boat_steps_per_s": (n_boats * n_steps / wall) if wall > 0 else float("nan"),
-               "device": jax.devices()[0].device_kind}
+               "device": jax.devices()[0].device_kind, "devices": n_dev}
     if buffered:
         summary["lod_overflow"] = overflow
         if overflow and not quiet:
@@ -92,10 +110,13 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
     if out:
         cfg = dict(info["config"], resolved={"boats": n_boats, "steps": n_steps,
                                              "start_step": start_step, "dt": info["dt"],
-                                             "scenario_file": info["file"]})
+                                             "scenario_file": info["file"],
+                                             **info.get("resolved", {})})
         trajectory.save_trajectory(out, arrays, cfg)
         summary["out"] = out
     if save_state:
+        if mesh is not None:
+            state = jax.device_get(shard.unpad(state, n_boats))
         trajectory.save_state(save_state, state, {"step": start_step + n_steps,
                                                   "scenario": path})
         summary["state"] = save_state
@@ -137,6 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--resume", default=None)
     r.add_argument("--chunk", type=int, default=100, help="steps per compiled chunk")
     r.add_argument("--no-progress", action="store_true")
+    r.add_argument("--devices", type=int, default=None,
+                   help="shard the fleet over this many devices (default: every device present)")
     _add_tune_parser(sub)
     _add_render_view_parsers(sub)
     _add_train_env_parser(sub)
@@ -146,7 +169,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.cmd == "run":
             run_scenario(args.scenario, args.steps, args.boats, args.out or "trajectory.npz",
-                         args.save_state, args.resume, args.chunk, not args.no_progress)
+                         args.save_state, args.resume, args.chunk, not args.no_progress,
+                         devices=args.devices)
         elif args.cmd == "tune":
             tune_file(args.tune, args.steps, args.out, not args.no_progress)
         elif args.cmd == "train-env":
@@ -155,6 +179,11 @@ def main(argv: list[str] | None = None) -> int:
         elif args.cmd in ("render", "view"):
             return _render_view(args)
     except ConfigError as exc:
+        print(f"wavejax: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        if args.cmd != "run" or not str(exc).startswith("--devices"):
+            raise
         print(f"wavejax: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -478,7 +478,13 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             ov = {}
         key = (b["type"], tuple(sorted((kk, repr(vv)) for kk, vv in ov.items())))
         if key not in kinds:
-            tdata = {kk: vv for kk, vv in dict(type_data.get(b["type"], {}), **ov).items()
+            base_t = dict(type_data.get(b["type"], {}))
+            # An override of the probe layout replaces the file's, whichever form each uses.
+            if "probes" in ov:
+                base_t.pop("probe_preset", None)
+            if "probe_preset" in ov:
+                base_t.pop("probes", None)
+            tdata = {kk: vv for kk, vv in dict(base_t, **ov).items()
                      if kk not in boats.ROUTE_KEYS}  # routes were taken by _own_route
             if "probes" not in tdata and "probe_preset" not in tdata:
                 tdata["probe_preset"] = "square8"
