@@ -41,9 +41,7 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
         state, meta = trajectory.load_state(resume, state)
         start_step = int(meta.get("step", 0))
     n_boats = int(state.tier.shape[0])
-    n_dev = len(jax.devices()) if devices is None else int(devices)
-    if not 1 <= n_dev <= len(jax.devices()):
-        raise ValueError(f"--devices {devices}: {len(jax.devices())} device(s) present")
+    n_dev = _device_count(devices)
     mesh = None
     if n_dev > 1:
         from wavejax import shard
@@ -146,6 +144,21 @@ def _runner_cache(config, params, state) -> dict:
     return _RUNNERS.setdefault(key, {})
 
 
+class DeviceCountError(ValueError):
+    """``--devices`` asks for more devices than are present, or fewer than 1."""
+
+
+def _device_count(devices: int | None) -> int:
+    import jax
+
+    n = len(jax.devices())
+    if devices is None:
+        return n
+    if not 1 <= int(devices) <= n:
+        raise DeviceCountError(f"--devices {devices}: {n} device(s) present")
+    return int(devices)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="wavejax", description="Batched boats on a Gerstner sea.")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -181,9 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"wavejax: {exc}", file=sys.stderr)
         return 2
-    except ValueError as exc:
-        if args.cmd != "run" or not str(exc).startswith("--devices"):
-            raise
+    except DeviceCountError as exc:
         print(f"wavejax: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -48,6 +48,7 @@ __all__ = [
     "neutral_inputs",
     "max_speed",
     "smooth_throttle",
+    "anchor_command",
     "boat_dynamics",
 ]
 
@@ -192,6 +193,15 @@ def smooth_throttle(
     return wm.move_towards(current, target, rate * dt)
 
 
+def anchor_command(anchored: Array, anchor_point: Array, cmd: Array, position: Array):
+    """SPEC §8's anchor command: drop stores the current origin position, raise releases, keep
+    keeps. ``anchored``, ``cmd`` ``[...]``; ``anchor_point``, ``position`` ``[..., 3]`` (m).
+    Returns the new ``(anchored, anchor_point)``."""
+    drop = cmd == ANCHOR_DROP
+    return (jnp.where(drop, True, jnp.where(cmd == ANCHOR_RAISE, False, anchored)),
+            jnp.where(drop[..., None], position, anchor_point))
+
+
 def boat_dynamics(
     hull: HullParams,
     drag: Any,
@@ -217,11 +227,9 @@ def boat_dynamics(
     scale_m = _force_scale(hull)
     q = body.rotation
 
-    # 1. Anchor command: drop stores the current origin position; raise releases.
-    cmd = inputs.anchor
-    drop = cmd == ANCHOR_DROP
-    anchored = jnp.where(drop, True, jnp.where(cmd == ANCHOR_RAISE, False, state.anchored))
-    anchor_point = jnp.where(drop, body.position, state.anchor_point)
+    # 1. Anchor command.
+    anchored, anchor_point = anchor_command(state.anchored, state.anchor_point, inputs.anchor,
+                                            body.position)
 
     # 2. Smoothing.
     th_target = jnp.clip(inputs.throttle, -1.0, 1.0)

@@ -416,12 +416,10 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
         if config.lod:
             # A cheap-tier boat keeps its dynamics state, but not at the price of an anchor
             # command: dropped (or raised) there, the anchor holds when physics resumes.
-            cmd, cheap_now = dyn_inputs.anchor, ~simulated
-            drop = cheap_now & (cmd == dynamics.ANCHOR_DROP)
-            lift = cheap_now & (cmd == dynamics.ANCHOR_RAISE)
-            dyn = dyn.replace(
-                anchored=jnp.where(drop, True, jnp.where(lift, False, dyn.anchored)),
-                anchor_point=jnp.where(drop[:, None], body.position, dyn.anchor_point))
+            cmd = jnp.where(simulated, dynamics.ANCHOR_KEEP, dyn_inputs.anchor)
+            anchored, anchor_point = dynamics.anchor_command(dyn.anchored, dyn.anchor_point, cmd,
+                                                             body.position)
+            dyn = dyn.replace(anchored=anchored, anchor_point=anchor_point)
 
     with jax.named_scope("applier"):
         mjx_state = state.mjx
@@ -449,14 +447,13 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
             xz_new, yaw_new = jax.vmap(drivers.fallback_move, in_axes=(s_axis, 0, 0, None, 0))(
                 stats.npc, body, steer_xz, dt, yaw_now)
             # Non-NPC boats in a cheap tier coast with their horizontal velocity.
-            coast = body.position[:, jnp.asarray([0, 2])] + body.velocity[:, jnp.asarray([0, 2])] * dt
+            xz_now = body.position[:, jnp.asarray([0, 2])]
+            coast = xz_now + body.velocity[:, jnp.asarray([0, 2])] * dt
             # Idle and anchored NPCs feed zero input (SPEC §9): their fallback move stands still.
             still = (npc_state.state == drivers.IDLE) | (npc_state.state == drivers.ANCHOR)
-            xz_new = jnp.where((is_npc & still)[:, None], body.position[:, jnp.asarray([0, 2])],
-                               xz_new)
-            yaw_new = jnp.where(is_npc & still, yaw_now, yaw_new)
-            xz_new = jnp.where(is_npc[:, None], xz_new, coast)
-            yaw_new = jnp.where(is_npc, yaw_new, yaw_now)
+            moving = is_npc & ~still
+            xz_new = jnp.where(moving[:, None], xz_new, jnp.where(is_npc[:, None], xz_now, coast))
+            yaw_new = jnp.where(moving, yaw_new, yaw_now)
             # Materialise the move: XLA:CPU would otherwise recompute it inside every component
             # of the quaternions built from it (a concatenate fusion per output slice).
             xz_new, yaw_new = jax.lax.optimization_barrier((xz_new, yaw_new))

@@ -195,17 +195,20 @@ def _track(faults, key, raw, dt):
     return steps, vals
 
 
+def _kind_key(b: dict) -> tuple:
+    """A boat entry's kind: its type and its overrides (one BoatStats per distinct pair)."""
+    ov = b.get("overrides", {}) or {}
+    return b["type"], tuple(sorted((kk, repr(vv)) for kk, vv in ov.items()))
+
+
 def _resolved(entries, kinds, kind_stats, routes, config, sea_params) -> dict:
     """What the file resolved to, for the trajectory's ``config`` (SPEC §13), JSON-ready: each
     boat entry with its count after ``--boats``, its kind (index into ``boat_kinds``), route and
     driver; every kind's BoatStats in file units (the boat file with its defaults and overrides);
     the routes; the sampling and the static switches."""
-    def kind_of(b):
-        ov = b.get("overrides", {}) or {}
-        return kinds.get((b["type"], tuple(sorted((kk, repr(vv)) for kk, vv in ov.items()))))
-
     return {
-        "boat_entries": [{"entry": i, "type": b["type"], "count": int(c), "kind": kind_of(b),
+        "boat_entries": [{"entry": i, "type": b["type"], "count": int(c),
+                          "kind": kinds.get(_kind_key(b)),
                           "route": b.get("route"), "driver": d} for i, b, c, d in entries],
         "boat_kinds": [boats.to_yaml_dict(st) for st in kind_stats],
         "routes": {r: {"waypoints": [[float(x) for x in w] for w in wps], "ping_pong": bool(pp)}
@@ -248,12 +251,11 @@ def _own_route(faults, k: str, b: dict, tdata: dict, routes: dict) -> dict:
             return b  # an unknown route: refused by the caller
         wps, pp = routes[b["route"]]
     else:
-        wps, pp = boats.check_route_keys(tdata, cfgio.Faults(""))  # the file's own faults later
+        # The boat file's own faults are reported by stats_from_dict, with its path.
+        wps, pp = boats.check_route_keys(tdata, cfgio.Faults(""))
         if wps is None:
             return b
-        pp = bool(tdata.get("ping_pong", False)) if isinstance(tdata.get("ping_pong"), bool) \
-            else False
-    pp = ov_p if ov_p is not None else pp
+    pp = ov_p if ov_p is not None else bool(pp)
     name = f"<{k}>"
     routes[name] = ([list(w) for w in wps], bool(pp))
     return dict(b, route=name)
@@ -476,7 +478,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         if not isinstance(ov, dict):
             faults.add(f"{k}.overrides", "must be a map of boat keys")
             ov = {}
-        key = (b["type"], tuple(sorted((kk, repr(vv)) for kk, vv in ov.items())))
+        key = _kind_key(b)
         if key not in kinds:
             base_t = dict(type_data.get(b["type"], {}))
             # An override of the probe layout replaces the file's, whichever form each uses.
@@ -484,8 +486,9 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
                 base_t.pop("probe_preset", None)
             if "probe_preset" in ov:
                 base_t.pop("probes", None)
-            tdata = {kk: vv for kk, vv in dict(base_t, **ov).items()
-                     if kk not in boats.ROUTE_KEYS}  # routes were taken by _own_route
+            # (The overrides' route keys were taken by _own_route; the boat file's are checked
+            # by stats_from_dict, which otherwise leaves them out of the stats.)
+            tdata = dict(base_t, **ov)
             if "probes" not in tdata and "probe_preset" not in tdata:
                 tdata["probe_preset"] = "square8"
             if lod_d is not None:
