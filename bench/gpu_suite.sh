@@ -11,6 +11,7 @@
 #   bash bench/gpu_suite.sh 6    # the work unit and LOD at 1e6, timed and traced, HLO and traces saved
 #   bash bench/gpu_suite.sh 7    # 6, then the work unit without waves._keep (timed)
 #   bash bench/gpu_suite.sh 8    # 7 without LOD: the work unit traced (saved), then without _keep
+#   bash bench/gpu_suite.sh 9    # 8, then _keep as an optimization_barrier, then LOD traced
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -59,10 +60,14 @@ elif [ "$PART" = 4 ]; then
 elif [ "$PART" = 5 ]; then
   # The shortest call: the work unit timed and traced at 1e6.
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30 --steps 10 --repeats 5
-elif [ "$PART" = 8 ]; then
+elif [ "$PART" = 8 ] || [ "$PART" = 9 ]; then
   TR="$PY bench/trace_ops.py --device gpu --boats 1000000 --top 40 --steps 10 --repeats 5"
   group trace_wu_1e6 $TR --variant work_unit --save "$OUT/art"
   group nokeep_wu_1e6 $TR --variant work_unit --keep off --trace off
+  if [ "$PART" = 9 ]; then
+    group barrier_wu_1e6 $TR --variant work_unit --keep barrier --trace off
+    group trace_lod_1e6 $TR --variant lod --save "$OUT/art"
+  fi
 elif [ "$PART" = 6 ] || [ "$PART" = 7 ]; then
   # Timed and traced at 1e6, the optimised HLO and the raw traces kept for reading offline;
   # part 7 then times the work unit without waves._keep.

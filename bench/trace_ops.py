@@ -37,9 +37,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=0,
                     help="also time the rollout first (median of this many calls, ≥ 5)")
     ap.add_argument("--no-record", action="store_true")
-    ap.add_argument("--keep", choices=("on", "off"), default="on",
-                    help="off: waves._keep stores nothing (an experiment: it exists for "
-                         "XLA:CPU's fusion; does the GPU need it?)")
+    ap.add_argument("--keep", choices=("on", "off", "barrier"), default="on",
+                    help="off: waves._keep stores nothing; barrier: it is an "
+                         "optimization_barrier instead of a lax.cond (experiments: _keep "
+                         "exists for XLA:CPU's fusion; does the GPU need it?)")
     ap.add_argument("--trace", choices=("on", "off"), default="on")
     ap.add_argument("--save", default=None,
                     help="folder to write the optimised HLO and the raw trace to (gzipped)")
@@ -57,6 +58,11 @@ def main(argv=None) -> int:
 
     if args.keep == "off":
         waves._keep = lambda c, *xs: xs if len(xs) > 1 else xs[0]
+    elif args.keep == "barrier":
+        def _barrier(c, *xs):
+            out = jax.lax.optimization_barrier(xs)
+            return out if len(xs) > 1 else out[0]
+        waves._keep = _barrier
 
     t0 = time.perf_counter()
     config, params, state, _ = bench_run.build_fleet(args.variant, args.boats)
@@ -84,7 +90,7 @@ def main(argv=None) -> int:
     trace_dir = tempfile.mkdtemp(prefix="wavejax_trace_")
     tb = harness.trace_breakdown(compiled, (params, state), args.calls, trace_dir)
     if args.save:
-        tag = f"{args.variant}_{args.boats}" + ("_nokeep" if args.keep == "off" else "")
+        tag = f"{args.variant}_{args.boats}" + ("" if args.keep == "on" else f"_keep{args.keep}")
         save_artifacts(compiled, trace_dir, Path(args.save), tag)
     per_step = args.calls * args.steps
     dev_us = tb["device_us"] or 1.0
