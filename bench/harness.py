@@ -63,6 +63,22 @@ def compile_fn(fn: Callable, *args, static_argnums=(), donate_argnums=()):
     return compiled, wall
 
 
+def xla_cost(compiled, n: int) -> dict[str, float]:
+    """XLA's own cost analysis of ``compiled``, per boat: flops, transcendentals and bytes
+    accessed. A ``lax.scan`` counts its body once, so for a rollout this is one step's cost plus
+    the program's once-only work (the initial forces: small). Bytes accessed sum every kernel's
+    operands and results, a static estimate of the memory traffic a step makes when its
+    intermediates do not stay in cache."""
+    try:
+        ca = compiled.cost_analysis()
+    except Exception:  # some backends have none
+        return {}
+    ca = (ca[0] if ca else {}) if isinstance(ca, (list, tuple)) else (ca or {})
+    keys = {"flops": "xla_flops_per_boat", "transcendentals": "xla_transcendentals_per_boat",
+            "bytes accessed": "xla_bytes_per_boat"}
+    return {out: float(ca[k]) / n for k, out in keys.items() if k in ca}
+
+
 def time_compiled(compiled, *args, repeats: int = 5, warmup: int = 1) -> dict[str, float]:
     """Median / min wall seconds of ``compiled(*args)`` over ``repeats`` after ``warmup`` calls."""
     for _ in range(warmup):

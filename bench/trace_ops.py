@@ -74,6 +74,11 @@ def main(argv=None) -> int:
         return fleet.rollout(config, p, s, args.steps, outputs=bench_run.OUTPUTS)
 
     compiled, compile_s = harness.compile_fn(run, params, state)
+    cost = harness.xla_cost(compiled, args.boats)
+    if cost:
+        print("XLA cost analysis per boat-step: " + ", ".join(
+            f"{k.removeprefix('xla_').removesuffix('_per_boat')} {v:.4g}" for k, v in cost.items()),
+            flush=True)
     timing = {}
     if args.repeats:
         timing = harness.time_compiled(compiled, params, state, repeats=max(5, args.repeats))
@@ -82,7 +87,7 @@ def main(argv=None) -> int:
               f"(median of {timing['repeats']} calls of {args.steps} steps)", flush=True)
     device = jax.devices()[0]
     row = {"variant": args.variant, "keep": args.keep, "n": args.boats, "steps": args.steps,
-           "compile_s": compile_s, **timing}
+           "compile_s": compile_s, **cost, **timing}
     if args.trace == "off":
         if not args.no_record:
             harness.record(f"trace_{device.platform}", {"bench": "timing", **row})
