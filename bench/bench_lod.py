@@ -94,7 +94,7 @@ def build(n: int, capacity: int, seed: int = 0, triangle_capacity: int = 0):
     tiers = np.where(d > d2, lod.SINGLE_POINT, np.where(d > d1, lod.TRIANGLE_SAMPLE,
                                                         lod.FULL_PHYSICS))
     state = fleet.init_state(config, params, bodies, state1.sea.reference,
-                             ring_size=forces.DEFAULT_RING_SIZE, tiers=tiers)
+                             ring_size=state1.forces.ring_size, tiers=tiers)
     return config, params, state
 
 

@@ -186,7 +186,7 @@ def build_fleet(variant: str, n: int, dtype=None, seed: int = 0):
                                                params.collision, float(config.dt))
         config = config.replace(mjx=mjx_cfg)
     state = fleet.init_state(config, params, bodies, state1.sea.reference,
-                             ring_size=forces.DEFAULT_RING_SIZE, mjx_state=mjx_state,
+                             ring_size=state1.forces.ring_size, mjx_state=mjx_state,
                              tiers=tiers)
     info = dict(info, num_boats=n, variant=variant)
     return config, params, state, info

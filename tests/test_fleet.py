@@ -140,22 +140,28 @@ boats:
   - {{type: npc, position: [400, 0, 400], chase_target: 0}}
   - {{type: npc, position: [-400, 0, 400], route: loop}}
   - {{type: npc, position: [-400, 0, -400], route: loop}}
+  - {{type: player, position: [150, 0, 0], driver: none}}
 """
 
 
-def test_idle_and_anchored_npcs_stand_still_in_a_cheap_tier(tmp_path):
+@pytest.fixture(scope="module")
+def cheap_fleet(tmp_path_factory):
+    p = tmp_path_factory.mktemp("cheap") / "cheap.yaml"
+    p.write_text(CHEAP.format(configs=CONFIGS))
+    return scenario.load(str(p))[:3]
+
+
+def test_idle_and_anchored_npcs_stand_still_in_a_cheap_tier(cheap_fleet):
     """SPEC §9: idle and anchor feed zero input, so with physics off (LOD) their fallback move
     stands still, while an NPC on its route moves toward its waypoint at
     ``fallback_move_speed``. An anchor dropped in a cheap tier is down (at the boat's position)
     when physics resumes."""
-    p = tmp_path / "cheap.yaml"
-    p.write_text(CHEAP.format(configs=CONFIGS))
-    config, params, state, _ = scenario.load(str(p))
-    n = 4
-    anchor_boat_2 = fleet.no_inputs(n).replace(npc_command=np.array([0, 0, 1, 0], np.int32))
+    config, params, state = cheap_fleet
+    n = 5
+    anchor_boat_2 = fleet.no_inputs(n).replace(npc_command=np.array([0, 0, 1, 0, 0], np.int32))
     s, out = fleet.step_jit(config, params, state, anchor_boat_2)
-    np.testing.assert_array_equal(np.asarray(out["lod_tier"])[1:], [2, 2, 2])
-    np.testing.assert_array_equal(np.asarray(out["npc_state"]), [0, 0, 3, 1])
+    np.testing.assert_array_equal(np.asarray(out["lod_tier"])[1:4], [2, 2, 2])
+    np.testing.assert_array_equal(np.asarray(out["npc_state"])[:4], [0, 0, 3, 1])
     assert bool(s.dynamics.anchored[2]) and not bool(s.dynamics.anchored[3])
     p0 = np.asarray(state.body.position, np.float64)
     np.testing.assert_allclose(np.asarray(s.dynamics.anchor_point[2]), p0[2], atol=1e-4)
@@ -167,3 +173,21 @@ def test_idle_and_anchored_npcs_stand_still_in_a_cheap_tier(tmp_path):
     moved = np.linalg.norm(xz[3] - p0[3][[0, 2]])
     np.testing.assert_allclose(moved, speed * 30 * 0.02, rtol=1e-4)
     assert bool(s.dynamics.anchored[2])
+
+
+def test_a_tilted_cheap_boat_keeps_its_yaw(cheap_fleet):
+    """SPEC §11, SimpleWaterAlign in triangle mode: the rotation follows the plane's up with the
+    yaw kept (swing-twist). Boat 4 (no driver, 150 m out: triangle tier) does not turn, so its
+    twist about +Y stays 0 while the waves tilt it. (Taking the heading angle for the twist
+    turned it by −74° in these 150 steps: on a tilted boat the two differ, and the error fed
+    back every step.)"""
+    config, params, s = cheap_fleet
+    twist, tilt = [], []
+    for _ in range(150):
+        s, out = fleet.step_jit(config, params, s, fleet.no_inputs(5))
+        q = np.asarray(out["rotation"], np.float64)[4]
+        twist.append(2.0 * np.arctan2(q[2], q[0]))
+        tilt.append(np.degrees(np.arccos(np.clip(1 - 2 * (q[1] ** 2 + q[3] ** 2), -1, 1))))
+    assert int(np.asarray(out["lod_tier"])[4]) == 1
+    assert max(tilt) > 2.0  # the waves do tilt it
+    np.testing.assert_allclose(np.asarray(twist), 0.0, atol=1e-5)

@@ -903,13 +903,18 @@ def _run_pipeline(fp, raws, ring, heading=(0.0, 0.0, 1.0), torques=None):
     return np.stack(outs), np.stack(touts), st
 
 
+@pytest.mark.parametrize("ring_of", ["8", "frames"])
 @pytest.mark.parametrize("frames", [0, 1, 3, 5, 8])
-def test_smoothing_is_a_moving_average(x64, frames):
-    ring = 8
+def test_smoothing_is_a_moving_average(x64, frames, ring_of):
+    """A moving average of the last ``frames`` raw pushes, in a ring of 8 slots or in one that
+    holds exactly the frames (as fleets size it: ``ring_size_for``)."""
+    fp = _pipe_params(wave_push_smoothing_frames=frames)
+    ring = 8 if ring_of == "8" else F.ring_size_for(fp)
+    assert ring == (8 if ring_of == "8" else max(frames, 1))
     rng = np.random.default_rng(frames)
     raws = rng.normal(0, 10, (25, 3))
     raws[:, 1] = 0
-    out, _, _ = _run_pipeline(_pipe_params(wave_push_smoothing_frames=frames), raws, ring)
+    out, _, _ = _run_pipeline(fp, raws, ring)
     n = max(frames, 1)
     for k in range(len(raws)):
         want = raws[max(0, k - n + 1) : k + 1].mean(0)  # before it fills: the mean of what it has

@@ -131,3 +131,24 @@ def test_swing_about_up_is_the_swing_of_swing_twist(x64, rng):
     # A 180° swing (w = y = 0): the twist is the identity, the swing q itself.
     q = np.asarray([0.0, 0.6, 0.0, 0.8])
     np.testing.assert_allclose(np.asarray(wm.swing_about_up(jnp.asarray(q))), q)
+
+
+def test_twist_yaw_rebuilds_the_rotation(x64):
+    """``swing_about_up(q) ⊗ quat_from_yaw(twist_yaw(q)) = ±q``, and upright the twist is the
+    yaw (``yaw_of``); on a tilted rotation the heading angle is not the twist."""
+    rng = np.random.default_rng(7)
+    q = rng.normal(size=(500, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    psi = np.asarray(wm.twist_yaw(jnp.asarray(q)))
+    back = np.asarray(wm.quat_mul(wm.swing_about_up(jnp.asarray(q)), wm.quat_from_yaw(psi)))
+    sign = np.sign(np.sum(back * q, axis=1, keepdims=True))
+    np.testing.assert_allclose(back * sign, q, atol=1e-12)
+    np.testing.assert_allclose(psi, 2 * np.arctan2(q[:, 2], q[:, 0]) - 2 * np.pi * np.round(
+        np.arctan2(q[:, 2], q[:, 0]) / np.pi), atol=1e-12)
+    yaws = rng.uniform(-3.1, 3.1, 50)
+    np.testing.assert_allclose(np.asarray(wm.twist_yaw(wm.quat_from_yaw(yaws))), yaws,
+                               atol=1e-12)
+    np.testing.assert_allclose(np.asarray(wm.yaw_of(wm.quat_from_yaw(yaws))), yaws, atol=1e-12)
+    tilted = wm.quat_mul(wm.quat_from_axis_angle(jnp.asarray([1.0, 0, 1.0]) / np.sqrt(2),
+                                                 np.radians(20.0)), wm.quat_from_yaw(0.0))
+    assert abs(float(wm.twist_yaw(tilted))) < 1e-12 < abs(float(wm.yaw_of(tilted)))

@@ -120,3 +120,17 @@ def test_overrides_replace_the_probe_layout(tmp_path):
     assert np.all(w[0][2:] == 0.0)
     np.testing.assert_allclose(pos[0][:2], [[0.0, 0.0, 1.0], [0.5, 0.0, -1.0]], atol=1e-6)
     assert np.sum(w[1] > 0) == 8  # the other boat keeps square8
+
+
+def test_ring_buffer_holds_the_fleets_longest_smoothing(tmp_path):
+    """The wave-push ring buffer (the largest part of a boat's state) is sized by the fleet's
+    largest ``wave_push_smoothing_frames``: npc.yaml smooths over 4 frames, the override 7."""
+    with open(os.path.join(CONFIGS, "boats", "npc.yaml")) as fh:
+        assert yaml.safe_load(fh)["wave_push_smoothing_frames"] == 4
+    boats = [{"type": "npc", "position": [0, 0, 0]},
+             {"type": "npc", "position": [9, 0, 0],
+              "overrides": {"wave_push_smoothing_frames": 7}}]
+    _, params, state, _ = scenario.load_data(_data(boats), str(tmp_path / "s.yaml"))
+    assert np.asarray(params.stats.forces.wave_push_smoothing_frames).tolist() == [4, 7]
+    assert state.forces.push_buffer_force.shape == (2, 7, 3)
+    assert state.forces.push_buffer_torque.shape == (2, 7, 3)

@@ -443,7 +443,10 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
     with jax.named_scope("cheap_tiers"):
         if config.lod:
             cheap = ~simulated
-            yaw_now = wm.yaw_of(body.rotation)
+            # SimpleWaterAlign keeps the yaw as the rotation's twist about +Y (SPEC §11
+            # "swing-twist"): the twist, not the heading angle, so that a tilted boat that does
+            # not turn keeps its rotation.
+            yaw_now = wm.twist_yaw(body.rotation)
             xz_new, yaw_new = jax.vmap(drivers.fallback_move, in_axes=(s_axis, 0, 0, None, 0))(
                 stats.npc, body, steer_xz, dt, yaw_now)
             # Non-NPC boats in a cheap tier coast with their horizontal velocity.

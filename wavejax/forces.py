@@ -47,6 +47,7 @@ __all__ = [
     "AIR_DENSITY",
     "MAX_ANGLE_BANDS",
     "DEFAULT_RING_SIZE",
+    "ring_size_for",
     "OFF",
     "CENTER_OF_MASS",
     "PER_PROBE",
@@ -76,7 +77,7 @@ __all__ = [
 G = 9.81
 AIR_DENSITY = 1.225  # kg/m³, for the wind force
 MAX_ANGLE_BANDS = 4
-DEFAULT_RING_SIZE = 16
+DEFAULT_RING_SIZE = 16  # the longest smoothing a boat file may ask for; fleets size their ring by ring_size_for
 
 # Enum codes (SPEC §5).
 OFF, CENTER_OF_MASS, PER_PROBE = 0, 1, 2  # wave_push_mode
@@ -172,6 +173,14 @@ class ForceState:
     @property
     def ring_size(self) -> int:
         return self.push_buffer_force.shape[-2]
+
+
+def ring_size_for(fp: ForceParams) -> int:
+    """The ring buffer a fleet needs: its largest ``wave_push_smoothing_frames``, at least one
+    slot. The buffer is the largest part of a boat's state (2 × R × 3 floats), read and written
+    every step, so it holds no more frames than some boat of the fleet averages."""
+    frames = np.asarray(fp.wave_push_smoothing_frames)
+    return max(1, int(frames.max(initial=0)))
 
 
 def init_force_state(ring_size: int = DEFAULT_RING_SIZE, dtype=None) -> ForceState:

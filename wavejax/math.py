@@ -356,6 +356,14 @@ def swing_about_up(q: Array) -> Array:
     return jnp.stack([w * c + y * s, x * c + z * s, jnp.where(ok, 0.0, y), z * c - x * s], -1)
 
 
+def twist_yaw(q: Array) -> Array:
+    """The twist angle (rad, in (−π, π]) of :func:`swing_twist` about +Y: ``q = swing ⊗
+    quat_from_yaw(ψ)`` with ``ψ = 2 atan2(y, w)``. Upright it is :func:`yaw_of`; on a tilted
+    boat the two differ (the heading of a tilted boat is not its twist), and
+    ``swing_about_up(q) ⊗ quat_from_yaw(twist_yaw(q))`` gives ``q`` back (up to sign)."""
+    return wrap_angle(2.0 * atan2(q[..., 2], q[..., 0]))
+
+
 def rotation_between(a: Array, b: Array) -> Array:
     """Shortest-arc quaternion that rotates unit vector ``a`` onto unit vector ``b``."""
     c = jnp.cross(a, b)

@@ -591,7 +591,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         turning_value=jnp.asarray([b for _, b in tu], fdt))
 
     stats = boats.fleet_stats(kind_stats, type_idx, fdt)
-    ring = forces.DEFAULT_RING_SIZE
+    ring = forces.ring_size_for(stats.forces)
     features = forces.features_for(stats.forces)
     obstacle_shapes = shapes.make_shapes(obstacles)
     area_shapes = shapes.make_shapes(areas)
