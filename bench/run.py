@@ -154,9 +154,10 @@ def spawn(variant: str, n: int, seed: int = 0):
     return pos, yaw
 
 
-def build_fleet(variant: str, n: int, dtype=None, seed: int = 0):
+def build_fleet(variant: str, n: int, dtype=None, seed: int = 0, ring_size: int | None = None):
     """``(config, params, state, info)`` of a variant with ``n`` boats (see the module docstring).
-    """
+    ``ring_size``: the wave-push ring buffer's slots (default: the fleet's, as the loader sizes
+    it), for experiments."""
     import harness
     import jax.numpy as jnp
     import numpy as np
@@ -186,7 +187,7 @@ def build_fleet(variant: str, n: int, dtype=None, seed: int = 0):
                                                params.collision, float(config.dt))
         config = config.replace(mjx=mjx_cfg)
     state = fleet.init_state(config, params, bodies, state1.sea.reference,
-                             ring_size=state1.forces.ring_size, mjx_state=mjx_state,
+                             ring_size=ring_size or state1.forces.ring_size, mjx_state=mjx_state,
                              tiers=tiers)
     info = dict(info, num_boats=n, variant=variant)
     return config, params, state, info

@@ -41,6 +41,9 @@ def main(argv=None) -> int:
                     help="off: waves._keep stores nothing; barrier: it is an "
                          "optimization_barrier instead of a lax.cond (experiments: _keep "
                          "exists for XLA:CPU's fusion; does the GPU need it?)")
+    ap.add_argument("--ring", type=int, default=None,
+                    help="the wave-push ring buffer's slots (default: the fleet's longest "
+                         "smoothing, as the loader sizes it; 16 was the fixed size before)")
     ap.add_argument("--trace", choices=("on", "off"), default="on")
     ap.add_argument("--save", default=None,
                     help="folder to write the optimised HLO and the raw trace to (gzipped)")
@@ -65,7 +68,8 @@ def main(argv=None) -> int:
         waves._keep = _barrier
 
     t0 = time.perf_counter()
-    config, params, state, _ = bench_run.build_fleet(args.variant, args.boats)
+    config, params, state, _ = bench_run.build_fleet(args.variant, args.boats,
+                                                           ring_size=args.ring)
     jax.block_until_ready(state)
     print(f"built {args.boats} boats ({args.variant}) in {time.perf_counter() - t0:.1f} s",
           flush=True)
@@ -87,6 +91,7 @@ def main(argv=None) -> int:
               f"(median of {timing['repeats']} calls of {args.steps} steps)", flush=True)
     device = jax.devices()[0]
     row = {"variant": args.variant, "keep": args.keep, "n": args.boats, "steps": args.steps,
+           "ring": int(state.forces.ring_size),
            "compile_s": compile_s, **cost, **timing}
     if args.trace == "off":
         if not args.no_record:
