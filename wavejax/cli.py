@@ -33,6 +33,14 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
     from wavejax import fleet
     from wavejax.io import scenario, trajectory
 
+    # The arguments are checked before the scenario loads (and compiles): no step count, chunk
+    # or state file is fixed up silently.
+    if steps is not None and (isinstance(steps, bool) or int(steps) != steps or steps < 1):
+        raise RunArgumentError(f"--steps {steps}: must be a whole number >= 1")
+    if isinstance(chunk, bool) or int(chunk) != chunk or chunk < 1:
+        raise RunArgumentError(f"--chunk {chunk}: must be a whole number >= 1")
+    if resume:
+        resume = trajectory.state_path(resume)  # a ConfigError naming the file if missing
     t_load = time.perf_counter()
     config, params, state, info = scenario.load(path, boats_override=boats)
     n_steps = int(steps if steps is not None else info["steps"])
@@ -144,6 +152,10 @@ def _runner_cache(config, params, state) -> dict:
     return _RUNNERS.setdefault(key, {})
 
 
+class RunArgumentError(ValueError):
+    """A ``wavejax run`` argument out of its rule (``--steps`` or ``--chunk`` below 1)."""
+
+
 class DeviceCountError(ValueError):
     """``--devices`` asks for more devices than are present, or fewer than 1."""
 
@@ -164,11 +176,14 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="simulate a scenario and write its trajectory")
     r.add_argument("scenario")
-    r.add_argument("--steps", type=int, default=None)
+    r.add_argument("--steps", type=int, default=None, help="steps to run (>= 1; default: the "
+                   "scenario's steps)")
     r.add_argument("--boats", type=int, default=None, help="rescale the scenario's fleet")
-    r.add_argument("--out", default=None, help="trajectory .npz")
-    r.add_argument("--save-state", default=None)
-    r.add_argument("--resume", default=None)
+    r.add_argument("--out", default=None, help="trajectory .npz (written to exactly this path)")
+    r.add_argument("--save-state", default=None, metavar="FILE",
+                   help="write the final state to exactly FILE")
+    r.add_argument("--resume", default=None, metavar="FILE",
+                   help="continue from a state written by --save-state (FILE, else FILE.npz)")
     r.add_argument("--chunk", type=int, default=100, help="steps per compiled chunk")
     r.add_argument("--no-progress", action="store_true")
     r.add_argument("--devices", type=int, default=None,
@@ -194,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"wavejax: {exc}", file=sys.stderr)
         return 2
-    except DeviceCountError as exc:
+    except (DeviceCountError, RunArgumentError) as exc:
         print(f"wavejax: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -22,7 +22,7 @@ import yaml
 
 from wavejax import curves, struct
 
-__all__ = ["ConfigError", "Faults", "read_yaml", "read_value", "fill", "load_profile",
+__all__ = ["ConfigError", "Faults", "read_yaml", "read_value", "read_enum", "fill", "load_profile",
            "param_keys"]
 
 
@@ -123,6 +123,24 @@ def check_rule(value: float, rule: str) -> str | None:
     raise ValueError(f"unknown rule {rule!r}")
 
 
+def read_enum(names, raw: Any, key: str, faults: Faults) -> int | None:
+    """An enum value (SPEC §13: "enums may be written as codes or names"): one of ``names``, or
+    its code, a whole number ``0..len(names)-1``. ``true``/``false`` and floats (``1.0`` too) are
+    refused, not read as codes. Returns the code, or ``None`` after recording a fault. The one
+    enum rule of every file: boat-file enums, the scenario's ``sea.height_mode`` /
+    ``sea.normal_mode`` and a wave layer's ``mode``."""
+    names = tuple(names)
+    if isinstance(raw, str) and raw in names:
+        return names.index(raw)
+    if (isinstance(raw, (int, np.integer)) and not isinstance(raw, bool)
+            and 0 <= int(raw) < len(names)):
+        return int(raw)
+    alts = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
+    faults.add(key, f"must be one of {alts}, or a whole-number code 0..{len(names) - 1} "
+                    f"(not true/false or a float), got {raw!r}")
+    return None
+
+
 def _deg(unit: str) -> bool:
     return unit in ("deg", "deg/s")
 
@@ -163,16 +181,7 @@ def read_value(meta: dict, raw: Any, key: str, faults: Faults) -> Any:
             return None
         return raw
     if kind == "enum":
-        names = tuple(enum or ())
-        if isinstance(raw, str):
-            if raw not in names:
-                faults.add(key, f"must be one of {', '.join(names)} (or its code), got {raw!r}")
-                return None
-            return names.index(raw)
-        if isinstance(raw, (int, np.integer)) and not isinstance(raw, bool) and 0 <= raw < len(names):
-            return int(raw)
-        faults.add(key, f"must be one of {', '.join(names)} or a code 0..{len(names) - 1}, got {raw!r}")
-        return None
+        return read_enum(enum or (), raw, key, faults)
     if kind in ("vec2", "vec3", "vec4"):
         n = int(kind[-1])
         if not isinstance(raw, (list, tuple)) or len(raw) != n:
@@ -236,6 +245,7 @@ def unit_of(cls, name: str) -> str:
 _PROFILE_KEYS = {"wavelength_multiplier", "amplitude_multiplier", "steepness_multiplier",
                  "wavelength_curve", "amplitude_curve", "steepness_curve", "steepness_clamping",
                  "position_offset", "offset_velocity", "layers", "name"}
+_LAYER_MODES = ("directional", "radial")  # codes waves.DIRECTIONAL, waves.RADIAL
 _LAYER_KEYS = {"name", "wavelength", "amplitude", "steepness", "direction", "mode", "origin",
                "enabled"}
 
@@ -307,13 +317,9 @@ def check_profile_dict(data: dict, faults: Faults, prefix: str = ""):
                 faults.add(lp + k, f"{bad} (got {v})")
                 continue
             out[k] = float(v)
-        mode = lay.get("mode", 0)
-        if mode in ("directional", 0):
-            out["mode"] = waves.DIRECTIONAL
-        elif mode in ("radial", 1):
-            out["mode"] = waves.RADIAL
-        else:
-            faults.add(lp + "mode", f"must be directional or radial (0 or 1), got {mode!r}")
+        mode = read_enum(_LAYER_MODES, lay.get("mode", 0), lp + "mode", faults)
+        if mode is not None:
+            out["mode"] = (waves.DIRECTIONAL, waves.RADIAL)[mode]
         if "origin" in lay:
             v = lay["origin"]
             if (not isinstance(v, (list, tuple)) or len(v) != 2

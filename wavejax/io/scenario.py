@@ -18,6 +18,9 @@ Choices where SPEC is silent (also in docs/scenarios.md):
   whose SimpleWaterAlign samples the triangle (see FleetConfig). ``--boats N`` above the file's
   fleet scales both by N / (the file's fleet), rounded up, so each keeps its share; below it they
   keep the file's sizes, since a small fleet's random spawn can crowd the near tier.
+- LOD distances and hysteresis are per boat (each kind's ``stats.lod``): an entry's
+  ``overrides: {lod_distances, lod_hysteresis}`` win over ``lod: {distances, hysteresis}``, which
+  win over the boat file's.
 """
 
 from __future__ import annotations
@@ -43,6 +46,8 @@ TOP_KEYS = {"dt", "steps", "seed", "sea", "boat_types", "routes", "obstacles", "
             "description", "sea_point", "player", "mjx"}
 SEA_SAMPLING_KEYS = {"profile", "height_mode", "height_iterations", "normal_mode",
                      "normal_sample_offset", "influence_areas", "exact_iterations", "dt"}
+HEIGHT_MODES = ("iterate", "exact")                 # SPEC §3.3 codes 0, 1
+NORMAL_MODES = ("finite_difference", "analytic")    # SPEC §3.3 codes 0, 1
 BOAT_KEYS = {"type", "position", "yaw", "rotation", "velocity", "angular_velocity", "driver",
              "inputs", "overrides", "count", "spawn", "route", "chase_target", "name"}
 
@@ -76,9 +81,23 @@ def resolve_path(base_file: str, rel: str) -> str:
     return cand
 
 
+def _existing(faults, key: str, base_file: str, rel: str) -> str | None:
+    """:func:`resolve_path`, or ``None`` after a fault under ``key`` (the scenario's key that
+    names the file) when the file is not there."""
+    p = resolve_path(base_file, rel)
+    if not os.path.exists(p):
+        faults.add(key, f"file not found: {p} (a path is relative to the scenario file, else to "
+                        "the configs/ folder that holds it)")
+        return None
+    return p
+
+
 def _num(faults, key, v, rule="", allow_int_only=False):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        faults.add(key, f"must be a number, got {v!r}")
+        what = "a whole number" if allow_int_only else "a number"
+        if isinstance(v, bool):
+            what += " (not true/false)"
+        faults.add(key, f"must be {what}, got {v!r}")
         return None
     if allow_int_only and not isinstance(v, int):
         faults.add(key, f"must be a whole number, got {v!r}")
@@ -299,23 +318,21 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     prof_path = sea_raw.get("profile", "waves/reference.yaml")
     if prof_path in (None, "calm"):
         prof = waves.calm_profile()
+    elif not isinstance(prof_path, str):
+        faults.add("sea.profile", f"must be a wave profile file (a path) or calm, got "
+                                  f"{prof_path!r}")
     else:
-        ppath = resolve_path(path, str(prof_path))
-        try:
-            prof = cfgio.load_profile(ppath)
-        except cfgio.ConfigError as exc:
-            faults.items.extend(exc.faults)
+        ppath = _existing(faults, "sea.profile", path, prof_path)
+        if ppath is not None:
+            try:
+                prof = cfgio.load_profile(ppath)
+            except cfgio.ConfigError as exc:
+                faults.items.extend(exc.faults)
     sea_params, _ = cfgio.fill(sea.SeaParams, sea_raw, faults, prefix="sea.")
-    hm = sea_raw.get("height_mode", 0)
-    hm = {"iterate": 0, "exact": 1}.get(hm, hm)
-    nm = sea_raw.get("normal_mode", 0)
-    nm = {"finite_difference": 0, "analytic": 1}.get(nm, nm)
-    if hm not in (0, 1):
-        faults.add("sea.height_mode", f"must be iterate or exact (0 or 1), got {hm!r}")
-        hm = 0
-    if nm not in (0, 1):
-        faults.add("sea.normal_mode", f"must be finite_difference or analytic (0 or 1), got {nm!r}")
-        nm = 0
+    # The boat files' enum rule (a name, or a whole-number code; not true/false, not 1.0).
+    hm = cfgio.read_enum(HEIGHT_MODES, sea_raw.get("height_mode", 0), "sea.height_mode", faults)
+    nm = cfgio.read_enum(NORMAL_MODES, sea_raw.get("normal_mode", 0), "sea.normal_mode", faults)
+    hm, nm = hm or 0, nm or 0
     hi = _num(faults, "sea.height_iterations", sea_raw.get("height_iterations", 4), "[0,32]",
               allow_int_only=True)
     nso = _num(faults, "sea.normal_sample_offset", sea_raw.get("normal_sample_offset", 0.5), ">0")
@@ -334,7 +351,12 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     type_data: dict[str, dict] = {}
     type_files: dict[str, str] = {}
     for name, rel in types_raw.items():
-        tp = resolve_path(path, str(rel))
+        if not isinstance(rel, str):
+            faults.add(f"boat_types.{name}", f"must be a boat file (a path), got {rel!r}")
+            continue
+        tp = _existing(faults, f"boat_types.{name}", path, rel)
+        if tp is None:
+            continue
         type_files[name] = tp
         try:
             type_data[name] = cfgio.read_yaml(tp)
@@ -376,7 +398,11 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     if not isinstance(coll_on, bool):
         faults.add("collisions", "must be true or false")
         coll_on = False
-    coll_raw = dict(data.get("collision", {}) or {})
+    coll_raw = data.get("collision", {}) or {}
+    if not isinstance(coll_raw, dict):
+        faults.add("collision", f"must be a map of collision keys, got {coll_raw!r}")
+        coll_raw = {}
+    coll_raw = dict(coll_raw)
     cp_keys = set(cfgio.param_keys(collisions.CollisionParams)) | {
         "max_collision_iterations", "cell_size", "cell_capacity", "max_neighbors"}
     for k in sorted(set(coll_raw) - cp_keys):
@@ -384,6 +410,13 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     cparams, _ = cfgio.fill(collisions.CollisionParams, coll_raw, faults, prefix="collision.")
     mci = _num(faults, "collision.max_collision_iterations",
                coll_raw.get("max_collision_iterations", 4), "[1,64]", allow_int_only=True) or 4
+    # The broad phase (its cell_size default needs the hulls: filled in below).
+    bp_cell = (_num(faults, "collision.cell_size", coll_raw["cell_size"], ">0")
+               if "cell_size" in coll_raw else None)
+    bp_cap = _num(faults, "collision.cell_capacity", coll_raw.get("cell_capacity", 8), ">=1",
+                  allow_int_only=True) or 8
+    bp_nb = _num(faults, "collision.max_neighbors", coll_raw.get("max_neighbors", 8), ">=1",
+                 allow_int_only=True) or 8
 
     lod_raw = data.get("lod", None)
     lod_on = lod_raw is not None
@@ -410,10 +443,14 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             lod_h = _num(faults, "lod.hysteresis", lod_raw["hysteresis"], ">=0")
 
     env_raw = data.get("environment", {}) or {}
+    if not isinstance(env_raw, dict):
+        faults.add("environment", f"must be a map {{current, wind}}, got {env_raw!r}")
+        env_raw = {}
     for k in sorted(set(env_raw) - {"current", "wind"}):
         faults.add(f"environment.{k}", "unknown key (known: current, wind)")
     current = _vec(faults, "environment.current", env_raw.get("current", [0, 0, 0]), 3)
     wind = _vec(faults, "environment.wind", env_raw.get("wind", [0, 0, 0]), 3)
+    sea_point = _vec(faults, "sea_point", data.get("sea_point", [0.0, 0.0, 0.0]), 3)
 
     # ---- boats
     boats_raw = data.get("boats", [])
@@ -428,15 +465,29 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             continue
         for x in sorted(set(b) - BOAT_KEYS):
             faults.add(f"{k}.{x}", f"unknown key (known: {', '.join(sorted(BOAT_KEYS))})")
-        if b.get("type") not in type_data and b.get("type") not in types_raw:
-            faults.add(f"{k}.type", f"must name one of boat_types ({', '.join(types_raw)}), got "
+        if not isinstance(b.get("type"), str) or b["type"] not in types_raw:
+            names = ", ".join(map(str, types_raw))
+            faults.add(f"{k}.type", f"must name one of boat_types ({names}), got "
                                     f"{b.get('type')!r}")
+            continue
+        if "route" in b and not isinstance(b["route"], str):
+            names = ", ".join(map(str, routes_raw))
+            faults.add(f"{k}.route", f"must name one of routes ({names}), got {b['route']!r}")
+            continue
+        bad_map = False
+        for x, what in (("overrides", "a map of boat keys (SPEC §14)"),
+                        ("inputs", "a map {throttle: [[time, value], ...], turning: ...}"),
+                        ("spawn", "a map {center, radius}")):
+            if b.get(x) is not None and not isinstance(b[x], dict):
+                faults.add(f"{k}.{x}", f"must be {what}, got {b[x]!r}")
+                bad_map = True
+        if bad_map:
             continue
         count = _num(faults, f"{k}.count", b.get("count", 1), ">=1", allow_int_only=True) or 1
         b = _own_route(faults, k, b, type_data.get(b["type"], {}), routes)
         if "route" in b and b["route"] not in routes and b["route"] not in routes_raw:
-            faults.add(f"{k}.route", f"must name one of routes ({', '.join(routes_raw)}), got "
-                                     f"{b['route']!r}")
+            faults.add(f"{k}.route", f"must name one of routes ({', '.join(map(str, routes_raw))}),"
+                                     f" got {b['route']!r}")
         driver = b.get("driver")
         if driver is None:
             driver = "npc" if ("route" in b or "chase_target" in b) else (
@@ -474,10 +525,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     tracks = []
     for i, b, count, driver in entries:
         k = f"boats[{i}]"
-        ov = b.get("overrides", {}) or {}
-        if not isinstance(ov, dict):
-            faults.add(f"{k}.overrides", "must be a map of boat keys")
-            ov = {}
+        ov = b.get("overrides", {}) or {}  # a map: checked with the entries above
         key = _kind_key(b)
         if key not in kinds:
             base_t = dict(type_data.get(b["type"], {}))
@@ -491,13 +539,20 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             tdata = dict(base_t, **ov)
             if "probes" not in tdata and "probe_preset" not in tdata:
                 tdata["probe_preset"] = "square8"
-            if lod_d is not None:
+            # LODParams are per boat (stats.lod, one row per kind): the scenario's lod: block
+            # sets every boat's, over the boat file's; an entry's overrides set its own.
+            if lod_d is not None and "lod_distances" not in ov:
                 tdata["lod_distances"] = lod_d
-            if lod_h is not None:
+            if lod_h is not None and "lod_hysteresis" not in ov:
                 tdata["lod_hysteresis"] = lod_h
             tf = cfgio.Faults(type_files.get(b["type"], path) if not ov else f"{path} ({k}.overrides"
                               f" on {type_files.get(b['type'])})")
             st = boats.stats_from_dict(tdata, tf)
+            if st is not None and "lod_distances" in ov:
+                d12 = np.asarray(st.lod.lod_distances, float).reshape(-1)
+                if d12[0] > d12[1]:  # the lod: block's rule, for a boat's own distances
+                    tf.add("lod_distances", "the first distance must not exceed the second")
+                    st = None
             faults.extend(tf)
             if st is None:
                 continue
@@ -524,7 +579,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
                 faults.add(f"{k}.spawn.{x}", "unknown key (known: center, radius)")
             c = _vec(faults, f"{k}.spawn.center", spawn.get("center", p0 or [0, 0, 0]), 3)
             r = _num(faults, f"{k}.spawn.radius", spawn.get("radius", 0.0), ">=0")
-            if c is None or r is None:
+            if c is None or r is None or q0 is None:
                 continue
             rr = float(r) * np.sqrt(rng.uniform(0, 1, count))
             th = rng.uniform(0, 2 * np.pi, count)
@@ -554,9 +609,11 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     if lod_on and lod_ref >= n:
         faults.add("lod.reference", f"must be a boat index < {n}, got {lod_ref}")
     player = data.get("player", None)
-    if player is not None and (not isinstance(player, int) or not 0 <= player < n):
-        faults.add("player", f"must be a boat index < {n}, got {player!r}")
-        player = None
+    if player is not None:
+        player = _num(faults, "player", player, ">=0", allow_int_only=True)
+        if player is not None and player >= n:
+            faults.add("player", f"must be a boat index < {n}, got {player!r}")
+            player = None
     faults.raise_if_any()
 
     # ---- arrays
@@ -606,15 +663,19 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     nav_raw = data.get("navigation", None)
     npc_routes = any(r for r, d in zip(route_names, drv) if d == fleet.DRIVER_NPC)
     nav_on = bool(obstacles) and (npc_routes or chase_boats_list)
-    cell, inflate = 4.0, None
+    cell, inflate, margin = 4.0, None, 40.0
     if nav_raw is not None:
         if isinstance(nav_raw, bool):
             nav_on = nav_on and nav_raw
         elif isinstance(nav_raw, dict):
             for x in sorted(set(nav_raw) - {"enabled", "cell", "inflate", "margin"}):
                 faults.add(f"navigation.{x}", "unknown key (known: cell, enabled, inflate, margin)")
-            if nav_raw.get("enabled", True) is False:
+            enabled = nav_raw.get("enabled", True)
+            if not isinstance(enabled, bool):
+                faults.add("navigation.enabled", f"must be true or false, got {enabled!r}")
+            elif not enabled:
                 nav_on = False
+            margin = _num(faults, "navigation.margin", nav_raw.get("margin", 40.0), ">=0")
             cell = _num(faults, "navigation.cell", nav_raw.get("cell", 4.0), ">0") or 4.0
             if "inflate" in nav_raw:
                 inflate = _num(faults, "navigation.inflate", nav_raw["inflate"], ">=0")
@@ -627,7 +688,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
                         for s in kind_stats)
         if inflate is None:
             inflate = half_diag + 1.0
-        margin = float((nav_raw or {}).get("margin", 40.0)) if isinstance(nav_raw, dict) else 40.0
+        margin = float(margin)
         pts = [np.asarray(p)[[0, 2]] for p in pos]
         for r in route_list:
             pts += [np.asarray(w) for w in routes[r][0]]
@@ -650,13 +711,12 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         collision=struct.to_arrays(cparams, fdt),
         env=forces.Environment(current=jnp.asarray(current, fdt), wind=jnp.asarray(wind, fdt)),
         nav_grid=grid, nav_route_fields=rfields,
-        sea_point=jnp.asarray(data.get("sea_point", [0.0, 0.0, 0.0]), fdt))
+        sea_point=jnp.asarray(sea_point, fdt))
     per_boat_amp = int(np.asarray(sea_params.amplitude_mode)) == sea.PER_BOAT
     max_half = max(float(np.linalg.norm(0.5 * np.asarray(s.hull.size, float))) for s in kind_stats)
     bp = collisions.BroadPhaseConfig(
-        cell_size=float(coll_raw.get("cell_size", max(10.0, 2.0 * max_half + 0.5))),
-        cell_capacity=int(coll_raw.get("cell_capacity", 8)),
-        max_neighbors=int(coll_raw.get("max_neighbors", 8)))
+        cell_size=float(bp_cell if bp_cell is not None else max(10.0, 2.0 * max_half + 0.5)),
+        cell_capacity=int(bp_cap), max_neighbors=int(bp_nb))
     if boats_override is not None and n_file > 0:
         # A buffer sized for the file's fleet overflows in a larger one: it grows with the fleet
         # (its share, rounded up). It never shrinks below the file's size: in a small fleet,

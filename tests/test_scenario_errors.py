@@ -1,0 +1,174 @@
+"""Bad scenario input is refused with a fault naming the file, the key and the rule (SPEC §13:
+"wrong types ... are refused at load"), never a traceback, never silently read as something
+else; and ``wavejax run``'s state files round-trip under the name given.
+
+Every load here fails before the fleet state is built (no compile), except the LOD-override test,
+which stubs ``fleet.init_state`` out (it reads only the params), and the one command-line test.
+"""
+
+import os
+
+import numpy as np
+import pytest
+
+from wavejax import cli
+from wavejax.io import config as cfgio
+from wavejax.io import scenario
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIGS = os.path.join(ROOT, "configs")
+QUICKSTART = os.path.join(CONFIGS, "scenarios", "quickstart.yaml")
+
+
+def _data(**top):
+    d = {"dt": 0.02, "steps": 10, "seed": 0,
+         "sea": {"profile": os.path.join(CONFIGS, "waves", "reference.yaml")},
+         "boat_types": {"npc": os.path.join(CONFIGS, "boats", "npc.yaml")},
+         "routes": {"loop": {"waypoints": [[0, 0], [50, 0]], "ping_pong": False}},
+         "boats": [{"type": "npc", "position": [0, 0, 0]},
+                   {"type": "npc", "position": [20, 0, 0]}]}
+    d.update(top)
+    return d
+
+
+def _sea(**kw):
+    d = _data()
+    d["sea"].update(kw)
+    return d
+
+
+def _boat0(**kw):
+    d = _data()
+    d["boats"][0].update(kw)
+    return d
+
+
+def _faults(data, tmp_path):
+    path = str(tmp_path / "scn.yaml")
+    with pytest.raises(cfgio.ConfigError) as exc:
+        scenario.load_data(data, path)
+    return exc.value.faults
+
+
+def _rule_of(faults, key):
+    """The rule of the fault under ``key`` (asserting there is one, in the scenario file)."""
+    hits = [(f, r) for f, k, r in faults if k == key]
+    assert hits, f"no fault under {key!r}: {faults}"
+    f, r = hits[0]
+    assert f.endswith("scn.yaml"), f
+    return r
+
+
+# ---- 2. wrong types: a fault under the key, not a TypeError / AttributeError / ValueError
+
+@pytest.mark.parametrize("data,key,rule", [
+    (_sea(height_mode=[1]), "sea.height_mode", "iterate or exact"),
+    (_sea(normal_mode={"a": 1}), "sea.normal_mode", "finite_difference or analytic"),
+    (_boat0(type=["npc"]), "boats[0].type", "must name one of boat_types"),
+    (_boat0(route=["loop"]), "boats[0].route", "must name one of routes"),
+    (_boat0(driver="input", inputs=[[0, 1]]), "boats[0].inputs", "must be a map"),
+    (_boat0(overrides=[1]), "boats[0].overrides", "must be a map"),
+    (_boat0(count=2, spawn=[0, 0, 0]), "boats[0].spawn", "must be a map"),
+    (_data(sea_point="here"), "sea_point", "list of 3 numbers"),
+    (_data(environment=[0, 0, 0]), "environment", "must be a map"),
+    (_data(collision=[1]), "collision", "must be a map"),
+], ids=["height_mode_list", "normal_mode_map", "type_list", "route_list", "inputs_list",
+        "overrides_list", "spawn_list", "sea_point_str", "environment_list", "collision_list"])
+def test_wrong_types_are_faults_naming_the_key(tmp_path, data, key, rule):
+    assert rule in _rule_of(_faults(data, tmp_path), key)
+
+
+# ---- 3. bools and floats are not enum codes or indices; sea_point must be finite
+
+@pytest.mark.parametrize("data,key", [
+    (_sea(height_mode=True), "sea.height_mode"),
+    (_sea(normal_mode=1.0), "sea.normal_mode"),
+    (_data(player=True), "player"),
+    (_data(player=1.0), "player"),
+    (_data(sea_point=[float("nan"), 0, 0]), "sea_point[0]"),
+    (_data(collision={"cell_capacity": 2.5}), "collision.cell_capacity"),
+    (_data(navigation={"enabled": 0}), "navigation.enabled"),
+], ids=["height_mode_true", "normal_mode_1.0", "player_true", "player_1.0", "sea_point_nan",
+        "cell_capacity_2.5", "navigation_enabled_0"])
+def test_bools_and_floats_are_refused_where_a_code_or_index_is_read(tmp_path, data, key):
+    rule = _rule_of(_faults(data, tmp_path), key)
+    assert "must be" in rule, rule
+
+
+def test_one_enum_rule_for_the_scenario_the_profile_and_the_boat_files(tmp_path):
+    """``read_enum`` is the boat files' rule: ``true`` and ``1.0`` are refused everywhere, names
+    and whole-number codes are read."""
+    for raw in (True, 1.0):
+        for read in (lambda f: cfgio.read_enum(("iterate", "exact"), raw, "k", f),
+                     lambda f: cfgio.read_value({"kind": "enum", "unit": "", "rule": "",
+                                                 "enum": ("off", "center_of_mass")}, raw, "k", f)):
+            f = cfgio.Faults("x.yaml")
+            assert read(f) is None and f.items and "not true/false or a float" in f.items[0][2]
+    f = cfgio.Faults("x.yaml")
+    assert cfgio.read_enum(("a", "b"), "b", "k", f) == 1 and cfgio.read_enum(("a", "b"), 1, "k", f)
+    assert not f.items
+    # A wave layer's mode: true and 1.0 used to load as radial.
+    for mode in (True, 1.0):
+        f = cfgio.Faults(str(tmp_path / "waves.yaml"))
+        layer = {"wavelength": 10.0, "amplitude": 0.5, "mode": mode, "origin": [0, 0]}
+        assert cfgio.check_profile_dict({"layers": [layer]}, f) is None
+        assert [k for _, k, _ in f.items] == ["layers[0].mode"], f.items
+        assert "directional or radial" in f.items[0][2]
+
+
+# ---- 4. a missing profile or boat file is reported under the key that names it
+
+def test_missing_files_are_named_by_their_key(tmp_path):
+    d = _data()
+    d["sea"]["profile"] = "nowhere.yaml"
+    d["boat_types"]["ghost"] = "boats/nowhere.yaml"
+    faults = _faults(d, tmp_path)
+    for key in ("sea.profile", "boat_types.ghost"):
+        rule = _rule_of(faults, key)
+        assert "file not found" in rule and "nowhere.yaml" in rule, rule
+    assert "sea.profile" in str(cfgio.ConfigError(faults))
+
+
+# ---- 5. LOD distances and hysteresis are per boat: an entry's overrides are honoured
+
+def test_lod_overrides_are_honoured_per_boat(tmp_path, monkeypatch):
+    monkeypatch.setattr(scenario.fleet, "init_state", lambda *a, **k: None)  # params only
+    d = _data(lod={"reference": 0, "distances": [100, 250], "hysteresis": 10})
+    d["boats"][1]["overrides"] = {"lod_distances": [30, 60], "lod_hysteresis": 2}
+    _, params, _, _ = scenario.load_data(d, str(tmp_path / "scn.yaml"))
+    kind = np.asarray(params.stats.lod.lod_distances)
+    hyst = np.asarray(params.stats.lod.lod_hysteresis).reshape(-1)
+    assert kind.shape == (2, 2)  # two kinds, one row per boat
+    np.testing.assert_array_equal(kind, [[100, 250], [30, 60]])
+    np.testing.assert_array_equal(hyst, [10, 2])
+    # Overridden distances follow the lod: block's rule.
+    d["boats"][1]["overrides"] = {"lod_distances": [60, 30]}
+    faults = _faults(d, tmp_path)
+    hits = [(f, r) for f, k, r in faults if k == "lod_distances"]
+    assert hits and "boats[1].overrides" in hits[0][0] and "must not exceed" in hits[0][1]
+
+
+# ---- 1. and --steps 0: the command line
+
+def test_cli_state_path_resume_and_steps(tmp_path, capsys):
+    """``--save-state F`` writes exactly F and ``--resume F`` reads it; a missing F is a clean
+    error naming it (exit 2), F.npz is read when only it exists; ``--steps 0`` is refused."""
+    base = ["run", QUICKSTART, "--steps", "3", "--chunk", "3", "--no-progress"]
+    assert cli.main(base + ["--steps", "0"]) == 2
+    assert "--steps 0" in capsys.readouterr().err
+    missing = str(tmp_path / "nope")
+    assert cli.main(base + ["--resume", missing]) == 2
+    err = capsys.readouterr().err
+    assert missing in err and "not found" in err
+    state = str(tmp_path / "sB")
+    traj = str(tmp_path / "t")
+    assert cli.main(base + ["--out", traj, "--save-state", state]) == 0
+    assert os.path.isfile(state) and os.path.isfile(traj)
+    assert not os.path.exists(state + ".npz") and not os.path.exists(traj + ".npz")
+    assert cli.main(base + ["--resume", state, "--out", str(tmp_path / "r1.npz")]) == 0
+    os.rename(state, str(tmp_path / "old.npz"))  # a state saved before the fix got ".npz"
+    assert cli.main(base + ["--resume", str(tmp_path / "old"),
+                            "--out", str(tmp_path / "r2.npz")]) == 0
+    r1, r2 = np.load(str(tmp_path / "r1.npz")), np.load(str(tmp_path / "r2.npz"))
+    np.testing.assert_array_equal(r1["position"], r2["position"])
+    np.testing.assert_allclose(r1["time"], [0.08, 0.1, 0.12], rtol=1e-6)  # steps 4..6
