@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from wavejax import drivers, fleet
+from wavejax import drivers, fleet, waves
 from wavejax.io import config as cfgio
 from wavejax.io import scenario
 
@@ -92,6 +92,10 @@ def test_dt_under_sea_or_at_the_top(tmp_path):
     d["sea"]["dt"] = 0.01
     config, _, _, info = scenario.load_data(d, path)
     assert config.dt == 0.01 and info["dt"] == 0.01
+    # The other sampling keys' defaults are SamplingConfig's (docs/waves.md: 4 rounds, 6 Newton
+    # steps in the exact mode; the loader used to default to 12).
+    assert config.sampling == waves.SamplingConfig()
+    assert (config.sampling.height_iterations, config.sampling.exact_iterations) == (4, 6)
     d["dt"] = 0.01
     assert scenario.load_data(d, path)[0].dt == 0.01
     d["dt"] = 0.02

@@ -336,11 +336,13 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     hi = _num(faults, "sea.height_iterations", sea_raw.get("height_iterations", 4), "[0,32]",
               allow_int_only=True)
     nso = _num(faults, "sea.normal_sample_offset", sea_raw.get("normal_sample_offset", 0.5), ">0")
-    ei = _num(faults, "sea.exact_iterations", sea_raw.get("exact_iterations", 12), "[1,64]",
+    # The exact mode's Newton steps: SamplingConfig's default (6 reach 1e-9 m in float64).
+    ei_default = waves.SamplingConfig().exact_iterations
+    ei = _num(faults, "sea.exact_iterations", sea_raw.get("exact_iterations", ei_default), "[1,64]",
               allow_int_only=True)
     sampling = waves.SamplingConfig(height_mode=int(hm), height_iterations=int(hi or 0),
                                     normal_mode=int(nm), normal_sample_offset=float(nso or 0.5),
-                                    exact_iterations=int(ei or 12))
+                                    exact_iterations=int(ei or ei_default))
     areas = _shapes(faults, "sea.influence_areas", sea_raw.get("influence_areas"), True)
 
     # ---- boat types
