@@ -9,6 +9,7 @@ which stubs ``fleet.init_state`` out (it reads only the params), and the one com
 import os
 
 import numpy as np
+import yaml
 import pytest
 
 from wavejax import cli
@@ -172,3 +173,33 @@ def test_cli_state_path_resume_and_steps(tmp_path, capsys):
     r1, r2 = np.load(str(tmp_path / "r1.npz")), np.load(str(tmp_path / "r2.npz"))
     np.testing.assert_array_equal(r1["position"], r2["position"])
     np.testing.assert_allclose(r1["time"], [0.08, 0.1, 0.12], rtol=1e-6)  # steps 4..6
+
+
+def test_nested_wave_push_angle_map_reads_as_the_flat_keys():
+    """SPEC §5.4c writes the angle multiplier as the document's WavePushAngleConfig
+    (``wave_push_angle.enabled``, ``fallback_multiplier``); §14 names the flat keys. A boat file
+    may use either; a key given both ways, an unknown one or a non-map is refused by name."""
+    from wavejax import boats
+
+    with open(os.path.join(CONFIGS, "boats", "npc.yaml")) as fh:
+        base = yaml.safe_load(fh)
+    bands = [{"dot_min": 0.5, "dot_max": 1.0, "multiplier": 2.0}]
+    flat = dict(base, wave_push_angle_enabled=True, wave_push_angle_bands=bands,
+                wave_push_angle_fallback_multiplier=0.25)
+    nested = dict(base, wave_push_angle={"enabled": True, "bands": bands,
+                                         "fallback_multiplier": 0.25})
+    got = []
+    for d in (flat, nested):
+        f = cfgio.Faults("npc.yaml")
+        st = boats.stats_from_dict(d, f)
+        assert not f.items and st is not None
+        got.append(st.forces)
+    assert got[0] == got[1]
+    assert got[1].wave_push_angle_enabled and got[1].wave_push_angle_fallback_multiplier == 0.25
+    assert got[1].wave_push_angle_count == 1
+    for bad, key in ((dict(nested, wave_push_angle_enabled=False), "wave_push_angle.enabled"),
+                     (dict(base, wave_push_angle={"enable": True}), "wave_push_angle.enable"),
+                     (dict(base, wave_push_angle=[1]), "wave_push_angle")):
+        f = cfgio.Faults("npc.yaml")
+        assert boats.stats_from_dict(bad, f) is None
+        assert any(k == key for _, k, _ in f.items), f.items

@@ -183,10 +183,39 @@ def check_route_keys(data: dict, faults: cfgio.Faults, prefix: str = ""):
     return wps, pp
 
 
+# The document's WavePushAngleConfig, as SPEC §5.4c writes it (``wave_push_angle.enabled``,
+# ``fallback_multiplier``): a nested map is read as the flat §14 keys.
+_ANGLE_CONFIG = {"enabled": "wave_push_angle_enabled", "bands": "wave_push_angle_bands",
+                 "fallback_multiplier": "wave_push_angle_fallback_multiplier"}
+
+
+def _flatten_angle_config(data: dict, faults: cfgio.Faults) -> dict:
+    """``wave_push_angle: {enabled, bands, fallback_multiplier}`` as the §14 keys
+    ``wave_push_angle_enabled`` …; a key given both ways, or an unknown one, is a fault."""
+    if "wave_push_angle" not in data:
+        return data
+    data = dict(data)
+    nested = data.pop("wave_push_angle")
+    if not isinstance(nested, dict):
+        faults.add("wave_push_angle", "must be a map {enabled, bands, fallback_multiplier}, "
+                                      f"got {nested!r}")
+        return data
+    for k, v in nested.items():
+        if k not in _ANGLE_CONFIG:
+            faults.add(f"wave_push_angle.{k}",
+                       f"unknown key (known: {', '.join(_ANGLE_CONFIG)})")
+        elif _ANGLE_CONFIG[k] in data:
+            faults.add(f"wave_push_angle.{k}", f"given twice: also as {_ANGLE_CONFIG[k]}")
+        else:
+            data[_ANGLE_CONFIG[k]] = v
+    return data
+
+
 def stats_from_dict(data: dict, faults: cfgio.Faults, base: BoatStats | None = None,
                     ring_size: int = forces.DEFAULT_RING_SIZE) -> BoatStats | None:
     """Validate a boat mapping (file units) into BoatStats (Python values), or ``None``."""
     base = base or default_stats()
+    data = _flatten_angle_config(data, faults)
     known = all_keys()
     for k in sorted(set(data) - known):
         faults.add(k, "unknown key (see SPEC §14 for the parameter names)")
