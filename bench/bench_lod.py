@@ -66,7 +66,7 @@ def build(n: int, capacity: int, seed: int = 0, triangle_capacity: int = 0):
     import harness
     import numpy as np
 
-    from wavejax import fleet, forces, lod
+    from wavejax import fleet, lod
     from wavejax.io import config as cfgio
     from wavejax.io import scenario
 

@@ -79,6 +79,12 @@ def xla_cost(compiled, n: int) -> dict[str, float]:
     return {out: float(ca[k]) / n for k, out in keys.items() if k in ca}
 
 
+def format_cost(cost: dict[str, float]) -> str:
+    """``xla_cost``'s figures on one line: ``flops 9.7e+04, transcendentals 54, bytes 1.7e+04``."""
+    return ", ".join(f"{k.removeprefix('xla_').removesuffix('_per_boat')} {v:.4g}"
+                     for k, v in cost.items())
+
+
 def time_compiled(compiled, *args, repeats: int = 5, warmup: int = 1) -> dict[str, float]:
     """Median / min wall seconds of ``compiled(*args)`` over ``repeats`` after ``warmup`` calls."""
     for _ in range(warmup):

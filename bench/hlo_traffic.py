@@ -170,9 +170,8 @@ def main(argv=None) -> int:
 
         compiled, _ = harness.compile_fn(run, params, state)
         cost = harness.xla_cost(compiled, args.boats)
-        print(f"{args.variant}, {args.boats} boats; XLA cost analysis per boat-step: " + ", ".join(
-            f"{k.removeprefix('xla_').removesuffix('_per_boat')} {v:,.4g}"
-            for k, v in cost.items()))
+        print(f"{args.variant}, {args.boats} boats; XLA cost analysis per boat-step: "
+              f"{harness.format_cost(cost)}")
         hlo = compiled.as_text()
     report(hlo, args.boats, args.top, args.depth)
     return 0

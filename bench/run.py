@@ -162,7 +162,7 @@ def build_fleet(variant: str, n: int, dtype=None, seed: int = 0, ring_size: int 
     import jax.numpy as jnp
     import numpy as np
 
-    from wavejax import fleet, forces, lod
+    from wavejax import fleet, lod
     from wavejax.io import scenario
 
     fdt = dtype or jnp.zeros(()).dtype

@@ -80,9 +80,7 @@ def main(argv=None) -> int:
     compiled, compile_s = harness.compile_fn(run, params, state)
     cost = harness.xla_cost(compiled, args.boats)
     if cost:
-        print("XLA cost analysis per boat-step: " + ", ".join(
-            f"{k.removeprefix('xla_').removesuffix('_per_boat')} {v:.4g}" for k, v in cost.items()),
-            flush=True)
+        print(f"XLA cost analysis per boat-step: {harness.format_cost(cost)}", flush=True)
     timing = {}
     if args.repeats:
         timing = harness.time_compiled(compiled, params, state, repeats=max(5, args.repeats))

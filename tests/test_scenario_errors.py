@@ -9,8 +9,8 @@ which stubs ``fleet.init_state`` out (it reads only the params), and the one com
 import os
 
 import numpy as np
-import yaml
 import pytest
+import yaml
 
 from wavejax import cli
 from wavejax.io import config as cfgio

@@ -254,6 +254,9 @@ def stats_from_dict(data: dict, faults: cfgio.Faults, base: BoatStats | None = N
             fp = fp.replace(**{k: (tuple(v.tolist()) if np.ndim(v) else v.item())
                                for k, v in bands.items()})
     groups["forces"] = fp
+    d1, d2 = np.asarray(groups["lod"].lod_distances, float).reshape(-1)[:2]
+    if "lod_distances" in data and d1 > d2:  # the scenario's lod: block has the same rule
+        faults.add("lod_distances", "the first distance must not exceed the second")
     pr = _props(data, faults)
     check_route_keys(data, faults)
     if faults.items:

@@ -77,7 +77,9 @@ __all__ = [
 G = 9.81
 AIR_DENSITY = 1.225  # kg/m³, for the wind force
 MAX_ANGLE_BANDS = 4
-DEFAULT_RING_SIZE = 16  # the longest smoothing a boat file may ask for; fleets size their ring by ring_size_for
+# The longest smoothing a boat file may ask for; a fleet's ring holds its own longest
+# (ring_size_for).
+DEFAULT_RING_SIZE = 16
 
 # Enum codes (SPEC §5).
 OFF, CENTER_OF_MASS, PER_PROBE = 0, 1, 2  # wave_push_mode

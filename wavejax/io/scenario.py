@@ -550,11 +550,6 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             tf = cfgio.Faults(type_files.get(b["type"], path) if not ov else f"{path} ({k}.overrides"
                               f" on {type_files.get(b['type'])})")
             st = boats.stats_from_dict(tdata, tf)
-            if st is not None and "lod_distances" in ov:
-                d12 = np.asarray(st.lod.lod_distances, float).reshape(-1)
-                if d12[0] > d12[1]:  # the lod: block's rule, for a boat's own distances
-                    tf.add("lod_distances", "the first distance must not exceed the second")
-                    st = None
             faults.extend(tf)
             if st is None:
                 continue

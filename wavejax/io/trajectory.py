@@ -97,9 +97,9 @@ def load_state(path: str, like):
                           "(different scenario, boat count or configuration)")
             leaves = [f[f"leaf_{i:04d}"] for i in range(len(leaves_like))]
             meta = json.loads(str(f["meta"]))
+    except ConfigError:
+        raise
     except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
-        if isinstance(exc, ConfigError):
-            raise
         raise bad(f"not a readable state file ({type(exc).__name__}: {exc})") from None
     for i, (a, b) in enumerate(zip(leaves, leaves_like)):
         if a.shape != np.shape(b) or a.dtype != np.asarray(b).dtype:
