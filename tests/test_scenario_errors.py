@@ -149,6 +149,21 @@ def test_lod_overrides_are_honoured_per_boat(tmp_path, monkeypatch):
     assert hits and "boats[1].overrides" in hits[0][0] and "must not exceed" in hits[0][1]
 
 
+def test_the_wave_managers_reference_is_the_player_boat(tmp_path, monkeypatch):
+    """SPEC 10: the reference point is "the player boat, or a given point". Without `player:`
+    it is the first input-driven boat; `sea_point` given (or `player: null`) is the point."""
+    monkeypatch.setattr(scenario.fleet, "init_state", lambda *a, **k: None)  # params only
+    d = _data()
+    d["boats"].append({"type": "npc", "position": [40, 0, 0], "driver": "input"})
+    d["boats"].append({"type": "npc", "position": [60, 0, 0], "driver": "input"})
+    assert scenario.load_data(d, str(tmp_path / "scn.yaml"))[0].player == 2
+    assert scenario.load_data(_data(), str(tmp_path / "scn.yaml"))[0].player == -1  # no input boat
+    for top, want in (({"player": 3}, 3), ({"player": None}, -1), ({"sea_point": [5, 0, 5]}, -1)):
+        assert scenario.load_data({**d, **top}, str(tmp_path / "scn.yaml"))[0].player == want, top
+    got = scenario.load_data({**d, "sea_point": [5, 0, 5]}, str(tmp_path / "scn.yaml"))
+    np.testing.assert_array_equal(np.asarray(got[1].sea_point), [5, 0, 5])
+
+
 # ---- 1. and --steps 0: the command line
 
 def test_cli_state_path_resume_and_steps(tmp_path, capsys):

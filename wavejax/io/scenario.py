@@ -605,7 +605,15 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             faults.add("boats", f"chase_target {ct} is not a boat index (the fleet has {n} boats)")
     if lod_on and lod_ref >= n:
         faults.add("lod.reference", f"must be a boat index < {n}, got {lod_ref}")
-    player = data.get("player", None)
+    # SPEC 10: the manager's reference is "the player boat, or a given point". Without a
+    # `player:` key the player is the first input-driven boat, unless `sea_point` is given;
+    # `player: null` asks for `sea_point` (default the origin) explicitly.
+    if "player" in data:
+        player = data["player"]
+    elif "sea_point" in data:
+        player = None
+    else:
+        player = next((i for i, d in enumerate(drv) if d == fleet.DRIVER_INPUT), None)
     if player is not None:
         player = _num(faults, "player", player, ">=0", allow_int_only=True)
         if player is not None and player >= n:
