@@ -381,18 +381,23 @@ def accuracy_modes():
     (In float64 the forward difference's truncation error alone is 10.7° at δ = 0.5 m and 0.22°
     at δ = 0.01 m on the reference sea, so only δ ≤ 0.005 m can reach 0.2°.)"""
     modes = []
+    # ("exact", n): 2 fixed-point rounds then n Newton steps (SamplingConfig.exact_iterations;
+    # None is its default, 6, named plain "exact").
     heights = [("iterate", k) for k in (2, 3, 4, 5, 6, 8)] + [("exact", None)]
     for nm, deltas in (("fd", (0.5, 0.01, 0.005, 0.002)), ("analytic", (None,))):
         for delta in deltas:
-            for hm, iters in ([("iterate", 1)] if nm == "analytic" else []) + heights:
+            extra = [("iterate", 1), ("exact", 1), ("exact", 2), ("exact", 3)] \
+                if nm == "analytic" else []
+            for hm, iters in extra + heights:
                 kw = {"height_mode": 1 if hm == "exact" else 0,
-                      "height_iterations": iters if iters is not None else 3,
+                      "height_iterations": iters if hm == "iterate" else 3,
                       "normal_mode": 1 if nm == "analytic" else 0}
+                if hm == "exact" and iters is not None:
+                    kw["exact_iterations"] = iters
                 if delta is not None:
                     kw["normal_sample_offset"] = delta
-                name = f"{nm}{'' if delta is None else f'(δ={delta:g})'}/" \
-                       f"{'exact' if hm == 'exact' else f'iter{iters}'}"
-                modes.append((name, kw))
+                label = f"iter{iters}" if hm == "iterate" else f"exact{iters or ''}"
+                modes.append((f"{nm}{'' if delta is None else f'(δ={delta:g})'}/{label}", kw))
     return modes
 
 
@@ -496,8 +501,8 @@ def measure_sampling(mode_row: dict, n: int, steps: int, repeats: int) -> dict:
     from wavejax import fleet, waves
 
     config, params, state, _ = build_fleet("work_unit", n)
-    kw = {k: mode_row[k] for k in ("height_mode", "height_iterations", "normal_mode",
-                                   "normal_sample_offset") if k in mode_row}
+    kw = {k: mode_row[k] for k in ("height_mode", "height_iterations", "exact_iterations",
+                                   "normal_mode", "normal_sample_offset") if k in mode_row}
     config = config.replace(sampling=waves.SamplingConfig(**kw))
 
     def run(params, state):
