@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wavejax import lod, struct, waves
+from wavejax import fleet, lod, struct, waves
 from wavejax import math as wm
 
 DT = 0.02
@@ -335,3 +335,23 @@ def test_align_vmaps_over_a_mixed_fleet(rng):
     # tiers vmap too
     tiers = jax.vmap(lod.update_tier)(jnp.zeros(n, jnp.int32), jnp.linspace(0, 400, n), p)
     assert tiers.dtype == jnp.int32 and tiers.shape == (n,)
+
+
+@pytest.mark.parametrize("capacity", [1, 7, 40, 64])
+def test_compaction_takes_the_first_boats_of_the_mask(capacity):
+    """fleet._compaction: slot k holds the k-th boat of the mask (np.nonzero order), empty slots
+    write nothing back, and ``member`` marks exactly the boats that got a slot."""
+    rng = np.random.default_rng(capacity)
+    n = 50
+    mask = rng.uniform(size=n) < 0.4
+    gather, scatter, member = fleet._compaction(jnp.asarray(mask), capacity)
+    want = np.nonzero(mask)[0][:capacity]
+    np.testing.assert_array_equal(np.nonzero(np.asarray(member))[0], want)
+    x = jnp.asarray(rng.normal(size=(n, 3)), jnp.float32)
+    buf = gather(x)
+    assert buf.shape == (capacity, 3)
+    np.testing.assert_array_equal(np.asarray(buf)[:len(want)], np.asarray(x)[want])
+    back = np.asarray(scatter(jnp.zeros_like(x), buf + 1.0))
+    expect = np.zeros((n, 3), np.float32)
+    expect[want] = np.asarray(x)[want] + 1.0
+    np.testing.assert_array_equal(back, expect)

@@ -210,7 +210,14 @@ def _compaction(mask: Array, capacity: int):
     (empty slots are dropped); ``member [N]`` marks the boats in the buffer, so
     ``mask & ~member`` are those that did not fit."""
     n = mask.shape[0]
-    (idx,) = jnp.nonzero(mask, size=capacity, fill_value=n)
+    # The k-th boat of the mask goes to slot k: a running count, then one scatter of boat
+    # indices into the slots (the boats that are not members go out of range and are dropped).
+    # jnp.nonzero(size=) does the same with a scatter-add of all N boats into the slots, whose
+    # atomics serialise on a GPU: 0.7 ms each of the two in the LOD step at 10^6 boats (H100).
+    slot = jnp.cumsum(mask.astype(jnp.int32)) - 1
+    member = mask & (slot < capacity)
+    idx = jnp.full((capacity,), n, jnp.int32).at[jnp.where(member, slot, capacity)].set(
+        jnp.arange(n, dtype=jnp.int32), mode="drop")
     gi = jnp.minimum(idx, n - 1)
     sc = jnp.where(idx < n, idx, n)  # out of range: dropped by mode="drop"
 
@@ -220,7 +227,6 @@ def _compaction(mask: Array, capacity: int):
     def scatter(base, new):
         return jax.tree_util.tree_map(lambda b, x: b.at[sc].set(x, mode="drop"), base, new)
 
-    member = jnp.zeros((n,), bool).at[sc].set(True, mode="drop")
     return gather, scatter, member
 
 
