@@ -166,10 +166,7 @@ def trace_breakdown(compiled, args, calls: int, trace_dir: str):
     Counter(op -> events), "op_scope": {op: scope}, "events": n, "device_us": sum,
     "wall_s": the traced calls' wall}``.
     """
-    import collections
     import glob
-    import gzip
-    import re
 
     jax.block_until_ready(compiled(*args))
     t0 = time.perf_counter()
@@ -177,24 +174,63 @@ def trace_breakdown(compiled, args, calls: int, trace_dir: str):
         for _ in range(calls):
             jax.block_until_ready(compiled(*args))
     wall = time.perf_counter() - t0
-    txt = compiled.as_text()
-    scope_re = re.compile(r'op_name="[^"]*closed_call/(\w+)')
+    path = sorted(glob.glob(os.path.join(trace_dir, "**", "*.trace.json.gz"), recursive=True))[-1]
+    out = breakdown_from(compiled.as_text(), path)
+    out["wall_s"] = wall
+    return out
+
+
+def op_scope_of(op_name: str) -> str | None:
+    """The stage an HLO ``op_name`` belongs to: the first two ``jax.named_scope`` levels inside
+    the step (``physics/probe_sampling``), from ``…/closed_call/…`` (jax ≤ 0.10) or
+    ``…/eval_jaxpr/…`` (jax 0.11); ``vmap(x)`` and ``jit(x)`` count as ``x``, and the primitive
+    (the last part) is dropped."""
+    import re
+
+    m = re.search(r"(?:closed_call|eval_jaxpr)/(.*)", op_name)
+    if not m:
+        return None
+    parts = []
+    for part in m.group(1).split("/")[:-1]:
+        while True:
+            w = re.fullmatch(r"(?:vmap|jit|jvp|transpose)\((.*)\)", part)
+            if not w:
+                break
+            part = w.group(1)
+        if re.fullmatch(r"\w+", part) and part not in ("cond", "while", "body", "scan") \
+                and not part.startswith("branch_"):
+            parts.append(part)
+        if len(parts) == 2:
+            break
+    return "/".join(parts) if parts else None
+
+
+def breakdown_from(hlo_text: str, trace_path: str) -> dict:
+    """:func:`trace_breakdown`'s tables from an optimised HLO text and a ``*.trace.json.gz`` of
+    it (also offline, from the files ``bench/trace_ops.py --save`` keeps)."""
+    import collections
+    import gzip
+    import re
+
+    txt = hlo_text
+    name_re = re.compile(r'op_name="([^"]+)"')
     comp_scope = {}
     for m in re.finditer(r"\n%?([\w.\-]+) [^\n]*\{\n(.*?)\n\}", txt, re.S):
-        ops = collections.Counter(scope_re.findall(m.group(2)))
+        ops = collections.Counter(sc for sc in map(op_scope_of, name_re.findall(m.group(2)))
+                                  if sc)
         if ops:
             comp_scope[m.group(1)] = ops.most_common(1)[0][0]
     inst_scope = {}
     for m in re.finditer(r"%([\w.\-]+) = [^\n]*", txt):
         line = m.group(0)
         c = re.search(r"calls=%([\w.\-]+)", line)
-        sc = scope_re.search(line)
+        sc = name_re.search(line)
+        sc = op_scope_of(sc.group(1)) if sc else None
         if c and c.group(1) in comp_scope:
             inst_scope[m.group(1)] = comp_scope[c.group(1)]
         elif sc:
-            inst_scope[m.group(1)] = sc.group(1)
-    path = sorted(glob.glob(os.path.join(trace_dir, "**", "*.trace.json.gz"), recursive=True))[-1]
-    with gzip.open(path) as fh:
+            inst_scope[m.group(1)] = sc
+    with gzip.open(trace_path) as fh:
         trace = json.load(fh)
     events = trace["traceEvents"] if isinstance(trace, dict) else trace
     pname = {e.get("pid"): str(e.get("args", {}).get("name", "")) for e in events
@@ -225,5 +261,4 @@ def trace_breakdown(compiled, args, calls: int, trace_dir: str):
         op_scope[op] = inst_scope.get(op, inst_scope.get(name, "other"))
         scopes[op_scope[op]] += dur
     return {"scopes": scopes, "ops": ops, "op_counts": counts, "op_scope": op_scope,
-            "events": n_events,
-            "device_us": sum(ops.values()), "wall_s": wall}
+            "events": n_events, "device_us": sum(ops.values())}

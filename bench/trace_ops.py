@@ -2,6 +2,9 @@
 
     python bench/trace_ops.py [--variant work_unit] [--boats 1000000] [--steps 10]
                               [--calls 2] [--top 25] [--device cpu|gpu] [--repeats R]
+    python bench/trace_ops.py --from HLO.txt.gz TRACE.json.gz --steps 10 --calls 2
+
+(``--from``: the same tables from the files ``--save`` kept, read offline, nothing run.)
 
 The fleet of ``bench/run.py``'s variant is built, a ``--steps`` rollout compiled, and
 ``--calls`` calls traced with ``jax.profiler`` (:func:`harness.trace_breakdown`). Printed: the
@@ -47,7 +50,11 @@ def main(argv=None) -> int:
     ap.add_argument("--trace", choices=("on", "off"), default="on")
     ap.add_argument("--save", default=None,
                     help="folder to write the optimised HLO and the raw trace to (gzipped)")
+    ap.add_argument("--from", dest="from_files", nargs=2, metavar=("HLO", "TRACE"), default=None,
+                    help="print the tables of a saved HLO (.txt.gz) and trace (.json.gz) and exit")
     args = ap.parse_args(argv)
+    if args.from_files:
+        return print_saved(*args.from_files, args.steps * args.calls, args.top)
     if args.trace == "off" and not args.repeats:
         ap.error("--trace off measures nothing without --repeats")
 
@@ -103,17 +110,10 @@ def main(argv=None) -> int:
     per_step = args.calls * args.steps
     dev_us = tb["device_us"] or 1.0
     wall_ms = 1e3 * tb["wall_s"] / per_step
-    scopes = [{"scope": k, "ms_per_step": v / 1e3 / per_step, "share": v / dev_us}
-              for k, v in tb["scopes"].most_common()]
-    ops = [{"op": k, "scope": tb["op_scope"].get(k, "other"),
-            "ms_per_step": v / 1e3 / per_step, "share": v / dev_us,
-            "events_per_step": tb["op_counts"][k] / per_step}
-           for k, v in tb["ops"].most_common(args.top)]
     print(f"{device.device_kind}: {wall_ms:.3f} ms per step wall (traced), "
           f"{dev_us / 1e3 / per_step:.3f} ms of events per step, "
           f"{tb['events'] / per_step:.0f} events per step, compile {compile_s:.1f} s")
-    harness.print_table(scopes, ["scope", "ms_per_step", "share"])
-    harness.print_table(ops, ["op", "scope", "ms_per_step", "share", "events_per_step"])
+    scopes, ops = tables(tb, per_step, args.top)
     if not args.no_record:
         harness.record(f"trace_{device.platform}", {
             "bench": "trace", **row,
@@ -121,6 +121,37 @@ def main(argv=None) -> int:
             "events_per_step": tb["events"] / per_step,
             "scopes_ms_per_step": {r["scope"]: r["ms_per_step"] for r in scopes},
             "top_ops": ops})
+    return 0
+
+
+def tables(tb: dict, per_step: int, top: int) -> tuple[list[dict], list[dict]]:
+    """Print and return the per-scope and the ``top`` per-op rows of a trace breakdown."""
+    import harness
+
+    dev_us = tb["device_us"] or 1.0
+    scopes = [{"scope": k, "ms_per_step": v / 1e3 / per_step, "share": v / dev_us}
+              for k, v in tb["scopes"].most_common()]
+    ops = [{"op": k, "scope": tb["op_scope"].get(k, "other"),
+            "ms_per_step": v / 1e3 / per_step, "share": v / dev_us,
+            "events_per_step": tb["op_counts"][k] / per_step}
+           for k, v in tb["ops"].most_common(top)]
+    harness.print_table(scopes, ["scope", "ms_per_step", "share"])
+    harness.print_table(ops, ["op", "scope", "ms_per_step", "share", "events_per_step"])
+    return scopes, ops
+
+
+def print_saved(hlo_path: str, trace_path: str, per_step: int, top: int) -> int:
+    """The tables of a saved HLO and trace (``per_step``: the steps the trace covers)."""
+    import gzip
+
+    import harness
+
+    opener = gzip.open if hlo_path.endswith(".gz") else open
+    with opener(hlo_path, "rt") as fh:
+        tb = harness.breakdown_from(fh.read(), trace_path)
+    print(f"{tb['device_us'] / 1e3 / per_step:.3f} ms of events per step, "
+          f"{tb['events'] / per_step:.0f} events per step ({per_step} steps traced)")
+    tables(tb, per_step, top)
     return 0
 
 

@@ -164,3 +164,18 @@ def test_mujoco_peer_steps_the_boxes():
     assert r["simulated_boxes"] == 12 and r["nbatch"] == 3
     assert r["finite"] and r["boat_steps_per_s"] > 0
     assert r["time_advanced_s"] == pytest.approx(5 * mujoco_peer.DT)
+
+
+def test_trace_scopes_read_both_jax_op_name_forms():
+    """harness.op_scope_of names a kernel's stage from its HLO op_name, in jax 0.10's
+    ``closed_call`` form (this machine) and jax 0.11's ``eval_jaxpr`` form (the GPU image)."""
+    import harness
+
+    of = harness.op_scope_of
+    assert of("jit(run)/while/body/eval_jaxpr/physics/vmap(probe_sampling)/cond/"
+              "branch_0_fun/add") == "physics/probe_sampling"
+    assert of("jit(run)/while/body/closed_call/physics/vmap(probe_sampling)/mul") == \
+        "physics/probe_sampling"
+    assert of("jit(run)/while/body/eval_jaxpr/cheap_tiers/scatter-add") == "cheap_tiers"
+    assert of("jit(run)/while/body/eval_jaxpr/physics/vmap()/mul") == "physics"
+    assert of("jit(run)/while/body/add") is None

@@ -22,9 +22,9 @@ How a query is computed (see ``docs/waves.md`` for the measurements behind each 
   reduced mod one cycle; per point the tile part of the phase is then a few exact products. The
   particle search runs on the remainder. The error this leaves is that of float32 numbers of the
   size of a tile, anywhere within ±2¹⁵ tiles (±524 km, 73 h).
-* **Our own sin/cos in float32** (Cody–Waite reduction and Cephes polynomials, one shared
-  reduction for both): XLA's CPU ``sin``/``cos`` cost ~7× more, and the phases here are always
-  small (a tile's worth). float64 uses ``jnp.sin``/``jnp.cos``.
+* **Our own sin/cos in float32** (``math.sincos``: Cody–Waite reduction and Cephes
+  polynomials, one shared reduction for both): XLA's CPU ``sin``/``cos`` cost ~7× more, and the
+  phases here are always small (a tile's worth). float64 uses ``jnp.sin``/``jnp.cos``.
 * **Layers unrolled** in Python with per-layer scalars, so that each query is one elementwise loop
   over points (no ``[..., 8]`` temporaries, no reductions over a minor axis of 8).
 * **Directional fast path**: a ``lax.cond`` on "is any radial layer active" skips the radial
@@ -45,6 +45,7 @@ import numpy as np
 from jax.custom_derivatives import SymbolicZero
 
 from wavejax import curves, struct
+from wavejax import math as wm
 
 Array = jnp.ndarray
 
@@ -320,41 +321,9 @@ def _frac(x: Array) -> Array:
 # ----------------------------------------------------------------------------- sin and cos
 
 
-_TWO_OVER_PI = 0.6366197723675814
-_PIO2_1, _PIO2_2, _PIO2_3 = 1.5703125, 4.837512969970703125e-4, 7.549789948768648e-8
-
-
-def _sincos32(x: Array) -> tuple[Array, Array]:
-    """float32 sin and cos with one shared Cody–Waite reduction (accurate for |x| < ~1e4 rad;
-    max error ~1e-7 there, against ~3e-8 for XLA's, at a seventh of the cost on CPU)."""
-    j = jnp.round(x * _TWO_OVER_PI)
-    y = ((x - j * _PIO2_1) - j * _PIO2_2) - j * _PIO2_3
-    z = y * y
-    s = y + y * z * (-1.6666654611e-1 + z * (8.3321608736e-3 + z * -1.9515295891e-4))
-    c = 1.0 - 0.5 * z + z * z * (4.166664568298827e-2 + z * (-1.388731625493765e-3
-                                                            + z * 2.443315711809948e-5))
-    quad = j - 4.0 * jnp.floor(j * 0.25)  # 0, 1, 2, 3
-    odd = (quad == 1.0) | (quad == 3.0)
-    sn = jnp.where(odd, c, s)
-    cs = jnp.where(odd, s, c)
-    sn = jnp.where(quad >= 2.0, -sn, sn)
-    cs = jnp.where((quad == 1.0) | (quad == 2.0), -cs, cs)
-    return sn, cs
-
-
-@jax.custom_jvp
-def _sincos(x: Array) -> tuple[Array, Array]:
-    """``(sin x, cos x)``: :func:`_sincos32` in float32, ``jnp`` otherwise; exact derivatives."""
-    if x.dtype == jnp.float32:
-        return _sincos32(x)
-    return jnp.sin(x), jnp.cos(x)
-
-
-@_sincos.defjvp
-def _sincos_jvp(primals, tangents):
-    (x,), (dx,) = primals, tangents
-    s, c = _sincos(x)
-    return (s, c), (c * dx, -s * dx)
+# The float32 sin/cos (one shared Cody–Waite reduction) live in wavejax.math, for the quaternion
+# maths too.
+_sincos32, _sincos = wm.sincos32, wm.sincos
 
 
 def _rsqrt(x: Array) -> Array:
