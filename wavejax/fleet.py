@@ -230,6 +230,20 @@ def _compaction(mask: Array, capacity: int):
     return gather, scatter, member
 
 
+def _materialise(pred: Array, tree):
+    """``tree``, computed once and stored. ``pred`` is always true but known only at run time
+    (the step counter), so XLA keeps the ``lax.cond``, and a cond, unlike an
+    ``optimization_barrier`` (which XLA:CPU removes before fusion), ends the fusion of what
+    computes ``tree`` into each of its consumers (see ``waves._keep``). On CPU only: other
+    backends get ``tree`` as it is, with no conditional to run on the device."""
+
+    def keep(v):
+        return jax.lax.cond(pred, lambda v: v,
+                            lambda v: jax.tree_util.tree_map(lambda a: a + 0 * a, v), v)
+
+    return jax.lax.platform_dependent(tree, cpu=keep, default=lambda v: v)
+
+
 def _track_value(steps: Array, values: Array, n: Array) -> Array:
     """Value of held-key tracks ``[N, K]`` at step ``n`` (0 before the first key)."""
     active = steps <= n
@@ -465,7 +479,7 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
             yaw_new = jnp.where(moving, yaw_new, yaw_now)
             # Materialise the move: XLA:CPU would otherwise recompute it inside every component
             # of the quaternions built from it (a concatenate fusion per output slice).
-            xz_new, yaw_new = jax.lax.optimization_barrier((xz_new, yaw_new))
+            xz_new, yaw_new = _materialise(n >= 0, (xz_new, yaw_new))
             pos_new = jnp.stack([xz_new[:, 0], body.position[:, 1], xz_new[:, 1]], -1)
             tri = jax.vmap(triangle_points, in_axes=(s_axis,))(stats.hull) if s_axis == 0 else \
                 triangle_points(stats.hull)
