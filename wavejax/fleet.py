@@ -219,7 +219,7 @@ def _compaction(mask: Array, capacity: int):
     idx = jnp.full((capacity,), n, jnp.int32).at[jnp.where(member, slot, capacity)].set(
         jnp.arange(n, dtype=jnp.int32), mode="drop")
     gi = jnp.minimum(idx, n - 1)
-    sc = jnp.where(idx < n, idx, n)  # out of range: dropped by mode="drop"
+    sc = idx  # an empty slot holds n, out of range: its write is dropped by mode="drop"
 
     def gather(tree):
         return jax.tree_util.tree_map(lambda x: jnp.take(x, gi, axis=0), tree)
