@@ -205,26 +205,42 @@ def rotate_inv(q: Array, v: Array) -> Array:
 
 # ----------------------------------------------------------------------------- sin and cos
 
-_TWO_OVER_PI = 0.6366197723675814
-_PIO2_1, _PIO2_2, _PIO2_3 = 1.5703125, 4.837512969970703125e-4, 7.549789948768648e-8
+_ONE_OVER_PI = 0.3183098861837907
+# π in three parts (Cephes' π/4 split, times 4): j · _PI_1 and j · _PI_2 are exact for |j| < 2^16.
+_PI_1, _PI_2, _PI_3 = 3.140625, 9.67502593994140625e-4, 1.509957990978376432e-7
+# Least-squares-minimax fits on [0, π/2] (float64): sin y − y over y³…y⁹ (error 4.6e-9), and
+# cos y − 1 + y²/2 over y⁴…y¹⁰ (error 3.9e-10); float32 rounding dominates both.
+_SIN = (-0.1666665709641063, 0.008333017289503006, -0.00019806615061621356,
+        2.6000544700631773e-06)
+_COS = (0.04166665577299568, -0.0013888569158647438, 2.476930404680481e-05,
+        -2.6193811443396236e-07)
 
 
 def sincos32(x: Array) -> tuple[Array, Array]:
-    """float32 sin and cos with one shared Cody–Waite reduction (accurate for |x| < ~1e4 rad;
-    max error ~1e-7 there, against ~3e-8 for XLA's, at a seventh of the cost on CPU)."""
-    j = jnp.round(x * _TWO_OVER_PI)
-    y = ((x - j * _PIO2_1) - j * _PIO2_2) - j * _PIO2_3
+    """float32 sin and cos with one shared Cody–Waite reduction by π (accurate for |x| < ~1e4
+    rad; max error 1.3e-7 for sin and 1e-7 for cos there, against ~3e-8 for XLA's).
+
+    ``x = jπ + y`` with |y| ≤ π/2, so ``sin x = (−1)^j sin y`` and ``cos x = (−1)^j cos y``: the
+    sign is the parity bit of ``j`` moved into the float's sign bit, with no quadrant selects
+    (a reduction by π/2 needs four cases). On an H100 the sampler's layer sums are bound by
+    arithmetic: this form is about 20 instructions for both against about 30 (docs/waves.md)."""
+    j = jnp.round(x * _ONE_OVER_PI)
+    y_hi = (x - j * _PI_1) - j * _PI_2
+    y = y_hi - j * _PI_3
+    y_lo = (y_hi - y) - j * _PI_3  # what rounding took from y (|y_lo| ≤ 3e-8)
     z = y * y
-    s = y + y * z * (-1.6666654611e-1 + z * (8.3321608736e-3 + z * -1.9515295891e-4))
-    c = 1.0 - 0.5 * z + z * z * (4.166664568298827e-2 + z * (-1.388731625493765e-3
-                                                            + z * 2.443315711809948e-5))
-    quad = j - 4.0 * jnp.floor(j * 0.25)  # 0, 1, 2, 3
-    odd = (quad == 1.0) | (quad == 3.0)
-    sn = jnp.where(odd, c, s)
-    cs = jnp.where(odd, s, c)
-    sn = jnp.where(quad >= 2.0, -sn, sn)
-    cs = jnp.where((quad == 1.0) | (quad == 2.0), -cs, cs)
-    return sn, cs
+    s = y + (y * z) * (_SIN[0] + z * (_SIN[1] + z * (_SIN[2] + z * _SIN[3])))
+    c = 1.0 + z * (-0.5 + z * (_COS[0] + z * (_COS[1] + z * (_COS[2] + z * _COS[3]))))
+    # cos(y + y_lo) ≈ cos y − sin y · y_lo: near |y| = π/2 it takes cos's error from 1.4e-7 to
+    # 1e-7 (sin y by its first two terms, so a cosine alone needs no sine polynomial).
+    c = c - (y - y * (z * (1.0 / 6.0))) * y_lo
+    sign = jax.lax.shift_left(j.astype(jnp.int32), jnp.int32(31))  # (−1)^j as the sign bit
+
+    def flip(v):
+        bits = jax.lax.bitcast_convert_type(v, jnp.int32)
+        return jax.lax.bitcast_convert_type(bits ^ sign, jnp.float32)
+
+    return flip(s), flip(c)
 
 
 @jax.custom_jvp

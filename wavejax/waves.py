@@ -682,6 +682,7 @@ def _fixed_point(c, q, iterations, radial, keep_each=False):
 
 
 _NEWTON_UNROLL = 2  # Newton steps unrolled under jit (more run in a fori_loop)
+_NEWTON_START_ROUNDS = 2  # fixed-point rounds before the first Newton step
 
 
 def _newton_raw(c, q, iterations, radial):
@@ -700,7 +701,7 @@ def _newton_raw(c, q, iterations, radial):
         f = jnp.where(n2 > lim, c.qa_sum * _rsqrt(jnp.where(n2 > lim, n2, 1.0)), 1.0)
         return _keep(c, q.rx + f * ex, q.rz + f * ez)
 
-    s = _fixed_point(c, q, 2, radial)
+    s = _fixed_point(c, q, _NEWTON_START_ROUNDS, radial)
     if _concrete(c.k[0]) or iterations <= _NEWTON_UNROLL:
         # eager: a Python loop (a fori_loop would compile its body each call); under jit, a few
         # steps unrolled fuse with the rounds before them (each step's particle is stored)
