@@ -381,10 +381,10 @@ def test_sincos32_accuracy(rng):
     x = x.astype(np.float32)
     s, c = jax.jit(waves._sincos32)(x)
     xd = x.astype(np.float64)
-    # Reduction by π (|y| ≤ π/2): within ~2 float32 ulps of 1 over the phases a tile can reach
-    # (the cosine with the reduction's rounding put back, ~1.5 ulps); the sign from j's parity.
-    assert np.max(np.abs(np.asarray(s, float) - np.sin(xd))) < 1.5e-7
-    assert np.max(np.abs(np.asarray(c, float) - np.cos(xd))) < 1.1e-7
+    # Reduction by π (|y| ≤ π/2): within ~2.5 float32 ulps of 1 over the phases a tile can
+    # reach (y's own rounding is most of it); the sign from j's parity.
+    assert np.max(np.abs(np.asarray(s, float) - np.sin(xd))) < 1.6e-7
+    assert np.max(np.abs(np.asarray(c, float) - np.cos(xd))) < 1.6e-7
     k = np.arange(-400, 401)
     s_k, c_k = jax.jit(waves._sincos32)(np.float32(np.pi) * k.astype(np.float32))
     assert np.all(np.sign(np.asarray(c_k)) == np.where(k % 2 == 0, 1.0, -1.0))
@@ -489,7 +489,7 @@ def test_exact_newton_converges_in_both_precisions(rng):
     # residual of the float32 particle, measured in float64, is a few ulp of the particle's
     # coordinates (which surface_point returns as float32 numbers of up to ~130 m here). Near
     # the origin, where those ulps are small, the layers' float32 cosines set it (3.0 ulp with
-    # math.sincos32's reduction by π/2, 5.0 with its reduction by π, at this seed).
+    # session 8's math.sincos32, a reduction by π/2; 6.1 with the reduction by π, at this seed).
     L, xz, t, ok = lay64_ref
     lay32, _ = mixed_sea()
     cfg = waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT)
@@ -500,11 +500,11 @@ def test_exact_newton_converges_in_both_precisions(rng):
     res32 = np.linalg.norm(np_terms(L32, p32, t32.astype(float))[0]
                            - np_query(L32, x32.astype(float), t32.astype(float)), axis=-1)
     ulp = np.spacing(np.max(np.abs(p32), axis=-1).astype(np.float32)).astype(float)
-    assert np.max((res32 / ulp)[ok]) < 6.0, np.max((res32 / ulp)[ok])
+    assert np.max((res32 / ulp)[ok]) < 8.0, np.max((res32 / ulp)[ok])
     # ... and more rounds of Newton would not move it: compare with a float64 root.
     p64 = np_root(L32, x32.astype(float), t32.astype(float))[0]
     e64 = np.max((np.linalg.norm(p32 - p64, axis=-1) / ulp)[ok])
-    assert e64 < 6.0, e64
+    assert e64 < 8.0, e64
 
 
 # ----------------------------------------------------------------------------- gradients

@@ -218,22 +218,20 @@ _COS = (0.04166665577299568, -0.0013888569158647438, 2.476930404680481e-05,
 
 def sincos32(x: Array) -> tuple[Array, Array]:
     """float32 sin and cos with one shared Cody–Waite reduction by π (accurate for |x| < ~1e4
-    rad; max error 1.3e-7 for sin and 1e-7 for cos there, against ~3e-8 for XLA's).
+    rad; max error 1.3e-7 for sin and 1.45e-7 for cos there, against ~3e-8 for XLA's).
 
     ``x = jπ + y`` with |y| ≤ π/2, so ``sin x = (−1)^j sin y`` and ``cos x = (−1)^j cos y``: the
     sign is the parity bit of ``j`` moved into the float's sign bit, with no quadrant selects
     (a reduction by π/2 needs four cases). On an H100 the sampler's layer sums are bound by
     arithmetic: this form is about 20 instructions for both against about 30 (docs/waves.md)."""
     j = jnp.round(x * _ONE_OVER_PI)
-    y_hi = (x - j * _PI_1) - j * _PI_2
-    y = y_hi - j * _PI_3
-    y_lo = (y_hi - y) - j * _PI_3  # what rounding took from y (|y_lo| ≤ 3e-8)
+    # y's own rounding (up to 6e-8 near |y| = π/2) is most of the error. Putting it back into
+    # the cosine (cos y − sin y · y_lo) took its max error to 1e-7 but cost 15 % of the
+    # finite-difference sampler on one CPU thread: not done.
+    y = ((x - j * _PI_1) - j * _PI_2) - j * _PI_3
     z = y * y
     s = y + (y * z) * (_SIN[0] + z * (_SIN[1] + z * (_SIN[2] + z * _SIN[3])))
     c = 1.0 + z * (-0.5 + z * (_COS[0] + z * (_COS[1] + z * (_COS[2] + z * _COS[3]))))
-    # cos(y + y_lo) ≈ cos y − sin y · y_lo: near |y| = π/2 it takes cos's error from 1.4e-7 to
-    # 1e-7 (sin y by its first two terms, so a cosine alone needs no sine polynomial).
-    c = c - (y - y * (z * (1.0 / 6.0))) * y_lo
     sign = jax.lax.shift_left(j.astype(jnp.int32), jnp.int32(31))  # (−1)^j as the sign bit
 
     def flip(v):

@@ -22,9 +22,9 @@ How a query is computed (see ``docs/waves.md`` for the measurements behind each 
   reduced mod one cycle; per point the tile part of the phase is then a few exact products. The
   particle search runs on the remainder. The error this leaves is that of float32 numbers of the
   size of a tile, anywhere within ±2¹⁵ tiles (±524 km, 73 h).
-* **Our own sin/cos in float32** (``math.sincos``: Cody–Waite reduction and Cephes
-  polynomials, one shared reduction for both): XLA's CPU ``sin``/``cos`` cost ~7× more, and the
-  phases here are always small (a tile's worth). float64 uses ``jnp.sin``/``jnp.cos``.
+* **Our own sin/cos in float32** (``math.sincos``: one Cody–Waite reduction by π for both, the
+  sign from the multiple's parity, minimax polynomials): XLA's CPU ``sin``/``cos`` cost ~7× more,
+  and the phases here are always small (a tile's worth). float64 uses ``jnp.sin``/``jnp.cos``.
 * **Layers unrolled** in Python with per-layer scalars, so that each query is one elementwise loop
   over points (no ``[..., 8]`` temporaries, no reductions over a minor axis of 8).
 * **Directional fast path**: a ``lax.cond`` on "is any radial layer active" skips the radial
