@@ -96,7 +96,7 @@ elif [ "$PART" = 10 ] || [ "$PART" = 11 ]; then
   fi
 elif [ "$PART" = 12 ]; then
   TR="$PY bench/trace_ops.py --device gpu --boats 1000000 --top 40 --steps 10 --repeats 5"
-  group ab_sincos $PY bench/ab_sincos.py --points 8388608
+  group ab_sincos $PY bench/ab_sincos.py --points 8388608 --rounds 1
   group wu_1e6 $TR --variant work_unit --trace off
   group lod_1e6 $TR --variant lod --trace off
   group ab_barriers env OUT="$OUT" $PY bench/ab_barriers.py new new+pv+cf+bd+wp oldsc new+pv \
