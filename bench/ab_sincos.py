@@ -1,6 +1,6 @@
 """The sampler with ``math.sincos32`` against its previous form, in one process.
 
-    python bench/ab_sincos.py [--points M] [--rounds R] [--repeats K] [--no-record]
+    python bench/ab_sincos.py [--points M] [--rounds R] [--repeats K] [--no-record] [--count]
 
 ``previous``: session 8's float32 sin/cos (Cody–Waite reduction by π/2, Cephes polynomials, the
 quadrant by selects), kept here only for this comparison. ``current``: ``wavejax.math.sincos32``
@@ -9,15 +9,19 @@ finite differences, the cheapest finite differences at the accuracy bar, ``analy
 each form is compiled with the layers as an argument (as in the fleet step) and timed, rounds
 alternating. Prints the table and the best-of ratios; one JSON line per measurement in
 ``bench/results/sincos_<platform>.jsonl``. On a CPU, run it under
-``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false taskset -c 1`` for one thread.
+``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false taskset -c 1`` for one thread. ``--count``
+instead prints, per form and mode, the arithmetic instructions (HLO, bitcasts, broadcasts, slices
+and the like left out) of the compiled program's largest fusion and of all its fusions: a static
+measure for a platform where nothing can be timed.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import os
+import re
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
@@ -57,12 +61,28 @@ def previous_sincos32(x):
     return sn, cs
 
 
+_FREE = {"bitcast", "broadcast", "parameter", "constant", "slice", "reshape", "get-tuple-element",
+         "tuple", "concatenate", "transpose", "copy", "iota"}
+
+
+def fusion_instructions(hlo_text: str) -> list[int]:
+    """Arithmetic instructions of each fused computation of an optimised HLO text."""
+    counts = []
+    for comp in re.split(r"\n(?=\S)", hlo_text):
+        if comp.lstrip("%").startswith("fused"):
+            ops = collections.Counter(m.group(1) for m in re.finditer(
+                r"= \S+(?: \S+)*? ([a-z][\w-]*)\(", comp))
+            counts.append(sum(v for k, v in ops.items() if k not in _FREE))
+    return counts
+
+
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--points", type=int, default=1 << 18)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--no-record", action="store_true")
+    ap.add_argument("--count", action="store_true", help="static instruction counts, no timing")
     a = ap.parse_args(argv)
     current = wm.sincos32
     lay = waves.effective_layers(waves.reference_profile())
@@ -71,6 +91,22 @@ def main(argv=None) -> list[dict]:
     t = jnp.asarray(rng.uniform(0, 100, a.points), jnp.float32)
     dev = jax.devices()[0]
     rows = []
+    if a.count:
+        for form, fn in (("previous", previous_sincos32), ("current", current)):
+            for name, kw in MODES.items():
+                cfg = waves.SamplingConfig(**kw)
+                wm.sincos32 = fn
+                try:
+                    text = jax.jit(lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02)
+                                   ).lower(lay, xz, t).compile().as_text()
+                finally:
+                    wm.sincos32 = current
+                c = fusion_instructions(text)
+                rows.append({"form": form, "mode": name, "largest_fusion": max(c),
+                             "all_fusions": sum(c)})
+                print(f"{dev.platform}: {form:9s} {name:18s} largest fusion {max(c):6d}  "
+                      f"all fusions {sum(c):6d}  (arithmetic HLO instructions)", flush=True)
+        return rows
     for rnd in range(a.rounds):
         for form, fn in (("previous", previous_sincos32), ("current", current)):
             for name, kw in MODES.items():
