@@ -222,8 +222,8 @@ def sincos32(x: Array) -> tuple[Array, Array]:
 
     ``x = jπ + y`` with |y| ≤ π/2, so ``sin x = (−1)^j sin y`` and ``cos x = (−1)^j cos y``: the
     sign is the parity bit of ``j`` moved into the float's sign bit, with no quadrant selects
-    (a reduction by π/2 needs four cases). On an H100 the sampler's layer sums are bound by
-    arithmetic: this form is about 20 instructions for both against about 30 (docs/waves.md)."""
+    (a reduction by π/2 needs four cases). Compiled alone for the CPU, a cosine is 24 arithmetic
+    HLO instructions and a sine 23, against 37 and 36 for that form (docs/waves.md)."""
     j = jnp.round(x * _ONE_OVER_PI)
     # y's own rounding (up to 6e-8 near |y| = π/2) is most of the error. Putting it back into
     # the cosine (cos y − sin y · y_lo) took its max error to 1e-7 but cost 15 % of the
