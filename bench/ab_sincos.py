@@ -93,6 +93,11 @@ def main(argv=None) -> list[dict]:
     rows = []
     if a.count:
         for form, fn in (("previous", previous_sincos32), ("current", current)):
+            for i, part in ((1, "cosine"), (0, "sine")):  # one output alone: one fusion
+                text = jax.jit(lambda v, fn=fn, i=i: fn(v)[i]).lower(t).compile().as_text()
+                print(f"{dev.platform}: {form:9s} a {part} alone: "
+                      f"{sum(fusion_instructions(text))} arithmetic HLO instructions")
+        for form, fn in (("previous", previous_sincos32), ("current", current)):
             for name, kw in MODES.items():
                 cfg = waves.SamplingConfig(**kw)
                 wm.sincos32 = fn
