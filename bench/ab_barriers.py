@@ -13,6 +13,7 @@ the H100's largest physics kernel (a loop fusion over ``[N, 3]`` outputs, 1.07 m
 every form is compiled and timed on it (median of REPS calls of STEPS steps), rows to
 ``ab_barriers_<variant>.jsonl``.
 """
+import contextlib
 import json
 import os
 import sys
@@ -24,32 +25,32 @@ import harness  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import run as R  # noqa: E402
-from ab_sincos import previous_sincos32 as old_sincos32  # noqa: E402
+from ab_sincos import previous_sincos32, sincos_form  # noqa: E402
 
 from wavejax import dynamics, fleet, forces  # noqa: E402
-from wavejax import math as wm  # noqa: E402
 
-new_sincos32 = wm.sincos32
-barrier = jax.lax.optimization_barrier
-orig = dict(pv=forces._probe_vertical, cf=forces.compute_forces, bd=dynamics.boat_dynamics,
-            wp=forces.wave_push_pipeline)
+# form part -> (module, function) whose outputs get a barrier
+STAGES = {"pv": (forces, "_probe_vertical"), "cf": (forces, "compute_forces"),
+          "bd": (dynamics, "boat_dynamics"), "wp": (forces, "wave_push_pipeline")}
 
 
+@contextlib.contextmanager
+def form_applied(parts: set[str]):
+    """The library traced with ``parts``' barriers (and ``oldsc``'s sin/cos) inside."""
+    saved = {k: getattr(mod, name) for k, (mod, name) in STAGES.items()}
 
-def wrap(fn):
-    def g(*a, **k):
-        return barrier(fn(*a, **k))
-    return g
+    def barrier_after(fn):
+        return lambda *a, **k: jax.lax.optimization_barrier(fn(*a, **k))
 
-
-
-def apply(parts):
-    wm.sincos32 = old_sincos32 if "oldsc" in parts else new_sincos32
-    forces._probe_vertical = wrap(orig["pv"]) if "pv" in parts else orig["pv"]
-    forces.compute_forces = wrap(orig["cf"]) if "cf" in parts else orig["cf"]
-    dynamics.boat_dynamics = wrap(orig["bd"]) if "bd" in parts else orig["bd"]
-    forces.wave_push_pipeline = wrap(orig["wp"]) if "wp" in parts else orig["wp"]
-
+    try:
+        for k in parts & STAGES.keys():
+            mod, name = STAGES[k]
+            setattr(mod, name, barrier_after(saved[k]))
+        with sincos_form(previous_sincos32) if "oldsc" in parts else contextlib.nullcontext():
+            yield
+    finally:
+        for k, (mod, name) in STAGES.items():
+            setattr(mod, name, saved[k])
 
 
 def main() -> list[dict]:
@@ -66,13 +67,10 @@ def main() -> list[dict]:
     rows = []
     for rnd in range(int(os.environ.get("ROUNDS", 1))):
         for form in sys.argv[1:]:
-            apply(set(form.split("+")))
             t0 = time.perf_counter()
-            try:
+            with form_applied(set(form.split("+"))):
                 c = jax.jit(lambda p, s: fleet.rollout(config, p, s, steps, outputs=R.OUTPUTS)
                             ).lower(params, state).compile()
-            finally:
-                apply(set())
             comp = time.perf_counter() - t0
             fin, _ = c(params, state)
             tm = harness.time_compiled(c, params, state, repeats=reps, warmup=0)

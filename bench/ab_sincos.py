@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import os
 import re
 import sys
@@ -61,6 +62,17 @@ def previous_sincos32(x):
     return sn, cs
 
 
+@contextlib.contextmanager
+def sincos_form(fn):
+    """``wavejax.math.sincos32`` is ``fn`` inside (``math.sincos`` looks it up when traced)."""
+    current = wm.sincos32
+    wm.sincos32 = fn
+    try:
+        yield
+    finally:
+        wm.sincos32 = current
+
+
 _FREE = {"bitcast", "broadcast", "parameter", "constant", "slice", "reshape", "get-tuple-element",
          "tuple", "concatenate", "transpose", "copy", "iota"}
 
@@ -100,12 +112,9 @@ def main(argv=None) -> list[dict]:
         for form, fn in (("previous", previous_sincos32), ("current", current)):
             for name, kw in MODES.items():
                 cfg = waves.SamplingConfig(**kw)
-                wm.sincos32 = fn
-                try:
+                with sincos_form(fn):
                     text = jax.jit(lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02)
                                    ).lower(lay, xz, t).compile().as_text()
-                finally:
-                    wm.sincos32 = current
                 c = fusion_instructions(text)
                 rows.append({"form": form, "mode": name, "largest_fusion": max(c),
                              "all_fusions": sum(c)})
@@ -116,12 +125,9 @@ def main(argv=None) -> list[dict]:
         for form, fn in (("previous", previous_sincos32), ("current", current)):
             for name, kw in MODES.items():
                 cfg = waves.SamplingConfig(**kw)
-                wm.sincos32 = fn  # read when traced: math.sincos looks it up
-                try:
+                with sincos_form(fn):
                     compiled, comp_s = harness.compile_fn(
                         lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02), lay, xz, t)
-                finally:
-                    wm.sincos32 = current
                 tm = harness.time_compiled(compiled, lay, xz, t, repeats=a.repeats, warmup=1)
                 row = {"bench": "sincos", "form": form, "mode": name, "round": rnd,
                        "points": a.points, "device_kind": dev.device_kind, **tm,

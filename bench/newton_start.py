@@ -22,24 +22,14 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import run as R  # noqa: E402
 
 from wavejax import waves  # noqa: E402
-from wavejax.io import config as cfgio  # noqa: E402
-from wavejax.io import scenario  # noqa: E402
 
 
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--points", type=int, default=131072)
     a = ap.parse_args(argv)
-    data = R.variant_data("work_unit", 1)
-    prof = cfgio.load_profile(scenario.resolve_path(str(R.WORK_UNIT), data["sea"]["profile"]))
-    layers = waves.effective_layers(jax.tree_util.tree_map(
-        lambda x: jnp.asarray(x, jnp.float32) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)
-        else jnp.asarray(x), prof))
-    rng = np.random.default_rng(1)
-    r = 300.0 * np.sqrt(rng.uniform(0, 1, a.points))
-    th = rng.uniform(0, 2 * np.pi, a.points)
-    xz = np.stack([r * np.cos(th), r * np.sin(th)], -1).astype(np.float32)
-    t = rng.uniform(0, 100.0, a.points).astype(np.float32)
+    layers, xz, t, _ = R.accuracy_setup(a.points, jnp.float32)
+    xz, t = np.asarray(xz), np.asarray(t)
     h_ref, n_ref, v_ref = R.exact_surface(layers, xz.astype(float), t.astype(float))
     default, rows = waves._NEWTON_START_ROUNDS, []
     try:

@@ -401,8 +401,9 @@ def accuracy_modes():
     return modes
 
 
-def run_accuracy(args, device: str) -> list[dict]:
-    import harness
+def accuracy_setup(m: int, dtype=None):
+    """The sweep's sea and points: the work unit's layers, ``m`` query points (r ≤ 300 m) and
+    times (t ∈ [0, 100] s) in ``dtype`` (default float), and the work unit's ``dt``."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -411,21 +412,29 @@ def run_accuracy(args, device: str) -> list[dict]:
     from wavejax.io import config as cfgio
     from wavejax.io import scenario
 
-    fdt = jnp.zeros(()).dtype
+    fdt = dtype or jnp.zeros(()).dtype
     data = variant_data("work_unit", 1)
     dt = float(data.get("dt", 0.02))
     prof = cfgio.load_profile(scenario.resolve_path(str(WORK_UNIT), data["sea"]["profile"]))
-    layers = waves.effective_layers(jax.tree_util.tree_map(lambda x: jnp.asarray(x, fdt)
-                                                           if jnp.issubdtype(jnp.asarray(x).dtype,
-                                                                             jnp.floating)
-                                                           else jnp.asarray(x), prof))
+    layers = waves.effective_layers(jax.tree_util.tree_map(
+        lambda x: jnp.asarray(x, fdt) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)
+        else jnp.asarray(x), prof))
     rng = np.random.default_rng(1)
-    m = args.accuracy_points or 8 * args.accuracy_boats  # the probes of the fleet
     r = 300.0 * np.sqrt(rng.uniform(0, 1, m))
     th = rng.uniform(0, 2 * np.pi, m)
     xz = np.stack([r * np.cos(th), r * np.sin(th)], -1)
     t = rng.uniform(0, 100.0, m)
-    xz_j, t_j = jnp.asarray(xz, fdt), jnp.asarray(t, fdt)
+    return layers, jnp.asarray(xz, fdt), jnp.asarray(t, fdt), dt
+
+
+def run_accuracy(args, device: str) -> list[dict]:
+    import harness
+    import numpy as np
+
+    from wavejax import waves
+
+    m = args.accuracy_points or 8 * args.accuracy_boats  # the probes of the fleet
+    layers, xz_j, t_j, dt = accuracy_setup(m)
     # the reference at the points and times as the float arithmetic represents them
     h_ref, n_ref, v_ref = exact_surface(layers, np.asarray(xz_j, float), np.asarray(t_j, float))
     rows = []
