@@ -88,6 +88,43 @@ def fusion_instructions(hlo_text: str) -> list[int]:
     return counts
 
 
+def ab_rounds(forms: dict, modes: dict, lay, xz, t, rounds: int, repeats: int, bench: str,
+              record: str | None, dt: float = 0.02):
+    """Time ``waves.sample`` for every form (name → a context manager factory, entered while
+    compiling) and mode (name → ``SamplingConfig`` kwargs), the layers as an argument, rounds
+    alternating so that a machine's drift hits every form alike. Rows go to ``record`` (a
+    ``bench/results`` name) unless it is ``None``. Returns the rows and, per form, the best-of
+    ratios' table (printed): ``{(form, mode): min seconds}``."""
+    dev = jax.devices()[0]
+    rows = []
+    for rnd in range(rounds):
+        for form, enter in forms.items():
+            for name, kw in modes.items():
+                cfg = waves.SamplingConfig(**kw)
+                with enter():
+                    compiled, comp_s = harness.compile_fn(
+                        lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, dt), lay, xz, t)
+                tm = harness.time_compiled(compiled, lay, xz, t, repeats=repeats, warmup=1)
+                row = {"bench": bench, "form": form, "mode": name, "round": rnd,
+                       "points": int(xz.shape[0]), "device_kind": dev.device_kind, **tm,
+                       "samples_per_s": xz.shape[0] / tm["median_s"], "compile_s": comp_s}
+                rows.append(row)
+                print(f"{form:10s} {name:18s} r{rnd}  min {1e3 * tm['min_s']:8.3f} ms  "
+                      f"median {1e3 * tm['median_s']:8.3f} ms", flush=True)
+                if record:
+                    harness.record(record, row)
+    best = {}
+    for r in rows:
+        k = (r["form"], r["mode"])
+        best[k] = min(best.get(k, np.inf), r["min_s"])
+    first, last = list(forms)[0], list(forms)[-1]
+    print(f"\n{dev.device_kind}, {xz.shape[0]} points, best of {rounds} × {repeats}:")
+    for name in modes:
+        p, c = best[(first, name)], best[(last, name)]
+        print(f"  {name:18s} {first} {1e3 * p:8.3f} ms  {last} {1e3 * c:8.3f} ms  {p / c:5.2f}x")
+    return rows, best
+
+
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--points", type=int, default=1 << 18)
@@ -121,31 +158,10 @@ def main(argv=None) -> list[dict]:
                 print(f"{dev.platform}: {form:9s} {name:18s} largest fusion {max(c):6d}  "
                       f"all fusions {sum(c):6d}  (arithmetic HLO instructions)", flush=True)
         return rows
-    for rnd in range(a.rounds):
-        for form, fn in (("previous", previous_sincos32), ("current", current)):
-            for name, kw in MODES.items():
-                cfg = waves.SamplingConfig(**kw)
-                with sincos_form(fn):
-                    compiled, comp_s = harness.compile_fn(
-                        lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02), lay, xz, t)
-                tm = harness.time_compiled(compiled, lay, xz, t, repeats=a.repeats, warmup=1)
-                row = {"bench": "sincos", "form": form, "mode": name, "round": rnd,
-                       "points": a.points, "device_kind": dev.device_kind, **tm,
-                       "samples_per_s": a.points / tm["median_s"], "compile_s": comp_s}
-                rows.append(row)
-                print(f"{form:9s} {name:18s} r{rnd}  min {1e3 * tm['min_s']:8.3f} ms  "
-                      f"median {1e3 * tm['median_s']:8.3f} ms", flush=True)
-                if not a.no_record:
-                    harness.record(f"sincos_{dev.platform}", row)
-    best = {}
-    for r in rows:
-        k = (r["form"], r["mode"])
-        best[k] = min(best.get(k, np.inf), r["min_s"])
-    print(f"\n{dev.device_kind}, {a.points} points, best of {a.rounds} × {a.repeats}:")
-    for name in MODES:
-        p, c = best[("previous", name)], best[("current", name)]
-        print(f"  {name:18s} previous {1e3 * p:8.3f} ms  current {1e3 * c:8.3f} ms  "
-              f"{p / c:5.2f}x")
+    forms = {"previous": lambda: sincos_form(previous_sincos32),
+             "current": lambda: sincos_form(current)}
+    rows, best = ab_rounds(forms, MODES, lay, xz, t, a.rounds, a.repeats, "sincos",
+                           None if a.no_record else f"sincos_{dev.platform}")
     fd, ex = "fd(δ=0.005)/iter5", "analytic/exact1"
     for form in ("previous", "current"):
         print(f"  {form}: {fd} / {ex} = {best[(form, fd)] / best[(form, ex)]:.2f}x")

@@ -14,8 +14,9 @@
 #   bash bench/gpu_suite.sh 9    # 8, then _keep as an optimization_barrier, then LOD traced
 #   bash bench/gpu_suite.sh 10   # LOD at 1e6 traced (saved), the work unit timed, the accuracy sweep
 #   bash bench/gpu_suite.sh 11   # the accuracy sweep alone (the sampler at 2^23 points, steps at 2^17)
-#   bash bench/gpu_suite.sh 12   # sin/cos A/B of the sampler, the work unit and LOD at 1e6 timed,
-#                                # then the physics' fusion barriers A/B (bench/ab_barriers.py)
+#   bash bench/gpu_suite.sh 12   # the sampler's sin/cos and exact-step A/Bs, the work unit and LOD
+#                                # at 1e6 timed, then the physics' fusion barriers A/B
+#   bash bench/gpu_suite.sh 13   # the work unit and LOD at 1e6 timed, then more barriers A/B
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -97,10 +98,18 @@ elif [ "$PART" = 10 ] || [ "$PART" = 11 ]; then
 elif [ "$PART" = 12 ]; then
   TR="$PY bench/trace_ops.py --device gpu --boats 1000000 --top 40 --steps 10 --repeats 5"
   group ab_sincos $PY bench/ab_sincos.py --points 8388608 --rounds 1
+  group ab_exact_step $PY bench/ab_exact_step.py --points 8388608 --rounds 1
   group wu_1e6 $TR --variant work_unit --trace off
   group lod_1e6 $TR --variant lod --trace off
   group ab_barriers env OUT="$OUT" $PY bench/ab_barriers.py new new+pv+cf+bd+wp oldsc new+pv \
     new+cf new+bd new+wp
+elif [ "$PART" = 13 ]; then
+  # After the probes' barrier went into forces.compute_forces: the work unit and LOD at 1e6,
+  # then the other stages' barriers on top of it.
+  TR="$PY bench/trace_ops.py --device gpu --boats 1000000 --top 40 --steps 10 --repeats 5"
+  group wu_1e6 $TR --variant work_unit --trace off
+  group lod_1e6 $TR --variant lod --trace off
+  group ab_barriers env OUT="$OUT" $PY bench/ab_barriers.py new new+bd new+wp new+cf
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30

@@ -381,8 +381,8 @@ def accuracy_modes():
     (In float64 the forward difference's truncation error alone is 10.7° at δ = 0.5 m and 0.22°
     at δ = 0.01 m on the reference sea, so only δ ≤ 0.005 m can reach 0.2°.)"""
     modes = []
-    # ("exact", n): 2 fixed-point rounds then n Newton steps (SamplingConfig.exact_iterations;
-    # None is its default, 6, named plain "exact").
+    # ("exact", n): 1 fixed-point round then n Chebyshev steps on this directional sea
+    # (SamplingConfig.exact_iterations; None is its default, 6, named plain "exact").
     heights = [("iterate", k) for k in (2, 3, 4, 5, 6, 8)] + [("exact", None)]
     for nm, deltas in (("fd", (0.5, 0.01, 0.005, 0.002)), ("analytic", (None,))):
         for delta in deltas:

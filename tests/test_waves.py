@@ -507,6 +507,47 @@ def test_exact_newton_converges_in_both_precisions(rng):
     assert e64 < 8.0, e64
 
 
+def np_chebyshev(L, xz, t, steps):
+    """SPEC §3.3's root by ``waves``' directional exact mode: one fixed-point round, then
+    Chebyshev steps ``s ← s − J⁻¹ (F + ½ D''[u, u])``, ``u = J⁻¹ F``, ``F = X(s) − r``, with
+    ``D''[u, u] = −Σ Q A k² cos φ (d·u)² d`` (directional layers only)."""
+    q = np_query(L, xz, t)
+    p = np_iterate(L, xz, t, 1)[0]
+    for _ in range(steps):
+        x, _, jac, _, _, _ = np_terms(L, p, t)
+        f = x - q
+        u = np.linalg.solve(jac, f[..., None])[..., 0]
+        d2 = np.zeros_like(p)
+        for i in range(8):
+            d = L["d"][i]
+            ph = L["k"][i] * (p @ d) - L["w"][i] * t
+            d2 += (-L["qa"][i] * L["k"][i] ** 2 * np.cos(ph) * (u @ d) ** 2)[:, None] * d
+        p = p - np.linalg.solve(jac, (f + 0.5 * d2)[..., None])[..., 0]
+    return p
+
+
+def test_exact_steps_are_chebyshev_on_directional_seas(x64, rng):
+    """A directional sea's exact mode takes one fixed-point round, then third-order steps: the
+    particle after 1 and 2 steps matches the NumPy form of the step, and the error against the
+    root falls by at least its cube's order (e₂ ≤ 10 e₁³ / Σ|QA|², units of metres)."""
+    steep = [dict(MIXED[i], steepness=1.5) for i in (0, 1, 2, 4)]  # clamped, every direction
+    lay = waves.effective_layers(waves.make_profile(steep))
+    L = np_from(lay)
+    assert not np.any(np.asarray(L["radial"]))
+    xz, t = points(rng, 500)
+    root = np_root(L, xz, t)[0]
+    errs = []
+    for steps in (1, 2):
+        cfg = waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT, exact_iterations=steps)
+        p = np.asarray(waves.surface_point(lay, xz, t, cfg))
+        np.testing.assert_allclose(p, np_chebyshev(L, xz, t, steps), rtol=0, atol=1e-10)
+        errs.append(np.linalg.norm(p - root, axis=-1))
+    e1, e2 = errs
+    scale = float(np.sum(np.abs(L["qa"])))
+    assert np.max(e1) > 1e-5, np.max(e1)  # the test sea is not trivially solved by one step
+    assert np.all(e2 <= 10.0 * e1**3 / scale**2 + 1e-12), np.max(e2 / (e1**3 + 1e-300))
+
+
 # ----------------------------------------------------------------------------- gradients
 
 

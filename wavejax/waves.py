@@ -120,7 +120,8 @@ class Layers:
 class SamplingConfig:
     """Static sampling choices (a change recompiles). SPEC §3.3 and §14 "sea and sampling".
 
-    ``exact_iterations``: Newton steps of the exact mode (after 2 fixed-point rounds); 6 converge
+    ``exact_iterations``: steps of the exact mode: on a directional sea Chebyshev's third-order
+    steps after 1 fixed-point round, where a radial layer is active Newton's after 2; 6 converge
     to 1e-9 m in float64 on any sea the steepness clamp allows (``tests/test_waves.py``).
     """
 
@@ -561,7 +562,7 @@ def _prepare(c: _Consts, p: Array, t: Array, world: bool, min_wavelength, radial
 
 def _terms(c: _Consts, beta, amp, qa, rad_x, rad_z, sx, sz, flags, radial) -> dict:
     """One layer's (or, on the general path, every layer's) contribution to the sums."""
-    disp, y, deriv, vel = flags
+    disp, y, deriv, vel, curv = flags
     phi = beta + c.kx * sx + c.kz * sz
     dx, dz, inv_r = c.dx, c.dz, None
     if radial:
@@ -596,6 +597,14 @@ def _terms(c: _Consts, beta, amp, qa, rad_x, rad_z, sx, sz, flags, radial) -> di
     if vel:
         v = qa * c.omega * sn
         out["vx"], out["vz"], out["vy"] = v * dx, v * dz, -(amp * c.omega) * cs
+    if curv:
+        # ∂²X/∂p² = −Σ Q A k² cos φ d⊗d⊗d (directional layers: d is constant), symmetric, so four
+        # components; the Chebyshev step's second-order term.
+        if radial:
+            raise ValueError("waves: the second derivative of X is for directional layers only")
+        w2 = -(qa * c.k * c.k) * cs
+        out["txxx"], out["txxz"] = w2 * (dx * dx * dx), w2 * (dx * dx * dz)
+        out["txzz"], out["tzzz"] = w2 * (dx * dz * dz), w2 * (dz * dz * dz)
     return out
 
 
@@ -611,12 +620,16 @@ class _Eval(NamedTuple):
     vx: Any = None  # ∂X/∂t at a fixed rest point
     vz: Any = None
     vy: Any = None  # ∂Y/∂t
+    txxx: Any = None  # ∂²X/∂p² (directional layers), a symmetric 2×2×2 tensor
+    txxz: Any = None
+    txzz: Any = None
+    tzzz: Any = None
 
 
 def _eval(c: _Consts, q: _Query, sx: Array, sz: Array, *, disp=False, y=False, deriv=False,
-          vel=False, radial=False) -> _Eval:
+          vel=False, curv=False, radial=False) -> _Eval:
     """Sums over the layers at the local rest point ``s``, only those asked for."""
-    flags = (disp, y, deriv, vel)
+    flags = (disp, y, deriv, vel, curv)
     acc = {}
     for i in range(NUM_LAYERS):
         terms = _terms(_layer_view(c, i), q.beta[i], q.amp[i], q.qa[i], q.rad_x[i], q.rad_z[i],
@@ -682,17 +695,38 @@ def _fixed_point(c, q, iterations, radial, keep_each=False):
 
 
 _NEWTON_UNROLL = 2  # Newton steps unrolled under jit (more run in a fori_loop)
-_NEWTON_START_ROUNDS = 2  # fixed-point rounds before the first Newton step
+_CHEBYSHEV_START_ROUNDS = 1  # fixed-point rounds before the first step, directional seas
+_NEWTON_START_ROUNDS = 2  # the same where a radial layer is active
 
 
 def _newton_raw(c, q, iterations, radial):
-    """2 fixed-point rounds, then Newton steps: up to ``_NEWTON_UNROLL`` unrolled, more in a
-    ``fori_loop`` under ``jit`` (with every step unrolled, XLA's compile time exploded)."""
+    """Fixed-point rounds, then ``iterations`` steps on ``F(s) = s + D(s) − r = 0``: up to
+    ``_NEWTON_UNROLL`` unrolled, more in a ``fori_loop`` under ``jit`` (with every step unrolled,
+    XLA's compile time exploded).
+
+    On the directional path each step is Chebyshev's (third order): with ``u = J⁻¹ F``,
+    ``s ← s − J⁻¹ (F + ½ D''[u, u])``. Its second derivative costs four more sums in the pass
+    that already has the layers' sin/cos, so one round fewer before it reaches the accuracy of
+    two rounds and a Newton step (``docs/waves.md``). Where a radial layer is active, ``d``
+    depends on ``s`` and the steps are Newton's, after 2 rounds."""
+    cheb = not radial
 
     def body(_, s):
         sx, sz = s
-        e = _eval(c, q, sx, sz, disp=True, deriv=True, radial=radial)
-        ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, sx + e.dx - q.rx, sz + e.dz - q.rz)
+        e = _eval(c, q, sx, sz, disp=True, deriv=True, curv=cheb, radial=radial)
+        fx, fz = sx + e.dx - q.rx, sz + e.dz - q.rz
+        if cheb:
+            # u = J⁻¹ F, then D''[u, u] = Σ w (d·u)² d from the tensor's components
+            det = e.jxx * e.jzz - e.jxz * e.jxz
+            inv = 1.0 / jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
+            ixx, ixz, izz = e.jzz * inv, -e.jxz * inv, e.jxx * inv
+            ux, uz = ixx * fx + ixz * fz, ixz * fx + izz * fz
+            uxx, uxz, uzz = ux * ux, 2.0 * ux * uz, uz * uz
+            gx = fx + 0.5 * (e.txxx * uxx + e.txxz * uxz + e.txzz * uzz)
+            gz = fz + 0.5 * (e.txxz * uxx + e.txzz * uxz + e.tzzz * uzz)
+            ux, uz = ixx * gx + ixz * gz, ixz * gx + izz * gz
+        else:
+            ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, fx, fz)
         # The root lies within Σ|QA| of the query: pull a step that leaves that disc back onto
         # it (only where the map folds, near a radial origin, is there anything to pull).
         ex, ez = sx - ux - q.rx, sz - uz - q.rz
@@ -701,7 +735,9 @@ def _newton_raw(c, q, iterations, radial):
         f = jnp.where(n2 > lim, c.qa_sum * _rsqrt(jnp.where(n2 > lim, n2, 1.0)), 1.0)
         return _keep(c, q.rx + f * ex, q.rz + f * ez)
 
-    s = _fixed_point(c, q, _NEWTON_START_ROUNDS, radial)
+    s = _fixed_point(c, q, _CHEBYSHEV_START_ROUNDS if cheb else _NEWTON_START_ROUNDS, radial)
+    if cheb:
+        s = _keep(c, *s)
     if _concrete(c.k[0]) or iterations <= _NEWTON_UNROLL:
         # eager: a Python loop (a fori_loop would compile its body each call); under jit, a few
         # steps unrolled fuse with the rounds before them (each step's particle is stored)

@@ -1,0 +1,100 @@
+"""The exact mode's step (session 10's Chebyshev) against session 9's Newton, in one process.
+
+    python bench/ab_exact_step.py [--points M] [--rounds R] [--repeats K] [--no-record]
+
+``newton2``: session 9's exact mode, 2 fixed-point rounds then Newton steps, kept here
+(:func:`previous_newton_raw`) only for this comparison and for ``bench/newton_start.py``.
+``chebyshev1``: ``wavejax.waves``' directional path, 1 round then Chebyshev's third-order steps.
+For ``analytic/exact1``, ``analytic/exact2`` and the cheapest finite differences at the accuracy
+bar (``fd(δ=0.005)/iter5``, the same in both forms), each form is compiled with the layers as an
+argument and timed, rounds alternating (``ab_sincos.ab_rounds``); the reference sea, 300 m
+square, is directional. One JSON line per measurement in
+``bench/results/exact_step_<platform>.jsonl``. On a CPU, run it under
+``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false taskset -c 1`` for one thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import ab_sincos  # noqa: E402
+
+from wavejax import waves  # noqa: E402
+
+MODES = {
+    "fd(δ=0.005)/iter5": ab_sincos.MODES["fd(δ=0.005)/iter5"],
+    "analytic/exact1": dict(height_mode=1, normal_mode=1, exact_iterations=1),
+    "analytic/exact2": dict(height_mode=1, normal_mode=1, exact_iterations=2),
+}
+
+
+def previous_newton_raw(c, q, iterations, radial, start=2):
+    """Session 9's ``waves._newton_raw``: ``start`` fixed-point rounds, then Newton steps."""
+
+    def body(_, s):
+        sx, sz = s
+        e = waves._eval(c, q, sx, sz, disp=True, deriv=True, radial=radial)
+        ux, uz = waves._solve2(e.jxx, e.jxz, e.jxz, e.jzz, sx + e.dx - q.rx, sz + e.dz - q.rz)
+        ex, ez = sx - ux - q.rx, sz - uz - q.rz
+        n2 = ex * ex + ez * ez
+        lim = c.qa_sum * c.qa_sum
+        f = jnp.where(n2 > lim, c.qa_sum * waves._rsqrt(jnp.where(n2 > lim, n2, 1.0)), 1.0)
+        return waves._keep(c, q.rx + f * ex, q.rz + f * ez)
+
+    s = waves._fixed_point(c, q, start, radial)
+    if waves._concrete(c.k[0]) or iterations <= waves._NEWTON_UNROLL:
+        for i in range(iterations):
+            s = body(i, s)
+        return s
+    return jax.lax.fori_loop(0, iterations, body, waves._keep(c, *s))
+
+
+@contextlib.contextmanager
+def step_form(form: str, start: int | None = None):
+    """The exact mode's directional path as ``form`` ("chebyshev" or "newton", session 9's) with
+    ``start`` fixed-point rounds (default: the form's own, 1 or 2), restored on exit. The library
+    reads both when a function is traced."""
+    saved = waves._CHEBYSHEV_START_ROUNDS, waves._newton_raw
+    if form == "newton":
+        n = 2 if start is None else start
+        waves._newton_raw = lambda c, q, it, radial: previous_newton_raw(c, q, it, radial, n)
+    elif start is not None:
+        waves._CHEBYSHEV_START_ROUNDS = start
+    try:
+        yield
+    finally:
+        waves._CHEBYSHEV_START_ROUNDS, waves._newton_raw = saved
+
+
+def main(argv=None) -> list[dict]:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--points", type=int, default=1 << 18)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=9)
+    ap.add_argument("--no-record", action="store_true")
+    a = ap.parse_args(argv)
+    lay = waves.effective_layers(waves.reference_profile())
+    rng = np.random.default_rng(1)
+    xz = jnp.asarray(rng.uniform(-300, 300, (a.points, 2)), jnp.float32)
+    t = jnp.asarray(rng.uniform(0, 100, a.points), jnp.float32)
+    forms = {"newton2": lambda: step_form("newton"), "chebyshev1": lambda: step_form("chebyshev")}
+    rows, best = ab_sincos.ab_rounds(
+        forms, MODES, lay, xz, t, a.rounds, a.repeats, "exact_step",
+        None if a.no_record else f"exact_step_{jax.devices()[0].platform}")
+    fd = "fd(δ=0.005)/iter5"
+    for form in forms:
+        print(f"  {form}: {fd} / analytic/exact1 = "
+              f"{best[(form, fd)] / best[(form, 'analytic/exact1')]:.2f}x")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
