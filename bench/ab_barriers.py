@@ -6,11 +6,15 @@
 Each FORM is parts joined by ``+``: ``new`` (the code as it is), ``oldsc`` (session 8's
 ``math.sincos32``, from ``bench/ab_sincos.py``), and ``jax.lax.optimization_barrier`` around the
 outputs of ``pv`` (``forces._probe_vertical``, per probe), ``cf`` (``forces.compute_forces``),
-``bd`` (``dynamics.boat_dynamics``) or ``wp`` (``forces.wave_push_pipeline``). On XLA:GPU a
-barrier ends the fusions at that point (XLA:CPU removes it before fusion). The question: does
-the H100's largest physics kernel (a loop fusion over ``[N, 3]`` outputs, 1.07 ms per step at
-10^6 boats in session 7) recompute each boat's chain per output component? One fleet is built;
-every form is compiled and timed on it (median of REPS calls of STEPS steps), rows to
+``bd`` (``dynamics.boat_dynamics``), ``wp`` (``forces.wave_push_pipeline``), ``ws``
+(``waves.sample``), ``npc`` (``drivers.npc_update``), ``ig`` (``applier.integrate``), and the
+cheap tiers' ``ft`` (``lod.follow_targets``), ``st`` (``lod.single_target``) and ``fm``
+(``drivers.fallback_move``). On XLA:GPU a barrier ends the fusions at that point (XLA:CPU
+removes it before fusion). Session 9 asked whether the H100's largest physics kernel (a loop
+fusion over ``[N, 3]`` outputs, 1.07 ms per step at 10^6 boats in session 7) recomputes each
+boat's chain per output component; session 10 found ``pv`` 1.25× faster for the work unit at
+10^6 boats, and put that barrier in ``forces.compute_forces``. One fleet is built; every form is
+compiled and timed on it (median of REPS calls of STEPS steps), rows to
 ``ab_barriers_<variant>.jsonl``.
 """
 import contextlib
@@ -27,11 +31,16 @@ import jax.numpy as jnp  # noqa: E402
 import run as R  # noqa: E402
 from ab_sincos import previous_sincos32, sincos_form  # noqa: E402
 
-from wavejax import dynamics, fleet, forces  # noqa: E402
+from wavejax import applier as app  # noqa: E402
+from wavejax import drivers, dynamics, fleet, forces, lod, waves  # noqa: E402
 
-# form part -> (module, function) whose outputs get a barrier
+# form part -> (module, function) whose outputs get a barrier (pv has one in the library since
+# session 10: a second adds nothing)
 STAGES = {"pv": (forces, "_probe_vertical"), "cf": (forces, "compute_forces"),
-          "bd": (dynamics, "boat_dynamics"), "wp": (forces, "wave_push_pipeline")}
+          "bd": (dynamics, "boat_dynamics"), "wp": (forces, "wave_push_pipeline"),
+          "ws": (waves, "sample"), "npc": (drivers, "npc_update"), "ig": (app, "integrate"),
+          "ft": (lod, "follow_targets"), "st": (lod, "single_target"),
+          "fm": (drivers, "fallback_move")}
 
 
 @contextlib.contextmanager

@@ -17,6 +17,7 @@
 #   bash bench/gpu_suite.sh 12   # the sampler's sin/cos and exact-step A/Bs, the work unit and LOD
 #                                # at 1e6 timed, then the physics' fusion barriers A/B
 #   bash bench/gpu_suite.sh 13   # the work unit and LOD at 1e6 timed, then more barriers A/B
+#   bash bench/gpu_suite.sh 14   # barriers A/B in the LOD step, then more in the work unit
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -110,6 +111,11 @@ elif [ "$PART" = 13 ]; then
   group wu_1e6 $TR --variant work_unit --trace off
   group lod_1e6 $TR --variant lod --trace off
   group ab_barriers env OUT="$OUT" $PY bench/ab_barriers.py new new+bd new+wp new+cf
+elif [ "$PART" = 14 ]; then
+  # More barriers: the cheap tiers, drivers and sampler in the LOD step, then the work unit's.
+  group ab_barriers_lod env OUT="$OUT" VARIANT=lod $PY bench/ab_barriers.py new new+ft+st+fm \
+    new+npc new+ws
+  group ab_barriers_wu env OUT="$OUT" $PY bench/ab_barriers.py new new+ws new+npc new+ig
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30
