@@ -18,7 +18,6 @@ sampling, both forms, rounds alternating, on one fleet (rows ``bench: exact_step
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import os
 import sys
@@ -114,11 +113,7 @@ def time_steps(forms: dict, n: int, steps: int, rounds: int, repeats: int,
 
 
 def main(argv=None) -> list[dict]:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--points", type=int, default=1 << 18)
-    ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--repeats", type=int, default=9)
-    ap.add_argument("--no-record", action="store_true")
+    ap = ab_sincos.ab_parser(__doc__)
     ap.add_argument("--step", type=int, default=0, help="time the whole step at this many boats")
     ap.add_argument("--steps", type=int, default=20)
     a = ap.parse_args(argv)

@@ -125,12 +125,18 @@ def ab_rounds(forms: dict, modes: dict, lay, xz, t, rounds: int, repeats: int, b
     return rows, best
 
 
-def main(argv=None) -> list[dict]:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def ab_parser(doc: str) -> argparse.ArgumentParser:
+    """The A/B scripts' common options: points, rounds, repeats per round, no recording."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     ap.add_argument("--points", type=int, default=1 << 18)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--no-record", action="store_true")
+    return ap
+
+
+def main(argv=None) -> list[dict]:
+    ap = ab_parser(__doc__)
     ap.add_argument("--count", action="store_true", help="static instruction counts, no timing")
     a = ap.parse_args(argv)
     current = wm.sincos32
