@@ -716,7 +716,9 @@ def _newton_raw(c, q, iterations, radial):
         e = _eval(c, q, sx, sz, disp=True, deriv=True, curv=cheb, radial=radial)
         fx, fz = sx + e.dx - q.rx, sz + e.dz - q.rz
         if cheb:
-            # u = J⁻¹ F, then D''[u, u] = Σ w (d·u)² d from the tensor's components
+            # u = J⁻¹ F, then D''[u, u] = Σ w (d·u)² d from the tensor's components. J⁻¹ is
+            # formed once for both solves: two _solve2 calls made XLA:CPU split the pass into
+            # seven fusions, each with the layers' sin/cos.
             det = e.jxx * e.jzz - e.jxz * e.jxz
             inv = 1.0 / jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
             ixx, ixz, izz = e.jzz * inv, -e.jxz * inv, e.jxx * inv
@@ -737,6 +739,7 @@ def _newton_raw(c, q, iterations, radial):
 
     s = _fixed_point(c, q, _CHEBYSHEV_START_ROUNDS if cheb else _NEWTON_START_ROUNDS, radial)
     if cheb:
+        # Stored: fused into the steps, the start round made exact2 slower on the CPU.
         s = _keep(c, *s)
     if _concrete(c.k[0]) or iterations <= _NEWTON_UNROLL:
         # eager: a Python loop (a fori_loop would compile its body each call); under jit, a few
@@ -744,7 +747,7 @@ def _newton_raw(c, q, iterations, radial):
         for i in range(iterations):
             s = body(i, s)
         return s
-    return jax.lax.fori_loop(0, iterations, body, _keep(c, *s))
+    return jax.lax.fori_loop(0, iterations, body, s if cheb else _keep(c, *s))
 
 
 def _invert_exact(c, q, iterations, radial):
