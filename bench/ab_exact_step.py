@@ -3,8 +3,8 @@
     python bench/ab_exact_step.py [--points M] [--rounds R] [--repeats K] [--no-record]
     python bench/ab_exact_step.py --step N [--steps S] [--rounds R] [--repeats K]
 
-``newton2``: session 9's exact mode, 2 fixed-point rounds then Newton steps, kept here
-(:func:`previous_newton_raw`) only for this comparison and for ``bench/newton_start.py``.
+``newton2``: session 9's exact mode, 2 fixed-point rounds then Newton steps
+(``waves._newton_raw(..., chebyshev=False)``, the same code as session 9's).
 ``chebyshev1``: ``wavejax.waves``' directional path, 1 round then Chebyshev's third-order steps.
 For ``analytic/exact1``, ``analytic/exact2`` and the cheapest finite differences at the accuracy
 bar (``fd(δ=0.005)/iter5``, the same in both forms), each form is compiled with the layers as an
@@ -40,42 +40,21 @@ MODES = {
 }
 
 
-def previous_newton_raw(c, q, iterations, radial, start=2):
-    """Session 9's ``waves._newton_raw``: ``start`` fixed-point rounds, then Newton steps."""
-
-    def body(_, s):
-        sx, sz = s
-        e = waves._eval(c, q, sx, sz, disp=True, deriv=True, radial=radial)
-        ux, uz = waves._solve2(e.jxx, e.jxz, e.jxz, e.jzz, sx + e.dx - q.rx, sz + e.dz - q.rz)
-        ex, ez = sx - ux - q.rx, sz - uz - q.rz
-        n2 = ex * ex + ez * ez
-        lim = c.qa_sum * c.qa_sum
-        f = jnp.where(n2 > lim, c.qa_sum * waves._rsqrt(jnp.where(n2 > lim, n2, 1.0)), 1.0)
-        return waves._keep(c, q.rx + f * ex, q.rz + f * ez)
-
-    s = waves._fixed_point(c, q, start, radial)
-    if waves._concrete(c.k[0]) or iterations <= waves._NEWTON_UNROLL:
-        for i in range(iterations):
-            s = body(i, s)
-        return s
-    return jax.lax.fori_loop(0, iterations, body, waves._keep(c, *s))
-
-
 @contextlib.contextmanager
 def step_form(form: str, start: int | None = None):
     """The exact mode's directional path as ``form`` ("chebyshev" or "newton", session 9's) with
     ``start`` fixed-point rounds (default: the form's own, 1 or 2), restored on exit. The library
     reads both when a function is traced."""
-    saved = waves._CHEBYSHEV_START_ROUNDS, waves._newton_raw
+    saved = waves._CHEBYSHEV_START_ROUNDS, waves._NEWTON_START_ROUNDS, waves._newton_raw
     if form == "newton":
-        n = 2 if start is None else start
-        waves._newton_raw = lambda c, q, it, radial: previous_newton_raw(c, q, it, radial, n)
+        waves._NEWTON_START_ROUNDS = 2 if start is None else start
+        waves._newton_raw = lambda c, q, it, radial: saved[2](c, q, it, radial, chebyshev=False)
     elif start is not None:
         waves._CHEBYSHEV_START_ROUNDS = start
     try:
         yield
     finally:
-        waves._CHEBYSHEV_START_ROUNDS, waves._newton_raw = saved
+        waves._CHEBYSHEV_START_ROUNDS, waves._NEWTON_START_ROUNDS, waves._newton_raw = saved
 
 
 def time_steps(forms: dict, n: int, steps: int, rounds: int, repeats: int,

@@ -6,7 +6,7 @@ On a directional sea the exact mode takes ``waves._CHEBYSHEV_START_ROUNDS`` (1) 
 rounds, then Chebyshev steps (third order); where a radial layer is active,
 ``waves._NEWTON_START_ROUNDS`` (2), then Newton steps. This sweeps the directional start (2, 1
 and 0 rounds) for 1 and 2 steps, and, for comparison, session 9's form (Newton steps from 2, 1 or
-0 rounds, ``bench/ab_exact_step.previous_newton_raw``). It prints the height, normal and
+0 rounds, ``bench/ab_exact_step.step_form``). It prints the height, normal and
 ∂h/∂t errors of the float32 sampler (analytic normals, layers as an argument) against the
 float64 exact surface, on the points of ``bench/run.py --accuracy`` (r ≤ 300 m,
 t ∈ [0, 100] s, the work unit's sea, which is directional).

@@ -699,7 +699,7 @@ _CHEBYSHEV_START_ROUNDS = 1  # fixed-point rounds before the first step, directi
 _NEWTON_START_ROUNDS = 2  # the same where a radial layer is active
 
 
-def _newton_raw(c, q, iterations, radial):
+def _newton_raw(c, q, iterations, radial, chebyshev=None):
     """Fixed-point rounds, then ``iterations`` steps on ``F(s) = s + D(s) − r = 0``: up to
     ``_NEWTON_UNROLL`` unrolled, more in a ``fori_loop`` under ``jit`` (with every step unrolled,
     XLA's compile time exploded).
@@ -708,8 +708,9 @@ def _newton_raw(c, q, iterations, radial):
     ``s ← s − J⁻¹ (F + ½ D''[u, u])``. Its second derivative costs four more sums in the pass
     that already has the layers' sin/cos, so one round fewer before it reaches the accuracy of
     two rounds and a Newton step (``docs/waves.md``). Where a radial layer is active, ``d``
-    depends on ``s`` and the steps are Newton's, after 2 rounds."""
-    cheb = not radial
+    depends on ``s`` and the steps are Newton's, after 2 rounds. ``chebyshev=False`` takes
+    Newton's steps on the directional path too (session 9's form, for ``bench/``'s A/Bs)."""
+    cheb = not radial if chebyshev is None else (chebyshev and not radial)
 
     def body(_, s):
         sx, sz = s
