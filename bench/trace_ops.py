@@ -4,7 +4,8 @@
                               [--calls 2] [--top 25] [--device cpu|gpu] [--repeats R]
     python bench/trace_ops.py --from HLO.txt.gz TRACE.json.gz --steps 10 --calls 2
 
-(``--from``: the same tables from the files ``--save`` kept, read offline, nothing run.)
+(``--from``: the same tables from the files ``--save`` kept, read offline, nothing run; with
+``--bytes``, also each kernel's bytes and bandwidth, and the time by kind of kernel.)
 
 The fleet of ``bench/run.py``'s variant is built, a ``--steps`` rollout compiled, and
 ``--calls`` calls traced with ``jax.profiler`` (:func:`harness.trace_breakdown`). Printed: the
@@ -52,9 +53,13 @@ def main(argv=None) -> int:
                     help="folder to write the optimised HLO and the raw trace to (gzipped)")
     ap.add_argument("--from", dest="from_files", nargs=2, metavar=("HLO", "TRACE"), default=None,
                     help="print the tables of a saved HLO (.txt.gz) and trace (.json.gz) and exit")
+    ap.add_argument("--bytes", action="store_true",
+                    help="with --from: the bytes each kernel's operands and results hold (from "
+                         "the HLO: an upper bound on its memory traffic; in-place updates count "
+                         "their whole buffer), its bandwidth, and the time by kind of kernel")
     args = ap.parse_args(argv)
     if args.from_files:
-        return print_saved(*args.from_files, args.steps * args.calls, args.top)
+        return print_saved(*args.from_files, args.steps * args.calls, args.top, args.bytes)
     if args.trace == "off" and not args.repeats:
         ap.error("--trace off measures nothing without --repeats")
 
@@ -143,7 +148,8 @@ def tables(tb: dict, per_step: int, top: int) -> tuple[list[dict], list[dict]]:
     return scopes, ops
 
 
-def print_saved(hlo_path: str, trace_path: str, per_step: int, top: int) -> int:
+def print_saved(hlo_path: str, trace_path: str, per_step: int, top: int,
+                with_bytes: bool = False) -> int:
     """The tables of a saved HLO and trace (``per_step``: the steps the trace covers)."""
     import gzip
 
@@ -151,11 +157,95 @@ def print_saved(hlo_path: str, trace_path: str, per_step: int, top: int) -> int:
 
     opener = gzip.open if hlo_path.endswith(".gz") else open
     with opener(hlo_path, "rt") as fh:
-        tb = harness.breakdown_from(fh.read(), trace_path)
+        hlo = fh.read()
+    tb = harness.breakdown_from(hlo, trace_path)
     print(f"{tb['device_us'] / 1e3 / per_step:.3f} ms of events per step, "
           f"{tb['events'] / per_step:.0f} events per step ({per_step} steps traced)")
     tables(tb, per_step, top)
+    if with_bytes:
+        bytes_tables(hlo, tb, per_step, top)
     return 0
+
+
+_DTYPE_BYTES = {"f32": 4, "s32": 4, "u32": 4, "pred": 1, "s8": 1, "u8": 1, "f16": 2, "bf16": 2,
+                "f64": 8, "s64": 8, "u64": 8, "c64": 8}
+_ARRAY_RE = r"(" + "|".join(_DTYPE_BYTES) + r")\[([0-9,]*)\]"
+
+
+def _shape_bytes(text: str) -> int:
+    """Bytes of every array type written in ``text`` (a shape or a tuple of shapes)."""
+    import math
+    import re
+
+    return sum(_DTYPE_BYTES[m.group(1)] * math.prod(int(d) for d in m.group(2).split(",") if d)
+               for m in re.finditer(_ARRAY_RE, text))
+
+
+def kernel_bytes(hlo: str) -> dict[str, int]:
+    """Per instruction of ``hlo`` that launches work (a fusion, copy, scatter, gather or
+    custom call): the bytes of its operands and results."""
+    import re
+
+    shape_of = {}
+    inst = re.compile(r"^\s*(?:ROOT )?%([\w.\-]+) = (\([^()]*\)|\w+\[[0-9,]*\](?:\{[0-9,]*\})?) "
+                      r"([\w\-]+)\(([^)]*)\)", re.M)
+    rows = []
+    for m in inst.finditer(hlo):
+        shape_of[m.group(1)] = m.group(2)
+        if m.group(3) in ("fusion", "copy", "scatter", "gather", "custom-call", "transpose"):
+            rows.append(m)
+    out = {}
+    for m in rows:
+        ins = [a.strip().split(" ")[-1].lstrip("%") for a in m.group(4).split(",")]
+        out[m.group(1)] = _shape_bytes(m.group(2)) + sum(_shape_bytes(shape_of.get(a, ""))
+                                                         for a in ins)
+    return out
+
+
+def kernel_kind(op: str) -> str:
+    """A kernel's kind from its name: what its root does (XLA names fusions after it)."""
+    for kind in ("scatter", "gather", "dynamic_update_slice", "concatenate", "reduce",
+                 "transpose", "copy", "slice"):
+        if kind in op:
+            return kind
+    return "other"
+
+
+def bytes_tables(hlo: str, tb: dict, per_step: int, top: int) -> None:
+    """Print the ``top`` kernels with their bytes and bandwidth, then the time by kind."""
+    import collections
+
+    import harness
+
+    nbytes = kernel_bytes(hlo)
+    rows = []
+    for op, us in tb["ops"].most_common():
+        ms = us / 1e3 / per_step
+        launches = tb["op_counts"][op] / per_step
+        b = nbytes.get(op)
+        mb = None if b is None else b * launches / 1e6  # per step
+        rows.append({"op": op, "scope": tb["op_scope"].get(op, "other"), "ms_per_step": ms,
+                     "MB_per_step": mb, "launches_per_step": launches,
+                     "TB_per_s": None if not mb or not ms else mb / ms / 1e3})
+    harness.print_table(rows[:top], ["op", "scope", "ms_per_step", "MB_per_step", "TB_per_s"])
+    kinds = collections.defaultdict(lambda: [0.0, 0.0, 0])
+    for r in rows:
+        k = kinds[kernel_kind(r["op"])]
+        k[0] += r["ms_per_step"]
+        k[1] += r["MB_per_step"] or 0.0
+        k[2] += r["launches_per_step"]
+    by_kind = [{"kind": k, "ms_per_step": v[0], "MB_per_step": v[1], "launches_per_step": v[2]}
+               for k, v in sorted(kinds.items(), key=lambda kv: -kv[1][0])]
+    harness.print_table(by_kind, ["kind", "ms_per_step", "MB_per_step", "launches_per_step"])
+    total_mb = sum(r["MB_per_step"] or 0.0 for r in rows)
+    total_ms = sum(r["ms_per_step"] for r in rows)
+    print(f"all kernels: {total_ms:.3f} ms and at most {total_mb:.0f} MB per step "
+          f"({total_mb / total_ms / 1e3:.2f} TB/s)")
+    ms = sorted((r["ms_per_step"] for r in rows), reverse=True)
+    for lo, hi in ((0.05, None), (0.02, 0.05), (0.005, 0.02), (0.0, 0.005)):
+        sel = [m for m in ms if m >= lo and (hi is None or m < hi)]
+        band = f">= {1e3 * lo:.0f} us" if hi is None else f"{1e3 * lo:.0f}-{1e3 * hi:.0f} us"
+        print(f"kernels of {band}: {len(sel)}, {sum(sel):.3f} ms per step")
 
 
 def save_artifacts(compiled, trace_dir: str, out: Path, tag: str) -> None:
