@@ -9,16 +9,13 @@ outputs of ``pv`` (``forces._probe_vertical``, per probe), ``cf`` (``forces.comp
 ``bd`` (``dynamics.boat_dynamics``), ``wp`` (``forces.wave_push_pipeline``), ``ws``
 (``waves.sample``), ``npc`` (``drivers.npc_update``), ``ig`` (``applier.integrate``), and the
 cheap tiers' ``ft`` (``lod.follow_targets``), ``st`` (``lod.single_target``) and ``fm``
-(``drivers.fallback_move``). Three parts put back the code before session 11: ``jsum`` (the
-physics' sums over probes and ring slots as ``jnp.sum`` reductions, not ``math.sum_short``),
-``gxz`` (``math.xz`` as the gather of an index array ``[0, 2]``) and ``qlead`` (the finite
-differences' four queries stacked on a leading axis, not a trailing one). On XLA:GPU a barrier
-ends the fusions at that point (XLA:CPU removes it before fusion). Session 9 asked whether the
-H100's largest physics kernel (a loop fusion over ``[N, 3]`` outputs, 1.07 ms per step at 10^6
-boats in session 7) recomputes each boat's chain per output component; session 10 found ``pv``
-1.25× faster for the work unit at 10^6 boats, and put that barrier in
-``forces.compute_forces``. One fleet is built; every form is compiled and timed on it (median of
-REPS calls of STEPS steps), rows to ``ab_barriers_<variant>.jsonl``.
+(``drivers.fallback_move``). On XLA:GPU a barrier ends the fusions at that point (XLA:CPU
+removes it before fusion). Session 9 asked whether the H100's largest physics kernel (a loop
+fusion over ``[N, 3]`` outputs, 1.07 ms per step at 10^6 boats in session 7) recomputes each
+boat's chain per output component; session 10 found ``pv`` 1.25× faster for the work unit at
+10^6 boats, and put that barrier in ``forces.compute_forces``. One fleet is built; every form is
+compiled and timed on it (median of REPS calls of STEPS steps), rows to
+``ab_barriers_<variant>.jsonl``.
 """
 import contextlib
 import json
@@ -36,7 +33,6 @@ from ab_sincos import previous_sincos32, sincos_form  # noqa: E402
 
 from wavejax import applier as app  # noqa: E402
 from wavejax import drivers, dynamics, fleet, forces, lod, waves  # noqa: E402
-from wavejax import math as wm  # noqa: E402
 
 # form part -> (module, function) whose outputs get a barrier (pv has one in the library since
 # session 10: a second adds nothing)
@@ -51,7 +47,6 @@ STAGES = {"pv": (forces, "_probe_vertical"), "cf": (forces, "compute_forces"),
 def form_applied(parts: set[str]):
     """The library traced with ``parts``' barriers (and ``oldsc``'s sin/cos) inside."""
     saved = {k: getattr(mod, name) for k, (mod, name) in STAGES.items()}
-    sum_short, xz, stack_queries = wm.sum_short, wm.xz, waves._stack_queries
 
     def barrier_after(fn):
         return lambda *a, **k: jax.lax.optimization_barrier(fn(*a, **k))
@@ -60,19 +55,11 @@ def form_applied(parts: set[str]):
         for k in parts & STAGES.keys():
             mod, name = STAGES[k]
             setattr(mod, name, barrier_after(saved[k]))
-        if "jsum" in parts:
-            wm.sum_short = lambda x, axis=0: jnp.sum(x, axis=axis)
-        if "gxz" in parts:
-            wm.xz = lambda v: v[..., jnp.asarray([0, 2])]
-        if "qlead" in parts:
-            waves._stack_queries = lambda pts, ts: (jnp.stack(pts), jnp.stack(ts),
-                                                    lambda hs, k: hs[k])
         with sincos_form(previous_sincos32) if "oldsc" in parts else contextlib.nullcontext():
             yield
     finally:
         for k, (mod, name) in STAGES.items():
             setattr(mod, name, saved[k])
-        wm.sum_short, wm.xz, waves._stack_queries = sum_short, xz, stack_queries
 
 
 def main() -> list[dict]:

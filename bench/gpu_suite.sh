@@ -18,7 +18,6 @@
 #                                # at 1e6 timed, then the physics' fusion barriers A/B
 #   bash bench/gpu_suite.sh 13   # the work unit and LOD at 1e6 timed, then more barriers A/B
 #   bash bench/gpu_suite.sh 14   # barriers A/B in the LOD step, then more in the work unit
-#   bash bench/gpu_suite.sh 15   # session 11's short sums, xz slices, FD query axis A/B, WU and LOD
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -117,13 +116,6 @@ elif [ "$PART" = 14 ]; then
   group ab_barriers_lod env OUT="$OUT" VARIANT=lod $PY bench/ab_barriers.py new new+ft+st+fm \
     new+npc new+ws
   group ab_barriers_wu env OUT="$OUT" $PY bench/ab_barriers.py new new+ws new+npc new+ig
-elif [ "$PART" = 15 ]; then
-  # Session 11: the probes' and the ring's sums as adds (math.sum_short) and (x, z) as a strided
-  # slice (math.xz), against the jnp.sum reductions and the [0, 2] gather they replaced.
-  # The finite differences' queries on a trailing axis (qlead: the leading one) too.
-  group ab_short_wu env OUT="$OUT" $PY bench/ab_barriers.py new new+jsum+gxz+qlead new+jsum \
-    new+gxz new+qlead
-  group ab_short_lod env OUT="$OUT" VARIANT=lod $PY bench/ab_barriers.py new new+jsum+gxz+qlead
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30

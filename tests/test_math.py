@@ -152,24 +152,3 @@ def test_twist_yaw_rebuilds_the_rotation(x64):
     tilted = wm.quat_mul(wm.quat_from_axis_angle(jnp.asarray([1.0, 0, 1.0]) / np.sqrt(2),
                                                  np.radians(20.0)), wm.quat_from_yaw(0.0))
     assert abs(float(wm.twist_yaw(tilted))) < 1e-12 < abs(float(wm.yaw_of(tilted)))
-
-
-def test_sum_short_and_xz_match_numpy(x64, rng):
-    # sum_short is jnp.sum over a short axis as a tree of adds: the same sum (float64 here, so
-    # the order of the adds is below the tolerance), any axis, lengths 1, odd and even, and past
-    # 16 the plain reduction; vmapped it sums the same per-boat axis.
-    for shape, axis in [((1, 3), 0), ((5, 3), 0), ((8, 3), 0), ((4, 7, 3), 1), ((3, 2, 9), -1),
-                        ((17, 2), 0), ((16,), 0)]:
-        x = rng.normal(size=shape)
-        got = np.asarray(wm.sum_short(jnp.asarray(x), axis))
-        np.testing.assert_allclose(got, x.sum(axis=axis), rtol=1e-13, atol=1e-13)
-        assert got.shape == x.sum(axis=axis).shape
-    x = rng.normal(size=(6, 8, 3))
-    got = np.asarray(jax.vmap(wm.sum_short)(jnp.asarray(x)))
-    np.testing.assert_allclose(got, x.sum(axis=1), rtol=1e-13, atol=1e-13)
-    v = rng.normal(size=(5, 4, 3))
-    np.testing.assert_array_equal(np.asarray(wm.xz(jnp.asarray(v))), v[..., [0, 2]])
-    # the gradients are the sum's and the slice's
-    g = jax.grad(lambda a: jnp.sum(wm.sum_short(a) ** 2))(jnp.asarray(x[0]))
-    np.testing.assert_allclose(np.asarray(g), np.broadcast_to(2 * x[0].sum(0), x[0].shape),
-                               rtol=1e-13)

@@ -347,7 +347,7 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
     with jax.named_scope("drivers"):
         chase = state.chase
         if config.navigation and chase is not None:
-            targets = wm.xz(body.position[params.chase_boats])
+            targets = body.position[params.chase_boats][:, jnp.asarray([0, 2])]
             chase = navigation.update_chase_fields(
                 params.nav_grid, chase, targets, stats.npc.chase_refresh_interval
                 if s_axis is None else stats.npc.chase_refresh_interval[0], dt)
@@ -470,8 +470,8 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
             xz_new, yaw_new = jax.vmap(drivers.fallback_move, in_axes=(s_axis, 0, 0, None, 0))(
                 stats.npc, body, steer_xz, dt, yaw_now)
             # Non-NPC boats in a cheap tier coast with their horizontal velocity.
-            xz_now = wm.xz(body.position)
-            coast = xz_now + wm.xz(body.velocity) * dt
+            xz_now = body.position[:, jnp.asarray([0, 2])]
+            coast = xz_now + body.velocity[:, jnp.asarray([0, 2])] * dt
             # Idle and anchored NPCs feed zero input (SPEC §9): their fallback move stands still.
             still = (npc_state.state == drivers.IDLE) | (npc_state.state == drivers.ANCHOR)
             moving = is_npc & ~still
@@ -573,11 +573,11 @@ def _triangle_targets(config: FleetConfig, position, yaw, layers, l_axis, t, tri
     minor axis, where XLA:CPU vectorises (a ``[B, 3]`` batch ran 10× slower per query here)."""
     pts = jax.vmap(lod.triangle_world_points, in_axes=(0, 0, s_axis))(position, yaw, tri)
     if l_axis is None:
-        xz = jnp.swapaxes(wm.xz(pts), 0, 1)  # [3, B, 2]
+        xz = jnp.swapaxes(pts[..., jnp.asarray([0, 2])], 0, 1)  # [3, B, 2]
         h = waves.height(layers, xz, t, config.sampling).T  # [B, 3]
     else:
         h = jax.vmap(waves.height, in_axes=(l_axis, 0, None, None))(
-            layers, wm.xz(pts), t, config.sampling)
+            layers, pts[..., jnp.asarray([0, 2])], t, config.sampling)
     return jax.vmap(lod.triangle_plane)(position, pts, h)
 
 

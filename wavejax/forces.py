@@ -450,8 +450,8 @@ def wave_push_pipeline(
     age = jnp.mod(idx - slots, R)
     sel = (age < n)[:, None]
     nf = n.astype(dtype)
-    sm_f = wm.sum_short(jnp.where(sel, buf_f, 0.0)) / nf
-    sm_t = wm.sum_short(jnp.where(sel, buf_t, 0.0)) / nf
+    sm_f = jnp.sum(jnp.where(sel, buf_f, 0.0), axis=0) / nf
+    sm_t = jnp.sum(jnp.where(sel, buf_t, 0.0), axis=0) / nf
     sm_f = jnp.where(n == 1, raw_force, sm_f)  # exact pass-through without smoothing
     sm_t = jnp.where(n == 1, raw_torque, sm_t)
     # b. clamping
@@ -584,8 +584,8 @@ def compute_forces(
 
     with jax.named_scope("probe_sampling"):
         w_all = body.position + wm.rotate(q, pos)
-        xz = wm.xz(w_all)
-        com_xz = wm.xz(com)
+        xz = w_all[:, jnp.asarray([0, 2])]
+        com_xz = com[jnp.asarray([0, 2])]
         n_p = pos.shape[0]
         com_sample = None
         if features.per_probe_push:
@@ -611,9 +611,9 @@ def compute_forces(
             hull, fp, m_scale, dt, com, body, w_all, weight, heights
         ))
         f_probe = jnp.stack([jnp.zeros_like(fy), fy, jnp.zeros_like(fy)], axis=-1)
-        force = force + wm.sum_short(f_probe)
-        torque = torque + wm.sum_short(jnp.cross(r, f_probe))
-        sub_ratio = wm.sum_short(jnp.where(submerged, weight, 0.0))
+        force = force + jnp.sum(f_probe, axis=0)
+        torque = torque + jnp.sum(jnp.cross(r, f_probe), axis=0)
+        sub_ratio = jnp.sum(jnp.where(submerged, weight, 0.0))
         any_sub = jnp.any(submerged)
 
     with jax.named_scope("wave_push"):
@@ -622,9 +622,9 @@ def compute_forces(
         if features.per_probe_push:
             pp = _raw_push(fp, m_scale, p_normal, p_vw, uy)
             pp = pp * jnp.where(submerged, weight, 0.0)[:, None]
-            pp_t = wm.sum_short(jnp.cross(r, pp))
+            pp_t = jnp.sum(jnp.cross(r, pp), axis=0)
             on = fp.wave_push_mode == PER_PROBE
-            raw_f = jnp.where(on, wm.sum_short(pp), raw_f)
+            raw_f = jnp.where(on, jnp.sum(pp, axis=0), raw_f)
             raw_t = jnp.where(on, pp_t, raw_t)
         if com_sample is not None:
             cp = _raw_push(fp, m_scale, com_sample[0], com_sample[1], v[1])
@@ -651,7 +651,7 @@ def compute_forces(
         torque = torque + _angular_drag(fp, q, omega) * drag_scale
 
     with jax.named_scope("wind"):
-        immersion = wm.sum_short(weight * ratio)
+        immersion = jnp.sum(weight * ratio)
         force = force + _wind(fp, wind, v, immersion)
 
     with jax.named_scope("pending"):

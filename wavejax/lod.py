@@ -105,7 +105,7 @@ def single_target(params: LODParams, position: Array, layers: waves.Layers, t: A
     ``bob_amplitude · sin(2π bob_frequency t + bob_phase)``; its target swing is the identity.
     One height query."""
     position = jnp.asarray(position)
-    h = waves.height(layers, wm.xz(position), t, cfg)
+    h = waves.height(layers, position[jnp.asarray([0, 2])], t, cfg)
     bob = params.bob_amplitude * jnp.sin(2.0 * jnp.pi * params.bob_frequency * t + params.bob_phase)
     return (h + bob).astype(position.dtype)
 
@@ -143,7 +143,7 @@ def triangle_target(position: Array, yaw: Array, layers: waves.Layers, t: Array,
     the plane's height above the origin's (x, z) and the target swing the shortest-arc rotation
     from +Y to the plane's upward normal. Three height queries."""
     pts = triangle_world_points(position, yaw, triangle_points)
-    h = waves.height(layers, wm.xz(pts), t, cfg)  # [3]
+    h = waves.height(layers, pts[:, jnp.asarray([0, 2])], t, cfg)  # [3]
     return triangle_plane(position, pts, h)
 
 

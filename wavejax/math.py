@@ -34,23 +34,6 @@ def _sumsq(x: Array, axis: int = -1, keepdims: bool = False) -> Array:
     return jnp.sum(x * x, axis=axis, keepdims=keepdims)
 
 
-def sum_short(x: Array, axis: int = 0) -> Array:
-    """``jnp.sum(x, axis)`` for a short static axis (probes, ring slots: ≤ 16), as a pairwise
-    tree of adds of its slices. Vmapped over a fleet, a ``jnp.sum`` over such an axis is a
-    reduction of a middle axis: on an H100 XLA's reduction kernels for the probes' and the wave
-    push ring's sums ran at a third of the card's bandwidth (docs/benchmarks.md, session 11);
-    the adds fuse into elementwise loops."""
-    ax = axis % x.ndim
-    n = x.shape[ax]
-    if n > 16 or n == 0:
-        return jnp.sum(x, axis=ax)
-    parts = [jax.lax.index_in_dim(x, i, ax, keepdims=False) for i in range(n)]
-    while len(parts) > 1:
-        parts = [parts[i] + parts[i + 1] if i + 1 < len(parts) else parts[i]
-                 for i in range(0, len(parts), 2)]
-    return parts[0]
-
-
 def safe_norm(x: Array, axis: int = -1, keepdims: bool = False, eps: float = 0.0) -> Array:
     """Euclidean norm along ``axis``, elementwise-safe: gradient 0 (not NaN) at the zero vector."""
     s = _sumsq(x, axis=axis, keepdims=keepdims)
@@ -376,12 +359,6 @@ def right(q: Array) -> Array:
 
 def up(q: Array) -> Array:
     return rotate(q, jnp.broadcast_to(jnp.asarray(UP, q.dtype), q.shape[:-1] + (3,)))
-
-
-def xz(v: Array) -> Array:
-    """The horizontal components ``(x, z)`` of ``[..., 3]`` vectors, as a strided slice (an index
-    array ``[0, 2]`` is a gather, which XLA:GPU ran as a kernel of its own)."""
-    return v[..., ::2]
 
 
 def flatten_y(v: Array) -> Array:

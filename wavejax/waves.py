@@ -949,27 +949,18 @@ def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, ne
     if need_velocity:
         pts.append(xz)
         ts.append(t - jnp.asarray(dt, xz.dtype))
-    p, tq, query = _stack_queries(pts, ts)
-    hs = _keep(c, _height(c, p, tq, cfg, min_wavelength, radial))
-    h0, n, vv = query(hs, 0), None, None
+    hs = _height(c, jnp.stack(pts), jnp.stack(ts), cfg, min_wavelength, radial)
+    hs = _keep(c, hs)
+    h0, n, vv = hs[0], None, None
     if need_normal:
         # Divide by the offsets as float arithmetic represents them: far out in float32
         # xz + δ − xz is not δ.
         ddx = pts[1][..., 0] - xz[..., 0]
         ddz = pts[2][..., 1] - xz[..., 1]
-        n = _unit_normal((query(hs, 1) - h0) / ddx, (query(hs, 2) - h0) / ddz)
+        n = _unit_normal((hs[1] - h0) / ddx, (hs[2] - h0) / ddz)
     if need_velocity:
-        vv = (h0 - query(hs, -1)) / (t - ts[-1])
+        vv = (h0 - hs[-1]) / (t - ts[-1])
     return h0, n, vv
-
-
-def _stack_queries(pts: list[Array], ts: list[Array]):
-    """The finite differences' queries as one batch: ``(points [..., Q, 2], times [..., Q],
-    query(hs, k))``. On a trailing axis, so that under a fleet ``vmap`` the boats stay the
-    leading axis of the stored heights: stacked in front, the heights were stored ``[Q, N, P]``
-    and transposed to ``[N, Q, P]``, one more pass over them per step on the GPU."""
-    return (jnp.stack(pts, axis=-2), jnp.stack(ts, axis=-1),
-            lambda hs, k: hs[..., k])
 
 
 def normal(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig = SamplingConfig(),
