@@ -531,7 +531,9 @@ def measure_sampling(mode_row: dict, n: int, steps: int, repeats: int) -> dict:
 # ----------------------------------------------------------------------------- plot
 
 
-def plot(results_dir: Path, out_dir: Path) -> list[Path]:
+def plot(results_dir: Path, out_dir: Path, since: str = "") -> list[Path]:
+    """``boat_steps_<device>.png`` per ``run_<device>.jsonl``, from its rows timestamped ``since``
+    or later (ISO text; the last row per series and N wins)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -541,6 +543,7 @@ def plot(results_dir: Path, out_dir: Path) -> list[Path]:
     written = []
     for f in sorted(results_dir.glob("run_*.jsonl")):
         rows = [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
+        rows = [r for r in rows if str(r.get("timestamp", "")) >= since]
         if not rows:
             continue
         device = f.stem[len("run_"):]
@@ -555,13 +558,19 @@ def plot(results_dir: Path, out_dir: Path) -> list[Path]:
                 key = f"{r['peer']} peer"
             else:
                 continue
-            kinds.add(r.get("device_kind", ""))
+            kind = r.get("device_kind", "")
+            if device != "cpu" and kind:
+                key += f" ({kind})"  # cards differ: one series per card, never mixed
+            kinds.add(kind)
             if r.get("loadavg"):
                 loads.append(r["loadavg"][0])
             series.setdefault(key, {})[int(r["n"])] = (  # last wins
                 float(r["boat_steps_per_s"]), float(r.get("boat_steps_per_cpu_s") or "nan"))
-        fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
-        whats = ("wall clock", "per CPU-second (all threads)")
+        # On a GPU the host's CPU time mostly waits on the device: only the wall-clock panel.
+        whats = ("wall clock", "per CPU-second (all threads)")[:1 if device != "cpu" else 2]
+        fig, axes = plt.subplots(1, len(whats), figsize=(6 * len(whats), 4.8), sharey=True,
+                                 squeeze=False)
+        axes = axes[0]
         for j, (ax, what) in enumerate(zip(axes, whats, strict=True)):
             for key, pts in sorted(series.items()):
                 ns = sorted(pts)
@@ -573,7 +582,7 @@ def plot(results_dir: Path, out_dir: Path) -> list[Path]:
             ax.set_title(f"boat-steps/s, {what}")
             ax.grid(True, which="both", alpha=0.3)
         axes[0].set_ylabel("boat-steps per second")
-        axes[1].legend(fontsize=8)
+        axes[-1].legend(fontsize=8)
         load = f", load average {min(loads):.1f}-{max(loads):.1f}" if loads else ""
         fig.suptitle(f"{device}: {', '.join(sorted(k for k in kinds if k))}{load}")
         fig.tight_layout()
@@ -612,6 +621,8 @@ def main(argv=None) -> int:
                     help="only these sweep modes (names as printed, e.g. analytic/iter4)")
     ap.add_argument("--plot", action="store_true",
                     help="draw docs/img/boat_steps_<device>.png from bench/results/run_*.jsonl")
+    ap.add_argument("--plot-since", default="",
+                    help="plot only the rows timestamped at or after this (e.g. 2026-12-23T16)")
     ap.add_argument("--no-run", action="store_true", help="skip the fleet timings")
     ap.add_argument("--tag", default="", help="suffix of the results file name")
     ap.add_argument("--isolate", choices=("auto", "on", "off"), default="auto",
@@ -621,7 +632,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     if args.plot and args.no_run and not args.accuracy:
-        for p in plot(HERE / "results", ROOT / "docs" / "img"):
+        for p in plot(HERE / "results", ROOT / "docs" / "img", args.plot_since):
             print("wrote", p)
         return 0
 
@@ -693,7 +704,7 @@ def main(argv=None) -> int:
     if args.accuracy:
         run_accuracy(args, device)
     if args.plot:
-        for p in plot(HERE / "results", ROOT / "docs" / "img"):
+        for p in plot(HERE / "results", ROOT / "docs" / "img", args.plot_since):
             print("wrote", p)
     return 0
 

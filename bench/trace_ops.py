@@ -5,7 +5,8 @@
     python bench/trace_ops.py --from HLO.txt.gz TRACE.json.gz --steps 10 --calls 2
 
 (``--from``: the same tables from the files ``--save`` kept, read offline, nothing run; with
-``--bytes``, also each kernel's bytes and bandwidth, and the time by kind of kernel.)
+``--bytes``, also each kernel's bytes and bandwidth, its fused arithmetic, and the time by
+kind of kernel.)
 
 The fleet of ``bench/run.py``'s variant is built, a ``--steps`` rollout compiled, and
 ``--calls`` calls traced with ``jax.profiler`` (:func:`harness.trace_breakdown`). Printed: the
@@ -202,6 +203,32 @@ def kernel_bytes(hlo: str) -> dict[str, int]:
     return out
 
 
+_ARITHMETIC = ("add", "subtract", "multiply", "divide", "round-nearest-even", "round-nearest-afz",
+               "floor", "ceil", "sqrt", "rsqrt", "exponential", "log", "sine", "cosine", "tanh",
+               "abs", "negate", "maximum", "minimum", "select", "compare", "and", "or", "xor",
+               "not", "shift-left", "shift-right-logical", "convert", "atan2", "power")
+
+
+def fusion_arithmetic(hlo: str) -> dict[str, tuple[int, int]]:
+    """Per fusion of ``hlo``: ``(arithmetic instructions in its fused computation, elements of
+    its largest output)``. For an elementwise fusion the product is its instruction count per
+    launch (an estimate: XLA:GPU may contract a multiply and an add into one FMA)."""
+    import math
+    import re
+
+    body_ops = {}
+    for m in re.finditer(r"\n%([\w.\-]+) \([^\n]*\{\n(.*?)\n\}", hlo, re.S):
+        body_ops[m.group(1)] = sum(
+            1 for op in re.findall(r"= \S+ ([\w\-]+)\(", m.group(2)) if op in _ARITHMETIC)
+    out = {}
+    for m in re.finditer(r"%([\w.\-]+) = (\([^()]*\)|\w+\[[0-9,]*\]\S*) fusion\([^\n]*?"
+                         r"calls=%([\w.\-]+)", hlo):
+        dims = [math.prod(int(d) for d in g.split(",") if d)
+                for g in re.findall(r"\[([0-9,]*)\]", m.group(2))]
+        out[m.group(1)] = (body_ops.get(m.group(3), 0), max(dims, default=0))
+    return out
+
+
 def kernel_kind(op: str) -> str:
     """A kernel's kind from its name: what its root does (XLA names fusions after it)."""
     for kind in ("scatter", "gather", "dynamic_update_slice", "concatenate", "reduce",
@@ -218,16 +245,22 @@ def bytes_tables(hlo: str, tb: dict, per_step: int, top: int) -> None:
     import harness
 
     nbytes = kernel_bytes(hlo)
+    arith = fusion_arithmetic(hlo)
     rows = []
     for op, us in tb["ops"].most_common():
         ms = us / 1e3 / per_step
         launches = tb["op_counts"][op] / per_step
         b = nbytes.get(op)
         mb = None if b is None else b * launches / 1e6  # per step
+        n_ops, elems = arith.get(op, (0, 0))
         rows.append({"op": op, "scope": tb["op_scope"].get(op, "other"), "ms_per_step": ms,
                      "MB_per_step": mb, "launches_per_step": launches,
-                     "TB_per_s": None if not mb or not ms else mb / ms / 1e3})
-    harness.print_table(rows[:top], ["op", "scope", "ms_per_step", "MB_per_step", "TB_per_s"])
+                     "TB_per_s": None if not mb or not ms else mb / ms / 1e3,
+                     "ops_per_elem": n_ops or None,
+                     "Tops_per_s": (n_ops * elems * launches / (ms * 1e-3) / 1e12
+                                    if n_ops and ms else None)})
+    harness.print_table(rows[:top], ["op", "scope", "ms_per_step", "MB_per_step", "TB_per_s",
+                                     "ops_per_elem", "Tops_per_s"])
     kinds = collections.defaultdict(lambda: [0.0, 0.0, 0])
     for r in rows:
         k = kinds[kernel_kind(r["op"])]

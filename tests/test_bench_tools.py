@@ -1,0 +1,84 @@
+"""The benchmark tools' bookkeeping (issue 8): the HLO byte and arithmetic counts of
+``bench/trace_ops.py --bytes`` and the per-card series of ``bench/run.py --plot``."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+BENCH = os.path.join(os.path.dirname(__file__), "..", "bench")
+if BENCH not in sys.path:
+    sys.path.insert(0, BENCH)
+
+import run as bench_run  # noqa: E402
+import trace_ops  # noqa: E402
+
+# A hand-written optimised-HLO fragment: one two-output loop fusion (3 arithmetic instructions
+# per element, largest output 1000 x 8 f32) and one copy.
+HLO = """
+%fused_add (param_0: f32[1000,8], param_1: f32[8]) -> (f32[1000,8], pred[1000]) {
+  %param_0 = f32[1000,8]{1,0} parameter(0)
+  %param_1 = f32[8]{0} parameter(1)
+  %broadcast.1 = f32[1000,8]{1,0} broadcast(%param_1), dimensions={1}
+  %multiply.1 = f32[1000,8]{1,0} multiply(%param_0, %broadcast.1)
+  %add.1 = f32[1000,8]{1,0} add(%multiply.1, %param_0)
+  %slice.1 = f32[1000,1]{1,0} slice(%add.1), slice={[0:1000], [0:1]}
+  %bitcast.1 = f32[1000]{0} bitcast(%slice.1)
+  %constant.1 = f32[] constant(0)
+  %broadcast.2 = f32[1000]{0} broadcast(%constant.1), dimensions={}
+  %compare.1 = pred[1000]{0} compare(%bitcast.1, %broadcast.2), direction=GT
+  ROOT %tuple.1 = (f32[1000,8]{1,0}, pred[1000]{0}) tuple(%add.1, %compare.1)
+}
+
+ENTRY %main (p0: f32[1000,8], p1: f32[8]) -> f32[1000,8] {
+  %p0 = f32[1000,8]{1,0} parameter(0)
+  %p1 = f32[8]{0} parameter(1)
+  %loop_add_fusion = (f32[1000,8]{1,0}, pred[1000]{0}) fusion(%p0, %p1), kind=kLoop, calls=%fused_add
+  %get-tuple-element.1 = f32[1000,8]{1,0} get-tuple-element(%loop_add_fusion), index=0
+  ROOT %copy.1 = f32[1000,8]{0,1} copy(%get-tuple-element.1)
+}
+"""
+
+
+def test_kernel_bytes_and_arithmetic_from_hlo():
+    nb = trace_ops.kernel_bytes(HLO)
+    # fusion: outputs 32,000 + 1,000 B, operands 32,000 + 32 B; copy: 32,000 out, 32,000 in
+    assert nb["loop_add_fusion"] == 32_000 + 1_000 + 32_000 + 32
+    assert nb["copy.1"] == 64_000
+    ar = trace_ops.fusion_arithmetic(HLO)
+    assert ar["loop_add_fusion"] == (3, 8_000)  # multiply, add, compare; the [1000, 8] output
+    assert [trace_ops.kernel_kind(k) for k in ("input_reduce_fusion.1", "copy.3",
+                                              "loop_add_fusion", "wrapped_gather")] == [
+        "reduce", "copy", "other", "gather"]
+
+
+def test_plot_draws_one_series_per_card_and_honours_since(tmp_path, monkeypatch):
+    rows = [
+        {"bench": "fleet", "variant": "work_unit", "n": 10**6, "boat_steps_per_s": 2.2e8,
+         "device_kind": "NVIDIA H100 80GB HBM3", "timestamp": "2026-12-23T16:22:47"},
+        {"bench": "fleet", "variant": "work_unit", "n": 10**6, "boat_steps_per_s": 2.5e8,
+         "device_kind": "NVIDIA H200", "timestamp": "2026-12-23T16:16:00"},
+        {"bench": "fleet", "variant": "work_unit", "n": 10**6, "boat_steps_per_s": 1.5e8,
+         "device_kind": "NVIDIA H100 80GB HBM3", "timestamp": "2026-12-14T05:27:07"},
+    ]
+    res = tmp_path / "results"
+    res.mkdir()
+    (res / "run_gpu.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    drawn = {}
+    import matplotlib.axes
+
+    real_plot = matplotlib.axes.Axes.plot
+
+    def spy(self, x, y, *a, label=None, **k):
+        drawn[label] = list(y)
+        return real_plot(self, x, y, *a, label=label, **k)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
+    paths = bench_run.plot(res, tmp_path / "img", since="2026-12-23")
+    assert [p.name for p in paths] == ["boat_steps_gpu.png"]
+    assert drawn == {"wavejax work_unit (NVIDIA H100 80GB HBM3)": [2.2e8],
+                     "wavejax work_unit (NVIDIA H200)": [2.5e8]}
+    drawn.clear()
+    bench_run.plot(res, tmp_path / "img")  # every row: the last per card and N wins
+    assert drawn["wavejax work_unit (NVIDIA H100 80GB HBM3)"] == [1.5e8]
