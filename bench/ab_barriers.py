@@ -9,8 +9,7 @@ outputs of ``pv`` (``forces._probe_vertical``, per probe), ``cf`` (``forces.comp
 ``bd`` (``dynamics.boat_dynamics``), ``wp`` (``forces.wave_push_pipeline``), ``ws``
 (``waves.sample``), ``npc`` (``drivers.npc_update``), ``ig`` (``applier.integrate``), and the
 cheap tiers' ``ft`` (``lod.follow_targets``), ``st`` (``lod.single_target``) and ``fm``
-(``drivers.fallback_move``); ``noanc`` (the probes sampled without session 11's anchor at the
-centre of mass, each point in its own tile). On XLA:GPU a barrier ends the fusions at that point (XLA:CPU
+(``drivers.fallback_move``). On XLA:GPU a barrier ends the fusions at that point (XLA:CPU
 removes it before fusion). Session 9 asked whether the H100's largest physics kernel (a loop
 fusion over ``[N, 3]`` outputs, 1.07 ms per step at 10^6 boats in session 7) recomputes each
 boat's chain per output component; session 10 found ``pv`` 1.25× faster for the work unit at
@@ -48,7 +47,6 @@ STAGES = {"pv": (forces, "_probe_vertical"), "cf": (forces, "compute_forces"),
 def form_applied(parts: set[str]):
     """The library traced with ``parts``' barriers (and ``oldsc``'s sin/cos) inside."""
     saved = {k: getattr(mod, name) for k, (mod, name) in STAGES.items()}
-    sample = waves.sample
 
     def barrier_after(fn):
         return lambda *a, **k: jax.lax.optimization_barrier(fn(*a, **k))
@@ -57,15 +55,11 @@ def form_applied(parts: set[str]):
         for k in parts & STAGES.keys():
             mod, name = STAGES[k]
             setattr(mod, name, barrier_after(saved[k]))
-        if "noanc" in parts:
-            base = waves.sample
-            waves.sample = lambda *a, anchor=None, **k: base(*a, **k)
         with sincos_form(previous_sincos32) if "oldsc" in parts else contextlib.nullcontext():
             yield
     finally:
         for k, (mod, name) in STAGES.items():
             setattr(mod, name, saved[k])
-        waves.sample = sample
 
 
 def main() -> list[dict]:

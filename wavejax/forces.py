@@ -591,9 +591,7 @@ def compute_forces(
         if features.per_probe_push:
             # one batched query: the probes, plus the centre of mass when its push is needed
             pts = jnp.concatenate([xz, com_xz[None]]) if features.center_of_mass_push else xz
-            # anchored at the centre of mass: the layers' tile phases once per boat, not per
-            # probe and query
-            s = waves.sample(layers, pts, t, cfg, dt, mw, anchor=com_xz)
+            s = waves.sample(layers, pts, t, cfg, dt, mw)
             heights, p_normal, p_vw = s.height[:n_p], s.normal[:n_p], s.vertical_velocity[:n_p]
             if features.center_of_mass_push:
                 com_sample = (s.normal[n_p], s.vertical_velocity[n_p])

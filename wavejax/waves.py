@@ -525,19 +525,15 @@ def _split_offset(off: Array, vel: Array, nt: Array, rt: Array):
     return m0 + mb, rest
 
 
-def _prepare(c: _Consts, p: Array, t: Array, world: bool, min_wavelength, radial: bool,
-             anchor: Array | None = None) -> _Query:
-    """Split a query: a world point ``xz`` when ``world``, else a profile-frame rest point. With
-    an ``anchor`` (a point ``[..., 2]`` that broadcasts against ``p``), every point takes the
-    anchor's tile, so the tile phases are computed per anchor rather than per point."""
+def _prepare(c: _Consts, p: Array, t: Array, world: bool, min_wavelength, radial: bool) -> _Query:
+    """Split a query: a world point ``xz`` when ``world``, else a profile-frame rest point."""
     dtype = c.offset.dtype
     p = jnp.asarray(p, dtype)
     t = jnp.asarray(t, dtype)
     nt = jnp.round(t / TIME_TILE)
     rt = t - nt * TIME_TILE
     px, pz = p[..., 0], p[..., 1]
-    a = p if anchor is None else jnp.asarray(anchor, dtype)
-    nx, nz = jnp.round(a[..., 0] / TILE), jnp.round(a[..., 1] / TILE)
+    nx, nz = jnp.round(px / TILE), jnp.round(pz / TILE)
     rx, rz = px - nx * TILE, pz - nz * TILE
     if world:
         mx, ox = _split_offset(c.offset[0], c.offset_velocity[0], nt, rt)
@@ -860,15 +856,15 @@ def height(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig = SamplingCo
     return _dispatch(layers, lambda c, radial: _height(c, xz, t, cfg, min_wavelength, radial))
 
 
-def _height(c, xz, t, cfg, min_wavelength, radial, anchor=None):
-    q = _prepare(c, xz, t, True, min_wavelength, radial, anchor)
+def _height(c, xz, t, cfg, min_wavelength, radial):
+    q = _prepare(c, xz, t, True, min_wavelength, radial)
     sx, sz = _locate(c, q, cfg, radial)
     return _eval(c, q, sx, sz, y=True, radial=radial).y
 
 
-def _height_particle(c, xz, t, cfg, min_wavelength, radial, keep_each=False, anchor=None):
+def _height_particle(c, xz, t, cfg, min_wavelength, radial, keep_each=False):
     """Height and the (stored) particle it came from, with the query."""
-    q = _prepare(c, xz, t, True, min_wavelength, radial, anchor)
+    q = _prepare(c, xz, t, True, min_wavelength, radial)
     sx, sz = _locate(c, q, cfg, radial, keep=True, keep_each=keep_each)
     return _eval(c, q, sx, sz, y=True, radial=radial).y, (sx, sz, q)
 
@@ -878,33 +874,32 @@ def _analytic_normal(c, particle, radial):
     return _normal_from(c, _eval(c, q, sx, sz, deriv=True, radial=radial))
 
 
-def _analytic_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True, anchor=None):
+def _analytic_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
     """Height, analytic normal and ``∂h/∂t``: forward-mode AD in ``t`` of the height through the
     rounds; the normal at the particle, outside the AD (its derivative is not needed). The exact
     mode has its closed form (:func:`_exact_sample`)."""
     if cfg.height_mode == HEIGHT_EXACT:
-        return _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity, anchor)
+        return _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity)
     if not need_velocity:
-        h, particle = _height_particle(c, xz, t, cfg, min_wavelength, radial, anchor=anchor)
+        h, particle = _height_particle(c, xz, t, cfg, min_wavelength, radial)
         return h, _analytic_normal(c, particle, radial), None
     t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
 
     def f(tt):
-        return _height_particle(c, xz, tt, cfg, min_wavelength, radial, keep_each=True,
-                                anchor=anchor)
+        return _height_particle(c, xz, tt, cfg, min_wavelength, radial, keep_each=True)
 
     (h, particle), (vv, _) = jax.jvp(f, (t,), (jnp.ones_like(t),))
     return h, _analytic_normal(c, jax.lax.stop_gradient(particle), radial), vv
 
 
-def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True, anchor=None):
+def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
     """Exact mode: height, normal and ``∂h/∂t`` from the sums at the root alone (SPEC §3.3, the
     implicit derivative). At the particle ``X(s, t) = r(t)``, and the query point moves in the
     profile frame as ``∂r/∂t = −offset_velocity``, so ``∂s/∂t = −J⁻¹ (∂X/∂t + offset_velocity)``
     and ``∂h/∂t = ∂Y/∂t − ∇h · (∂X/∂t + offset_velocity)``, with ``∇h = J⁻ᵀ ∇_p Y`` the slopes of
     the normal (``J`` is symmetric). The same value as forward-mode AD in ``t`` through the
     implicit derivative, without its three extra passes over the layers at the root."""
-    q = _prepare(c, xz, t, True, min_wavelength, radial, anchor)
+    q = _prepare(c, xz, t, True, min_wavelength, radial)
     sx, sz = _invert_exact(c, q, cfg.exact_iterations, radial)  # stored by its last step
     ovx, ovz = c.offset_velocity[0], c.offset_velocity[1]
 
@@ -942,8 +937,7 @@ def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True, anc
     return h, _unit_normal(hx, hz), vv
 
 
-def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, need_normal=True,
-               anchor=None):
+def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, need_normal=True):
     """The document's samples in one batched height call (one compiled copy of the query): ``xz``
     at ``t``, ``xz + (δ, 0)``, ``xz + (0, δ)`` and ``xz`` at ``t − dt``."""
     t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
@@ -955,7 +949,7 @@ def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, ne
     if need_velocity:
         pts.append(xz)
         ts.append(t - jnp.asarray(dt, xz.dtype))
-    hs = _height(c, jnp.stack(pts), jnp.stack(ts), cfg, min_wavelength, radial, anchor)
+    hs = _height(c, jnp.stack(pts), jnp.stack(ts), cfg, min_wavelength, radial)
     hs = _keep(c, hs)
     h0, n, vv = hs[0], None, None
     if need_normal:
@@ -1006,7 +1000,7 @@ def vertical_velocity(layers: Layers, xz: Array, t: Array, dt: float,
 
 
 def sample(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig, dt: float,
-           min_wavelength: Array = 0.0, anchor: Array | None = None) -> WaterSample:
+           min_wavelength: Array = 0.0) -> WaterSample:
     """Height, normal and vertical velocity at ``xz``, sharing the height sample between them.
 
     Finite-difference mode: 4 height queries per point (``xz`` now, ``xz + (δ, 0)``,
@@ -1016,21 +1010,14 @@ def sample(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig, dt: float,
     normal is the exact normal at the particle found, the velocity the time derivative of the
     height function in use (forward-mode AD through the rounds, or the implicit derivative in the
     exact mode).
-
-    ``anchor`` (optional, ``[..., 2]``, broadcasting against ``xz``): a point near all of them,
-    such as a boat's position for its probes. The points are then split into ``TILE`` tiles
-    around the anchor's tile rather than their own, so the per-tile phases of the layers are
-    computed once per anchor, not once per point and query. The accuracy is that of points up to
-    ``TILE / 2`` plus their distance to the anchor from a tile's origin (float32: about 1e-6 m of
-    position per 10 m); the values are the same surface's.
     """
     xz = jnp.asarray(xz, layers.k.dtype)
 
     def fn(c, radial):
         if cfg.normal_mode == NORMAL_ANALYTIC:
-            h, n, vv = _analytic_sample(c, xz, t, cfg, min_wavelength, radial, anchor=anchor)
+            h, n, vv = _analytic_sample(c, xz, t, cfg, min_wavelength, radial)
         else:
-            h, n, vv = _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, anchor=anchor)
+            h, n, vv = _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial)
         return WaterSample(height=h, normal=n, vertical_velocity=vv)
 
     return _dispatch(layers, fn)
