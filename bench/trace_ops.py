@@ -57,7 +57,8 @@ def main(argv=None) -> int:
     ap.add_argument("--bytes", action="store_true",
                     help="with --from: the bytes each kernel's operands and results hold (from "
                          "the HLO: an upper bound on its memory traffic; in-place updates count "
-                         "their whole buffer), its bandwidth, and the time by kind of kernel")
+                         "their whole buffer), its bandwidth, its fused arithmetic per output "
+                         "element, and the time by kind of kernel")
     args = ap.parse_args(argv)
     if args.from_files:
         return print_saved(*args.from_files, args.steps * args.calls, args.top, args.bytes)
