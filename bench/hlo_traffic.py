@@ -85,11 +85,15 @@ def loop_computations(comps: dict) -> list[str]:
     return out
 
 
-def kernels(hlo: str) -> list[dict]:
-    """One row per data-moving instruction of the loop body: bytes in, out, op, scope."""
+def kernels(hlo: str, entry: bool = False) -> list[dict]:
+    """One row per data-moving instruction of the loop body (and, with ``entry``, of the entry
+    computation too: what runs once per call): bytes in, out, op, scope."""
     comps = computations(hlo)
     rows = []
-    for cname in loop_computations(comps):
+    names = loop_computations(comps)
+    if entry:
+        names = [k for k, v in comps.items() if v["entry"]] + names
+    for cname in names:
         lines = comps[cname]["lines"]
         sizes = {}
         for line in lines:

@@ -169,45 +169,18 @@ def print_saved(hlo_path: str, trace_path: str, per_step: int, top: int,
     return 0
 
 
-_DTYPE_BYTES = {"f32": 4, "s32": 4, "u32": 4, "pred": 1, "s8": 1, "u8": 1, "f16": 2, "bf16": 2,
-                "f64": 8, "s64": 8, "u64": 8, "c64": 8}
-_ARRAY_RE = r"(" + "|".join(_DTYPE_BYTES) + r")\[([0-9,]*)\]"
-
-
-def _shape_bytes(text: str) -> int:
-    """Bytes of every array type written in ``text`` (a shape or a tuple of shapes)."""
-    import math
-    import re
-
-    return sum(_DTYPE_BYTES[m.group(1)] * math.prod(int(d) for d in m.group(2).split(",") if d)
-               for m in re.finditer(_ARRAY_RE, text))
-
-
-def kernel_bytes(hlo: str) -> dict[str, int]:
-    """Per instruction of ``hlo`` that launches work (a fusion, copy, scatter, gather or
-    custom call): the bytes of its operands and results."""
-    import re
-
-    shape_of = {}
-    inst = re.compile(r"^\s*(?:ROOT )?%([\w.\-]+) = (\([^()]*\)|\w+\[[0-9,]*\](?:\{[0-9,]*\})?) "
-                      r"([\w\-]+)\(([^)]*)\)", re.M)
-    rows = []
-    for m in inst.finditer(hlo):
-        shape_of[m.group(1)] = m.group(2)
-        if m.group(3) in ("fusion", "copy", "scatter", "gather", "custom-call", "transpose"):
-            rows.append(m)
-    out = {}
-    for m in rows:
-        ins = [a.strip().split(" ")[-1].lstrip("%") for a in m.group(4).split(",")]
-        out[m.group(1)] = _shape_bytes(m.group(2)) + sum(_shape_bytes(shape_of.get(a, ""))
-                                                         for a in ins)
-    return out
-
-
 _ARITHMETIC = ("add", "subtract", "multiply", "divide", "round-nearest-even", "round-nearest-afz",
                "floor", "ceil", "sqrt", "rsqrt", "exponential", "log", "sine", "cosine", "tanh",
                "abs", "negate", "maximum", "minimum", "select", "compare", "and", "or", "xor",
                "not", "shift-left", "shift-right-logical", "convert", "atan2", "power")
+
+
+def kernel_bytes(hlo: str) -> dict[str, int]:
+    """Per instruction of ``hlo`` that moves data (in the step's loop or once per call): the
+    bytes of its operands and results (:func:`hlo_traffic.kernels`)."""
+    import hlo_traffic
+
+    return {r["name"]: r["in"] + r["out"] for r in hlo_traffic.kernels(hlo, entry=True)}
 
 
 def fusion_arithmetic(hlo: str) -> dict[str, tuple[int, int]]:
@@ -217,16 +190,22 @@ def fusion_arithmetic(hlo: str) -> dict[str, tuple[int, int]]:
     import math
     import re
 
-    body_ops = {}
-    for m in re.finditer(r"\n%([\w.\-]+) \([^\n]*\{\n(.*?)\n\}", hlo, re.S):
-        body_ops[m.group(1)] = sum(
-            1 for op in re.findall(r"= \S+ ([\w\-]+)\(", m.group(2)) if op in _ARITHMETIC)
+    import hlo_traffic
+
+    comps = hlo_traffic.computations(hlo)
     out = {}
-    for m in re.finditer(r"%([\w.\-]+) = (\([^()]*\)|\w+\[[0-9,]*\]\S*) fusion\([^\n]*?"
-                         r"calls=%([\w.\-]+)", hlo):
-        dims = [math.prod(int(d) for d in g.split(",") if d)
-                for g in re.findall(r"\[([0-9,]*)\]", m.group(2))]
-        out[m.group(1)] = (body_ops.get(m.group(3), 0), max(dims, default=0))
+    for comp in comps.values():
+        for line in comp["lines"]:
+            m = hlo_traffic._INSTR.match(line)
+            if not m or m.group(3) != "fusion":
+                continue
+            called = re.search(r"calls=%?([\w.\-]+)", line)
+            body = comps.get(called.group(1), {"lines": []}) if called else {"lines": []}
+            n_ops = sum(1 for b in body["lines"]
+                        if (i := hlo_traffic._INSTR.match(b)) and i.group(3) in _ARITHMETIC)
+            dims = [math.prod(int(d) for d in g.split(",") if d)
+                    for g in re.findall(r"\[([0-9,]*)\]", m.group(2))]
+            out[m.group(1)] = (n_ops, max(dims, default=0))
     return out
 
 
@@ -275,9 +254,9 @@ def bytes_tables(hlo: str, tb: dict, per_step: int, top: int) -> None:
     total_ms = sum(r["ms_per_step"] for r in rows)
     print(f"all kernels: {total_ms:.3f} ms and at most {total_mb:.0f} MB per step "
           f"({total_mb / total_ms / 1e3:.2f} TB/s)")
-    ms = sorted((r["ms_per_step"] for r in rows), reverse=True)
+    times = [r["ms_per_step"] for r in rows]
     for lo, hi in ((0.05, None), (0.02, 0.05), (0.005, 0.02), (0.0, 0.005)):
-        sel = [m for m in ms if m >= lo and (hi is None or m < hi)]
+        sel = [m for m in times if m >= lo and (hi is None or m < hi)]
         band = f">= {1e3 * lo:.0f} us" if hi is None else f"{1e3 * lo:.0f}-{1e3 * hi:.0f} us"
         print(f"kernels of {band}: {len(sel)}, {sum(sel):.3f} ms per step")
 

@@ -34,7 +34,8 @@ HLO = """
 ENTRY %main (p0: f32[1000,8], p1: f32[8]) -> f32[1000,8] {
   %p0 = f32[1000,8]{1,0} parameter(0)
   %p1 = f32[8]{0} parameter(1)
-%loop_add_fusion = (f32[1000,8]{1,0}, pred[1000]{0}) fusion(%p0, %p1), kind=kLoop, calls=%fused_add
+  %loop_add_fusion = (f32[1000,8]{1,0}, pred[1000]{0}) fusion(%p0, %p1), kind=kLoop, \
+calls=%fused_add
   %get-tuple-element.1 = f32[1000,8]{1,0} get-tuple-element(%loop_add_fusion), index=0
   ROOT %copy.1 = f32[1000,8]{0,1} copy(%get-tuple-element.1)
 }
