@@ -161,7 +161,8 @@ def report():
     env = dict(
         os.environ,
         JAX_PLATFORMS="cpu",
-        XLA_FLAGS="--xla_force_host_platform_device_count=8 --xla_backend_optimization_level=0",
+        XLA_FLAGS=os.environ.get("XLA_FLAGS", "")  # the suite's own (tests/conftest.py)
+        + " --xla_force_host_platform_device_count=8 --xla_backend_optimization_level=0",
         PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""),
     )
     env.pop("JAX_ENABLE_X64", None)
@@ -280,7 +281,8 @@ def test_wavejax_run_shards_over_every_device(tmp_path):
 
     scn = tmp_path / "five.yaml"
     scn.write_text(RUN_SCENARIO.format(configs=os.path.join(ROOT, "configs")))
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+    env = dict(os.environ, XLA_FLAGS=os.environ.get("XLA_FLAGS", "")
+               + " --xla_force_host_platform_device_count=2",
                JAX_PLATFORMS="cpu", PYTHONPATH=ROOT)
     two, state2 = str(tmp_path / "two.npz"), str(tmp_path / "two_state.npz")
     proc = subprocess.run([sys.executable, "-m", "wavejax", "run", str(scn), "--out", two,
