@@ -628,6 +628,9 @@ def main(argv=None) -> int:
     ap.add_argument("--isolate", choices=("auto", "on", "off"), default="auto",
                     help="one subprocess per (variant, N): a clean device peak-memory figure and "
                          "a run that survives an out-of-memory size (auto: on for GPU)")
+    ap.add_argument("--older-cpu-emitters", action="store_true",
+                    help="XLA:CPU's older fusion emitters, as `wavejax run` uses them (default: "
+                         "XLA's defaults, as in a program of one's own)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
@@ -636,6 +639,12 @@ def main(argv=None) -> int:
             print("wrote", p)
         return 0
 
+    if args.older_cpu_emitters:
+        # as `wavejax run` does (wavejax/xla_setup.py); every row's xla_flags says which ran
+        from wavejax import xla_setup
+
+        if not xla_setup.prefer_older_cpu_emitters():
+            print("note: --older-cpu-emitters not applied (see wavejax/xla_setup.py)")
     _setup_platform(args.device, args.dtype)
     import harness
     import jax

@@ -10,6 +10,9 @@ import sys
 
 import numpy as np
 
+from wavejax import xla_setup
+from wavejax.xla_setup import OLDER_CPU_EMITTERS as FAST
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 CODE = r"""
@@ -34,7 +37,6 @@ res["xla_flags"] = np.asarray(os.environ.get("XLA_FLAGS", ""))
 np.savez(sys.argv[2], **res)
 """
 
-FAST = "--xla_cpu_use_fusion_emitters=false"
 
 
 def _run(tmp_path, name: str, flags: str) -> dict:
@@ -65,3 +67,36 @@ def test_default_emitters_give_the_suites_results(tmp_path):
         # project's CPU machine (jax 0.10.2): at most 3.6e-7 in any entry.
         tol = 1e-4 if k in ("position", "velocity", "angular_velocity") else 1e-5
         np.testing.assert_allclose(a[k], b[k], rtol=tol, atol=tol, err_msg=k)
+
+
+def test_prefer_older_cpu_emitters_rules(monkeypatch):
+    """The flag is added only where wavejax/xla_setup.py's rules allow it."""
+    monkeypatch.setattr(xla_setup, "_backends_started", lambda: False)
+    monkeypatch.setattr(xla_setup, "flag_known", lambda flag=FAST: True)
+    monkeypatch.delenv("WAVEJAX_XLA_DEFAULTS", raising=False)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+    assert xla_setup.prefer_older_cpu_emitters()
+    assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=2 " + FAST
+    assert xla_setup.prefer_older_cpu_emitters()  # already there: not added twice
+    assert os.environ["XLA_FLAGS"].count(FAST) == 1
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")  # the user's choice
+    assert not xla_setup.prefer_older_cpu_emitters()
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_use_fusion_emitters=true"
+    monkeypatch.setenv("XLA_FLAGS", "")
+    monkeypatch.setenv("WAVEJAX_XLA_DEFAULTS", "1")
+    assert not xla_setup.prefer_older_cpu_emitters() and os.environ["XLA_FLAGS"] == ""
+    monkeypatch.delenv("WAVEJAX_XLA_DEFAULTS")
+    monkeypatch.setattr(xla_setup, "_backends_started", lambda: True)  # too late to change
+    assert not xla_setup.prefer_older_cpu_emitters() and os.environ["XLA_FLAGS"] == ""
+    monkeypatch.setattr(xla_setup, "_backends_started", lambda: False)
+    monkeypatch.setattr(xla_setup, "flag_known", lambda flag=FAST: False)  # an XLA without it
+    assert not xla_setup.prefer_older_cpu_emitters() and os.environ["XLA_FLAGS"] == ""
+
+
+def test_flag_known_tells_a_flag_xla_aborts_on(monkeypatch):
+    """An unknown flag makes XLA abort the process: the probe says no (and remembers)."""
+    monkeypatch.delenv("WAVEJAX_XLA_FLAG_KNOWN", raising=False)
+    bogus = "--xla_wavejax_no_such_flag=1"
+    assert not xla_setup.flag_known(bogus)
+    assert bogus + "=0" in os.environ["WAVEJAX_XLA_FLAG_KNOWN"]
+    assert not xla_setup.flag_known(bogus)  # from the cache

@@ -172,6 +172,10 @@ def _device_count(devices: int | None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from wavejax import xla_setup
+
+    # Before JAX starts: XLA:CPU's older fusion emitters (wavejax/xla_setup.py says when not).
+    xla_setup.prefer_older_cpu_emitters()
     p = argparse.ArgumentParser(prog="wavejax", description="Batched boats on a Gerstner sea.")
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="simulate a scenario and write its trajectory")
