@@ -100,3 +100,19 @@ def test_flag_known_tells_a_flag_xla_aborts_on(monkeypatch):
     assert not xla_setup.flag_known(bogus)
     assert bogus + "=0" in os.environ["WAVEJAX_XLA_FLAG_KNOWN"]
     assert not xla_setup.flag_known(bogus)  # from the cache
+
+
+def test_cli_run_older_cpu_emitters_is_opt_in(monkeypatch, tmp_path):
+    """``wavejax run`` leaves XLA's flags alone unless given ``--older-cpu-emitters`` (the flag
+    is set before the scenario is read, so a missing file still shows it)."""
+    from wavejax import cli
+
+    monkeypatch.setattr(xla_setup, "_backends_started", lambda: False)
+    monkeypatch.setattr(xla_setup, "flag_known", lambda flag=FAST: True)
+    monkeypatch.delenv("WAVEJAX_XLA_DEFAULTS", raising=False)
+    missing = str(tmp_path / "missing.yaml")
+    monkeypatch.setenv("XLA_FLAGS", "")
+    assert cli.main(["run", missing, "--no-progress"]) == 2
+    assert os.environ["XLA_FLAGS"] == ""
+    assert cli.main(["run", missing, "--no-progress", "--older-cpu-emitters"]) == 2
+    assert os.environ["XLA_FLAGS"] == FAST

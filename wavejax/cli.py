@@ -172,10 +172,6 @@ def _device_count(devices: int | None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from wavejax import xla_setup
-
-    # Before JAX starts: XLA:CPU's older fusion emitters (wavejax/xla_setup.py says when not).
-    xla_setup.prefer_older_cpu_emitters()
     p = argparse.ArgumentParser(prog="wavejax", description="Batched boats on a Gerstner sea.")
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="simulate a scenario and write its trajectory")
@@ -192,10 +188,20 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--no-progress", action="store_true")
     r.add_argument("--devices", type=int, default=None,
                    help="shard the fleet over this many devices (default: every device present)")
+    r.add_argument("--older-cpu-emitters", action="store_true",
+                   help="XLA:CPU's older fusion emitters (faster for the fleets measured, much "
+                        "slower for a standalone finite-difference sampler: docs/benchmarks.md)")
     _add_tune_parser(sub)
     _add_render_view_parsers(sub)
     _add_train_env_parser(sub)
     args = p.parse_args(argv)
+    if getattr(args, "older_cpu_emitters", False):
+        from wavejax import xla_setup
+
+        # before JAX starts (wavejax/xla_setup.py says when it is not applied)
+        if not xla_setup.prefer_older_cpu_emitters():
+            print("wavejax: --older-cpu-emitters not applied (see wavejax/xla_setup.py)",
+                  file=sys.stderr)
     from wavejax.io.config import ConfigError
 
     try:

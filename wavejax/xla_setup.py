@@ -1,9 +1,11 @@
-"""XLA:CPU settings that the command line applies before JAX starts.
+"""XLA:CPU settings that the command line (on request) and the test suite apply before JAX starts.
 
 XLA:CPU's older (non-MLIR) fusion emitters, ``--xla_cpu_use_fusion_emitters=false``, compile
-this project's programs faster and run its LOD step several times faster on a CPU
-(``docs/benchmarks.md``, "Sharp bits"). ``wavejax run`` and the other subcommands add the flag
-to ``XLA_FLAGS`` unless:
+this project's programs faster, and ran its fleet steps faster on a CPU (the LOD step at 4,096
+boats 1.9×), but a standalone finite-difference ``waves.sample`` 7× slower
+(``docs/benchmarks.md``, "XLA:CPU's older fusion emitters"). So they are opt-in:
+``wavejax run --older-cpu-emitters``, ``bench/run.py --older-cpu-emitters`` and the test suite
+(``tests/conftest.py``) add the flag to ``XLA_FLAGS``, unless:
 
 - ``WAVEJAX_XLA_DEFAULTS=1`` is set (XLA's defaults, untouched),
 - ``XLA_FLAGS`` already names ``xla_cpu_use_fusion_emitters`` (the user's choice wins),
@@ -13,7 +15,7 @@ to ``XLA_FLAGS`` unless:
   (``WAVEJAX_XLA_FLAG_KNOWN``) for child processes.
 
 The library itself never changes XLA's flags: in a program of your own, set ``XLA_FLAGS``
-before JAX starts, or call :func:`prefer_older_cpu_emitters` first.
+before JAX starts, or call :func:`prefer_older_cpu_emitters` first, and measure your program.
 """
 
 from __future__ import annotations
