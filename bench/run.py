@@ -629,8 +629,8 @@ def main(argv=None) -> int:
                     help="one subprocess per (variant, N): a clean device peak-memory figure and "
                          "a run that survives an out-of-memory size (auto: on for GPU)")
     ap.add_argument("--older-cpu-emitters", action="store_true",
-                    help="XLA:CPU's older fusion emitters, as `wavejax run` uses them (default: "
-                         "XLA's defaults, as in a program of one's own)")
+                    help="XLA:CPU's older fusion emitters, as `wavejax run --older-cpu-emitters` "
+                         "(default: XLA's defaults, as in a program of one's own)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
@@ -640,7 +640,7 @@ def main(argv=None) -> int:
         return 0
 
     if args.older_cpu_emitters:
-        # as `wavejax run` does (wavejax/xla_setup.py); every row's xla_flags says which ran
+        # as `wavejax run --older-cpu-emitters` (wavejax/xla_setup.py); rows' xla_flags say
         from wavejax import xla_setup
 
         if not xla_setup.prefer_older_cpu_emitters():

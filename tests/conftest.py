@@ -8,10 +8,10 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
-# The suite is mostly XLA:CPU compiles: it runs under XLA's older fusion emitters, as the command
-# line does (wavejax/xla_setup.py; docs/architecture.md has the figures), and
-# tests/test_xla_emitters.py checks that the default emitters give the same results. The flag
-# reaches the xdist workers, notebook kernels and CLI subprocesses through the environment.
+# The suite is mostly XLA:CPU compiles: it runs under XLA's older fusion emitters, which compile
+# faster (wavejax/xla_setup.py; docs/architecture.md has the figures; for users they are opt-in),
+# and tests/test_xla_emitters.py checks that the default emitters give the same results. The
+# flag reaches the xdist workers, notebook kernels and CLI subprocesses through the environment.
 # WAVEJAX_XLA_DEFAULTS=1 runs the suite under XLA's defaults.
 from wavejax import xla_setup  # noqa: E402  (imports no JAX)
 

@@ -38,7 +38,6 @@ np.savez(sys.argv[2], **res)
 """
 
 
-
 def _run(tmp_path, name: str, flags: str) -> dict:
     out = str(tmp_path / f"{name}.npz")
     env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu",
