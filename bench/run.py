@@ -154,10 +154,11 @@ def spawn(variant: str, n: int, seed: int = 0):
     return pos, yaw
 
 
-def build_fleet(variant: str, n: int, dtype=None, seed: int = 0, ring_size: int | None = None):
+def build_fleet(variant: str, n: int, dtype=None, seed: int = 0, ring_size: int | None = None,
+                gpu_kernel: str = ""):
     """``(config, params, state, info)`` of a variant with ``n`` boats (see the module docstring).
     ``ring_size``: the wave-push ring buffer's slots (default: the fleet's, as the loader sizes
-    it), for experiments."""
+    it), for experiments; ``gpu_kernel`` replaces the work unit's ``sea.gpu_kernel``."""
     import harness
     import jax.numpy as jnp
     import numpy as np
@@ -169,6 +170,8 @@ def build_fleet(variant: str, n: int, dtype=None, seed: int = 0, ring_size: int 
     data = variant_data(variant, n)
     config, params, state1, info = scenario.load_data(data, str(WORK_UNIT), boats_override=1,
                                                       dtype=fdt)
+    if gpu_kernel:
+        config = config.replace(sampling=config.sampling.replace(gpu_kernel=gpu_kernel))
     pos, yaw = spawn(variant, n, seed)
 
     params, bodies = harness.tile_fleet(params, pos, yaw, fdt)
@@ -208,8 +211,9 @@ def auto_steps(n: int) -> int:
     return int(min(100, max(2, 2_000_000 // max(n, 1))))
 
 
-def measure(variant: str, n: int, steps: int, repeats: int, dtype) -> dict:
-    """Build, compile and time one (variant, N); returns the JSON row."""
+def measure(variant: str, n: int, steps: int, repeats: int, dtype, gpu_kernel: str = "") -> dict:
+    """Build, compile and time one (variant, N); returns the JSON row. ``gpu_kernel`` replaces
+    the work unit's ``sea.gpu_kernel`` (``waves.SamplingConfig.gpu_kernel``) where given."""
     import harness
     import jax
     import jax.numpy as jnp
@@ -218,7 +222,7 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype) -> dict:
     from wavejax import fleet
 
     t0 = time.perf_counter()
-    config, params, state, info = build_fleet(variant, n, dtype)
+    config, params, state, info = build_fleet(variant, n, dtype, gpu_kernel=gpu_kernel)
     jax.block_until_ready(state)
     build_s = time.perf_counter() - t0
 
@@ -236,7 +240,7 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype) -> dict:
         "boat_steps_per_s": n * steps / timing["median_s"],
         "boat_steps_per_cpu_s": n * steps / timing["cpu_s_per_call"],
         "compile_s": compile_s, "compile_cpu_s": compile_cpu_s, "build_s": build_s,
-        "finite": finite,
+        "finite": finite, "gpu_kernel": config.sampling.gpu_kernel,
         "lod_overflow_max": int(np.max(np.asarray(outs["lod_overflow"]))),
         "collision_overflow_max": int(np.max(np.asarray(outs["collision_overflow"]))),
         "lod_capacity": int(config.lod_capacity),
@@ -631,6 +635,9 @@ def main(argv=None) -> int:
     ap.add_argument("--older-cpu-emitters", action="store_true",
                     help="XLA:CPU's older fusion emitters, as `wavejax run --older-cpu-emitters` "
                          "(default: XLA's defaults, as in a program of one's own)")
+    ap.add_argument("--gpu-kernel", choices=("auto", "off"), default="",
+                    help="the finite-difference sampler's GPU kernel (waves.SamplingConfig."
+                         "gpu_kernel); default: the work unit's (auto)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
@@ -671,7 +678,7 @@ def main(argv=None) -> int:
 
     if args.child:  # one measurement for a parent process: print the row, record nothing
         row = measure(args.variants[0], args.sizes[0], args.steps or auto_steps(args.sizes[0]),
-                      args.repeats, dtype)
+                      args.repeats, dtype, args.gpu_kernel)
         print(CHILD_TAG + json.dumps(row))
         return 0
     isolate = args.isolate == "on" or (args.isolate == "auto" and gpu)
@@ -689,7 +696,7 @@ def main(argv=None) -> int:
                     if isolate:
                         row = measure_in_child(args, variant, n, steps)
                     else:
-                        row = measure(variant, n, steps, args.repeats, dtype)
+                        row = measure(variant, n, steps, args.repeats, dtype, args.gpu_kernel)
                 except Exception as exc:  # noqa: BLE001 - report and go on with the next size
                     print(f"{variant} N={n}: failed: {type(exc).__name__}: {exc}")
                     harness.record(name, {"bench": "fleet", "variant": variant, "n": n,
@@ -730,6 +737,8 @@ def measure_in_child(args, variant: str, n: int, steps: int) -> dict:
            "--dtype", args.dtype]
     if args.device:
         cmd += ["--device", args.device]
+    if args.gpu_kernel:
+        cmd += ["--gpu-kernel", args.gpu_kernel]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     for line in proc.stdout.splitlines():
         if line.startswith(CHILD_TAG):

@@ -45,6 +45,7 @@ import numpy as np
 from jax.custom_derivatives import SymbolicZero
 
 from wavejax import curves, struct
+from wavejax import gerstner_kernel as gk
 from wavejax import math as wm
 
 Array = jnp.ndarray
@@ -130,6 +131,14 @@ class SamplingConfig:
     normal_mode: int = struct.field(static=True, default=NORMAL_FINITE_DIFFERENCE)
     normal_sample_offset: float = struct.field(static=True, default=0.5)
     exact_iterations: int = struct.field(static=True, default=6)
+    # Where the finite-difference sampler's four height queries run as one Pallas kernel with the
+    # hardware's approximate sin/cos (:mod:`wavejax.gerstner_kernel`): "auto" on an NVIDIA GPU
+    # (float32, directional layers, the iterated height mode, one time per call), "off" never,
+    # "interpret" the same kernel interpreted on any device with exact sin/cos (for tests).
+    gpu_kernel: str = struct.field(static=True, default="auto")
+
+
+GPU_KERNEL_MODES = ("auto", "off", "interpret")
 
 
 @struct.dataclass
@@ -940,17 +949,29 @@ def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
 def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, need_normal=True):
     """The document's samples in one batched height call (one compiled copy of the query): ``xz``
     at ``t``, ``xz + (δ, 0)``, ``xz + (0, δ)`` and ``xz`` at ``t − dt``."""
-    t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
     delta = cfg.normal_sample_offset
-    pts, ts = [xz], [t]
-    if need_normal:
-        pts += [xz + jnp.asarray([delta, 0.0], xz.dtype), xz + jnp.asarray([0.0, delta], xz.dtype)]
-        ts += [t, t]
-    if need_velocity:
-        pts.append(xz)
-        ts.append(t - jnp.asarray(dt, xz.dtype))
-    hs = _height(c, jnp.stack(pts), jnp.stack(ts), cfg, min_wavelength, radial)
-    hs = _keep(c, hs)
+    if _fd_kernel_ok(c, xz, t, cfg, radial, need_velocity, need_normal):
+        mw = None
+        if not (isinstance(min_wavelength, (int, float)) and min_wavelength == 0):
+            mw = jnp.broadcast_to(jnp.asarray(min_wavelength, xz.dtype), xz.shape[:-1])
+        hs = _fd_heights_gpu(cfg.height_iterations, float(dt), float(delta), cfg.gpu_kernel,
+                             c, xz, jnp.asarray(t, xz.dtype), mw)
+        t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
+        pts = [xz, xz + jnp.asarray([delta, 0.0], xz.dtype),
+               xz + jnp.asarray([0.0, delta], xz.dtype)]
+        ts = [t, t, t, t - jnp.asarray(dt, xz.dtype)]
+    else:
+        t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
+        pts, ts = [xz], [t]
+        if need_normal:
+            pts += [xz + jnp.asarray([delta, 0.0], xz.dtype),
+                    xz + jnp.asarray([0.0, delta], xz.dtype)]
+            ts += [t, t]
+        if need_velocity:
+            pts.append(xz)
+            ts.append(t - jnp.asarray(dt, xz.dtype))
+        hs = _height(c, jnp.stack(pts), jnp.stack(ts), cfg, min_wavelength, radial)
+        hs = _keep(c, hs)
     h0, n, vv = hs[0], None, None
     if need_normal:
         # Divide by the offsets as float arithmetic represents them: far out in float32
@@ -961,6 +982,124 @@ def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, ne
     if need_velocity:
         vv = (h0 - hs[-1]) / (t - ts[-1])
     return h0, n, vv
+
+
+# ----------------------------------------------------------------------------- the GPU kernel
+
+
+def _fd_kernel_ok(c, xz, t, cfg, radial, need_velocity, need_normal) -> bool:
+    """Whether :func:`_fd_sample`'s four queries go to :mod:`wavejax.gerstner_kernel` (a static
+    choice; "auto" further picks the kernel only where the program is lowered for CUDA)."""
+    if cfg.gpu_kernel not in GPU_KERNEL_MODES:
+        raise ValueError(f"waves: SamplingConfig.gpu_kernel must be one of {GPU_KERNEL_MODES}, "
+                         f"got {cfg.gpu_kernel!r}")
+    if cfg.gpu_kernel == "off" or (cfg.gpu_kernel == "auto" and jax.default_backend() != "gpu"):
+        return False  # on a CPU-only install the program is the jnp one, unchanged
+    return (not radial and cfg.height_mode == HEIGHT_ITERATE
+            and need_velocity and need_normal and jnp.ndim(t) == 0
+            and (cfg.gpu_kernel == "interpret" or xz.dtype == jnp.float32))
+
+
+def _pack_fd(c: _Consts, t: Array, dt: float, delta: float) -> Array:
+    """The kernel's constants (:data:`gerstner_kernel.PACK_SHAPE`): per layer the wavenumber
+    vector, ``Q A d``, ``A``, the wavelength, the tile steps, and for ``t`` and ``t − dt`` the
+    time's tile phase (cycles) and ``−ω · rest``; then the offset's split for both times, and δ.
+    The same numbers :func:`_prepare` computes per query, computed once."""
+    dtype = c.offset.dtype
+    rows = {r: [jnp.zeros((), dtype)] * 16 for r in range(16)}
+    g = [jnp.zeros((), dtype)] * 16
+    for tset, tt in ((0, t), (3, t - jnp.asarray(dt, dtype))):
+        nt = jnp.round(tt / TIME_TILE)
+        rt = tt - nt * TIME_TILE
+        mx, ox = _split_offset(c.offset[0], c.offset_velocity[0], nt, rt)
+        mz, oz = _split_offset(c.offset[1], c.offset_velocity[1], nt, rt)
+        base = gk.MX0 if tset == 0 else gk.MX3
+        g[base:base + 4] = [mx, ox, mz, oz]
+        tph, wrt = (gk.TPH0, gk.WRT0) if tset == 0 else (gk.TPH3, gk.WRT3)
+        for i in range(NUM_LAYERS):
+            rows[tph][i] = _frac(nt * c.st_step[i]) + nt * c.st_lo[i]
+            rows[wrt][i] = -c.omega[i] * rt
+    g[gk.DELTA] = jnp.asarray(delta, dtype)
+    for i in range(NUM_LAYERS):
+        for r, v in ((gk.KX, c.kx[i]), (gk.KZ, c.kz[i]), (gk.QDX, c.qa[i] * c.dx[i]),
+                     (gk.QDZ, c.qa[i] * c.dz[i]), (gk.QA, c.qa[i]), (gk.AMP, c.amp[i]),
+                     (gk.WL, c.wl[i]), (gk.SX_STEP, c.sx_step[i]), (gk.SX_LO, c.sx_lo[i]),
+                     (gk.SZ_STEP, c.sz_step[i]), (gk.SZ_LO, c.sz_lo[i])):
+            rows[r][i] = v
+    rows[gk.G] = g
+    return jnp.stack([jnp.stack([jnp.asarray(v, dtype) for v in rows[r]]) for r in range(16)])
+
+
+def _fd_heights_ref(iterations, dt, delta, c, xz, t, mw):
+    """The four heights by the ``jnp`` path (:func:`_height`): the kernel's derivatives."""
+    cfg = SamplingConfig(height_mode=HEIGHT_ITERATE, height_iterations=iterations)
+    tb = jnp.broadcast_to(t, xz.shape[:-1])
+    pts = jnp.stack([xz, xz + jnp.asarray([delta, 0.0], xz.dtype),
+                     xz + jnp.asarray([0.0, delta], xz.dtype), xz])
+    ts = jnp.stack([tb, tb, tb, tb - jnp.asarray(dt, xz.dtype)])
+    return _height(c, pts, ts, cfg, 0.0 if mw is None else mw, False)
+
+
+def _kernel_flat(iterations, mode, packed, px, pz, mw):
+    """The kernel on points of any shape (flattened; all of one shape)."""
+    shape = px.shape
+    flat = [a.reshape(-1) for a in (px, pz)] + [None if mw is None else mw.reshape(-1)]
+    hs = gk.kernel_heights(packed, *flat, iterations=iterations, tile=TILE,
+                           approx=mode != "interpret", interpret=mode == "interpret")
+    return jnp.stack([h.reshape(shape) for h in hs])
+
+
+def _kernel_jnp(iterations, packed, px, pz, mw):
+    """:func:`gerstner_kernel.heights` in ``jnp`` (batched layers under ``vmap``)."""
+    hs = gk.heights(lambda r, i: packed[..., r, i], px, pz, mw, iterations=iterations,
+                    tile=TILE, time_tile=TIME_TILE, sin=lambda x: _sincos(x)[0],
+                    cos=lambda x: _sincos(x)[1])
+    return jnp.stack(hs)
+
+
+def _kernel_heights(iterations, mode, packed, px, pz, mw):
+    """``[4, ...]`` heights: a ``custom_vmap`` so that a fleet's ``vmap`` over boats becomes one
+    kernel over every boat's points (Pallas would otherwise add a grid axis per boat)."""
+
+    @jax.custom_batching.custom_vmap
+    def run(packed, px, pz, mw):
+        return _kernel_flat(iterations, mode, packed, px, pz, mw)
+
+    @run.def_vmap
+    def rule(axis_size, in_batched, packed, px, pz, mw):
+        pb, xb, zb, mb = in_batched
+        bcast = lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)  # noqa: E731
+        px, pz = bcast(px, xb), bcast(pz, zb)
+        mw = None if mw is None else bcast(mw, mb)
+        if pb:  # one set of layers per boat: the jnp form, vmapped
+            out = jax.vmap(lambda k, x, z, m: _kernel_jnp(iterations, k, x, z, m))(
+                packed, px, pz, mw)
+        else:
+            out = _kernel_heights(iterations, mode, packed, px, pz, mw)
+            out = jnp.moveaxis(out, 1, 0)  # [B, 4, ...]
+        return out, True
+
+    return run(packed, px, pz, mw)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3))
+def _fd_heights_gpu(iterations, dt, delta, mode, c, xz, t, mw):
+    """The four heights ``[4, ...]`` of :func:`_fd_sample` by the kernel where the program is
+    lowered for CUDA ("auto") or interpreted ("interpret"), else by :func:`_kernel_jnp`.
+    Derivatives are those of the ``jnp`` path (:func:`_fd_heights_ref`)."""
+    packed = _pack_fd(c, t, dt, delta)
+    px, pz = xz[..., 0], xz[..., 1]
+    if mode == "interpret":
+        return _kernel_heights(iterations, mode, packed, px, pz, mw)
+    return jax.lax.platform_dependent(
+        packed, px, pz, mw,
+        cuda=lambda k, x, z, m: _kernel_heights(iterations, mode, k, x, z, m),
+        default=lambda k, x, z, m: _keep(c, _fd_heights_ref(iterations, dt, delta, c, xz, t, m)))
+
+
+@_fd_heights_gpu.defjvp
+def _fd_heights_gpu_jvp(iterations, dt, delta, mode, primals, tangents):
+    return jax.jvp(functools.partial(_fd_heights_ref, iterations, dt, delta), primals, tangents)
 
 
 def normal(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig = SamplingConfig(),

@@ -45,7 +45,8 @@ TOP_KEYS = {"dt", "steps", "seed", "sea", "boat_types", "routes", "obstacles", "
             "collisions", "collision", "lod", "boats", "navigation", "environment", "name",
             "description", "sea_point", "player", "mjx"}
 SEA_SAMPLING_KEYS = {"profile", "height_mode", "height_iterations", "normal_mode",
-                     "normal_sample_offset", "influence_areas", "exact_iterations", "dt"}
+                     "normal_sample_offset", "influence_areas", "exact_iterations", "gpu_kernel",
+                     "dt"}
 HEIGHT_MODES = ("iterate", "exact")                 # SPEC §3.3 codes 0, 1
 NORMAL_MODES = ("finite_difference", "analytic")    # SPEC §3.3 codes 0, 1
 BOAT_KEYS = {"type", "position", "yaw", "rotation", "velocity", "angular_velocity", "driver",
@@ -340,9 +341,14 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     ei_default = waves.SamplingConfig().exact_iterations
     ei = _num(faults, "sea.exact_iterations", sea_raw.get("exact_iterations", ei_default), "[1,64]",
               allow_int_only=True)
+    gk = sea_raw.get("gpu_kernel", waves.SamplingConfig().gpu_kernel)
+    if gk not in waves.GPU_KERNEL_MODES:
+        faults.add("sea.gpu_kernel", f"must be one of {', '.join(waves.GPU_KERNEL_MODES)}, "
+                                     f"got {gk!r}")
+        gk = "auto"
     sampling = waves.SamplingConfig(height_mode=int(hm), height_iterations=int(hi or 0),
                                     normal_mode=int(nm), normal_sample_offset=float(nso or 0.5),
-                                    exact_iterations=int(ei or ei_default))
+                                    exact_iterations=int(ei or ei_default), gpu_kernel=gk)
     areas = _shapes(faults, "sea.influence_areas", sea_raw.get("influence_areas"), True)
 
     # ---- boat types

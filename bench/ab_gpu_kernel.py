@@ -1,0 +1,104 @@
+"""The finite-difference sampler with and without its GPU kernel, in one process.
+
+    python bench/ab_gpu_kernel.py [--points M] [--rounds R] [--repeats K] [--blocks 256x4 ...]
+                                  [--no-record]
+
+``waves.sample`` at ``M`` points and one time (as in a fleet step), the layers an argument, for the
+work unit's finite differences (δ = 0.5 m, 3 rounds) and the cheapest ones at the accuracy bar
+(δ = 0.005 m, 5 rounds), each with ``SamplingConfig.gpu_kernel`` "off" (XLA's fusion) and
+"auto" (:mod:`wavejax.gerstner_kernel`), and ``analytic/exact1`` for the equal-accuracy ratio.
+``--blocks`` also times the kernel at other points per program × warps. Prints the table, the
+best-of ratios and each form's error against the float64 exact surface (height m, normal deg)
+on the first 65,536 points; rows go to ``bench/results/gpu_kernel_<platform>.jsonl``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import harness  # noqa: E402
+from ab_sincos import ab_parser  # noqa: E402
+
+from wavejax import gerstner_kernel as gk  # noqa: E402
+from wavejax import waves  # noqa: E402
+
+MODES = {
+    "fd(δ=0.5)/iter3": dict(height_mode=0, height_iterations=3, normal_mode=0),
+    "fd(δ=0.005)/iter5": dict(height_mode=0, height_iterations=5, normal_mode=0,
+                              normal_sample_offset=0.005),
+    "analytic/exact1": dict(height_mode=1, normal_mode=1, exact_iterations=1),
+}
+CHECK = 1 << 16
+
+
+def exact64(lay, xz, t):
+    """Height and unit normal of the exact surface in float64 (10 exact-mode steps)."""
+    with jax.enable_x64():
+        l64 = jax.tree_util.tree_map(
+            lambda a: jnp.asarray(a, jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a,
+            lay)
+        cfg = waves.SamplingConfig(height_mode=1, normal_mode=1, exact_iterations=10)
+        s = jax.jit(lambda ly, p, tt: waves.sample(ly, p, tt, cfg, 0.02))(
+            l64, jnp.asarray(xz, jnp.float64), jnp.asarray(t, jnp.float64))
+        return np.asarray(s.height), np.asarray(s.normal)
+
+
+def errors(s, ref):
+    h, n = np.asarray(s.height, np.float64)[:CHECK], np.asarray(s.normal, np.float64)[:CHECK]
+    cos = np.clip(np.sum(n * ref[1], -1) / np.linalg.norm(n, axis=-1), -1, 1)
+    return float(np.max(np.abs(h - ref[0]))), float(np.degrees(np.max(np.arccos(cos))))
+
+
+def main(argv=None) -> list[dict]:
+    ap = ab_parser(__doc__)
+    ap.add_argument("--blocks", nargs="*", default=[], help="more kernel shapes, e.g. 512x4")
+    a = ap.parse_args(argv)
+    lay = waves.effective_layers(waves.reference_profile())
+    rng = np.random.default_rng(1)
+    xz = jnp.asarray(rng.uniform(-300, 300, (a.points, 2)), jnp.float32)
+    t = jnp.asarray(37.3, jnp.float32)
+    dev = jax.devices()[0]
+    ref = exact64(lay, np.asarray(xz)[:CHECK], float(t))
+    forms = [(name, kw, "off") for name, kw in MODES.items()]
+    forms += [(name, kw, "auto") for name, kw in MODES.items() if kw["normal_mode"] == 0]
+    shapes = [(gk.BLOCK, gk.NUM_WARPS)] + [tuple(int(v) for v in b.split("x")) for b in a.blocks]
+    rows, best = [], {}
+    for rnd in range(a.rounds):
+        for name, kw, kernel in forms:
+            for block, warps in (shapes if kernel == "auto" else [(0, 0)]):
+                gk.BLOCK, gk.NUM_WARPS = (block, warps) if block else (shapes[0])
+                cfg = waves.SamplingConfig(**kw, gpu_kernel=kernel)
+                compiled, comp_s = harness.compile_fn(
+                    lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02), lay, xz, t)
+                tm = harness.time_compiled(compiled, lay, xz, t, repeats=a.repeats, warmup=1)
+                eh, en = errors(compiled(lay, xz, t), ref)
+                form = f"{kernel}" + (f" {block}x{warps}" if block else "")
+                row = {"bench": "gpu_kernel", "mode": name, "form": form, "round": rnd,
+                       "points": a.points, "device_kind": dev.device_kind, **tm,
+                       "compile_s": comp_s, "height_err_m": eh, "normal_err_deg": en}
+                rows.append(row)
+                key = (name, form)
+                best[key] = min(best.get(key, np.inf), tm["min_s"])
+                print(f"{name:18s} {form:13s} r{rnd} min {1e3 * tm['min_s']:8.3f} ms  median "
+                      f"{1e3 * tm['median_s']:8.3f} ms  height err {eh:.2e} m  normal err "
+                      f"{en:.3f} deg", flush=True)
+                if not a.no_record:
+                    harness.record(f"gpu_kernel_{dev.platform}", row)
+    gk.BLOCK, gk.NUM_WARPS = shapes[0]
+    print(f"\n{dev.device_kind}, {a.points} points, best of {a.rounds} x {a.repeats}:")
+    ex = best[("analytic/exact1", "off")]
+    for (name, form), v in sorted(best.items()):
+        off = best.get((name, "off"), v)
+        print(f"  {name:18s} {form:13s} {1e3 * v:8.3f} ms  off/this {off / v:5.2f}x  "
+              f"this/exact1 {v / ex:5.2f}x")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
