@@ -175,3 +175,26 @@ def test_kernel_pads_a_ragged_point_count(rng):
         b = waves.sample(lay, xz, 1.0, cfg.replace(gpu_kernel="off"), 0.02).height
         assert a.shape == (m,)
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
+
+
+def test_the_kernel_lowers_for_cuda_from_any_machine(monkeypatch):
+    """The sampler and a work-unit fleet lower for CUDA on a CPU-only machine with the kernel in
+    (Pallas' Triton lowering runs then, so a primitive it lacks fails here, not on a GPU)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    import run as bench_run
+
+    from wavejax import fleet
+
+    monkeypatch.setattr(waves.jax, "default_backend", lambda: "gpu")
+    lay = waves.effective_layers(waves.reference_profile())
+    f = jax.jit(lambda ly, p, t: waves.sample(ly, p, t, waves.SamplingConfig(), 0.02))
+    text = f.trace(lay, jnp.zeros((100, 2), jnp.float32), jnp.float32(1.0)).lower(
+        lowering_platforms=("cuda",)).as_text()
+    assert text.count("__gpu$xla.gpu.triton") == 1
+    config, params, state, _ = bench_run.build_fleet("work_unit", 8, jnp.float32)
+    g = jax.jit(lambda p, s: fleet.rollout(config, p, s, 2))
+    text = g.trace(params, state).lower(lowering_platforms=("cuda",)).as_text()
+    assert text.count("__gpu$xla.gpu.triton") == 1
