@@ -10,7 +10,6 @@ from test_waves_core import _np_height, _np_layers
 
 from wavejax import gerstner_kernel as gk
 from wavejax import waves
-from wavejax.io import scenario
 
 DIRECTIONAL = [
     {"wavelength": 60.0, "amplitude": 2.0, "steepness": 0.5, "direction": 0.0},
@@ -154,15 +153,11 @@ def test_radial_seas_and_other_modes_take_the_jnp_path(rng):
         assert texts["auto"] == texts["off"]
 
 
-def test_bad_gpu_kernel_values_are_errors(tmp_path):
+def test_bad_gpu_kernel_values_are_errors():
+    """(The scenario key's fault: tests/test_scenario_errors.py.)"""
     lay = waves.effective_layers(_profile(DIRECTIONAL))
     with pytest.raises(ValueError, match="gpu_kernel"):
         waves.sample(lay, jnp.zeros((3, 2)), 0.0, waves.SamplingConfig(gpu_kernel="on"), 0.02)
-    path = tmp_path / "s.yaml"
-    path.write_text("sea: {profile: calm, gpu_kernel: yes}\nboat_types: {a: nowhere.yaml}\n"
-                    "boats: [{type: a}]\n")
-    with pytest.raises(Exception, match="sea.gpu_kernel"):
-        scenario.load(str(path))
 
 
 def test_kernel_pads_a_ragged_point_count(rng):

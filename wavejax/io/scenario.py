@@ -402,6 +402,10 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     if applier_kind not in (fleet.APPLIER_MANUAL, fleet.APPLIER_DYNAMIC):
         faults.add("applier", f"must be manual or dynamic, got {applier_kind!r}")
         applier_kind = "manual"
+    elif applier_kind != fleet.APPLIER_DYNAMIC and data.get("mjx") is not None:
+        # the MJX options would otherwise be ignored without a word
+        faults.add("mjx", f"is read only with applier: dynamic (this file's applier is "
+                          f"{applier_kind}): remove it or set applier: dynamic")
     coll_on = data.get("collisions", False)
     if not isinstance(coll_on, bool):
         faults.add("collisions", "must be true or false")
