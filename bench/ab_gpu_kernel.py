@@ -7,7 +7,8 @@
 work unit's finite differences (δ = 0.5 m, 3 rounds) and the cheapest ones at the accuracy bar
 (δ = 0.005 m, 5 rounds), each with ``SamplingConfig.gpu_kernel`` "off" (XLA's fusion) and
 "auto" (:mod:`wavejax.gerstner_kernel`), and ``analytic/exact1`` for the equal-accuracy ratio.
-``--blocks`` also times the kernel at other points per program × warps. Prints the table, the
+``--blocks`` also times the kernel at other points per program × warps, ``--shared`` the
+kernel with the neighbours' phases shared (``gerstner_kernel.SHARE_PHASES``). Prints the table, the
 best-of ratios and each form's error against the float64 exact surface (height m, normal deg)
 on the first 65,536 points; rows go to ``bench/results/gpu_kernel_<platform>.jsonl``.
 """
@@ -58,6 +59,7 @@ def errors(s, ref):
 def main(argv=None) -> list[dict]:
     ap = ab_parser(__doc__)
     ap.add_argument("--blocks", nargs="*", default=[], help="more kernel shapes, e.g. 512x4")
+    ap.add_argument("--shared", action="store_true", help="also the shared-phases form")
     a = ap.parse_args(argv)
     lay = waves.effective_layers(waves.reference_profile())
     rng = np.random.default_rng(1)
@@ -65,37 +67,42 @@ def main(argv=None) -> list[dict]:
     t = jnp.asarray(37.3, jnp.float32)
     dev = jax.devices()[0]
     ref = exact64(lay, np.asarray(xz)[:CHECK], float(t))
-    forms = [(name, kw, "off") for name, kw in MODES.items()]
-    forms += [(name, kw, "auto") for name, kw in MODES.items() if kw["normal_mode"] == 0]
+    forms = [(name, kw, "off", False) for name, kw in MODES.items()]
+    for shared in (False, True) if a.shared else (False,):
+        forms += [(name, kw, "auto", shared) for name, kw in MODES.items()
+                  if kw["normal_mode"] == 0]
     shapes = [(gk.BLOCK, gk.NUM_WARPS)] + [tuple(int(v) for v in b.split("x")) for b in a.blocks]
     rows, best = [], {}
     for rnd in range(a.rounds):
-        for name, kw, kernel in forms:
+        for name, kw, kernel, shared in forms:
             for block, warps in (shapes if kernel == "auto" else [(0, 0)]):
                 gk.BLOCK, gk.NUM_WARPS = (block, warps) if block else (shapes[0])
+                gk.SHARE_PHASES = shared
                 cfg = waves.SamplingConfig(**kw, gpu_kernel=kernel)
                 compiled, comp_s = harness.compile_fn(
                     lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02), lay, xz, t)
                 tm = harness.time_compiled(compiled, lay, xz, t, repeats=a.repeats, warmup=1)
                 eh, en = errors(compiled(lay, xz, t), ref)
-                form = f"{kernel}" + (f" {block}x{warps}" if block else "")
+                form = f"{kernel}" + (f" {block}x{warps}" if block else "") + (
+                    " shared" if shared else "")
                 row = {"bench": "gpu_kernel", "mode": name, "form": form, "round": rnd,
                        "points": a.points, "device_kind": dev.device_kind, **tm,
                        "compile_s": comp_s, "height_err_m": eh, "normal_err_deg": en}
                 rows.append(row)
                 key = (name, form)
                 best[key] = min(best.get(key, np.inf), tm["min_s"])
-                print(f"{name:18s} {form:13s} r{rnd} min {1e3 * tm['min_s']:8.3f} ms  median "
+                print(f"{name:18s} {form:20s} r{rnd} min {1e3 * tm['min_s']:8.3f} ms  median "
                       f"{1e3 * tm['median_s']:8.3f} ms  height err {eh:.2e} m  normal err "
                       f"{en:.3f} deg", flush=True)
                 if not a.no_record:
                     harness.record(f"gpu_kernel_{dev.platform}", row)
     gk.BLOCK, gk.NUM_WARPS = shapes[0]
+    gk.SHARE_PHASES = False
     print(f"\n{dev.device_kind}, {a.points} points, best of {a.rounds} x {a.repeats}:")
     ex = best[("analytic/exact1", "off")]
     for (name, form), v in sorted(best.items()):
         off = best.get((name, "off"), v)
-        print(f"  {name:18s} {form:13s} {1e3 * v:8.3f} ms  off/this {off / v:5.2f}x  "
+        print(f"  {name:18s} {form:20s} {1e3 * v:8.3f} ms  off/this {off / v:5.2f}x  "
               f"this/exact1 {v / ex:5.2f}x")
     return rows
 

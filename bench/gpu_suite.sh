@@ -18,6 +18,8 @@
 #                                # at 1e6 timed, then the physics' fusion barriers A/B
 #   bash bench/gpu_suite.sh 13   # the work unit and LOD at 1e6 timed, then more barriers A/B
 #   bash bench/gpu_suite.sh 14   # barriers A/B in the LOD step, then more in the work unit
+#   bash bench/gpu_suite.sh 16   # the sampler's GPU kernel: work unit and LOD at 1e6 with and
+#                                # without it, 1e7 with it, then its A/B (shared phases, blocks)
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -116,6 +118,15 @@ elif [ "$PART" = 14 ]; then
   group ab_barriers_lod env OUT="$OUT" VARIANT=lod $PY bench/ab_barriers.py new new+ft+st+fm \
     new+npc new+ws
   group ab_barriers_wu env OUT="$OUT" $PY bench/ab_barriers.py new new+ws new+npc new+ig
+elif [ "$PART" = 16 ]; then
+  # Session 13's kernel (waves.SamplingConfig.gpu_kernel): the target's figures first.
+  group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
+  group wu_1e6_xla $RUN --variants work_unit --sizes 1000000 --gpu-kernel off
+  group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
+  group lod_1e6_xla $RUN --variants lod --sizes 1000000 --gpu-kernel off
+  group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
+  group ab_kernel $PY bench/ab_gpu_kernel.py --points 8388608 --rounds 1 --repeats 9 --shared \
+    --blocks 128x4
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30

@@ -41,9 +41,12 @@ def _off_at(t):
     return np.array([3.0, -2.0]) + np.array([0.5, 0.25]) * t
 
 
-def test_kernel_matches_the_float64_reference_in_float64(x64, rng):
+@pytest.mark.parametrize("shared", [False, True], ids=["own_phases", "shared_phases"])
+def test_kernel_matches_the_float64_reference_in_float64(x64, rng, shared, monkeypatch):
     """The kernel's arithmetic (the packed constants, the tile split, the time's tile phases, the
-    offset drift, the rounds) is SPEC §3.3's: interpreted in float64, to 1e-9 m, far out too."""
+    offset drift, the rounds) is SPEC §3.3's: interpreted in float64, to 1e-9 m, far out too;
+    in both forms of the phases (gerstner_kernel.SHARE_PHASES)."""
+    monkeypatch.setattr(gk, "SHARE_PHASES", shared)
     lay = waves.effective_layers(_profile(DIRECTIONAL))
     L = _np_layers(DIRECTIONAL, 1.3, 0.9, 1.2)
     xz = np.concatenate([rng.uniform(-150, 150, (300, 2)), rng.uniform(5e3, 2e4, (100, 2))])
@@ -58,10 +61,12 @@ def test_kernel_matches_the_float64_reference_in_float64(x64, rng):
         np.testing.assert_allclose(np.asarray(s.vertical_velocity), vv, atol=2e-7)
 
 
+@pytest.mark.parametrize("shared", [False, True], ids=["own_phases", "shared_phases"])
 @pytest.mark.parametrize("mode", MODES)
-def test_kernel_matches_the_jnp_path_in_float32(mode, rng):
+def test_kernel_matches_the_jnp_path_in_float32(mode, rng, shared, monkeypatch):
     """float32: the kernel ("interpret": exact sin/cos; "auto" on a GPU: the hardware's
     approximate ones) against the jnp path, and both against the float64 reference."""
+    monkeypatch.setattr(gk, "SHARE_PHASES", shared)
     lay = waves.effective_layers(_profile(DIRECTIONAL))
     L = _np_layers(DIRECTIONAL, 1.3, 0.9, 1.2)
     xz = np.concatenate([rng.uniform(-300, 300, (2000, 2)), rng.uniform(3e3, 1e4, (500, 2))])

@@ -31,12 +31,19 @@ Array = jax.Array
 NUM_LAYERS = 8
 BLOCK = 256  # points per program
 NUM_WARPS = 4
+# The phases' form (an A/B knob for bench/ab_gpu_kernel.py, read when a program is traced):
+# False, each of the four queries splits its own point into a tile and computes its own 8 tile
+# phases; True, the three neighbours reuse the first query's tile and phases (the offsets δ are
+# then exact rather than float32's ``(xz + δ) − xz``, and the earlier time's phases are the
+# first's plus a per-layer constant), a third fewer instructions outside the sine and cosine.
+SHARE_PHASES = False
 
 # Rows of the packed constants (columns: the 8 layers); row G holds the per-call scalars.
-(KX, KZ, QDX, QDZ, QA, AMP, WL, SX_STEP, SX_LO, SZ_STEP, SZ_LO,
+(KX, KZ, QDX, QDZ, DB3, AMP, WL, SX_STEP, SX_LO, SZ_STEP, SZ_LO,
  TPH0, WRT0, TPH3, WRT3, G) = range(16)
-# Columns of row G: the offset's tiles and rests for t (0-3) and t − dt (4-7), then δ.
-MX0, OX0, MZ0, OZ0, MX3, OX3, MZ3, OZ3, DELTA = range(9)
+# Columns of row G: the offset's tiles and rests for t (0-3) and t − dt (4-7), then δ, then
+# (the shared form) the rest point's shift from t to t − dt. Row DB3: the phases' shift.
+MX0, OX0, MZ0, OZ0, MX3, OX3, MZ3, OZ3, DELTA, DRX3, DRZ3 = range(11)
 PACK_SHAPE = (16, 16)
 
 
@@ -64,15 +71,14 @@ def _approx(op: str, x: Array) -> Array:
 
 
 def heights(const: Callable[[int, int], Array], px: Array, pz: Array, mw: Array | None, *,
-            iterations: int, tile: float, time_tile: float, sin=jnp.sin, cos=jnp.cos):
+            iterations: int, tile: float, shared: bool = False, sin=jnp.sin, cos=jnp.cos):
     """The four heights ``(h(xz, t), h(xz + (δ, 0), t), h(xz + (0, δ), t), h(xz, t − dt))`` (m).
 
     ``const(row, layer)`` reads the packed constants (:data:`PACK_SHAPE`); ``px, pz`` world
-    points (m), any shape; ``mw`` the minimum wavelength per point (m) or ``None`` (no filter).
-    ``sin``/``cos`` are the sine and cosine to use. ``time_tile`` is unused here (the time's
-    tile phases come packed) and kept for the signature's symmetry with :mod:`wavejax.waves`.
+    points (m), any shape; ``mw`` the minimum wavelength per point (m) or ``None`` (no filter);
+    ``shared`` the phases' form (:data:`SHARE_PHASES`). ``sin``/``cos`` are the sine and cosine
+    to use.
     """
-    del time_tile
     two_pi = 2.0 * jnp.pi
     inv_tile = 1.0 / tile  # a power of two: exact
     layers = range(NUM_LAYERS)
@@ -87,7 +93,8 @@ def heights(const: Callable[[int, int], Array], px: Array, pz: Array, mw: Array 
         qdz = [jnp.where(k, v, 0.0) for k, v in zip(keep, qdz, strict=True)]
         amp = [jnp.where(k, v, 0.0) for k, v in zip(keep, amp, strict=True)]
 
-    def one(x, z, tset):
+    def split(x, z, tset):
+        """The rest point's remainder and the 8 layers' phases at its tile, time set ``tset``."""
         tph, wrt, mx, ox, mz, oz = ((TPH0, WRT0, MX0, OX0, MZ0, OZ0) if tset == 0 else
                                     (TPH3, WRT3, MX3, OX3, MZ3, OZ3))
         nx, nz = _round(x * inv_tile), _round(z * inv_tile)
@@ -99,6 +106,10 @@ def heights(const: Callable[[int, int], Array], px: Array, pz: Array, mw: Array 
             cyc = ((_frac(nx * const(SX_STEP, i)) + _frac(nz * const(SZ_STEP, i)) + const(tph, i))
                    + (nx * const(SX_LO, i) + nz * const(SZ_LO, i)))
             beta.append(two_pi * _frac(cyc) + const(wrt, i))
+        return rx, rz, beta
+
+    def solve(rx, rz, beta):
+        """SPEC §3.3's rounds from the remainder, then ``Y``."""
         sx, sz = rx, rz
         for _ in range(iterations):
             dx = dz = None
@@ -114,10 +125,16 @@ def heights(const: Callable[[int, int], Array], px: Array, pz: Array, mw: Array 
         return y
 
     d = const(G, DELTA)
-    return one(px, pz, 0), one(px + d, pz, 0), one(px, pz + d, 0), one(px, pz, 3)
+    if not shared:
+        return (solve(*split(px, pz, 0)), solve(*split(px + d, pz, 0)),
+                solve(*split(px, pz + d, 0)), solve(*split(px, pz, 3)))
+    rx, rz, beta = split(px, pz, 0)
+    beta3 = [b + const(DB3, i) for i, b in zip(layers, beta, strict=True)]
+    return (solve(rx, rz, beta), solve(rx + d, rz, beta), solve(rx, rz + d, beta),
+            solve(rx + const(G, DRX3), rz + const(G, DRZ3), beta3))
 
 
-def _kernel(c_ref, px_ref, pz_ref, *refs, iterations, tile, approx, has_mw):
+def _kernel(c_ref, px_ref, pz_ref, *refs, iterations, tile, shared, approx, has_mw):
     if has_mw:
         mw_ref, *outs = refs
         mw = mw_ref[...]
@@ -126,13 +143,14 @@ def _kernel(c_ref, px_ref, pz_ref, *refs, iterations, tile, approx, has_mw):
     trig = dict(sin=functools.partial(_approx, "sin"), cos=functools.partial(_approx, "cos")) \
         if approx else {}
     hs = heights(lambda r, i: c_ref[r, i], px_ref[...], pz_ref[...], mw, iterations=iterations,
-                 tile=tile, time_tile=0.0, **trig)
+                 tile=tile, shared=shared, **trig)
     for o, h in zip(outs, hs, strict=True):
         o[...] = h
 
 
 def kernel_heights(packed: Array, px: Array, pz: Array, mw: Array | None, *, iterations: int,
-                   tile: float, approx: bool = True, interpret: bool = False):
+                   tile: float, shared: bool = False, approx: bool = True,
+                   interpret: bool = False):
     """:func:`heights` on flat ``[M]`` float32 points, by the kernel (``interpret`` on a CPU,
     where ``approx`` must be off: the approximate instructions are the GPU's)."""
     from jax.experimental import pallas as pl
@@ -146,8 +164,8 @@ def kernel_heights(packed: Array, px: Array, pz: Array, mw: Array | None, *, ite
     mp = m + pad
     spec = pl.BlockSpec((BLOCK,), lambda i: (i,))
     out = pl.pallas_call(
-        functools.partial(_kernel, iterations=iterations, tile=tile, approx=approx,
-                          has_mw=mw is not None),
+        functools.partial(_kernel, iterations=iterations, tile=tile, shared=shared,
+                          approx=approx, has_mw=mw is not None),
         out_shape=[jax.ShapeDtypeStruct((mp,), px.dtype)] * 4,
         grid=(mp // BLOCK,),
         in_specs=[pl.BlockSpec(PACK_SHAPE, lambda i: (0, 0))] + [spec] * len(args),

@@ -954,13 +954,16 @@ def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, ne
         mw = None
         if not (isinstance(min_wavelength, (int, float)) and min_wavelength == 0):
             mw = jnp.broadcast_to(jnp.asarray(min_wavelength, xz.dtype), xz.shape[:-1])
+        shared = bool(gk.SHARE_PHASES)
         hs = _fd_heights_gpu(cfg.height_iterations, float(dt), float(delta), cfg.gpu_kernel,
-                             c, xz, jnp.asarray(t, xz.dtype), mw)
+                             shared, c, xz, jnp.asarray(t, xz.dtype), mw)
         t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
         pts = [xz, xz + jnp.asarray([delta, 0.0], xz.dtype),
                xz + jnp.asarray([0.0, delta], xz.dtype)]
         ts = [t, t, t, t - jnp.asarray(dt, xz.dtype)]
+        exact_offsets = shared  # the shared form's neighbours are exactly δ away
     else:
+        exact_offsets = False
         t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
         pts, ts = [xz], [t]
         if need_normal:
@@ -976,8 +979,8 @@ def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, ne
     if need_normal:
         # Divide by the offsets as float arithmetic represents them: far out in float32
         # xz + δ − xz is not δ.
-        ddx = pts[1][..., 0] - xz[..., 0]
-        ddz = pts[2][..., 1] - xz[..., 1]
+        ddx = delta if exact_offsets else pts[1][..., 0] - xz[..., 0]
+        ddz = delta if exact_offsets else pts[2][..., 1] - xz[..., 1]
         n = _unit_normal((hs[1] - h0) / ddx, (hs[2] - h0) / ddz)
     if need_velocity:
         vv = (h0 - hs[-1]) / (t - ts[-1])
@@ -1022,10 +1025,17 @@ def _pack_fd(c: _Consts, t: Array, dt: float, delta: float) -> Array:
     g[gk.DELTA] = jnp.asarray(delta, dtype)
     for i in range(NUM_LAYERS):
         for r, v in ((gk.KX, c.kx[i]), (gk.KZ, c.kz[i]), (gk.QDX, c.qa[i] * c.dx[i]),
-                     (gk.QDZ, c.qa[i] * c.dz[i]), (gk.QA, c.qa[i]), (gk.AMP, c.amp[i]),
+                     (gk.QDZ, c.qa[i] * c.dz[i]), (gk.AMP, c.amp[i]),
                      (gk.WL, c.wl[i]), (gk.SX_STEP, c.sx_step[i]), (gk.SX_LO, c.sx_lo[i]),
                      (gk.SZ_STEP, c.sz_step[i]), (gk.SZ_LO, c.sz_lo[i])):
             rows[r][i] = v
+    # the shared form (gerstner_kernel.SHARE_PHASES): t − dt's rest point and phases as shifts
+    # of t's, at t's tiles
+    g[gk.DRX3] = (g[gk.OX0] - g[gk.OX3]) + (g[gk.MX0] - g[gk.MX3]) * TILE
+    g[gk.DRZ3] = (g[gk.OZ0] - g[gk.OZ3]) + (g[gk.MZ0] - g[gk.MZ3]) * TILE
+    for i in range(NUM_LAYERS):
+        rows[gk.DB3][i] = ((2.0 * jnp.pi) * _frac(rows[gk.TPH3][i] - rows[gk.TPH0][i])
+                           + (rows[gk.WRT3][i] - rows[gk.WRT0][i]))
     rows[gk.G] = g
     return jnp.stack([jnp.stack([jnp.asarray(v, dtype) for v in rows[r]]) for r in range(16)])
 
@@ -1040,30 +1050,30 @@ def _fd_heights_ref(iterations, dt, delta, c, xz, t, mw):
     return _height(c, pts, ts, cfg, 0.0 if mw is None else mw, False)
 
 
-def _kernel_flat(iterations, mode, packed, px, pz, mw):
+def _kernel_flat(iterations, mode, shared, packed, px, pz, mw):
     """The kernel on points of any shape (flattened; all of one shape)."""
     shape = px.shape
     flat = [a.reshape(-1) for a in (px, pz)] + [None if mw is None else mw.reshape(-1)]
-    hs = gk.kernel_heights(packed, *flat, iterations=iterations, tile=TILE,
+    hs = gk.kernel_heights(packed, *flat, iterations=iterations, tile=TILE, shared=shared,
                            approx=mode != "interpret", interpret=mode == "interpret")
     return jnp.stack([h.reshape(shape) for h in hs])
 
 
-def _kernel_jnp(iterations, packed, px, pz, mw):
+def _kernel_jnp(iterations, shared, packed, px, pz, mw):
     """:func:`gerstner_kernel.heights` in ``jnp`` (batched layers under ``vmap``)."""
     hs = gk.heights(lambda r, i: packed[..., r, i], px, pz, mw, iterations=iterations,
-                    tile=TILE, time_tile=TIME_TILE, sin=lambda x: _sincos(x)[0],
+                    tile=TILE, shared=shared, sin=lambda x: _sincos(x)[0],
                     cos=lambda x: _sincos(x)[1])
     return jnp.stack(hs)
 
 
-def _kernel_heights(iterations, mode, packed, px, pz, mw):
+def _kernel_heights(iterations, mode, shared, packed, px, pz, mw):
     """``[4, ...]`` heights: a ``custom_vmap`` so that a fleet's ``vmap`` over boats becomes one
     kernel over every boat's points (Pallas would otherwise add a grid axis per boat)."""
 
     @jax.custom_batching.custom_vmap
     def run(packed, px, pz, mw):
-        return _kernel_flat(iterations, mode, packed, px, pz, mw)
+        return _kernel_flat(iterations, mode, shared, packed, px, pz, mw)
 
     @run.def_vmap
     def rule(axis_size, in_batched, packed, px, pz, mw):
@@ -1072,33 +1082,34 @@ def _kernel_heights(iterations, mode, packed, px, pz, mw):
         px, pz = bcast(px, xb), bcast(pz, zb)
         mw = None if mw is None else bcast(mw, mb)
         if pb:  # one set of layers per boat: the jnp form, vmapped
-            out = jax.vmap(lambda k, x, z, m: _kernel_jnp(iterations, k, x, z, m))(
+            out = jax.vmap(lambda k, x, z, m: _kernel_jnp(iterations, shared, k, x, z, m))(
                 packed, px, pz, mw)
         else:
-            out = _kernel_heights(iterations, mode, packed, px, pz, mw)
+            out = _kernel_heights(iterations, mode, shared, packed, px, pz, mw)
             out = jnp.moveaxis(out, 1, 0)  # [B, 4, ...]
         return out, True
 
     return run(packed, px, pz, mw)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3))
-def _fd_heights_gpu(iterations, dt, delta, mode, c, xz, t, mw):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3, 4))
+def _fd_heights_gpu(iterations, dt, delta, mode, shared, c, xz, t, mw):
     """The four heights ``[4, ...]`` of :func:`_fd_sample` by the kernel where the program is
-    lowered for CUDA ("auto") or interpreted ("interpret"), else by :func:`_kernel_jnp`.
-    Derivatives are those of the ``jnp`` path (:func:`_fd_heights_ref`)."""
+    lowered for CUDA ("auto") or interpreted ("interpret"), else by the kernel's arithmetic in
+    ``jnp`` (:func:`_kernel_jnp`). Derivatives are those of the ``jnp`` path
+    (:func:`_fd_heights_ref`)."""
     packed = _pack_fd(c, t, dt, delta)
     px, pz = xz[..., 0], xz[..., 1]
     if mode == "interpret":
-        return _kernel_heights(iterations, mode, packed, px, pz, mw)
+        return _kernel_heights(iterations, mode, shared, packed, px, pz, mw)
     return jax.lax.platform_dependent(
         packed, px, pz, mw,
-        cuda=lambda k, x, z, m: _kernel_heights(iterations, mode, k, x, z, m),
-        default=lambda k, x, z, m: _keep(c, _fd_heights_ref(iterations, dt, delta, c, xz, t, m)))
+        cuda=lambda k, x, z, m: _kernel_heights(iterations, mode, shared, k, x, z, m),
+        default=lambda k, x, z, m: _keep(c, _kernel_jnp(iterations, shared, k, x, z, m)))
 
 
 @_fd_heights_gpu.defjvp
-def _fd_heights_gpu_jvp(iterations, dt, delta, mode, primals, tangents):
+def _fd_heights_gpu_jvp(iterations, dt, delta, mode, shared, primals, tangents):
     return jax.jvp(functools.partial(_fd_heights_ref, iterations, dt, delta), primals, tangents)
 
 
