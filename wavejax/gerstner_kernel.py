@@ -3,19 +3,19 @@
 :func:`wavejax.waves.sample` in finite-difference mode asks, per point, for the height at ``xz``
 and ``t``, at ``xz + (δ, 0)``, at ``xz + (0, δ)`` and at ``xz`` and ``t − dt``, each by the fixed
 point of SPEC §3.3 (``s ← r − Σ Q A d cos φ(s)``) and ``Y = Σ A sin φ(s)``. On a GPU that
-arithmetic is most of the step (``docs/benchmarks.md``). This module computes exactly those
+arithmetic is the largest part of the step (``docs/benchmarks.md``). This module computes exactly those
 formulas for the directional layers in one Pallas kernel, with the hardware's approximate sine and
 cosine (``sin.approx.f32`` / ``cos.approx.f32``: one special-function instruction each, absolute
 error about 1e-6 for the phases that occur, under float32's own 2e-6 rad of phase rounding at
 |φ| ≈ 30 rad) in place of XLA's polynomial ones. The tile split of the query and the tile phases
-are those of :mod:`wavejax.waves` (that module packs the per-call constants; see
-:func:`pack`'s layout).
+are those of :mod:`wavejax.waves` (``waves._pack_fd`` packs the per-call constants in the layout
+of :data:`PACK_SHAPE`'s rows below).
 
-Everything here is arithmetic on arrays: :func:`heights` is the same function in ``jnp`` (the
-reference the tests compare against, and what runs under ``vmap`` with batched layers), and the
-kernel body calls it on one block of points. :mod:`wavejax.waves` decides where the kernel runs
-(a GPU, float32, directional layers, the iterated height mode, ``SamplingConfig.gpu_kernel``) and
-keeps derivatives on its ``jnp`` path (a ``custom_jvp``).
+Everything here is arithmetic on arrays: :func:`heights` is plain ``jnp`` (what Pallas'
+interpreter runs in the tests), and the kernel body calls it on one block of points.
+:mod:`wavejax.waves` decides where the kernel runs (a GPU, float32, directional layers, the
+iterated height mode, ``SamplingConfig.gpu_kernel``), falls back to its own ``jnp`` path under a
+``vmap`` with batched layers, and keeps that path's derivatives (a ``custom_jvp``).
 """
 
 from __future__ import annotations

@@ -961,7 +961,9 @@ def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, ne
         pts = [xz, xz + jnp.asarray([delta, 0.0], xz.dtype),
                xz + jnp.asarray([0.0, delta], xz.dtype)]
         ts = [t, t, t, t - jnp.asarray(dt, xz.dtype)]
-        exact_offsets = shared  # the shared form's neighbours are exactly δ away
+        # the shared form's neighbours are exactly δ away (its jnp fallbacks, batched layers or a
+        # non-CUDA lowering, sample at xz + δ as rounded: a far-field difference of rounding)
+        exact_offsets = shared
     else:
         exact_offsets = False
         t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
@@ -1059,53 +1061,45 @@ def _kernel_flat(iterations, mode, shared, packed, px, pz, mw):
     return jnp.stack([h.reshape(shape) for h in hs])
 
 
-def _kernel_jnp(iterations, shared, packed, px, pz, mw):
-    """:func:`gerstner_kernel.heights` in ``jnp`` (batched layers under ``vmap``)."""
-    hs = gk.heights(lambda r, i: packed[..., r, i], px, pz, mw, iterations=iterations,
-                    tile=TILE, shared=shared, sin=lambda x: _sincos(x)[0],
-                    cos=lambda x: _sincos(x)[1])
-    return jnp.stack(hs)
-
-
-def _kernel_heights(iterations, mode, shared, packed, px, pz, mw):
+def _kernel_heights(iterations, dt, delta, mode, shared, c, packed, xz, t, mw):
     """``[4, ...]`` heights: a ``custom_vmap`` so that a fleet's ``vmap`` over boats becomes one
-    kernel over every boat's points (Pallas would otherwise add a grid axis per boat)."""
+    kernel over every boat's points (Pallas would otherwise add a grid axis per boat). Where
+    the layers are batched too (one set per boat), the ``jnp`` path as without the kernel."""
 
     @jax.custom_batching.custom_vmap
-    def run(packed, px, pz, mw):
-        return _kernel_flat(iterations, mode, shared, packed, px, pz, mw)
+    def run(c, packed, xz, t, mw):
+        return _kernel_flat(iterations, mode, shared, packed, xz[..., 0], xz[..., 1], mw)
 
     @run.def_vmap
-    def rule(axis_size, in_batched, packed, px, pz, mw):
-        pb, xb, zb, mb = in_batched
+    def rule(axis_size, in_batched, c, packed, xz, t, mw):
+        cb, pb, xb, tb, mb = in_batched
+        if pb or tb or any(jax.tree_util.tree_leaves(cb)):
+            axes = jax.tree_util.tree_map(lambda b: 0 if b else None, tuple(in_batched))
+            out = jax.vmap(lambda c, packed, xz, t, mw: _keep(
+                c, _fd_heights_ref(iterations, dt, delta, c, xz, t, mw)), in_axes=axes)(
+                c, packed, xz, t, mw)
+            return out, True
         bcast = lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)  # noqa: E731
-        px, pz = bcast(px, xb), bcast(pz, zb)
+        xz = bcast(xz, xb)
         mw = None if mw is None else bcast(mw, mb)
-        if pb:  # one set of layers per boat: the jnp form, vmapped
-            out = jax.vmap(lambda k, x, z, m: _kernel_jnp(iterations, shared, k, x, z, m))(
-                packed, px, pz, mw)
-        else:
-            out = _kernel_heights(iterations, mode, shared, packed, px, pz, mw)
-            out = jnp.moveaxis(out, 1, 0)  # [B, 4, ...]
-        return out, True
+        out = _kernel_heights(iterations, dt, delta, mode, shared, c, packed, xz, t, mw)
+        return jnp.moveaxis(out, 1, 0), True  # [B, 4, ...]
 
-    return run(packed, px, pz, mw)
+    return run(c, packed, xz, t, mw)
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3, 4))
 def _fd_heights_gpu(iterations, dt, delta, mode, shared, c, xz, t, mw):
     """The four heights ``[4, ...]`` of :func:`_fd_sample` by the kernel where the program is
-    lowered for CUDA ("auto") or interpreted ("interpret"), else by the kernel's arithmetic in
-    ``jnp`` (:func:`_kernel_jnp`). Derivatives are those of the ``jnp`` path
-    (:func:`_fd_heights_ref`)."""
+    lowered for CUDA ("auto") or interpreted ("interpret"), else by the ``jnp`` path
+    (:func:`_fd_heights_ref`), whose derivatives these are."""
     packed = _pack_fd(c, t, dt, delta)
-    px, pz = xz[..., 0], xz[..., 1]
+    run = functools.partial(_kernel_heights, iterations, dt, delta, mode, shared, c)
     if mode == "interpret":
-        return _kernel_heights(iterations, mode, shared, packed, px, pz, mw)
+        return run(packed, xz, t, mw)
     return jax.lax.platform_dependent(
-        packed, px, pz, mw,
-        cuda=lambda k, x, z, m: _kernel_heights(iterations, mode, shared, k, x, z, m),
-        default=lambda k, x, z, m: _keep(c, _kernel_jnp(iterations, shared, k, x, z, m)))
+        packed, xz, t, mw, cuda=run,
+        default=lambda k, x, tt, m: _keep(c, _fd_heights_ref(iterations, dt, delta, c, x, tt, m)))
 
 
 @_fd_heights_gpu.defjvp
