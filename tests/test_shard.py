@@ -257,6 +257,19 @@ def test_inputs_specs_and_padding():
         shard.pad_inputs(padded, 8)
 
 
+def test_a_partitioned_program_samples_without_the_gpu_kernel():
+    # The sampler's Pallas kernel has no GSPMD rule: on several devices "auto" becomes "off";
+    # on one, and an explicit choice, stay as they are.
+    from wavejax import fleet, shard, waves
+
+    cfg = fleet.FleetConfig(sampling=waves.SamplingConfig())
+    assert shard.partitionable(cfg, 8).sampling.gpu_kernel == "off"
+    assert shard.partitionable(cfg, 1).sampling.gpu_kernel == "auto"
+    cfg_i = cfg.replace(sampling=waves.SamplingConfig(gpu_kernel="interpret"))
+    assert shard.partitionable(cfg_i, 8).sampling.gpu_kernel == "interpret"
+    assert shard.partitionable(cfg, 8).sampling.height_iterations == cfg.sampling.height_iterations
+
+
 # ----------------------------------------------------------------------------- wavejax run
 
 

@@ -461,6 +461,16 @@ def _constrain(tree, specs, mesh: Mesh):
     return jax.lax.with_sharding_constraint(tree, shardings(mesh, specs))
 
 
+def partitionable(config: fleet.FleetConfig, num_devices: int) -> fleet.FleetConfig:
+    """``config`` for a program GSPMD partitions over ``num_devices``: the sampler's GPU kernel
+    (``waves.SamplingConfig.gpu_kernel``, a Pallas custom call) has no partitioning rule, so
+    GSPMD would gather every boat's points onto each device; on more than one device "auto" is
+    "off" (XLA's own fusion of the same formulas, which partitions)."""
+    if num_devices > 1 and config.sampling.gpu_kernel == "auto":
+        return config.replace(sampling=config.sampling.replace(gpu_kernel="off"))
+    return config
+
+
 @functools.partial(jax.jit, static_argnames=("config", "mesh"))
 def sharded_step(
     config: fleet.FleetConfig,
@@ -478,7 +488,7 @@ def sharded_step(
     params = _constrain(params, params_specs(params, n), mesh)
     state = _constrain(state, state_specs(state), mesh)
     inputs = _constrain(inputs, inputs_specs(inputs, n), mesh)
-    new, out = fleet.step(config, params, state, inputs)
+    new, out = fleet.step(partitionable(config, mesh.size), params, state, inputs)
     return (
         _constrain(new, state_specs(new), mesh),
         _constrain(out, output_specs(out, stacked=False), mesh),
@@ -506,5 +516,6 @@ def sharded_rollout(
     state = _constrain(state, state_specs(state), mesh)
     if inputs is not None:
         inputs = _constrain(inputs, inputs_specs(inputs, n), mesh)
-    final, outs = fleet.rollout(config, params, state, num_steps, inputs, outputs)
+    final, outs = fleet.rollout(partitionable(config, mesh.size), params, state, num_steps, inputs,
+                                outputs)
     return _constrain(final, state_specs(final), mesh), _constrain(outs, output_specs(outs), mesh)
