@@ -168,7 +168,7 @@ def test_bad_gpu_kernel_values_are_errors():
 def test_kernel_pads_a_ragged_point_count(rng):
     """Point counts that are not a multiple of the block: padded, the padding dropped."""
     lay = waves.effective_layers(_profile(DIRECTIONAL))
-    for m in (1, gk.BLOCK - 1, gk.BLOCK + 3):
+    for m in (0, 1, gk.BLOCK - 1, gk.BLOCK + 3):
         xz = jnp.asarray(rng.uniform(-50, 50, (m, 2)), jnp.float32)
         cfg = waves.SamplingConfig(height_iterations=2)
         a = waves.sample(lay, xz, 1.0, cfg.replace(gpu_kernel="interpret"), 0.02).height

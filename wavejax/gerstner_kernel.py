@@ -157,6 +157,8 @@ def kernel_heights(packed: Array, px: Array, pz: Array, mw: Array | None, *, ite
     from jax.experimental.pallas import triton as plgpu
 
     m = px.shape[0]
+    if m == 0:  # an empty buffer (a LOD tier's, say): no grid to launch
+        return tuple(jnp.zeros((0,), px.dtype) for _ in range(4))
     pad = (-m) % BLOCK
     args = [px, pz] + ([mw] if mw is not None else [])
     if pad:
