@@ -25,6 +25,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import harness  # noqa: E402
 from ab_sincos import ab_parser  # noqa: E402
+from run import exact_surface  # noqa: E402
 
 from wavejax import gerstner_kernel as gk  # noqa: E402
 from wavejax import waves  # noqa: E402
@@ -36,18 +37,6 @@ MODES = {
     "analytic/exact1": dict(height_mode=1, normal_mode=1, exact_iterations=1),
 }
 CHECK = 1 << 16
-
-
-def exact64(lay, xz, t):
-    """Height and unit normal of the exact surface in float64 (10 exact-mode steps)."""
-    with jax.enable_x64():
-        l64 = jax.tree_util.tree_map(
-            lambda a: jnp.asarray(a, jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a,
-            lay)
-        cfg = waves.SamplingConfig(height_mode=1, normal_mode=1, exact_iterations=10)
-        s = jax.jit(lambda ly, p, tt: waves.sample(ly, p, tt, cfg, 0.02))(
-            l64, jnp.asarray(xz, jnp.float64), jnp.asarray(t, jnp.float64))
-        return np.asarray(s.height), np.asarray(s.normal)
 
 
 def errors(s, ref):
@@ -66,7 +55,8 @@ def main(argv=None) -> list[dict]:
     xz = jnp.asarray(rng.uniform(-300, 300, (a.points, 2)), jnp.float32)
     t = jnp.asarray(37.3, jnp.float32)
     dev = jax.devices()[0]
-    ref = exact64(lay, np.asarray(xz)[:CHECK], float(t))
+    # the float64 NumPy surface at the points and time as float32 represents them
+    ref = exact_surface(lay, np.asarray(xz, float)[:CHECK], np.full(CHECK, float(t)))
     forms = [(name, kw, "off", False) for name, kw in MODES.items()]
     for shared in (False, True) if a.shared else (False,):
         forms += [(name, kw, "auto", shared) for name, kw in MODES.items()

@@ -946,37 +946,38 @@ def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
     return h, _unit_normal(hx, hz), vv
 
 
+def _fd_points(xz, t, delta, dt, need_normal=True, need_velocity=True):
+    """The finite-difference sample's query points and times, as lists: ``xz`` at ``t``, then
+    ``xz + (δ, 0)`` and ``xz + (0, δ)`` at ``t`` (``need_normal``), then ``xz`` at ``t − dt``
+    (``need_velocity``); ``t`` broadcast to the points."""
+    t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
+    pts, ts = [xz], [t]
+    if need_normal:
+        pts += [xz + jnp.asarray([delta, 0.0], xz.dtype), xz + jnp.asarray([0.0, delta], xz.dtype)]
+        ts += [t, t]
+    if need_velocity:
+        pts.append(xz)
+        ts.append(t - jnp.asarray(dt, xz.dtype))
+    return pts, ts
+
+
 def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, need_normal=True):
     """The document's samples in one batched height call (one compiled copy of the query): ``xz``
     at ``t``, ``xz + (δ, 0)``, ``xz + (0, δ)`` and ``xz`` at ``t − dt``."""
     delta = cfg.normal_sample_offset
+    pts, ts = _fd_points(xz, t, delta, dt, need_normal, need_velocity)
+    # the shared form's neighbours are exactly δ away (its jnp fallbacks, batched layers or a
+    # non-CUDA lowering, sample at xz + δ as rounded: a far-field difference of rounding)
+    exact_offsets = False
     if _fd_kernel_ok(c, xz, t, cfg, radial, need_velocity, need_normal):
         mw = None
         if not (isinstance(min_wavelength, (int, float)) and min_wavelength == 0):
             mw = jnp.broadcast_to(jnp.asarray(min_wavelength, xz.dtype), xz.shape[:-1])
-        shared = bool(gk.SHARE_PHASES)
+        exact_offsets = bool(gk.SHARE_PHASES)
         hs = _fd_heights_gpu(cfg.height_iterations, float(dt), float(delta), cfg.gpu_kernel,
-                             shared, c, xz, jnp.asarray(t, xz.dtype), mw)
-        t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
-        pts = [xz, xz + jnp.asarray([delta, 0.0], xz.dtype),
-               xz + jnp.asarray([0.0, delta], xz.dtype)]
-        ts = [t, t, t, t - jnp.asarray(dt, xz.dtype)]
-        # the shared form's neighbours are exactly δ away (its jnp fallbacks, batched layers or a
-        # non-CUDA lowering, sample at xz + δ as rounded: a far-field difference of rounding)
-        exact_offsets = shared
+                             exact_offsets, c, xz, jnp.asarray(t, xz.dtype), mw)
     else:
-        exact_offsets = False
-        t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
-        pts, ts = [xz], [t]
-        if need_normal:
-            pts += [xz + jnp.asarray([delta, 0.0], xz.dtype),
-                    xz + jnp.asarray([0.0, delta], xz.dtype)]
-            ts += [t, t]
-        if need_velocity:
-            pts.append(xz)
-            ts.append(t - jnp.asarray(dt, xz.dtype))
-        hs = _height(c, jnp.stack(pts), jnp.stack(ts), cfg, min_wavelength, radial)
-        hs = _keep(c, hs)
+        hs = _keep(c, _height(c, jnp.stack(pts), jnp.stack(ts), cfg, min_wavelength, radial))
     h0, n, vv = hs[0], None, None
     if need_normal:
         # Divide by the offsets as float arithmetic represents them: far out in float32
@@ -985,7 +986,7 @@ def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, ne
         ddz = delta if exact_offsets else pts[2][..., 1] - xz[..., 1]
         n = _unit_normal((hs[1] - h0) / ddx, (hs[2] - h0) / ddz)
     if need_velocity:
-        vv = (h0 - hs[-1]) / (t - ts[-1])
+        vv = (h0 - hs[-1]) / (ts[0] - ts[-1])
     return h0, n, vv
 
 
@@ -1045,11 +1046,8 @@ def _pack_fd(c: _Consts, t: Array, dt: float, delta: float) -> Array:
 def _fd_heights_ref(iterations, dt, delta, c, xz, t, mw):
     """The four heights by the ``jnp`` path (:func:`_height`): the kernel's derivatives."""
     cfg = SamplingConfig(height_mode=HEIGHT_ITERATE, height_iterations=iterations)
-    tb = jnp.broadcast_to(t, xz.shape[:-1])
-    pts = jnp.stack([xz, xz + jnp.asarray([delta, 0.0], xz.dtype),
-                     xz + jnp.asarray([0.0, delta], xz.dtype), xz])
-    ts = jnp.stack([tb, tb, tb, tb - jnp.asarray(dt, xz.dtype)])
-    return _height(c, pts, ts, cfg, 0.0 if mw is None else mw, False)
+    pts, ts = _fd_points(xz, t, delta, dt)
+    return _height(c, jnp.stack(pts), jnp.stack(ts), cfg, 0.0 if mw is None else mw, False)
 
 
 def _kernel_flat(iterations, mode, shared, packed, px, pz, mw):
