@@ -3,13 +3,13 @@
 :func:`wavejax.waves.sample` in finite-difference mode asks, per point, for the height at ``xz``
 and ``t``, at ``xz + (δ, 0)``, at ``xz + (0, δ)`` and at ``xz`` and ``t − dt``, each by the fixed
 point of SPEC §3.3 (``s ← r − Σ Q A d cos φ(s)``) and ``Y = Σ A sin φ(s)``. On a GPU that
-arithmetic is the largest part of the step (``docs/benchmarks.md``). This module computes exactly those
-formulas for the directional layers in one Pallas kernel, with the hardware's approximate sine and
-cosine (``sin.approx.f32`` / ``cos.approx.f32``: one special-function instruction each, absolute
-error about 1e-6 for the phases that occur, under float32's own 2e-6 rad of phase rounding at
-|φ| ≈ 30 rad) in place of XLA's polynomial ones. The tile split of the query and the tile phases
-are those of :mod:`wavejax.waves` (``waves._pack_fd`` packs the per-call constants in the layout
-of :data:`PACK_SHAPE`'s rows below).
+arithmetic is the largest part of the step (``docs/benchmarks.md``). This module computes exactly
+those formulas for the directional layers in one Pallas kernel, with the hardware's approximate
+sine and cosine (``sin.approx.f32`` / ``cos.approx.f32``: one special-function instruction each,
+absolute error about 1e-6 for the phases that occur, under float32's own 2e-6 rad of phase
+rounding at |φ| ≈ 30 rad) in place of XLA's polynomial ones. The tile split of the query and the
+tile phases are those of :mod:`wavejax.waves` (``waves._pack_fd`` packs the per-call constants in
+the layout of :data:`PACK_SHAPE`'s rows below).
 
 Everything here is arithmetic on arrays: :func:`heights` is plain ``jnp`` (what Pallas'
 interpreter runs in the tests), and the kernel body calls it on one block of points.
@@ -55,10 +55,6 @@ def _round(x):
 
 def _frac(x):
     return x - _round(x)
-
-
-def _sincos_exact(x):
-    return jnp.sin(x), jnp.cos(x)
 
 
 def _approx(op: str, x: Array) -> Array:
