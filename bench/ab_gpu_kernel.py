@@ -6,7 +6,8 @@
 ``waves.sample`` at ``M`` points and one time (as in a fleet step), the layers an argument, for the
 work unit's finite differences (δ = 0.5 m, 3 rounds) and the cheapest ones at the accuracy bar
 (δ = 0.005 m, 5 rounds), each with ``SamplingConfig.gpu_kernel`` "off" (XLA's fusion) and
-"auto" (:mod:`wavejax.gerstner_kernel`), and ``analytic/exact1`` for the equal-accuracy ratio.
+"auto" (:mod:`wavejax.gerstner_kernel`), and ``analytic/exact1`` for the equal-accuracy ratio,
+with its root evaluated (XLA) and extrapolated (``exact1x``: XLA, and the exact kernel).
 ``--blocks`` also times the kernel at other points per program × warps, ``--shared`` the
 kernel with the neighbours' phases shared (``gerstner_kernel.SHARE_PHASES``). Prints the table, the
 best-of ratios and each form's error against the float64 exact surface (height m, normal deg)
@@ -35,6 +36,9 @@ MODES = {
     "fd(δ=0.005)/iter5": dict(height_mode=0, height_iterations=5, normal_mode=0,
                               normal_sample_offset=0.005),
     "analytic/exact1": dict(height_mode=1, normal_mode=1, exact_iterations=1),
+    # the root's values extrapolated from the step's sums (SamplingConfig.exact_root)
+    "analytic/exact1x": dict(height_mode=1, normal_mode=1, exact_iterations=1,
+                             exact_root="extrapolate"),
 }
 CHECK = 1 << 16
 
@@ -49,18 +53,24 @@ def main(argv=None) -> list[dict]:
     ap = ab_parser(__doc__)
     ap.add_argument("--blocks", nargs="*", default=[], help="more kernel shapes, e.g. 512x4")
     ap.add_argument("--shared", action="store_true", help="also the shared-phases form")
+    ap.add_argument("--modes", nargs="*", default=list(MODES), choices=list(MODES),
+                    help="the modes to time (default all)")
     a = ap.parse_args(argv)
+    modes = {name: MODES[name] for name in a.modes}
     lay = waves.effective_layers(waves.reference_profile())
     rng = np.random.default_rng(1)
     xz = jnp.asarray(rng.uniform(-300, 300, (a.points, 2)), jnp.float32)
     t = jnp.asarray(37.3, jnp.float32)
     dev = jax.devices()[0]
     # the float64 NumPy surface at the points and time as float32 represents them
-    ref = exact_surface(lay, np.asarray(xz, float)[:CHECK], np.full(CHECK, float(t)))
-    forms = [(name, kw, "off", False) for name, kw in MODES.items()]
+    check = min(CHECK, a.points)
+    ref = exact_surface(lay, np.asarray(xz, float)[:check], np.full(check, float(t)))
+    forms = [(name, kw, "off", False) for name, kw in modes.items()]
     for shared in (False, True) if a.shared else (False,):
-        forms += [(name, kw, "auto", shared) for name, kw in MODES.items()
-                  if kw["normal_mode"] == 0]
+        # the kernels: the finite differences' (both phase forms), the extrapolated exact root's
+        forms += [(name, kw, "auto", shared) for name, kw in modes.items()
+                  if kw["normal_mode"] == 0 or (kw.get("exact_root") == "extrapolate"
+                                                and not shared)]
     shapes = [(gk.BLOCK, gk.NUM_WARPS)] + [tuple(int(v) for v in b.split("x")) for b in a.blocks]
     rows, best = [], {}
     for rnd in range(a.rounds):
@@ -89,7 +99,7 @@ def main(argv=None) -> list[dict]:
     gk.BLOCK, gk.NUM_WARPS = shapes[0]
     gk.SHARE_PHASES = False
     print(f"\n{dev.device_kind}, {a.points} points, best of {a.rounds} x {a.repeats}:")
-    ex = best[("analytic/exact1", "off")]
+    ex = best.get(("analytic/exact1", "off"), np.nan)
     for (name, form), v in sorted(best.items()):
         off = best.get((name, "off"), v)
         print(f"  {name:18s} {form:20s} {1e3 * v:8.3f} ms  off/this {off / v:5.2f}x  "

@@ -20,6 +20,8 @@
 #   bash bench/gpu_suite.sh 14   # barriers A/B in the LOD step, then more in the work unit
 #   bash bench/gpu_suite.sh 16   # the sampler's GPU kernel: work unit and LOD at 1e6 with and
 #                                # without it, 1e7 with it, then its A/B (shared phases, blocks)
+#   bash bench/gpu_suite.sh 17   # the work unit at 1e6 with and without the kernel, the
+#                                # equal-accuracy sampler A/B, LOD at 1e6 and the work unit at 1e7
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -127,6 +129,15 @@ elif [ "$PART" = 16 ]; then
   group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
   group ab_kernel $PY bench/ab_gpu_kernel.py --points 8388608 --rounds 1 --repeats 9 --shared \
     --blocks 128x4
+elif [ "$PART" = 17 ]; then
+  # Session 14: the target's card first, then the equal-accuracy modes (the exact root
+  # extrapolated), LOD and 1e7 with the kernel.
+  group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
+  group wu_1e6_xla $RUN --variants work_unit --sizes 1000000 --gpu-kernel off
+  group ab_exact $PY bench/ab_gpu_kernel.py --points 8388608 --rounds 1 --repeats 9 \
+    --modes "fd(δ=0.005)/iter5" analytic/exact1 analytic/exact1x
+  group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
+  group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30

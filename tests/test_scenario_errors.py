@@ -74,10 +74,11 @@ def _rule_of(faults, key):
     (_data(environment=[0, 0, 0]), "environment", "must be a map"),
     (_data(collision=[1]), "collision", "must be a map"),
     (_sea(gpu_kernel="on"), "sea.gpu_kernel", "must be one of auto, off, interpret"),
+    (_sea(exact_root="taylor"), "sea.exact_root", "must be one of evaluate, extrapolate"),
     (_data(mjx={"iterations": 4}), "mjx", "read only with applier: dynamic"),
 ], ids=["height_mode_list", "normal_mode_map", "type_list", "route_list", "inputs_list",
         "overrides_list", "spawn_list", "sea_point_str", "environment_list", "collision_list",
-        "gpu_kernel_on", "mjx_under_manual"])
+        "gpu_kernel_on", "exact_root_taylor", "mjx_under_manual"])
 def test_wrong_types_are_faults_naming_the_key(tmp_path, data, key, rule):
     assert rule in _rule_of(_faults(data, tmp_path), key)
 

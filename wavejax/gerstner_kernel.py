@@ -1,4 +1,5 @@
-"""The finite-difference sampler's four height queries as one GPU kernel (Pallas, Triton).
+"""The sampler's GPU kernels (Pallas, Triton): the finite-difference sampler's four height
+queries, and the exact mode's sample with its root values extrapolated.
 
 :func:`wavejax.waves.sample` in finite-difference mode asks, per point, for the height at ``xz``
 and ``t``, at ``xz + (δ, 0)``, at ``xz + (0, δ)`` and at ``xz`` and ``t − dt``, each by the fixed
@@ -16,6 +17,12 @@ interpreter runs in the tests), and the kernel body calls it on one block of poi
 :mod:`wavejax.waves` decides where the kernel runs (a GPU, float32, directional layers, the
 iterated height mode, ``SamplingConfig.gpu_kernel``), falls back to its own ``jnp`` path under a
 ``vmap`` with batched layers, and keeps that path's derivatives (a ``custom_jvp``).
+
+The exact mode with ``exact_root="extrapolate"`` (:func:`exact_values`) takes one fixed-point
+round, its Chebyshev steps, and the root's height, slopes and ``∂h/∂t`` from the last step's
+sums by their Taylor series: :func:`taylor_terms` (each sum's coefficient per layer) and
+:func:`extrapolate` (the step and the series) are shared with :mod:`wavejax.waves`' ``jnp`` path,
+so the two compute the same formulas.
 """
 
 from __future__ import annotations
@@ -45,6 +52,12 @@ SHARE_PHASES = False
 # (the shared form) the rest point's shift from t to t − dt. Row DB3: the phases' shift.
 MX0, OX0, MZ0, OZ0, MX3, OX3, MZ3, OZ3, DELTA, DRX3, DRZ3 = range(11)
 PACK_SHAPE = (16, 16)
+# The exact kernel's constants: rows 0-15 as above, for the time t alone (rows DB3, TPH3, WRT3
+# unused), then per layer the wavenumber, ω, the direction and Q·A; in row G, after the offsets
+# for t, the offset velocity and Σ|Q A| (the step's clamp). Triton's blocks are powers of two.
+K, OMEGA, DIRX, DIRZ, QA = range(16, 21)
+OVX, OVZ, QA_SUM = 11, 12, 13
+EXACT_PACK_SHAPE = (32, 16)
 
 
 def _round(x):
@@ -66,6 +79,24 @@ def _approx(op: str, x: Array) -> Array:
     return y
 
 
+def _split(const, x, z, tile: float, tset: int):
+    """The rest point's remainder in its tile and the 8 layers' phases at the tile (rad), for
+    the time set ``tset`` (0: ``t``, 3: ``t − dt``), as :func:`wavejax.waves._prepare` has them."""
+    tph, wrt, mx, ox, mz, oz = ((TPH0, WRT0, MX0, OX0, MZ0, OZ0) if tset == 0 else
+                                (TPH3, WRT3, MX3, OX3, MZ3, OZ3))
+    inv_tile = 1.0 / tile  # a power of two: exact
+    nx, nz = _round(x * inv_tile), _round(z * inv_tile)
+    rx = (x - nx * tile) - const(G, ox)
+    rz = (z - nz * tile) - const(G, oz)
+    nx, nz = nx - const(G, mx), nz - const(G, mz)
+    beta = []
+    for i in range(NUM_LAYERS):
+        cyc = ((_frac(nx * const(SX_STEP, i)) + _frac(nz * const(SZ_STEP, i)) + const(tph, i))
+               + (nx * const(SX_LO, i) + nz * const(SZ_LO, i)))
+        beta.append((2.0 * jnp.pi) * _frac(cyc) + const(wrt, i))
+    return rx, rz, beta
+
+
 def heights(const: Callable[[int, int], Array], px: Array, pz: Array, mw: Array | None, *,
             iterations: int, tile: float, shared: bool = False, sin=jnp.sin, cos=jnp.cos):
     """The four heights ``(h(xz, t), h(xz + (δ, 0), t), h(xz + (0, δ), t), h(xz, t − dt))`` (m).
@@ -75,9 +106,11 @@ def heights(const: Callable[[int, int], Array], px: Array, pz: Array, mw: Array 
     ``shared`` the phases' form (:data:`SHARE_PHASES`). ``sin``/``cos`` are the sine and cosine
     to use.
     """
-    two_pi = 2.0 * jnp.pi
-    inv_tile = 1.0 / tile  # a power of two: exact
     layers = range(NUM_LAYERS)
+
+    def split(x, z, tset):
+        return _split(const, x, z, tile, tset)
+
     kx = [const(KX, i) for i in layers]
     kz = [const(KZ, i) for i in layers]
     qdx = [const(QDX, i) for i in layers]
@@ -88,21 +121,6 @@ def heights(const: Callable[[int, int], Array], px: Array, pz: Array, mw: Array 
         qdx = [jnp.where(k, v, 0.0) for k, v in zip(keep, qdx, strict=True)]
         qdz = [jnp.where(k, v, 0.0) for k, v in zip(keep, qdz, strict=True)]
         amp = [jnp.where(k, v, 0.0) for k, v in zip(keep, amp, strict=True)]
-
-    def split(x, z, tset):
-        """The rest point's remainder and the 8 layers' phases at its tile, time set ``tset``."""
-        tph, wrt, mx, ox, mz, oz = ((TPH0, WRT0, MX0, OX0, MZ0, OZ0) if tset == 0 else
-                                    (TPH3, WRT3, MX3, OX3, MZ3, OZ3))
-        nx, nz = _round(x * inv_tile), _round(z * inv_tile)
-        rx = (x - nx * tile) - const(G, ox)
-        rz = (z - nz * tile) - const(G, oz)
-        nx, nz = nx - const(G, mx), nz - const(G, mz)
-        beta = []
-        for i in layers:
-            cyc = ((_frac(nx * const(SX_STEP, i)) + _frac(nz * const(SZ_STEP, i)) + const(tph, i))
-                   + (nx * const(SX_LO, i) + nz * const(SZ_LO, i)))
-            beta.append(two_pi * _frac(cyc) + const(wrt, i))
-        return rx, rz, beta
 
     def solve(rx, rz, beta):
         """SPEC §3.3's rounds from the remainder, then ``Y``."""
@@ -130,6 +148,166 @@ def heights(const: Callable[[int, int], Array], px: Array, pz: Array, mw: Array 
             solve(rx + const(G, DRX3), rz + const(G, DRZ3), beta3))
 
 
+def taylor_terms(qa, amp, k, omega, dx, dz, velocity: bool = True) -> dict:
+    """One directional layer's coefficients of the further sums the extrapolated root needs,
+    ``name: (coefficient, on_sin)`` (the term is ``coefficient · sin φ`` or ``· cos φ``):
+    ``∂²Y/∂p² = −Σ A k² sin φ d⊗d`` (hy..), ``∂³Y/∂p³ = −Σ A k³ cos φ d⊗d⊗d`` (ty...),
+    ``∂³X/∂p³ = Σ Q A k³ sin φ d⊗d⊗d⊗d`` (f0-f4: xxxx, xxxz, xxzz, xzzz, zzzz), and with
+    ``velocity`` ``∂(∂X/∂t)/∂p = Σ Q A ω k cos φ d⊗d`` (v..) and
+    ``∇_p ∂Y/∂t = Σ A ω k sin φ d`` (vy.), each by its independent components."""
+    a2, a3, q3 = -(amp * k * k), -(amp * k * k * k), qa * k * k * k
+    out = {"hyxx": (a2 * (dx * dx), True), "hyxz": (a2 * (dx * dz), True),
+           "hyzz": (a2 * (dz * dz), True),
+           "tyxxx": (a3 * (dx * dx * dx), False), "tyxxz": (a3 * (dx * dx * dz), False),
+           "tyxzz": (a3 * (dx * dz * dz), False), "tyzzz": (a3 * (dz * dz * dz), False),
+           "f0": (q3 * (dx * dx * dx * dx), True), "f1": (q3 * (dx * dx * dx * dz), True),
+           "f2": (q3 * (dx * dx * dz * dz), True), "f3": (q3 * (dx * dz * dz * dz), True),
+           "f4": (q3 * (dz * dz * dz * dz), True)}
+    if velocity:
+        v1, v2 = qa * omega * k, amp * omega * k
+        out.update({"vxx": (v1 * (dx * dx), False), "vxz": (v1 * (dx * dz), False),
+                    "vzz": (v1 * (dz * dz), False), "vyx": (v2 * dx, True),
+                    "vyz": (v2 * dz, True)})
+    return out
+
+
+def chebyshev_step(e, sx, sz, rx, rz):
+    """Chebyshev's step ``−J⁻¹ (F + ½ X''[u, u])``, ``u = J⁻¹ F``, ``F = s + D(s) − r``, from the
+    sums ``e`` at ``s`` (attributes as ``waves._Eval``'s). ``J⁻¹`` is formed once for both solves
+    (two solves made XLA:CPU split the pass into seven fusions)."""
+    fx, fz = sx + e.dx - rx, sz + e.dz - rz
+    det = e.jxx * e.jzz - e.jxz * e.jxz
+    inv = 1.0 / jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
+    ixx, ixz, izz = e.jzz * inv, -e.jxz * inv, e.jxx * inv
+    ux, uz = ixx * fx + ixz * fz, ixz * fx + izz * fz
+    uxx, uxz, uzz = ux * ux, 2.0 * ux * uz, uz * uz
+    gx = fx + 0.5 * (e.txxx * uxx + e.txxz * uxz + e.txzz * uzz)
+    gz = fz + 0.5 * (e.txxz * uxx + e.txzz * uxz + e.tzzz * uzz)
+    return -(ixx * gx + ixz * gz), -(ixz * gx + izz * gz)
+
+
+def clamp_root(ax, az, sx, sz, rx, rz, qa_sum, rsqrt=jax.lax.rsqrt):
+    """The point ``s + Δ``, pulled back to within ``Σ|Q A|`` of ``r`` (where the root lies; only
+    where the map folds is there anything to pull)."""
+    ex, ez = (sx + ax) - rx, (sz + az) - rz
+    n2 = ex * ex + ez * ez
+    lim = qa_sum * qa_sum
+    f = jnp.where(n2 > lim, qa_sum * rsqrt(jnp.where(n2 > lim, n2, 1.0)), 1.0)
+    return rx + f * ex, rz + f * ez
+
+
+def extrapolate(e, ax, az, velocity: bool = True):
+    """The root's values from the sums ``e`` at ``s`` and the step ``Δ = (ax, az)`` to the root,
+    by their Taylor series: ``Y`` to third order, ``∇_p Y`` and ``J`` to second, ``∂X/∂t`` and
+    ``∂Y/∂t`` to first. Returns ``(Y, (gx, gz), (jxx, jxz, jzz), (vx, vy, vz) or None)``."""
+    axx, axz, azz = ax * ax, ax * az, az * az
+    y = (e.y + (e.gx * ax + e.gz * az)
+         + 0.5 * (e.hyxx * axx + 2.0 * e.hyxz * axz + e.hyzz * azz)
+         + (e.tyxxx * (axx * ax) + 3.0 * e.tyxxz * (axx * az) + 3.0 * e.tyxzz * (ax * azz)
+            + e.tyzzz * (azz * az)) * (1.0 / 6.0))
+    grad = (e.gx + e.hyxx * ax + e.hyxz * az
+            + 0.5 * (e.tyxxx * axx + 2.0 * e.tyxxz * axz + e.tyxzz * azz),
+            e.gz + e.hyxz * ax + e.hyzz * az
+            + 0.5 * (e.tyxxz * axx + 2.0 * e.tyxzz * axz + e.tyzzz * azz))
+    jac = (e.jxx + e.txxx * ax + e.txxz * az + 0.5 * (e.f0 * axx + 2.0 * e.f1 * axz + e.f2 * azz),
+           e.jxz + e.txxz * ax + e.txzz * az + 0.5 * (e.f1 * axx + 2.0 * e.f2 * axz + e.f3 * azz),
+           e.jzz + e.txzz * ax + e.tzzz * az + 0.5 * (e.f2 * axx + 2.0 * e.f3 * axz + e.f4 * azz))
+    vel = None
+    if velocity:
+        vel = (e.vx + e.vxx * ax + e.vxz * az, e.vy + e.vyx * ax + e.vyz * az,
+               e.vz + e.vxz * ax + e.vzz * az)
+    return y, grad, jac, vel
+
+
+def root_values(y, grad, jac, vel, ovx, ovz):
+    """``(h, hx, hz, ∂h/∂t)``: the slopes ``∇h = J⁻ᵀ ∇_p Y`` (``J`` symmetric) and
+    ``∂h/∂t = ∂Y/∂t − ∇h · (∂X/∂t + offset_velocity)`` (``None`` without ``vel``)."""
+    jxx, jxz, jzz = jac
+    det = jxx * jzz - jxz * jxz
+    det = jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
+    hx, hz = (jzz * grad[0] - jxz * grad[1]) / det, (jxx * grad[1] - jxz * grad[0]) / det
+    vv = None if vel is None else vel[1] - hx * (vel[0] + ovx) - hz * (vel[2] + ovz)
+    return y, hx, hz, vv
+
+
+class _Sums(dict):
+    __getattr__ = dict.__getitem__
+
+
+def exact_values(const: Callable[[int, int], Array], px: Array, pz: Array, mw: Array | None, *,
+                 steps: int, tile: float, sin=jnp.sin, cos=jnp.cos, rsqrt=jax.lax.rsqrt):
+    """The exact mode's ``(h, hx, hz, ∂h/∂t)`` at world points ``px, pz`` (m) with its root values
+    extrapolated (``SamplingConfig.exact_root="extrapolate"``): one fixed-point round,
+    ``steps − 1`` Chebyshev steps, then one pass whose sums give the last step and the root's
+    values (:func:`extrapolate`). ``const`` reads :data:`EXACT_PACK_SHAPE`'s constants; ``mw``
+    the minimum wavelength per point or ``None``. A layer left out by ``mw`` has its sine and
+    cosine zeroed, which zeroes every term it contributes (each carries its A or Q·A)."""
+    layers = range(NUM_LAYERS)
+    kx = [const(KX, i) for i in layers]
+    kz = [const(KZ, i) for i in layers]
+    qdx = [const(QDX, i) for i in layers]
+    qdz = [const(QDZ, i) for i in layers]
+    k = [const(K, i) for i in layers]
+    dx = [const(DIRX, i) for i in layers]
+    dz = [const(DIRZ, i) for i in layers]
+    qa = [const(QA, i) for i in layers]
+    amp = [const(AMP, i) for i in layers]
+    om = [const(OMEGA, i) for i in layers]
+    keep = None if mw is None else [const(WL, i) >= mw for i in layers]
+    rx, rz, beta = _split(const, px, pz, tile, 0)
+
+    def trig(i, sx, sz, want_sin=True):
+        phi = beta[i] + kx[i] * sx + kz[i] * sz
+        sn, cs = (sin(phi) if want_sin else None), cos(phi)
+        if keep is not None:
+            cs = jnp.where(keep[i], cs, 0.0)
+            sn = None if sn is None else jnp.where(keep[i], sn, 0.0)
+        return sn, cs
+
+    def sums(sx, sz, final):
+        acc = _Sums()
+
+        def add(name, v):
+            acc[name] = v if name not in acc else acc[name] + v
+
+        for i in layers:
+            sn, cs = trig(i, sx, sz)
+            w, w2 = -(qa[i] * k[i]), -(qa[i] * k[i] * k[i])
+            terms = {"dx": (qdx[i], False), "dz": (qdz[i], False),
+                     "jxx": (w * (dx[i] * dx[i]), True), "jxz": (w * (dx[i] * dz[i]), True),
+                     "jzz": (w * (dz[i] * dz[i]), True),
+                     "txxx": (w2 * (dx[i] * dx[i] * dx[i]), False),
+                     "txxz": (w2 * (dx[i] * dx[i] * dz[i]), False),
+                     "txzz": (w2 * (dx[i] * dz[i] * dz[i]), False),
+                     "tzzz": (w2 * (dz[i] * dz[i] * dz[i]), False)}
+            if final:
+                g, v = amp[i] * k[i], qa[i] * om[i]
+                terms.update({"y": (amp[i], True), "gx": (g * dx[i], False),
+                              "gz": (g * dz[i], False), "vx": (v * dx[i], True),
+                              "vz": (v * dz[i], True), "vy": (-(amp[i] * om[i]), False)})
+                terms.update(taylor_terms(qa[i], amp[i], k[i], om[i], dx[i], dz[i]))
+            for name, (coef, on_sin) in terms.items():
+                add(name, coef * (sn if on_sin else cs))
+        acc["jxx"] = 1.0 + acc["jxx"]
+        acc["jzz"] = 1.0 + acc["jzz"]
+        return acc
+
+    # SPEC §3.3's round from the remainder (cosines only), then the steps
+    sx = sz = None
+    for i in layers:
+        _, cs = trig(i, rx, rz, want_sin=False)
+        sx = qdx[i] * cs if sx is None else sx + qdx[i] * cs
+        sz = qdz[i] * cs if sz is None else sz + qdz[i] * cs
+    sx, sz = rx - sx, rz - sz
+    qa_sum = const(G, QA_SUM)
+    for n in range(steps):
+        e = sums(sx, sz, n == steps - 1)
+        nx, nz = clamp_root(*chebyshev_step(e, sx, sz, rx, rz), sx, sz, rx, rz, qa_sum, rsqrt)
+        if n < steps - 1:
+            sx, sz = nx, nz
+    return root_values(*extrapolate(e, nx - sx, nz - sz), const(G, OVX), const(G, OVZ))
+
+
 def _kernel(c_ref, px_ref, pz_ref, *refs, iterations, tile, shared, approx, has_mw):
     if has_mw:
         mw_ref, *outs = refs
@@ -144,11 +322,8 @@ def _kernel(c_ref, px_ref, pz_ref, *refs, iterations, tile, shared, approx, has_
         o[...] = h
 
 
-def kernel_heights(packed: Array, px: Array, pz: Array, mw: Array | None, *, iterations: int,
-                   tile: float, shared: bool = False, approx: bool = True,
-                   interpret: bool = False):
-    """:func:`heights` on flat ``[M]`` float32 points, by the kernel (``interpret`` on a CPU,
-    where ``approx`` must be off: the approximate instructions are the GPU's)."""
+def _launch(body, pack_shape, packed, px, pz, mw, interpret):
+    """``body`` over blocks of :data:`BLOCK` points (padded), four ``[M]`` outputs."""
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import triton as plgpu
 
@@ -162,13 +337,44 @@ def kernel_heights(packed: Array, px: Array, pz: Array, mw: Array | None, *, ite
     mp = m + pad
     spec = pl.BlockSpec((BLOCK,), lambda i: (i,))
     out = pl.pallas_call(
-        functools.partial(_kernel, iterations=iterations, tile=tile, shared=shared,
-                          approx=approx, has_mw=mw is not None),
+        body,
         out_shape=[jax.ShapeDtypeStruct((mp,), px.dtype)] * 4,
         grid=(mp // BLOCK,),
-        in_specs=[pl.BlockSpec(PACK_SHAPE, lambda i: (0, 0))] + [spec] * len(args),
+        in_specs=[pl.BlockSpec(pack_shape, lambda i: (0, 0))] + [spec] * len(args),
         out_specs=[spec] * 4,
         compiler_params=plgpu.CompilerParams(num_warps=NUM_WARPS, num_stages=1),
         interpret=interpret,
     )(packed, *args)
     return tuple(o[:m] for o in out) if pad else tuple(out)
+
+
+def kernel_heights(packed: Array, px: Array, pz: Array, mw: Array | None, *, iterations: int,
+                   tile: float, shared: bool = False, approx: bool = True,
+                   interpret: bool = False):
+    """:func:`heights` on flat ``[M]`` float32 points, by the kernel (``interpret`` on a CPU,
+    where ``approx`` must be off: the approximate instructions are the GPU's)."""
+    return _launch(functools.partial(_kernel, iterations=iterations, tile=tile, shared=shared,
+                                     approx=approx, has_mw=mw is not None),
+                   PACK_SHAPE, packed, px, pz, mw, interpret)
+
+def _exact_kernel(c_ref, px_ref, pz_ref, *refs, steps, tile, approx, has_mw):
+    if has_mw:
+        mw_ref, *outs = refs
+        mw = mw_ref[...]
+    else:
+        outs, mw = refs, None
+    trig = dict(sin=functools.partial(_approx, "sin"), cos=functools.partial(_approx, "cos")) \
+        if approx else {}
+    vals = exact_values(lambda r, i: c_ref[r, i], px_ref[...], pz_ref[...], mw, steps=steps,
+                        tile=tile, **trig)
+    for o, v in zip(outs, vals, strict=True):
+        o[...] = v
+
+
+def kernel_exact(packed: Array, px: Array, pz: Array, mw: Array | None, *, steps: int,
+                 tile: float, approx: bool = True, interpret: bool = False):
+    """:func:`exact_values` on flat ``[M]`` float32 points, by the kernel: ``(h, hx, hz, ∂h/∂t)``
+    (``interpret`` on a CPU, where ``approx`` must be off)."""
+    return _launch(functools.partial(_exact_kernel, steps=steps, tile=tile, approx=approx,
+                                     has_mw=mw is not None),
+                   EXACT_PACK_SHAPE, packed, px, pz, mw, interpret)

@@ -1711,7 +1711,7 @@ def load_tune_file(path: str, steps: int | None = None, out_dir: str | None = No
         faults.add("bounds", f"must be project or sigmoid, got {bounds!r}")
     samp = data.get("sampling", {}) or {}
     skeys = {"height_mode", "height_iterations", "normal_mode", "normal_sample_offset",
-             "exact_iterations"}
+             "exact_iterations", "exact_root"}
     if not isinstance(samp, dict):
         faults.add("sampling", "must be a map")
         samp = {}
@@ -1723,7 +1723,11 @@ def load_tune_file(path: str, steps: int | None = None, out_dir: str | None = No
     sampling = waves.SamplingConfig(height_mode=int(hm), height_iterations=int(
         samp.get("height_iterations", 4)), normal_mode=int(nm), normal_sample_offset=float(
         samp.get("normal_sample_offset", 0.5)), exact_iterations=int(samp.get("exact_iterations",
-                                                                              6)))
+                                                                              6)),
+        exact_root=samp.get("exact_root", "evaluate"))
+    if sampling.exact_root not in waves.EXACT_ROOT_MODES:
+        faults.add("sampling.exact_root", f"must be one of {', '.join(waves.EXACT_ROOT_MODES)}, "
+                                          f"got {sampling.exact_root!r}")
     targets = []
     raw_t = data.get("targets")
     if not isinstance(raw_t, list) or not raw_t:

@@ -136,9 +136,16 @@ class SamplingConfig:
     # (float32, directional layers, the iterated height mode, one time per call), "off" never,
     # "interpret" the same kernel interpreted on any device with exact sin/cos (for tests).
     gpu_kernel: str = struct.field(static=True, default="auto")
+    # The exact mode's values at the root: "evaluate" sums the layers again at the particle the
+    # last step found; "extrapolate" takes them from the last step's own sums, by their Taylor
+    # series to the step's point (third order in the height, second in the slopes, first in the
+    # velocities): one pass over the layers fewer, for directional seas (a radial layer's
+    # direction moves with the point; there the values are evaluated). docs/waves.md.
+    exact_root: str = struct.field(static=True, default="evaluate")
 
 
 GPU_KERNEL_MODES = ("auto", "off", "interpret")
+EXACT_ROOT_MODES = ("evaluate", "extrapolate")
 
 
 @struct.dataclass
@@ -571,7 +578,7 @@ def _prepare(c: _Consts, p: Array, t: Array, world: bool, min_wavelength, radial
 
 def _terms(c: _Consts, beta, amp, qa, rad_x, rad_z, sx, sz, flags, radial) -> dict:
     """One layer's (or, on the general path, every layer's) contribution to the sums."""
-    disp, y, deriv, vel, curv = flags
+    disp, y, deriv, vel, curv, taylor = flags
     phi = beta + c.kx * sx + c.kz * sz
     dx, dz, inv_r = c.dx, c.dz, None
     if radial:
@@ -614,6 +621,9 @@ def _terms(c: _Consts, beta, amp, qa, rad_x, rad_z, sx, sz, flags, radial) -> di
         w2 = -(qa * c.k * c.k) * cs
         out["txxx"], out["txxz"] = w2 * (dx * dx * dx), w2 * (dx * dx * dz)
         out["txzz"], out["tzzz"] = w2 * (dx * dz * dz), w2 * (dz * dz * dz)
+    if taylor:  # exact_root="extrapolate"'s further sums (d is constant)
+        for name, (coef, on_sin) in gk.taylor_terms(qa, amp, c.k, c.omega, dx, dz, vel).items():
+            out[name] = coef * (sn if on_sin else cs)
     return out
 
 
@@ -633,12 +643,31 @@ class _Eval(NamedTuple):
     txxz: Any = None
     txzz: Any = None
     tzzz: Any = None
+    hyxx: Any = None  # ∂²Y/∂p² (taylor=True, directional layers; see _terms)
+    hyxz: Any = None
+    hyzz: Any = None
+    tyxxx: Any = None  # ∂³Y/∂p³
+    tyxxz: Any = None
+    tyxzz: Any = None
+    tyzzz: Any = None
+    f0: Any = None  # ∂³X/∂p³ (∂J/∂p's derivative), components xxxx, xxxz, xxzz, xzzz, zzzz
+    f1: Any = None
+    f2: Any = None
+    f3: Any = None
+    f4: Any = None
+    vxx: Any = None  # ∂(∂X/∂t)/∂p (symmetric)
+    vxz: Any = None
+    vzz: Any = None
+    vyx: Any = None  # ∇_p ∂Y/∂t
+    vyz: Any = None
 
 
 def _eval(c: _Consts, q: _Query, sx: Array, sz: Array, *, disp=False, y=False, deriv=False,
-          vel=False, curv=False, radial=False) -> _Eval:
+          vel=False, curv=False, taylor=False, radial=False) -> _Eval:
     """Sums over the layers at the local rest point ``s``, only those asked for."""
-    flags = (disp, y, deriv, vel, curv)
+    if taylor and radial:
+        raise ValueError("waves: the extrapolated root is for directional layers only")
+    flags = (disp, y, deriv, vel, curv, taylor)
     acc = {}
     for i in range(NUM_LAYERS):
         terms = _terms(_layer_view(c, i), q.beta[i], q.amp[i], q.qa[i], q.rad_x[i], q.rad_z[i],
@@ -724,28 +753,12 @@ def _newton_raw(c, q, iterations, radial, chebyshev=None):
     def body(_, s):
         sx, sz = s
         e = _eval(c, q, sx, sz, disp=True, deriv=True, curv=cheb, radial=radial)
-        fx, fz = sx + e.dx - q.rx, sz + e.dz - q.rz
         if cheb:
-            # u = J⁻¹ F, then D''[u, u] = Σ w (d·u)² d from the tensor's components. J⁻¹ is
-            # formed once for both solves: two _solve2 calls made XLA:CPU split the pass into
-            # seven fusions, each with the layers' sin/cos.
-            det = e.jxx * e.jzz - e.jxz * e.jxz
-            inv = 1.0 / jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
-            ixx, ixz, izz = e.jzz * inv, -e.jxz * inv, e.jxx * inv
-            ux, uz = ixx * fx + ixz * fz, ixz * fx + izz * fz
-            uxx, uxz, uzz = ux * ux, 2.0 * ux * uz, uz * uz
-            gx = fx + 0.5 * (e.txxx * uxx + e.txxz * uxz + e.txzz * uzz)
-            gz = fz + 0.5 * (e.txxz * uxx + e.txzz * uxz + e.tzzz * uzz)
-            ux, uz = ixx * gx + ixz * gz, ixz * gx + izz * gz
+            ax, az = gk.chebyshev_step(e, sx, sz, q.rx, q.rz)
         else:
-            ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, fx, fz)
-        # The root lies within Σ|QA| of the query: pull a step that leaves that disc back onto
-        # it (only where the map folds, near a radial origin, is there anything to pull).
-        ex, ez = sx - ux - q.rx, sz - uz - q.rz
-        n2 = ex * ex + ez * ez
-        lim = c.qa_sum * c.qa_sum
-        f = jnp.where(n2 > lim, c.qa_sum * _rsqrt(jnp.where(n2 > lim, n2, 1.0)), 1.0)
-        return _keep(c, q.rx + f * ex, q.rz + f * ez)
+            ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, sx + e.dx - q.rx, sz + e.dz - q.rz)
+            ax, az = -ux, -uz
+        return _keep(c, *gk.clamp_root(ax, az, sx, sz, q.rx, q.rz, c.qa_sum, _rsqrt))
 
     s = _fixed_point(c, q, _CHEBYSHEV_START_ROUNDS if cheb else _NEWTON_START_ROUNDS, radial)
     if cheb:
@@ -865,7 +878,18 @@ def height(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig = SamplingCo
     return _dispatch(layers, lambda c, radial: _height(c, xz, t, cfg, min_wavelength, radial))
 
 
+def _extrapolates(cfg: SamplingConfig, radial: bool) -> bool:
+    """Whether the exact mode's root values are extrapolated (``cfg.exact_root``; directional
+    seas only: where a radial layer is active they are evaluated)."""
+    if cfg.exact_root not in EXACT_ROOT_MODES:
+        raise ValueError(f"waves: SamplingConfig.exact_root must be one of {EXACT_ROOT_MODES}, "
+                         f"got {cfg.exact_root!r}")
+    return cfg.height_mode == HEIGHT_EXACT and cfg.exact_root == "extrapolate" and not radial
+
+
 def _height(c, xz, t, cfg, min_wavelength, radial):
+    if _extrapolates(cfg, radial):
+        return _extrapolated_ref(cfg.exact_iterations, c, xz, t, min_wavelength, False, False)[0]
     q = _prepare(c, xz, t, True, min_wavelength, radial)
     sx, sz = _locate(c, q, cfg, radial)
     return _eval(c, q, sx, sz, y=True, radial=radial).y
@@ -908,6 +932,14 @@ def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
     and ``∂h/∂t = ∂Y/∂t − ∇h · (∂X/∂t + offset_velocity)``, with ``∇h = J⁻ᵀ ∇_p Y`` the slopes of
     the normal (``J`` is symmetric). The same value as forward-mode AD in ``t`` through the
     implicit derivative, without its three extra passes over the layers at the root."""
+    if _extrapolates(cfg, radial):
+        if _exact_kernel_ok(xz, t, cfg, need_velocity):
+            h, hx, hz, vv = _exact_gpu(cfg.exact_iterations, cfg.gpu_kernel, c, xz,
+                                       jnp.asarray(t, xz.dtype), _kernel_mw(min_wavelength, xz))
+        else:
+            h, hx, hz, vv = _extrapolated_ref(cfg.exact_iterations, c, xz, t, min_wavelength,
+                                              need_velocity)
+        return h, _unit_normal(hx, hz), vv
     q = _prepare(c, xz, t, True, min_wavelength, radial)
     sx, sz = _invert_exact(c, q, cfg.exact_iterations, radial)  # stored by its last step
     ovx, ovz = c.offset_velocity[0], c.offset_velocity[1]
@@ -946,6 +978,53 @@ def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
     return h, _unit_normal(hx, hz), vv
 
 
+def _extrapolated_parts(c, q, iterations, need_velocity, s=None):
+    """``exact_root="extrapolate"`` on a directional sea: the exact mode's start round and first
+    ``iterations − 1`` steps, then one pass over the layers at that point ``s``. Its sums give
+    the last Chebyshev step ``Δ`` and, by their Taylor series from ``s`` to ``s + Δ``, the root's
+    ``Y`` (to third order in ``Δ``), ``∇_p Y`` and ``J`` (second), ``∂X/∂t`` and ``∂Y/∂t``
+    (first): :func:`gerstner_kernel.extrapolate`, shared with the GPU kernel. Returns
+    ``(Y, (gx, gz), (jxx, jxz, jzz), (vx, vy, vz) or None)``. The errors at the root are of the
+    order of the step's own (``docs/waves.md``); derivatives are this function's (plain AD)."""
+    sx, sz = _newton_raw(c, q, iterations - 1, False) if s is None else s
+    e = _eval(c, q, sx, sz, disp=True, y=True, deriv=True, vel=need_velocity, curv=True,
+              taylor=True)
+    nx, nz = gk.clamp_root(*gk.chebyshev_step(e, sx, sz, q.rx, q.rz), sx, sz, q.rx, q.rz,
+                           c.qa_sum, _rsqrt)
+    return gk.extrapolate(e, nx - sx, nz - sz, need_velocity)
+
+
+def _extrapolated_ref(iterations, c, xz, t, mw, need_velocity=True, need_normal=True):
+    """``(h, hx, hz, ∂h/∂t)`` of :func:`_extrapolated_parts` at world points ``xz`` (``None`` for
+    what is not needed), by the ``jnp`` path. The same values as the GPU kernel's
+    (:func:`gerstner_kernel.exact_values`); the kernel's derivatives."""
+    q = _prepare(c, xz, t, True, mw, False)
+    ovx, ovz = c.offset_velocity[0], c.offset_velocity[1]
+    if not need_normal and not need_velocity:
+        return _extrapolated_parts(c, q, iterations, False)[0], None, None, None
+
+    def stored(q):
+        # XLA:CPU makes one fusion per output, each with the layers' sin/cos: the slopes are
+        # stored first (a pair), then the height and dh/dt (a pair) read them: two passes.
+        s = _newton_raw(c, q, iterations - 1, False)
+        y, grad, jac, _ = _extrapolated_parts(c, q, iterations, False, s)
+        _, hx, hz, _ = gk.root_values(y, grad, jac, None, ovx, ovz)
+        hx, hz = _keep(c, hx, hz)
+        y, _, _, vel = _extrapolated_parts(c, q, iterations, need_velocity, s)
+        if vel is None:
+            return y, hx, hz, None
+        h, vv = _keep(c, y, vel[1] - hx * (vel[0] + ovx) - hz * (vel[2] + ovz))
+        return h, hx, hz, vv
+
+    def fused(q):
+        # XLA:GPU computes every output of the pass in one multi-output fusion.
+        return gk.root_values(*_extrapolated_parts(c, q, iterations, need_velocity), ovx, ovz)
+
+    if _concrete(c.k[0]):
+        return fused(q)
+    return jax.lax.platform_dependent(q, cpu=stored, default=fused)
+
+
 def _fd_points(xz, t, delta, dt, need_normal=True, need_velocity=True):
     """The finite-difference sample's query points and times, as lists: ``xz`` at ``t``, then
     ``xz + (δ, 0)`` and ``xz + (0, δ)`` at ``t`` (``need_normal``), then ``xz`` at ``t − dt``
@@ -970,12 +1049,10 @@ def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, ne
     # non-CUDA lowering, sample at xz + δ as rounded: a far-field difference of rounding)
     exact_offsets = False
     if _fd_kernel_ok(c, xz, t, cfg, radial, need_velocity, need_normal):
-        mw = None
-        if not (isinstance(min_wavelength, (int, float)) and min_wavelength == 0):
-            mw = jnp.broadcast_to(jnp.asarray(min_wavelength, xz.dtype), xz.shape[:-1])
         exact_offsets = bool(gk.SHARE_PHASES)
         hs = _fd_heights_gpu(cfg.height_iterations, float(dt), float(delta), cfg.gpu_kernel,
-                             exact_offsets, c, xz, jnp.asarray(t, xz.dtype), mw)
+                             exact_offsets, c, xz, jnp.asarray(t, xz.dtype),
+                             _kernel_mw(min_wavelength, xz))
     else:
         hs = _keep(c, _height(c, jnp.stack(pts), jnp.stack(ts), cfg, min_wavelength, radial))
     h0, n, vv = hs[0], None, None
@@ -993,17 +1070,40 @@ def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, ne
 # ----------------------------------------------------------------------------- the GPU kernel
 
 
-def _fd_kernel_ok(c, xz, t, cfg, radial, need_velocity, need_normal) -> bool:
-    """Whether :func:`_fd_sample`'s four queries go to :mod:`wavejax.gerstner_kernel` (a static
-    choice; "auto" further picks the kernel only where the program is lowered for CUDA)."""
+def _kernel_mode_on(cfg: SamplingConfig) -> bool:
+    """``cfg.gpu_kernel`` asks for a kernel here: "interpret" anywhere, "auto" where the default
+    backend is a GPU (on a CPU-only install the program is the jnp one, unchanged)."""
     if cfg.gpu_kernel not in GPU_KERNEL_MODES:
         raise ValueError(f"waves: SamplingConfig.gpu_kernel must be one of {GPU_KERNEL_MODES}, "
                          f"got {cfg.gpu_kernel!r}")
-    if cfg.gpu_kernel == "off" or (cfg.gpu_kernel == "auto" and jax.default_backend() != "gpu"):
-        return False  # on a CPU-only install the program is the jnp one, unchanged
-    return (not radial and cfg.height_mode == HEIGHT_ITERATE
-            and need_velocity and need_normal and jnp.ndim(t) == 0
-            and (cfg.gpu_kernel == "interpret" or xz.dtype == jnp.float32))
+    return cfg.gpu_kernel == "interpret" or (cfg.gpu_kernel == "auto"
+                                             and jax.default_backend() == "gpu")
+
+
+def _kernel_dtype_ok(cfg: SamplingConfig, xz: Array, t: Array) -> bool:
+    """One time per call, float32 (the approximate sin/cos are float32's; the interpreter runs
+    float64 too, for the tests)."""
+    return jnp.ndim(t) == 0 and (cfg.gpu_kernel == "interpret" or xz.dtype == jnp.float32)
+
+
+def _kernel_mw(min_wavelength, xz):
+    """The minimum wavelength per point for a kernel, or ``None`` for the unfiltered sea."""
+    if isinstance(min_wavelength, (int, float)) and min_wavelength == 0:
+        return None
+    return jnp.broadcast_to(jnp.asarray(min_wavelength, xz.dtype), xz.shape[:-1])
+
+
+def _fd_kernel_ok(c, xz, t, cfg, radial, need_velocity, need_normal) -> bool:
+    """Whether :func:`_fd_sample`'s four queries go to :mod:`wavejax.gerstner_kernel` (a static
+    choice; "auto" further picks the kernel only where the program is lowered for CUDA)."""
+    return (_kernel_mode_on(cfg) and not radial and cfg.height_mode == HEIGHT_ITERATE
+            and need_velocity and need_normal and _kernel_dtype_ok(cfg, xz, t))
+
+
+def _exact_kernel_ok(xz, t, cfg, need_velocity) -> bool:
+    """Whether the extrapolated exact sample (a directional sea, :func:`_extrapolates`) goes to
+    :func:`gerstner_kernel.kernel_exact` (static, as :func:`_fd_kernel_ok`)."""
+    return _kernel_mode_on(cfg) and need_velocity and _kernel_dtype_ok(cfg, xz, t)
 
 
 def _pack_fd(c: _Consts, t: Array, dt: float, delta: float) -> Array:
@@ -1043,6 +1143,21 @@ def _pack_fd(c: _Consts, t: Array, dt: float, delta: float) -> Array:
     return jnp.stack([jnp.stack([jnp.asarray(v, dtype) for v in rows[r]]) for r in range(16)])
 
 
+def _pack_exact(c: _Consts, t: Array) -> Array:
+    """The exact kernel's constants (:data:`gerstner_kernel.EXACT_PACK_SHAPE`): those of
+    :func:`_pack_fd` for ``t``, then per layer ``k``, ``ω``, ``d`` and ``Q A``; the offset
+    velocity and ``Σ|Q A|`` in row G."""
+    dtype = c.offset.dtype
+    fd = _pack_fd(c, t, 0.0, 0.0)
+    g = fd[gk.G]
+    g = g.at[gk.OVX].set(c.offset_velocity[0]).at[gk.OVZ].set(c.offset_velocity[1])
+    g = g.at[gk.QA_SUM].set(c.qa_sum)
+    rows = [jnp.stack(list(v) + [jnp.zeros((), dtype)] * (16 - NUM_LAYERS)).astype(dtype)
+            for v in (c.k, c.omega, c.dx, c.dz, c.qa)]
+    pad = jnp.zeros((gk.EXACT_PACK_SHAPE[0] - gk.QA - 1, 16), dtype)
+    return jnp.concatenate([fd.at[gk.G].set(g), jnp.stack(rows), pad])
+
+
 def _fd_heights_ref(iterations, dt, delta, c, xz, t, mw):
     """The four heights by the ``jnp`` path (:func:`_height`): the kernel's derivatives."""
     cfg = SamplingConfig(height_mode=HEIGHT_ITERATE, height_iterations=iterations)
@@ -1050,40 +1165,49 @@ def _fd_heights_ref(iterations, dt, delta, c, xz, t, mw):
     return _height(c, jnp.stack(pts), jnp.stack(ts), cfg, 0.0 if mw is None else mw, False)
 
 
-def _kernel_flat(iterations, mode, shared, packed, px, pz, mw):
-    """The kernel on points of any shape (flattened; all of one shape)."""
+def _kernel_flat(kernel, packed, px, pz, mw):
+    """``kernel(packed, px, pz, mw)`` (a :mod:`gerstner_kernel` launcher on flat points) on
+    points of any shape: ``[4, ...]``."""
     shape = px.shape
     flat = [a.reshape(-1) for a in (px, pz)] + [None if mw is None else mw.reshape(-1)]
-    hs = gk.kernel_heights(packed, *flat, iterations=iterations, tile=TILE, shared=shared,
-                           approx=mode != "interpret", interpret=mode == "interpret")
-    return jnp.stack([h.reshape(shape) for h in hs])
+    return jnp.stack([o.reshape(shape) for o in kernel(packed, *flat)])
 
 
-def _kernel_heights(iterations, dt, delta, mode, shared, c, packed, xz, t, mw):
-    """``[4, ...]`` heights: a ``custom_vmap`` so that a fleet's ``vmap`` over boats becomes one
-    kernel over every boat's points (Pallas would otherwise add a grid axis per boat). Where
-    the layers are batched too (one set per boat), the ``jnp`` path as without the kernel."""
+def _kernel_batched(kernel, ref, c, packed, xz, t, mw):
+    """``[4, ...]`` outputs of ``kernel`` (see :func:`_kernel_flat`): a ``custom_vmap`` so that a
+    fleet's ``vmap`` over boats becomes one kernel over every boat's points (Pallas would
+    otherwise add a grid axis per boat). Where the layers or times are batched too (one set per
+    boat), ``ref(c, xz, t, mw)``, the ``jnp`` path, as without the kernel."""
 
     @jax.custom_batching.custom_vmap
     def run(c, packed, xz, t, mw):
-        return _kernel_flat(iterations, mode, shared, packed, xz[..., 0], xz[..., 1], mw)
+        return _kernel_flat(kernel, packed, xz[..., 0], xz[..., 1], mw)
 
     @run.def_vmap
     def rule(axis_size, in_batched, c, packed, xz, t, mw):
         cb, pb, xb, tb, mb = in_batched
         if pb or tb or any(jax.tree_util.tree_leaves(cb)):
             axes = jax.tree_util.tree_map(lambda b: 0 if b else None, tuple(in_batched))
-            out = jax.vmap(lambda c, packed, xz, t, mw: _keep(
-                c, _fd_heights_ref(iterations, dt, delta, c, xz, t, mw)), in_axes=axes)(
-                c, packed, xz, t, mw)
+            out = jax.vmap(lambda c, packed, xz, t, mw: _keep(c, ref(c, xz, t, mw)),
+                           in_axes=axes)(c, packed, xz, t, mw)
             return out, True
         bcast = lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)  # noqa: E731
         xz = bcast(xz, xb)
         mw = None if mw is None else bcast(mw, mb)
-        out = _kernel_heights(iterations, dt, delta, mode, shared, c, packed, xz, t, mw)
+        out = _kernel_batched(kernel, ref, c, packed, xz, t, mw)
         return jnp.moveaxis(out, 1, 0), True  # [B, 4, ...]
 
     return run(c, packed, xz, t, mw)
+
+
+def _kernel_or_ref(kernel, ref, mode, c, packed, xz, t, mw):
+    """The kernel where the program is lowered for CUDA ("auto") or interpreted
+    ("interpret"), else ``ref`` (stored: its four outputs are one fusion's)."""
+    run = functools.partial(_kernel_batched, kernel, ref, c)
+    if mode == "interpret":
+        return run(packed, xz, t, mw)
+    return jax.lax.platform_dependent(packed, xz, t, mw, cuda=run,
+                                      default=lambda k, x, tt, m: _keep(c, ref(c, x, tt, m)))
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3, 4))
@@ -1091,18 +1215,38 @@ def _fd_heights_gpu(iterations, dt, delta, mode, shared, c, xz, t, mw):
     """The four heights ``[4, ...]`` of :func:`_fd_sample` by the kernel where the program is
     lowered for CUDA ("auto") or interpreted ("interpret"), else by the ``jnp`` path
     (:func:`_fd_heights_ref`), whose derivatives these are."""
-    packed = _pack_fd(c, t, dt, delta)
-    run = functools.partial(_kernel_heights, iterations, dt, delta, mode, shared, c)
-    if mode == "interpret":
-        return run(packed, xz, t, mw)
-    return jax.lax.platform_dependent(
-        packed, xz, t, mw, cuda=run,
-        default=lambda k, x, tt, m: _keep(c, _fd_heights_ref(iterations, dt, delta, c, x, tt, m)))
+    kernel = functools.partial(gk.kernel_heights, iterations=iterations, tile=TILE,
+                               shared=shared, approx=mode != "interpret",
+                               interpret=mode == "interpret")
+    ref = functools.partial(_fd_heights_ref, iterations, dt, delta)
+    return _kernel_or_ref(kernel, ref, mode, c, _pack_fd(c, t, dt, delta), xz, t, mw)
 
 
 @_fd_heights_gpu.defjvp
 def _fd_heights_gpu_jvp(iterations, dt, delta, mode, shared, primals, tangents):
     return jax.jvp(functools.partial(_fd_heights_ref, iterations, dt, delta), primals, tangents)
+
+
+def _exact_ref_stacked(iterations, c, xz, t, mw):
+    """:func:`_extrapolated_ref`'s four outputs, ``[4, ...]`` (the exact kernel's reference)."""
+    return jnp.stack(_extrapolated_ref(iterations, c, xz, t, 0.0 if mw is None else mw))
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def _exact_gpu(iterations, mode, c, xz, t, mw):
+    """``(h, hx, hz, ∂h/∂t)`` of the extrapolated exact sample by
+    :func:`gerstner_kernel.kernel_exact` where the program is lowered for CUDA ("auto") or
+    interpreted, else by the ``jnp`` path, whose derivatives these are."""
+    kernel = functools.partial(gk.kernel_exact, steps=iterations, tile=TILE,
+                               approx=mode != "interpret", interpret=mode == "interpret")
+    ref = functools.partial(_exact_ref_stacked, iterations)
+    return tuple(_kernel_or_ref(kernel, ref, mode, c, _pack_exact(c, t), xz, t, mw))
+
+
+@_exact_gpu.defjvp
+def _exact_gpu_jvp(iterations, mode, primals, tangents):
+    out, tan = jax.jvp(functools.partial(_exact_ref_stacked, iterations), primals, tangents)
+    return tuple(out), tuple(tan)
 
 
 def normal(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig = SamplingConfig(),

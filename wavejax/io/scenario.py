@@ -46,7 +46,7 @@ TOP_KEYS = {"dt", "steps", "seed", "sea", "boat_types", "routes", "obstacles", "
             "description", "sea_point", "player", "mjx"}
 SEA_SAMPLING_KEYS = {"profile", "height_mode", "height_iterations", "normal_mode",
                      "normal_sample_offset", "influence_areas", "exact_iterations", "gpu_kernel",
-                     "dt"}
+                     "exact_root", "dt"}
 HEIGHT_MODES = ("iterate", "exact")                 # SPEC §3.3 codes 0, 1
 NORMAL_MODES = ("finite_difference", "analytic")    # SPEC §3.3 codes 0, 1
 BOAT_KEYS = {"type", "position", "yaw", "rotation", "velocity", "angular_velocity", "driver",
@@ -346,9 +346,16 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         faults.add("sea.gpu_kernel", f"must be one of {', '.join(waves.GPU_KERNEL_MODES)}, "
                                      f"got {gk!r}")
         gk = "auto"
+    # The exact mode's root values: evaluated, or extrapolated from the last step's sums.
+    er = sea_raw.get("exact_root", waves.SamplingConfig().exact_root)
+    if er not in waves.EXACT_ROOT_MODES:
+        faults.add("sea.exact_root", f"must be one of {', '.join(waves.EXACT_ROOT_MODES)}, "
+                                     f"got {er!r}")
+        er = "evaluate"
     sampling = waves.SamplingConfig(height_mode=int(hm), height_iterations=int(hi or 0),
                                     normal_mode=int(nm), normal_sample_offset=float(nso or 0.5),
-                                    exact_iterations=int(ei or ei_default), gpu_kernel=gk)
+                                    exact_iterations=int(ei or ei_default), gpu_kernel=gk,
+                                    exact_root=er)
     areas = _shapes(faults, "sea.influence_areas", sea_raw.get("influence_areas"), True)
 
     # ---- boat types
