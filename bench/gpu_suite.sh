@@ -22,6 +22,8 @@
 #                                # without it, 1e7 with it, then its A/B (shared phases, blocks)
 #   bash bench/gpu_suite.sh 17   # the work unit at 1e6 with and without the kernel, the
 #                                # equal-accuracy sampler A/B, LOD at 1e6 and the work unit at 1e7
+#   bash bench/gpu_suite.sh 18   # 17 for a card other than the target's: the A/B first, LOD and
+#                                # the work unit at 1e6 with the kernel, 1e7, then the kernels' tests
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -138,6 +140,14 @@ elif [ "$PART" = 17 ]; then
     --modes "fd(δ=0.005)/iter5" analytic/exact1 analytic/exact1x
   group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
   group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
+elif [ "$PART" = 18 ]; then
+  group ab_exact $PY bench/ab_gpu_kernel.py --points 8388608 --rounds 1 --repeats 9 \
+    --modes "fd(δ=0.005)/iter5" analytic/exact1 analytic/exact1x
+  group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
+  group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
+  group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
+  group kernel_tests $PY -m pytest -q -o addopts="" -p no:cacheprovider tests/test_exact_root.py \
+    tests/test_gerstner_kernel.py -k "float32 or vmap"
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30

@@ -386,7 +386,8 @@ def accuracy_modes():
     at δ = 0.01 m on the reference sea, so only δ ≤ 0.005 m can reach 0.2°.)"""
     modes = []
     # ("exact", n): 1 fixed-point round then n Chebyshev steps on this directional sea
-    # (SamplingConfig.exact_iterations; None is its default, 6, named plain "exact").
+    # (SamplingConfig.exact_iterations; None is its default, 6, named plain "exact"), the values
+    # at the root evaluated there.
     heights = [("iterate", k) for k in (2, 3, 4, 5, 6, 8)] + [("exact", None)]
     for nm, deltas in (("fd", (0.5, 0.01, 0.005, 0.002)), ("analytic", (None,))):
         for delta in deltas:
@@ -402,6 +403,11 @@ def accuracy_modes():
                     kw["normal_sample_offset"] = delta
                 label = f"iter{iters}" if hm == "iterate" else f"exact{iters or ''}"
                 modes.append((f"{nm}{'' if delta is None else f'(δ={delta:g})'}/{label}", kw))
+    # exactNx: the root's values extrapolated from the last step's sums (SamplingConfig.exact_root)
+    for iters in (1, 2):
+        modes.append((f"analytic/exact{iters}x", {"height_mode": 1, "height_iterations": 3,
+                                                   "normal_mode": 1, "exact_iterations": iters,
+                                                   "exact_root": "extrapolate"}))
     return modes
 
 
