@@ -308,7 +308,9 @@ def exact_values(const: Callable[[int, int], Array], px: Array, pz: Array, mw: A
     return root_values(*extrapolate(e, nx - sx, nz - sz), const(G, OVX), const(G, OVZ))
 
 
-def _kernel(c_ref, px_ref, pz_ref, *refs, iterations, tile, shared, approx, has_mw):
+def _kernel(c_ref, px_ref, pz_ref, *refs, values, approx, has_mw):
+    """A kernel body: ``values(const, px, pz, mw, sin=, cos=)`` (:func:`heights` or
+    :func:`exact_values`) on one block, its four outputs stored."""
     if has_mw:
         mw_ref, *outs = refs
         mw = mw_ref[...]
@@ -316,10 +318,9 @@ def _kernel(c_ref, px_ref, pz_ref, *refs, iterations, tile, shared, approx, has_
         outs, mw = refs, None
     trig = dict(sin=functools.partial(_approx, "sin"), cos=functools.partial(_approx, "cos")) \
         if approx else {}
-    hs = heights(lambda r, i: c_ref[r, i], px_ref[...], pz_ref[...], mw, iterations=iterations,
-                 tile=tile, shared=shared, **trig)
-    for o, h in zip(outs, hs, strict=True):
-        o[...] = h
+    vals = values(lambda r, i: c_ref[r, i], px_ref[...], pz_ref[...], mw, **trig)
+    for o, v in zip(outs, vals, strict=True):
+        o[...] = v
 
 
 def _launch(body, pack_shape, packed, px, pz, mw, interpret):
@@ -353,28 +354,17 @@ def kernel_heights(packed: Array, px: Array, pz: Array, mw: Array | None, *, ite
                    interpret: bool = False):
     """:func:`heights` on flat ``[M]`` float32 points, by the kernel (``interpret`` on a CPU,
     where ``approx`` must be off: the approximate instructions are the GPU's)."""
-    return _launch(functools.partial(_kernel, iterations=iterations, tile=tile, shared=shared,
-                                     approx=approx, has_mw=mw is not None),
+    values = functools.partial(heights, iterations=iterations, tile=tile, shared=shared)
+    return _launch(functools.partial(_kernel, values=values, approx=approx,
+                                     has_mw=mw is not None),
                    PACK_SHAPE, packed, px, pz, mw, interpret)
-
-def _exact_kernel(c_ref, px_ref, pz_ref, *refs, steps, tile, approx, has_mw):
-    if has_mw:
-        mw_ref, *outs = refs
-        mw = mw_ref[...]
-    else:
-        outs, mw = refs, None
-    trig = dict(sin=functools.partial(_approx, "sin"), cos=functools.partial(_approx, "cos")) \
-        if approx else {}
-    vals = exact_values(lambda r, i: c_ref[r, i], px_ref[...], pz_ref[...], mw, steps=steps,
-                        tile=tile, **trig)
-    for o, v in zip(outs, vals, strict=True):
-        o[...] = v
 
 
 def kernel_exact(packed: Array, px: Array, pz: Array, mw: Array | None, *, steps: int,
                  tile: float, approx: bool = True, interpret: bool = False):
     """:func:`exact_values` on flat ``[M]`` float32 points, by the kernel: ``(h, hx, hz, ∂h/∂t)``
     (``interpret`` on a CPU, where ``approx`` must be off)."""
-    return _launch(functools.partial(_exact_kernel, steps=steps, tile=tile, approx=approx,
+    values = functools.partial(exact_values, steps=steps, tile=tile)
+    return _launch(functools.partial(_kernel, values=values, approx=approx,
                                      has_mw=mw is not None),
                    EXACT_PACK_SHAPE, packed, px, pz, mw, interpret)
