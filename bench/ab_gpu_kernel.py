@@ -78,6 +78,7 @@ def main(argv=None) -> list[dict]:
             for block, warps in (shapes if kernel == "auto" else [(0, 0)]):
                 gk.BLOCK, gk.NUM_WARPS = (block, warps) if block else (shapes[0])
                 gk.SHARE_PHASES = shared
+                gk.EXACT_ON_AUTO = True  # "auto" times the exact kernel too
                 cfg = waves.SamplingConfig(**kw, gpu_kernel=kernel)
                 compiled, comp_s = harness.compile_fn(
                     lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02), lay, xz, t)

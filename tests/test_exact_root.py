@@ -10,6 +10,7 @@ import pytest
 from test_gerstner_kernel import DIRECTIONAL, MODES, RADIAL, _off_at, _profile
 from test_waves_core import _np_layers
 
+from wavejax import gerstner_kernel as gk
 from wavejax import waves
 
 OV = np.array([0.5, 0.25])
@@ -106,6 +107,12 @@ def test_one_extrapolated_step_meets_the_accuracy_bar():
     assert errs[1, "evaluate"][0] < h and errs[1, "evaluate"][1] < n, errs
 
 
+@pytest.fixture(autouse=True)
+def _exact_kernel_on_auto(monkeypatch):
+    """"auto" on a GPU runs the exact kernel here (gerstner_kernel.EXACT_ON_AUTO)."""
+    monkeypatch.setattr(gk, "EXACT_ON_AUTO", True)
+
+
 @pytest.mark.parametrize("mode", MODES)
 def test_exact_kernel_matches_the_jnp_path_in_float32(mode, rng):
     """float32: the kernel ("interpret": exact sin/cos; "auto" on a GPU: the hardware's) against
@@ -193,10 +200,13 @@ def test_bad_exact_root_values_are_errors():
 
 
 def test_the_exact_kernel_lowers_for_cuda_from_any_machine(monkeypatch):
-    """Lowered for CUDA on a CPU-only machine (Pallas' Triton lowering runs): one kernel."""
+    """Lowered for CUDA on a CPU-only machine (Pallas' Triton lowering runs): one kernel; with
+    gerstner_kernel.EXACT_ON_AUTO off, "auto" lowers none."""
     monkeypatch.setattr(waves.jax, "default_backend", lambda: "gpu")
     lay = waves.effective_layers(waves.reference_profile())
-    f = jax.jit(lambda ly, p, t: waves.sample(ly, p, t, _cfg(), 0.02))
-    text = f.trace(lay, jnp.zeros((100, 2), jnp.float32), jnp.float32(1.0)).lower(
-        lowering_platforms=("cuda",)).as_text()
-    assert text.count("__gpu$xla.gpu.triton") == 1
+    args = (lay, jnp.zeros((100, 2), jnp.float32), jnp.float32(1.0))
+    for on, count in ((True, 1), (False, 0)):
+        monkeypatch.setattr(gk, "EXACT_ON_AUTO", on)
+        f = jax.jit(lambda ly, p, t: waves.sample(ly, p, t, _cfg(), 0.02))
+        text = f.trace(*args).lower(lowering_platforms=("cuda",)).as_text()
+        assert text.count("__gpu$xla.gpu.triton") == count

@@ -1103,6 +1103,8 @@ def _fd_kernel_ok(c, xz, t, cfg, radial, need_velocity, need_normal) -> bool:
 def _exact_kernel_ok(xz, t, cfg, need_velocity) -> bool:
     """Whether the extrapolated exact sample (a directional sea, :func:`_extrapolates`) goes to
     :func:`gerstner_kernel.kernel_exact` (static, as :func:`_fd_kernel_ok`)."""
+    if cfg.gpu_kernel == "auto" and not gk.EXACT_ON_AUTO:
+        return False
     return _kernel_mode_on(cfg) and need_velocity and _kernel_dtype_ok(cfg, xz, t)
 
 
