@@ -24,6 +24,7 @@
 #                                # equal-accuracy sampler A/B, LOD at 1e6 and the work unit at 1e7
 #   bash bench/gpu_suite.sh 18   # 17 for a card other than the target's: the A/B first, LOD and
 #                                # the work unit at 1e6 with the kernel, 1e7, then the kernels' tests
+#   bash bench/gpu_suite.sh 19   # the shortest of 18: the A/B, the kernels' tests, 1e6, LOD
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -148,6 +149,13 @@ elif [ "$PART" = 18 ]; then
   group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
   group kernel_tests $PY -m pytest -q -o addopts="" -p no:cacheprovider tests/test_exact_root.py \
     tests/test_gerstner_kernel.py -k "float32 or vmap"
+elif [ "$PART" = 19 ]; then
+  group ab_exact $PY bench/ab_gpu_kernel.py --points 8388608 --rounds 1 --repeats 9 \
+    --modes "fd(δ=0.005)/iter5" analytic/exact1 analytic/exact1x
+  group kernel_tests $PY -m pytest -q -o addopts="" -p no:cacheprovider tests/test_exact_root.py \
+    tests/test_gerstner_kernel.py -k "float32 or vmap"
+  group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
+  group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30
