@@ -541,9 +541,11 @@ def measure_sampling(mode_row: dict, n: int, steps: int, repeats: int) -> dict:
 # ----------------------------------------------------------------------------- plot
 
 
-def plot(results_dir: Path, out_dir: Path, since: str = "") -> list[Path]:
-    """``boat_steps_<device>.png`` per ``run_<device>.jsonl``, from its rows timestamped ``since``
-    or later (ISO text; the last row per series and N wins)."""
+def plot(results_dir: Path, out_dir: Path, since: str = "",
+         devices: tuple[str, ...] = ()) -> list[Path]:
+    """``boat_steps_<device>.png`` per ``run_<device>.jsonl`` (only ``devices`` if given), from
+    its rows timestamped ``since`` or later (ISO text; the last row per series and N wins). The
+    GPU rows with the sampler's kernel (``gpu_kernel: auto``) are their own series."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -557,6 +559,8 @@ def plot(results_dir: Path, out_dir: Path, since: str = "") -> list[Path]:
         if not rows:
             continue
         device = f.stem[len("run_"):]
+        if devices and device not in devices:
+            continue
         # wall and per-CPU-second figures side by side: on a shared host the first measures the
         # scheduler's share as much as the program, the second the work (see docs/benchmarks.md)
         series: dict[str, dict[int, tuple]] = {}
@@ -564,6 +568,8 @@ def plot(results_dir: Path, out_dir: Path, since: str = "") -> list[Path]:
         for r in rows:
             if r.get("bench") == "fleet" and "error" not in r:
                 key = f"wavejax {r['variant']}"
+                if device != "cpu" and r.get("gpu_kernel") == "auto":
+                    key += ", sampler kernel"  # rows without the key: before the kernel, or off
             elif r.get("bench") == "peer":
                 key = f"{r['peer']} peer"
             else:
@@ -633,6 +639,8 @@ def main(argv=None) -> int:
                     help="draw docs/img/boat_steps_<device>.png from bench/results/run_*.jsonl")
     ap.add_argument("--plot-since", default="",
                     help="plot only the rows timestamped at or after this (e.g. 2026-12-23T16)")
+    ap.add_argument("--plot-devices", nargs="*", default=[],
+                    help="plot only these results (cpu, gpu); default every run_*.jsonl")
     ap.add_argument("--no-run", action="store_true", help="skip the fleet timings")
     ap.add_argument("--tag", default="", help="suffix of the results file name")
     ap.add_argument("--isolate", choices=("auto", "on", "off"), default="auto",
@@ -648,7 +656,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     if args.plot and args.no_run and not args.accuracy:
-        for p in plot(HERE / "results", ROOT / "docs" / "img", args.plot_since):
+        for p in plot(HERE / "results", ROOT / "docs" / "img", args.plot_since,
+                      tuple(args.plot_devices)):
             print("wrote", p)
         return 0
 
@@ -726,7 +735,8 @@ def main(argv=None) -> int:
     if args.accuracy:
         run_accuracy(args, device)
     if args.plot:
-        for p in plot(HERE / "results", ROOT / "docs" / "img", args.plot_since):
+        for p in plot(HERE / "results", ROOT / "docs" / "img", args.plot_since,
+                      tuple(args.plot_devices)):
             print("wrote", p)
     return 0
 

@@ -62,6 +62,10 @@ def test_plot_draws_one_series_per_card_and_honours_since(tmp_path, monkeypatch)
          "device_kind": "NVIDIA H200", "timestamp": "2026-12-23T16:16:00"},
         {"bench": "fleet", "variant": "work_unit", "n": 10**6, "boat_steps_per_s": 1.5e8,
          "device_kind": "NVIDIA H100 80GB HBM3", "timestamp": "2026-12-14T05:27:07"},
+        {"bench": "fleet", "variant": "work_unit", "n": 10**6, "boat_steps_per_s": 3.5e8,
+         "device_kind": "NVIDIA H200", "timestamp": "2026-12-24T00:24:00", "gpu_kernel": "auto"},
+        {"bench": "fleet", "variant": "work_unit", "n": 10**6, "boat_steps_per_s": 2.6e8,
+         "device_kind": "NVIDIA H200", "timestamp": "2026-12-24T00:26:00", "gpu_kernel": "off"},
     ]
     res = tmp_path / "results"
     res.mkdir()
@@ -78,8 +82,11 @@ def test_plot_draws_one_series_per_card_and_honours_since(tmp_path, monkeypatch)
     monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
     paths = bench_run.plot(res, tmp_path / "img", since="2026-12-23")
     assert [p.name for p in paths] == ["boat_steps_gpu.png"]
+    # the sampler kernel's rows are their own series; "off" rows join the rows before it
     assert drawn == {"wavejax work_unit (NVIDIA H100 80GB HBM3)": [2.2e8],
-                     "wavejax work_unit (NVIDIA H200)": [2.5e8]}
+                     "wavejax work_unit (NVIDIA H200)": [2.6e8],
+                     "wavejax work_unit, sampler kernel (NVIDIA H200)": [3.5e8]}
+    assert bench_run.plot(res, tmp_path / "img", devices=("cpu",)) == []
     drawn.clear()
     bench_run.plot(res, tmp_path / "img")  # every row: the last per card and N wins
     assert drawn["wavejax work_unit (NVIDIA H100 80GB HBM3)"] == [1.5e8]
