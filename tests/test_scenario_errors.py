@@ -222,3 +222,15 @@ def test_nested_wave_push_angle_map_reads_as_the_flat_keys():
         f = cfgio.Faults("npc.yaml")
         assert boats.stats_from_dict(bad, f) is None
         assert any(k == key for _, k, _ in f.items), f.items
+
+
+def test_the_sampling_extension_keys_are_read(tmp_path, monkeypatch):
+    """sea.exact_iterations, sea.gpu_kernel and sea.exact_root (extensions of SPEC §13's sea
+    keys, docs/waves.md) reach the fleet's SamplingConfig."""
+    monkeypatch.setattr(scenario.fleet, "init_state", lambda *a, **k: None)  # config only
+    d = _sea(height_mode="exact", normal_mode="analytic", exact_iterations=1, gpu_kernel="off",
+             exact_root="extrapolate")
+    config = scenario.load_data(d, str(tmp_path / "scn.yaml"))[0]
+    s = config.sampling
+    assert (s.height_mode, s.normal_mode, s.exact_iterations, s.gpu_kernel, s.exact_root) == (
+        1, 1, 1, "off", "extrapolate")
