@@ -231,8 +231,13 @@ def root_values(y, grad, jac, vel, ovx, ovz):
     det = jxx * jzz - jxz * jxz
     det = jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
     hx, hz = (jzz * grad[0] - jxz * grad[1]) / det, (jxx * grad[1] - jxz * grad[0]) / det
-    vv = None if vel is None else vel[1] - hx * (vel[0] + ovx) - hz * (vel[2] + ovz)
-    return y, hx, hz, vv
+    return y, hx, hz, None if vel is None else height_rate(vel, hx, hz, ovx, ovz)
+
+
+def height_rate(vel, hx, hz, ovx, ovz):
+    """``∂h/∂t = ∂Y/∂t − ∇h · (∂X/∂t + offset_velocity)`` from ``vel = (∂X/∂t, ∂Y/∂t, ∂Z/∂t)``
+    (x, y, z) and the slopes."""
+    return vel[1] - hx * (vel[0] + ovx) - hz * (vel[2] + ovz)
 
 
 class _Sums(dict):

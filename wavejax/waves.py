@@ -931,7 +931,9 @@ def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
     profile frame as ``∂r/∂t = −offset_velocity``, so ``∂s/∂t = −J⁻¹ (∂X/∂t + offset_velocity)``
     and ``∂h/∂t = ∂Y/∂t − ∇h · (∂X/∂t + offset_velocity)``, with ``∇h = J⁻ᵀ ∇_p Y`` the slopes of
     the normal (``J`` is symmetric). The same value as forward-mode AD in ``t`` through the
-    implicit derivative, without its three extra passes over the layers at the root."""
+    implicit derivative, without its three extra passes over the layers at the root. With
+    ``cfg.exact_root="extrapolate"`` (directional seas) the same formulas take the root's values
+    from the last step's sums (:func:`_extrapolated_ref`, or the GPU kernel)."""
     if _extrapolates(cfg, radial):
         if _exact_kernel_ok(xz, t, cfg, need_velocity):
             h, hx, hz, vv = _exact_gpu(cfg.exact_iterations, cfg.gpu_kernel, c, xz,
@@ -948,7 +950,7 @@ def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
         return _solve2(e.jxx, e.jxz, e.jxz, e.jzz, e.gx, e.gz)
 
     def dhdt(e, hx, hz):
-        return e.vy - hx * (e.vx + ovx) - hz * (e.vz + ovz)
+        return gk.height_rate((e.vx, e.vy, e.vz), hx, hz, ovx, ovz)
 
     if not need_velocity:
         e = _eval(c, q, sx, sz, y=True, deriv=True, radial=radial)
@@ -1013,7 +1015,7 @@ def _extrapolated_ref(iterations, c, xz, t, mw, need_velocity=True, need_normal=
         y, _, _, vel = _extrapolated_parts(c, q, iterations, need_velocity, s)
         if vel is None:
             return y, hx, hz, None
-        h, vv = _keep(c, y, vel[1] - hx * (vel[0] + ovx) - hz * (vel[2] + ovz))
+        h, vv = _keep(c, y, gk.height_rate(vel, hx, hz, ovx, ovz))
         return h, hx, hz, vv
 
     def fused(q):
