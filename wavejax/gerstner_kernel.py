@@ -224,13 +224,17 @@ def extrapolate(e, ax, az, velocity: bool = True):
     return y, grad, jac, vel
 
 
+def solve2(a00, a01, a10, a11, b0, b1):
+    """Solve a 2×2 system in closed form (under clamping these Jacobians have det ≥ 0.05)."""
+    det = a00 * a11 - a01 * a10
+    det = jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
+    return (a11 * b0 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det
+
+
 def root_values(y, grad, jac, vel, ovx, ovz):
     """``(h, hx, hz, ∂h/∂t)``: the slopes ``∇h = J⁻ᵀ ∇_p Y`` (``J`` symmetric) and
     ``∂h/∂t = ∂Y/∂t − ∇h · (∂X/∂t + offset_velocity)`` (``None`` without ``vel``)."""
-    jxx, jxz, jzz = jac
-    det = jxx * jzz - jxz * jxz
-    det = jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
-    hx, hz = (jzz * grad[0] - jxz * grad[1]) / det, (jxx * grad[1] - jxz * grad[0]) / det
+    hx, hz = solve2(jac[0], jac[1], jac[1], jac[2], *grad)
     return y, hx, hz, None if vel is None else height_rate(vel, hx, hz, ovx, ovz)
 
 

@@ -680,11 +680,7 @@ def _eval(c: _Consts, q: _Query, sx: Array, sz: Array, *, disp=False, y=False, d
     return _Eval(**acc)
 
 
-def _solve2(a00, a01, a10, a11, b0, b1):
-    """Solve a 2×2 system in closed form (under clamping these Jacobians have det ≥ 0.05)."""
-    det = a00 * a11 - a01 * a10
-    det = jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
-    return (a11 * b0 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det
+_solve2 = gk.solve2  # written once, with the formulas the kernels share
 
 
 def _run_time_true(c: _Consts):
