@@ -7,6 +7,7 @@ compiling each configuration would cost more than running it on a few hundred po
 """
 
 import os
+import re
 
 import jax
 import jax.numpy as jnp
@@ -389,6 +390,61 @@ def test_sincos32_accuracy(rng):
     s_k, c_k = jax.jit(waves._sincos32)(np.float32(np.pi) * k.astype(np.float32))
     assert np.all(np.sign(np.asarray(c_k)) == np.where(k % 2 == 0, 1.0, -1.0))
     assert np.max(np.abs(np.asarray(s_k, float))) < 1e-4  # sin(kπ) of float32 kπ: its rounding
+
+
+def test_coarse_sincos32_is_within_its_stated_bound(rng):
+    """The exact mode's search passes use ``sincos32(coarse=True)``: 9e-7 from its polynomials
+    plus π's dropped third part, ``1.5e-7 · |x| / π``, plus float32's rounding."""
+    x = np.concatenate([rng.uniform(-300, 300, 100_000), np.arange(-400, 401) * np.pi / 4])
+    x = x.astype(np.float32)
+    s, c = jax.jit(lambda v: waves._sincos32(v, coarse=True))(x)
+    xd = x.astype(np.float64)
+    bound = 9e-7 + 1.6e-7 * np.abs(xd) / np.pi + 1.6e-7
+    es = np.abs(np.asarray(s, float) - np.sin(xd))
+    ec = np.abs(np.asarray(c, float) - np.cos(xd))
+    assert np.all(es < bound) and np.all(ec < bound)
+    near = np.abs(xd) < 20  # the phases of a search within a tile: a few 1e-6
+    assert es[near].max() < 2.5e-6 and ec[near].max() < 2.5e-6
+    assert es[near].max() > 1e-7  # coarser than the full form (1.6e-7): the cheaper one ran
+
+
+def test_cheap_reciprocal_is_one_over_x(rng):
+    """``waves._recip``: float32 ``1/x`` within 2 ulp over 60 decades, either sign; other dtypes
+    divide (float16 here: no x64 needed)."""
+    mag = 10.0 ** rng.uniform(-30, 30, 200_000)
+    x = (mag * rng.choice([-1.0, 1.0], mag.shape)).astype(np.float32)
+    got = np.asarray(jax.jit(waves._recip)(x), np.float64)
+    want = 1.0 / x.astype(np.float64)
+    assert np.max(np.abs(got / want - 1.0)) < 2.5e-7
+    assert np.all(np.sign(got) == np.sign(x))
+    h = jnp.asarray([3.0, -7.0], jnp.float16)
+    assert np.array_equal(np.asarray(waves._recip(h)), np.asarray(1.0 / h))
+
+
+def test_one_fusion_is_the_identity_and_one_cpu_fusion(rng):
+    """``waves._one_fusion`` returns its inputs (values, JVP, vmap); on the CPU the exact mode's
+    root pass comes out of one fusion with all four of its outputs."""
+    a = jnp.asarray(rng.standard_normal((3, 5)), jnp.float32)
+    b = jnp.asarray(rng.standard_normal((3, 5)), jnp.float32)
+    out = jax.jit(waves._one_fusion)(a, b)
+    assert np.array_equal(out[0], a) and np.array_equal(out[1], b)
+    _, tan = jax.jvp(lambda u, v: waves._one_fusion(u * u, v), (a, b), (a, b))
+    assert np.allclose(tan[0], 2 * a * a) and np.array_equal(tan[1], b)
+    g = jax.grad(lambda u: jnp.sum(waves._one_fusion(u, 2 * u)[1]))(a)
+    assert np.array_equal(g, np.full(a.shape, 2.0))
+    vm = jax.vmap(lambda u, v: waves._one_fusion(u, v))(a, b)
+    assert np.array_equal(vm[0], a) and np.array_equal(vm[1], b)
+
+    n = 4096
+    lay = waves.effective_layers(waves.reference_profile())
+    xz = jnp.asarray(rng.uniform(-300, 300, (n, 2)), jnp.float32)
+    cfg = waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT, normal_mode=waves.NORMAL_ANALYTIC,
+                               exact_iterations=1)
+    txt = jax.jit(lambda ly, p, t: waves.sample(ly, p, t, cfg, 0.02)).lower(
+        lay, xz, jnp.float32(3.0)).compile().as_text()
+    four = rf"= \((?:f32\[{n}\]\{{0\}}, ){{3}}f32\[{n}\]\{{0\}}\) fusion\("
+    # one in each branch of the radial/directional dispatch
+    assert len(re.findall(four, txt)) == 2, "the root pass is not one fusion"
 
 
 # ----------------------------------------------------------------------------- accuracy of the modes

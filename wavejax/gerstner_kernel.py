@@ -153,6 +153,40 @@ def heights(const: Callable[[int, int], Array], px: Array, pz: Array, mw: Array 
             solve(rx + const(G, DRX3), rz + const(G, DRZ3), beta3))
 
 
+def _reciprocal(x):
+    return 1.0 / x
+
+
+def layer_terms(qa, amp, k, omega, dx, dz, *, disp=False, y=False, deriv=False, vel=False,
+                curv=False, taylor=False) -> dict:
+    """One directional layer's terms of the sums asked for, ``name: (coefficient, on_sin)``: the
+    term is ``coefficient · sin φ`` or ``· cos φ``, with the coefficient a per-layer constant, so
+    each term costs one multiply-add per point. ``disp``: ``D = Σ Q A d cos φ`` (dx, dz); ``y``:
+    ``Y = Σ A sin φ``; ``deriv``: ``∂D/∂p = −Σ Q A k sin φ d⊗d`` (jxx, jxz, jzz, without the
+    identity) and ``∇_p Y = Σ A k cos φ d`` (gx, gz); ``vel``: ``∂X/∂t = Σ Q A ω sin φ d`` (vx,
+    vz) and ``∂Y/∂t = −Σ A ω cos φ`` (vy); ``curv``: ``∂²X/∂p² = −Σ Q A k² cos φ d⊗d⊗d`` (txxx,
+    txxz, txzz, tzzz); ``taylor``: :func:`taylor_terms` (with ``vel``'s derivatives)."""
+    out = {}
+    if disp:
+        out.update(dx=(qa * dx, False), dz=(qa * dz, False))
+    if y:
+        out["y"] = (amp, True)
+    if deriv:
+        w, g = -(qa * k), amp * k
+        out.update(jxx=(w * (dx * dx), True), jxz=(w * (dx * dz), True),
+                   jzz=(w * (dz * dz), True), gx=(g * dx, False), gz=(g * dz, False))
+    if vel:
+        v = qa * omega
+        out.update(vx=(v * dx, True), vz=(v * dz, True), vy=(-(amp * omega), False))
+    if curv:
+        w2 = -(qa * k * k)
+        out.update(txxx=(w2 * (dx * dx * dx), False), txxz=(w2 * (dx * dx * dz), False),
+                   txzz=(w2 * (dx * dz * dz), False), tzzz=(w2 * (dz * dz * dz), False))
+    if taylor:
+        out.update(taylor_terms(qa, amp, k, omega, dx, dz, vel))
+    return out
+
+
 def taylor_terms(qa, amp, k, omega, dx, dz, velocity: bool = True) -> dict:
     """One directional layer's coefficients of the further sums the extrapolated root needs,
     ``name: (coefficient, on_sin)`` (the term is ``coefficient · sin φ`` or ``· cos φ``):
@@ -176,13 +210,13 @@ def taylor_terms(qa, amp, k, omega, dx, dz, velocity: bool = True) -> dict:
     return out
 
 
-def chebyshev_step(e, sx, sz, rx, rz):
+def chebyshev_step(e, sx, sz, rx, rz, recip=_reciprocal):
     """Chebyshev's step ``−J⁻¹ (F + ½ X''[u, u])``, ``u = J⁻¹ F``, ``F = s + D(s) − r``, from the
     sums ``e`` at ``s`` (attributes as ``waves._Eval``'s). ``J⁻¹`` is formed once for both solves
-    (two solves made XLA:CPU split the pass into seven fusions)."""
+    (two solves made XLA:CPU split the pass into seven fusions); ``recip`` is ``1/x``."""
     fx, fz = sx + e.dx - rx, sz + e.dz - rz
     det = e.jxx * e.jzz - e.jxz * e.jxz
-    inv = 1.0 / jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
+    inv = recip(jnp.where(jnp.abs(det) > 1e-12, det, 1e-12))
     ixx, ixz, izz = e.jzz * inv, -e.jxz * inv, e.jxx * inv
     ux, uz = ixx * fx + ixz * fz, ixz * fx + izz * fz
     uxx, uxz, uzz = ux * ux, 2.0 * ux * uz, uz * uz
@@ -224,17 +258,18 @@ def extrapolate(e, ax, az, velocity: bool = True):
     return y, grad, jac, vel
 
 
-def solve2(a00, a01, a10, a11, b0, b1):
-    """Solve a 2×2 system in closed form (under clamping these Jacobians have det ≥ 0.05)."""
+def solve2(a00, a01, a10, a11, b0, b1, recip=_reciprocal):
+    """Solve a 2×2 system in closed form (under clamping these Jacobians have det ≥ 0.05);
+    ``recip`` is ``1/x``."""
     det = a00 * a11 - a01 * a10
-    det = jnp.where(jnp.abs(det) > 1e-12, det, 1e-12)
-    return (a11 * b0 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det
+    inv = recip(jnp.where(jnp.abs(det) > 1e-12, det, 1e-12))
+    return (a11 * b0 - a01 * b1) * inv, (a00 * b1 - a10 * b0) * inv
 
 
-def root_values(y, grad, jac, vel, ovx, ovz):
+def root_values(y, grad, jac, vel, ovx, ovz, recip=_reciprocal):
     """``(h, hx, hz, ∂h/∂t)``: the slopes ``∇h = J⁻ᵀ ∇_p Y`` (``J`` symmetric) and
     ``∂h/∂t = ∂Y/∂t − ∇h · (∂X/∂t + offset_velocity)`` (``None`` without ``vel``)."""
-    hx, hz = solve2(jac[0], jac[1], jac[1], jac[2], *grad)
+    hx, hz = solve2(jac[0], jac[1], jac[1], jac[2], *grad, recip=recip)
     return y, hx, hz, None if vel is None else height_rate(vel, hx, hz, ovx, ovz)
 
 
@@ -286,20 +321,8 @@ def exact_values(const: Callable[[int, int], Array], px: Array, pz: Array, mw: A
 
         for i in layers:
             sn, cs = trig(i, sx, sz)
-            w, w2 = -(qa[i] * k[i]), -(qa[i] * k[i] * k[i])
-            terms = {"dx": (qdx[i], False), "dz": (qdz[i], False),
-                     "jxx": (w * (dx[i] * dx[i]), True), "jxz": (w * (dx[i] * dz[i]), True),
-                     "jzz": (w * (dz[i] * dz[i]), True),
-                     "txxx": (w2 * (dx[i] * dx[i] * dx[i]), False),
-                     "txxz": (w2 * (dx[i] * dx[i] * dz[i]), False),
-                     "txzz": (w2 * (dx[i] * dz[i] * dz[i]), False),
-                     "tzzz": (w2 * (dz[i] * dz[i] * dz[i]), False)}
-            if final:
-                g, v = amp[i] * k[i], qa[i] * om[i]
-                terms.update({"y": (amp[i], True), "gx": (g * dx[i], False),
-                              "gz": (g * dz[i], False), "vx": (v * dx[i], True),
-                              "vz": (v * dz[i], True), "vy": (-(amp[i] * om[i]), False)})
-                terms.update(taylor_terms(qa[i], amp[i], k[i], om[i], dx[i], dz[i]))
+            terms = layer_terms(qa[i], amp[i], k[i], om[i], dx[i], dz[i], disp=True,
+                                deriv=True, curv=True, y=final, vel=final, taylor=final)
             for name, (coef, on_sin) in terms.items():
                 add(name, coef * (sn if on_sin else cs))
         acc["jxx"] = 1.0 + acc["jxx"]

@@ -216,22 +216,42 @@ _COS = (0.04166665577299568, -0.0013888569158647438, 2.476930404680481e-05,
         -2.6193811443396236e-07)
 
 
-def sincos32(x: Array) -> tuple[Array, Array]:
+# Shorter fits for a search (sin 8.8e-7, cos 9.4e-8 on [0, π/2]; same method), with π in two
+# parts (j · _PI_2's rest adds j · 1.5e-7): 3 fewer operations a sine and cosine.
+_SIN_COARSE = (-0.16665681063864518, 0.008312366108970995, -0.00018492178836183176)
+_COS_COARSE = (0.04166544000275237, -0.0013865230943123984, 2.3379380014172495e-05)
+
+
+def _horner(z, coefs):
+    acc = coefs[-1]
+    for c in coefs[-2::-1]:
+        acc = c + z * acc
+    return acc
+
+
+def sincos32(x: Array, coarse: bool = False) -> tuple[Array, Array]:
     """float32 sin and cos with one shared Cody–Waite reduction by π (accurate for |x| < ~1e4
     rad; max error 1.3e-7 for sin and 1.45e-7 for cos there, against ~3e-8 for XLA's).
 
     ``x = jπ + y`` with |y| ≤ π/2, so ``sin x = (−1)^j sin y`` and ``cos x = (−1)^j cos y``: the
     sign is the parity bit of ``j`` moved into the float's sign bit, with no quadrant selects
     (a reduction by π/2 needs four cases). Compiled alone for the CPU, a cosine is 24 arithmetic
-    HLO instructions and a sine 23, against 37 and 36 for that form (docs/waves.md)."""
+    HLO instructions and a sine 23, against 37 and 36 for that form (docs/waves.md).
+
+    ``coarse``: one term fewer in each polynomial and π in two parts, errors of 9e-7 plus
+    ``1.5e-7 · |x| / π``, for iterations whose result the next pass corrects (the exact mode's
+    root search: ``docs/waves.md``)."""
     j = jnp.round(x * _ONE_OVER_PI)
     # y's own rounding (up to 6e-8 near |y| = π/2) is most of the error. Putting it back into
     # the cosine (cos y − sin y · y_lo) took its max error to 1e-7 but cost 15 % of the
     # finite-difference sampler on one CPU thread: not done.
-    y = ((x - j * _PI_1) - j * _PI_2) - j * _PI_3
+    y = (x - j * _PI_1) - j * _PI_2
+    if not coarse:
+        y = y - j * _PI_3
     z = y * y
-    s = y + (y * z) * (_SIN[0] + z * (_SIN[1] + z * (_SIN[2] + z * _SIN[3])))
-    c = 1.0 + z * (-0.5 + z * (_COS[0] + z * (_COS[1] + z * (_COS[2] + z * _COS[3]))))
+    s_c, c_c = (_SIN_COARSE, _COS_COARSE) if coarse else (_SIN, _COS)
+    s = y + (y * z) * _horner(z, s_c)
+    c = 1.0 + z * (-0.5 + z * _horner(z, c_c))
     sign = jax.lax.shift_left(j.astype(jnp.int32), jnp.int32(31))  # (−1)^j as the sign bit
 
     def flip(v):
@@ -249,11 +269,24 @@ def sincos(x: Array) -> tuple[Array, Array]:
     return jnp.sin(x), jnp.cos(x)
 
 
-@sincos.defjvp
-def _sincos_jvp(primals, tangents):
-    (x,), (dx,) = primals, tangents
-    s, c = sincos(x)
-    return (s, c), (c * dx, -s * dx)
+@jax.custom_jvp
+def sincos_coarse(x: Array) -> tuple[Array, Array]:
+    """:func:`sincos` with ``sincos32(x, coarse=True)`` in float32 (``jnp`` otherwise)."""
+    if x.dtype == jnp.float32:
+        return sincos32(x, coarse=True)
+    return jnp.sin(x), jnp.cos(x)
+
+
+def _sincos_jvp_of(fn):
+    def jvp(primals, tangents):
+        (x,), (dx,) = primals, tangents
+        s, c = fn(x)
+        return (s, c), (c * dx, -s * dx)
+    return jvp
+
+
+sincos.defjvp(_sincos_jvp_of(sincos))
+sincos_coarse.defjvp(_sincos_jvp_of(sincos_coarse))
 
 
 def quat_from_axis_angle(axis: Array, angle: Array) -> Array:

@@ -362,6 +362,49 @@ def _rsqrt(x: Array) -> Array:
     return y
 
 
+def _recip(x: Array) -> Array:
+    """``1/x`` for ``1e-30 < |x| < 1e30`` from cheap operations only in float32 (the bit-level
+    first guess and 3 Newton steps, to within 2 ulp; ``1/x`` in other dtypes). XLA counts a float
+    divide as "expensive" and will not copy one into several fusions: each divide read by more
+    than one output of a sampler became a fusion of its own, with the whole pass over the layers
+    before it copied in (the exact mode's root pass: 3 passes where 1 would do)."""
+    if x.dtype != jnp.float32:
+        return 1.0 / x
+    bits = jax.lax.bitcast_convert_type(x, jnp.int32)
+    sign = bits & jnp.int32(-0x80000000)
+    a = jax.lax.bitcast_convert_type(bits ^ sign, jnp.float32)  # |x|
+    y = jax.lax.bitcast_convert_type(jnp.int32(0x7EF311C3) - (bits ^ sign), jnp.float32)
+    for _ in range(3):
+        y = y * (2.0 - a * y)
+    return jax.lax.bitcast_convert_type(jax.lax.bitcast_convert_type(y, jnp.int32) ^ sign,
+                                        jnp.float32)
+
+
+def _one_fusion(*xs: Array) -> tuple[Array, ...]:
+    """``xs`` (arrays of one shape), computed by one XLA:CPU fusion.
+
+    XLA:CPU makes one loop fusion per output, each with its own copy of every cheap operation
+    before it: two outputs of a pass over the layers cost two passes. A variadic ``reduce`` is
+    one loop with all its results, so the outputs go through one: each becomes ``[x, 0]`` along a
+    new last axis, summed over it (``x + 0 = x``, bit for bit but for the sign of a zero). Its
+    derivative is the identity's. For the CPU: other backends fuse siblings themselves."""
+    return _one_fusion_p(*xs)
+
+
+@jax.custom_jvp
+def _one_fusion_p(*xs):
+    axis = xs[0].ndim
+    ops = [jnp.stack([x, jnp.zeros_like(x)], axis=-1) for x in xs]
+    inits = [jnp.zeros((), x.dtype) for x in xs]
+    return tuple(jax.lax.reduce(
+        ops, inits, lambda a, b: tuple(u + v for u, v in zip(a, b, strict=True)), (axis,)))
+
+
+@_one_fusion_p.defjvp
+def _one_fusion_jvp(primals, tangents):
+    return _one_fusion_p(*primals), tuple(tangents)
+
+
 # ----------------------------------------------------------------------------- per-call constants
 
 
@@ -490,8 +533,9 @@ class _Query(NamedTuple):
     """A query in the profile frame: rest point ``p = n · TILE + s`` (the particle search works on
     the small ``s``). ``nx, nz`` tile indices (exact integers), ``rx, rz`` the query's remainder.
     Per layer, tuples of 8: ``beta`` the phase at ``s = 0`` (tile part and time), ``amp, qa``
-    (masked by ``min_wavelength``) and, on the general path, ``rad_x, rad_z``, the exact vector
-    from the radial origin's tile to ``n · TILE`` (``None`` on the fast path)."""
+    (masked by ``min_wavelength``), ``keep`` (the mask itself, ``None`` without one) and, on the
+    general path, ``rad_x, rad_z``, the exact vector from the radial origin's tile to
+    ``n · TILE`` (``None`` on the fast path)."""
 
     nx: Array
     nz: Array
@@ -500,6 +544,7 @@ class _Query(NamedTuple):
     beta: Any
     amp: Any
     qa: Any
+    keep: Any
     rad_x: Any
     rad_z: Any
 
@@ -563,36 +608,47 @@ def _prepare(c: _Consts, p: Array, t: Array, world: bool, min_wavelength, radial
         w = -c.omega[i]
         beta = _tile_phase(c.kx[i], c.kz[i], w, c.sx_step[i], c.sx_lo[i], c.sz_step[i], c.sz_lo[i],
                            c.st_step[i], c.st_lo[i], nx, nz, nt) + w * rt
-        amp, qa = c.amp[i], c.qa[i]
+        amp, qa, keep = c.amp[i], c.qa[i], None
         if mw is not None:
             keep = c.wl[i] >= mw
             amp, qa = jnp.where(keep, amp, 0.0), jnp.where(keep, qa, 0.0)
         rad_x = rad_z = None
         if radial:
             rad_x, rad_z = (nx - c.ox_t[i]) * TILE, (nz - c.oz_t[i]) * TILE
-        return beta, amp, qa, rad_x, rad_z
+        return beta, amp, qa, keep, rad_x, rad_z
 
     per = [layer(i) for i in range(NUM_LAYERS)]
     return _Query(nx, nz, rx, rz, *(tuple(v) for v in zip(*per)))
 
 
-def _terms(c: _Consts, beta, amp, qa, rad_x, rad_z, sx, sz, flags, radial) -> dict:
-    """One layer's (or, on the general path, every layer's) contribution to the sums."""
+def _terms(c: _Consts, beta, amp, qa, keep, rad_x, rad_z, sx, sz, flags, radial,
+           coarse=False) -> dict:
+    """One layer's contribution to the sums. Directional: :func:`gerstner_kernel.layer_terms`'
+    one multiply-add per term, the layer's sine and cosine zeroed where ``keep`` leaves it out;
+    ``coarse`` takes them from :func:`wavejax.math.sincos_coarse` (a search's passes)."""
     disp, y, deriv, vel, curv, taylor = flags
     phi = beta + c.kx * sx + c.kz * sz
-    dx, dz, inv_r = c.dx, c.dz, None
-    if radial:
-        relx = (sx - c.ox_r) + rad_x
-        relz = (sz - c.oz_r) + rad_z
-        rr = relx * relx + relz * relz
-        ok = rr > 0
-        inv = jnp.where(ok, _rsqrt(jnp.where(ok, rr, 1.0)), 0.0)
-        phi = jnp.where(c.radial, beta + c.k * (rr * inv), phi)
-        dx = jnp.where(c.radial, jnp.where(ok, relx * inv, 0.0), dx)
-        # At the origin itself the direction is undefined: d = 0 (the particle is not pushed and
-        # the slope is 0 there, the apex of the rings), not an arbitrary axis.
-        dz = jnp.where(c.radial, jnp.where(ok, relz * inv, 0.0), dz)
-        inv_r = jnp.where(c.radial, inv, 0.0)
+    if not radial:
+        sn, cs = (wm.sincos_coarse if coarse else _sincos)(phi)  # an unused one is dead code
+        if keep is not None:
+            sn, cs = jnp.where(keep, sn, 0.0), jnp.where(keep, cs, 0.0)
+        terms = gk.layer_terms(c.qa, c.amp, c.k, c.omega, c.dx, c.dz, disp=disp, y=y,
+                               deriv=deriv, vel=vel, curv=curv, taylor=taylor)
+        return {name: coef * (sn if on_sin else cs) for name, (coef, on_sin) in terms.items()}
+    # The general path: a radial layer's phase and direction depend on the point.
+    relx = (sx - c.ox_r) + rad_x
+    relz = (sz - c.oz_r) + rad_z
+    rr = relx * relx + relz * relz
+    ok = rr > 0
+    inv = jnp.where(ok, _rsqrt(jnp.where(ok, rr, 1.0)), 0.0)
+    phi = jnp.where(c.radial, beta + c.k * (rr * inv), phi)
+    dx = jnp.where(c.radial, jnp.where(ok, relx * inv, 0.0), c.dx)
+    # At the origin itself the direction is undefined: d = 0 (the particle is not pushed and
+    # the slope is 0 there, the apex of the rings), not an arbitrary axis.
+    dz = jnp.where(c.radial, jnp.where(ok, relz * inv, 0.0), c.dz)
+    inv_r = jnp.where(c.radial, inv, 0.0)
+    if curv or taylor:
+        raise ValueError("waves: the second derivative of X is for directional layers only")
     sn, cs = _sincos(phi)  # an unused one is dead code
     out = {}
     if disp:
@@ -602,28 +658,14 @@ def _terms(c: _Consts, beta, amp, qa, rad_x, rad_z, sx, sz, flags, radial) -> di
         out["y"] = amp * sn
     if deriv:
         # ∂X/∂p = Σ qa (−sin φ k d dᵀ + cos φ (I − d dᵀ) / r [radial]); ∇_p Y = Σ A cos φ k d.
-        w = -(qa * c.k) * sn
-        u = 0.0
-        if inv_r is not None:
-            u = qa * cs * inv_r
-            w = w - u
+        u = qa * cs * inv_r
+        w = -(qa * c.k) * sn - u
         out["jxx"], out["jxz"], out["jzz"] = w * dx * dx + u, w * dx * dz, w * dz * dz + u
         g = amp * c.k * cs
         out["gx"], out["gz"] = g * dx, g * dz
     if vel:
         v = qa * c.omega * sn
         out["vx"], out["vz"], out["vy"] = v * dx, v * dz, -(amp * c.omega) * cs
-    if curv:
-        # ∂²X/∂p² = −Σ Q A k² cos φ d⊗d⊗d (directional layers: d is constant), symmetric, so four
-        # components; the Chebyshev step's second-order term.
-        if radial:
-            raise ValueError("waves: the second derivative of X is for directional layers only")
-        w2 = -(qa * c.k * c.k) * cs
-        out["txxx"], out["txxz"] = w2 * (dx * dx * dx), w2 * (dx * dx * dz)
-        out["txzz"], out["tzzz"] = w2 * (dx * dz * dz), w2 * (dz * dz * dz)
-    if taylor:  # exact_root="extrapolate"'s further sums (d is constant)
-        for name, (coef, on_sin) in gk.taylor_terms(qa, amp, c.k, c.omega, dx, dz, vel).items():
-            out[name] = coef * (sn if on_sin else cs)
     return out
 
 
@@ -663,15 +705,16 @@ class _Eval(NamedTuple):
 
 
 def _eval(c: _Consts, q: _Query, sx: Array, sz: Array, *, disp=False, y=False, deriv=False,
-          vel=False, curv=False, taylor=False, radial=False) -> _Eval:
-    """Sums over the layers at the local rest point ``s``, only those asked for."""
+          vel=False, curv=False, taylor=False, radial=False, coarse=False) -> _Eval:
+    """Sums over the layers at the local rest point ``s``, only those asked for (``coarse``: with
+    the search's sine and cosine, :func:`_terms`)."""
     if taylor and radial:
         raise ValueError("waves: the extrapolated root is for directional layers only")
     flags = (disp, y, deriv, vel, curv, taylor)
     acc = {}
     for i in range(NUM_LAYERS):
-        terms = _terms(_layer_view(c, i), q.beta[i], q.amp[i], q.qa[i], q.rad_x[i], q.rad_z[i],
-                       sx, sz, flags, radial)
+        terms = _terms(_layer_view(c, i), q.beta[i], q.amp[i], q.qa[i], q.keep[i], q.rad_x[i],
+                       q.rad_z[i], sx, sz, flags, radial, coarse)
         for k, v in terms.items():
             acc[k] = v if k not in acc else acc[k] + v
     if deriv:
@@ -680,7 +723,9 @@ def _eval(c: _Consts, q: _Query, sx: Array, sz: Array, *, disp=False, y=False, d
     return _Eval(**acc)
 
 
-_solve2 = gk.solve2  # written once, with the formulas the kernels share
+def _solve2(a00, a01, a10, a11, b0, b1):
+    """:func:`gerstner_kernel.solve2` (the formulas the kernels share) with :func:`_recip`."""
+    return gk.solve2(a00, a01, a10, a11, b0, b1, recip=_recip)
 
 
 def _run_time_true(c: _Consts):
@@ -714,14 +759,14 @@ def _keep(c: _Consts, *xs):
     return (jnp.real(v), jnp.imag(v)) if len(xs) == 2 else v
 
 
-def _fixed_point(c, q, iterations, radial, keep_each=False):
+def _fixed_point(c, q, iterations, radial, keep_each=False, coarse=False):
     """``s ← r − Σ Q A d cos φ(s)`` from ``s = r`` (SPEC §3.3), in the tile frame. The rounds are
     unrolled: for a height alone that is one fused loop over the points, faster to run and to
     compile than a ``fori_loop``. ``keep_each`` stores every round's particle (:func:`_keep`):
     under forward-mode AD, without it, XLA's compile time explodes."""
     sx, sz = q.rx, q.rz
     for _ in range(iterations):
-        e = _eval(c, q, sx, sz, disp=True, radial=radial)
+        e = _eval(c, q, sx, sz, disp=True, radial=radial, coarse=coarse)
         sx, sz = q.rx - e.dx, q.rz - e.dz
         if keep_each:
             sx, sz = _keep(c, sx, sz)
@@ -748,19 +793,22 @@ def _newton_raw(c, q, iterations, radial, chebyshev=None):
 
     def body(_, s):
         sx, sz = s
-        e = _eval(c, q, sx, sz, disp=True, deriv=True, curv=cheb, radial=radial)
+        e = _eval(c, q, sx, sz, disp=True, deriv=True, curv=cheb, radial=radial, coarse=True)
         if cheb:
-            ax, az = gk.chebyshev_step(e, sx, sz, q.rx, q.rz)
+            ax, az = gk.chebyshev_step(e, sx, sz, q.rx, q.rz, _recip)
         else:
             ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, sx + e.dx - q.rx, sz + e.dz - q.rz)
             ax, az = -ux, -uz
         return _keep(c, *gk.clamp_root(ax, az, sx, sz, q.rx, q.rz, c.qa_sum, _rsqrt))
 
-    s = _fixed_point(c, q, _CHEBYSHEV_START_ROUNDS if cheb else _NEWTON_START_ROUNDS, radial)
-    if cheb:
-        # Stored: fused into the steps, the start round made exact2 slower on the CPU.
+    s = _fixed_point(c, q, _CHEBYSHEV_START_ROUNDS if cheb else _NEWTON_START_ROUNDS, radial,
+                     coarse=True)
+    unrolled = _concrete(c.k[0]) or iterations <= _NEWTON_UNROLL
+    if cheb and not unrolled:
+        # Stored before the loop; unrolled, the start round fuses into the first step (session
+        # 15: exact1 7 % and exact2 5 % faster on one CPU thread, the loop's exact6 6 % slower).
         s = _keep(c, *s)
-    if _concrete(c.k[0]) or iterations <= _NEWTON_UNROLL:
+    if unrolled:
         # eager: a Python loop (a fori_loop would compile its body each call); under jit, a few
         # steps unrolled fuse with the rounds before them (each step's particle is stored)
         for i in range(iterations):
@@ -942,38 +990,22 @@ def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
     sx, sz = _invert_exact(c, q, cfg.exact_iterations, radial)  # stored by its last step
     ovx, ovz = c.offset_velocity[0], c.offset_velocity[1]
 
-    def slopes(e):
-        return _solve2(e.jxx, e.jxz, e.jxz, e.jzz, e.gx, e.gz)
-
-    def dhdt(e, hx, hz):
-        return gk.height_rate((e.vx, e.vy, e.vz), hx, hz, ovx, ovz)
-
-    if not need_velocity:
-        e = _eval(c, q, sx, sz, y=True, deriv=True, radial=radial)
-        hx, hz = _keep(c, *slopes(e))
-        return e.y, _unit_normal(hx, hz), None
-
-    def stored(sx, sz):
-        # XLA:CPU makes one fusion per output, each with the layers' sin/cos at the root: the
-        # slopes are stored first, then the height and dh/dt (one pair) read them: two passes.
-        hx, hz = _keep(c, *slopes(_eval(c, q, sx, sz, deriv=True, radial=radial)))
-        e = _eval(c, q, sx, sz, y=True, vel=True, radial=radial)
-        h, vv = _keep(c, e.y, dhdt(e, hx, hz))
-        return h, hx, hz, vv
-
     def fused(sx, sz):
-        # XLA:GPU computes every output of one pass in one multi-output fusion: nothing stored
-        # (measured on an H100 at 2^23 points: 1.04-1.07 ms against 1.28-1.30 with the outputs
-        # stored by one cond and 1.51-1.54 with the CPU's two passes).
-        e = _eval(c, q, sx, sz, y=True, deriv=True, vel=True, radial=radial)
-        hx, hz = slopes(e)
-        return e.y, hx, hz, dhdt(e, hx, hz)
+        # One pass at the root: XLA:GPU computes its outputs in one multi-output fusion (on an
+        # H100 at 2^23 points 1.04-1.07 ms against 1.28-1.30 with them stored by one cond and
+        # 1.51-1.54 in two passes); on the CPU, _one_fusion does.
+        e = _eval(c, q, sx, sz, y=True, deriv=True, vel=need_velocity, radial=radial)
+        hx, hz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, e.gx, e.gz)
+        if not need_velocity:
+            return e.y, hx, hz
+        return e.y, hx, hz, gk.height_rate((e.vx, e.vy, e.vz), hx, hz, ovx, ovz)
 
     if _concrete(c.k[0]):
-        h, hx, hz, vv = fused(sx, sz)
+        out = fused(sx, sz)
     else:
-        h, hx, hz, vv = jax.lax.platform_dependent(sx, sz, cpu=stored, default=fused)
-    return h, _unit_normal(hx, hz), vv
+        out = jax.lax.platform_dependent(sx, sz, cpu=lambda *s: _one_fusion(*fused(*s)),
+                                         default=fused)
+    return out[0], _unit_normal(out[1], out[2]), (out[3] if need_velocity else None)
 
 
 def _extrapolated_parts(c, q, iterations, need_velocity, s=None):
@@ -987,7 +1019,7 @@ def _extrapolated_parts(c, q, iterations, need_velocity, s=None):
     sx, sz = _newton_raw(c, q, iterations - 1, False) if s is None else s
     e = _eval(c, q, sx, sz, disp=True, y=True, deriv=True, vel=need_velocity, curv=True,
               taylor=True)
-    nx, nz = gk.clamp_root(*gk.chebyshev_step(e, sx, sz, q.rx, q.rz), sx, sz, q.rx, q.rz,
+    nx, nz = gk.clamp_root(*gk.chebyshev_step(e, sx, sz, q.rx, q.rz, _recip), sx, sz, q.rx, q.rz,
                            c.qa_sum, _rsqrt)
     return gk.extrapolate(e, nx - sx, nz - sz, need_velocity)
 
@@ -1006,7 +1038,7 @@ def _extrapolated_ref(iterations, c, xz, t, mw, need_velocity=True, need_normal=
         # stored first (a pair), then the height and dh/dt (a pair) read them: two passes.
         s = _newton_raw(c, q, iterations - 1, False)
         y, grad, jac, _ = _extrapolated_parts(c, q, iterations, False, s)
-        _, hx, hz, _ = gk.root_values(y, grad, jac, None, ovx, ovz)
+        _, hx, hz, _ = gk.root_values(y, grad, jac, None, ovx, ovz, _recip)
         hx, hz = _keep(c, hx, hz)
         y, _, _, vel = _extrapolated_parts(c, q, iterations, need_velocity, s)
         if vel is None:
@@ -1016,7 +1048,8 @@ def _extrapolated_ref(iterations, c, xz, t, mw, need_velocity=True, need_normal=
 
     def fused(q):
         # XLA:GPU computes every output of the pass in one multi-output fusion.
-        return gk.root_values(*_extrapolated_parts(c, q, iterations, need_velocity), ovx, ovz)
+        return gk.root_values(*_extrapolated_parts(c, q, iterations, need_velocity), ovx, ovz,
+                              _recip)
 
     if _concrete(c.k[0]):
         return fused(q)
