@@ -563,6 +563,28 @@ def test_exact_newton_converges_in_both_precisions(rng):
     assert e64 < 8.0, e64
 
 
+@pytest.mark.parametrize("steps", [2, 6])
+def test_directional_float32_root_is_at_rounding_after_coarse_search(rng, steps):
+    """On a directional sea the search's passes use the coarse sine and cosine (error ~1e-6);
+    with two or more steps the last one is the full form's, so the float32 root is still at
+    float32 rounding: its residual, measured in float64, is a few ulp of its coordinates, and it
+    is within a few ulp of the float64 root. (2 steps: the unrolled path; 6: the loop.) Near
+    the origin, where an ulp (~1e-6 m) is below what the coarse form would leave."""
+    lay = waves.effective_layers(waves.reference_profile())
+    L = np_from(lay)
+    xz, t = points(rng, 1000, r=12.0)
+    x32, t32 = xz.astype(np.float32), t.astype(np.float32)
+    cfg = waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT, exact_iterations=steps)
+    p32 = np.asarray(jax.jit(lambda ly, x, tt: waves.surface_point(ly, x, tt, cfg))(
+        lay, x32, t32), np.float64)
+    res = np.linalg.norm(np_terms(L, p32, t32.astype(float))[0]
+                         - np_query(L, x32.astype(float), t32.astype(float)), axis=-1)
+    ulp = np.spacing(np.max(np.abs(p32), axis=-1).astype(np.float32)).astype(float)
+    assert np.max(res / ulp) < 8.0, np.max(res / ulp)
+    p64 = np_root(L, x32.astype(float), t32.astype(float))[0]
+    assert np.max(np.linalg.norm(p32 - p64, axis=-1) / ulp) < 8.0
+
+
 def np_chebyshev(L, xz, t, steps):
     """SPEC §3.3's root by ``waves``' directional exact mode: one fixed-point round, then
     Chebyshev steps ``s ← s − J⁻¹ (F + ½ D''[u, u])``, ``u = J⁻¹ F``, ``F = X(s) − r``, with

@@ -791,9 +791,9 @@ def _newton_raw(c, q, iterations, radial, chebyshev=None):
     Newton's steps on the directional path too (session 9's form, for ``bench/``'s A/Bs)."""
     cheb = not radial if chebyshev is None else (chebyshev and not radial)
 
-    def body(_, s):
+    def step(s, coarse):
         sx, sz = s
-        e = _eval(c, q, sx, sz, disp=True, deriv=True, curv=cheb, radial=radial, coarse=True)
+        e = _eval(c, q, sx, sz, disp=True, deriv=True, curv=cheb, radial=radial, coarse=coarse)
         if cheb:
             ax, az = gk.chebyshev_step(e, sx, sz, q.rx, q.rz, _recip)
         else:
@@ -801,20 +801,24 @@ def _newton_raw(c, q, iterations, radial, chebyshev=None):
             ax, az = -ux, -uz
         return _keep(c, *gk.clamp_root(ax, az, sx, sz, q.rx, q.rz, c.qa_sum, _rsqrt))
 
+    # The search's sine and cosine are coarse (math.sincos32's coarse form, error ~1e-6), as a
+    # later step corrects it. The last of two or more steps is taken with the full form, so the
+    # root is float32's (with one step, that step's own error is far larger than the form's).
+    def coarse(i):
+        return iterations == 1 or i < iterations - 1
+
     s = _fixed_point(c, q, _CHEBYSHEV_START_ROUNDS if cheb else _NEWTON_START_ROUNDS, radial,
                      coarse=True)
-    unrolled = _concrete(c.k[0]) or iterations <= _NEWTON_UNROLL
-    if cheb and not unrolled:
-        # Stored before the loop; unrolled, the start round fuses into the first step (session
-        # 15: exact1 7 % and exact2 5 % faster on one CPU thread, the loop's exact6 6 % slower).
-        s = _keep(c, *s)
-    if unrolled:
+    if _concrete(c.k[0]) or iterations <= _NEWTON_UNROLL:
         # eager: a Python loop (a fori_loop would compile its body each call); under jit, a few
-        # steps unrolled fuse with the rounds before them (each step's particle is stored)
+        # steps unrolled, the start round fused into the first (each step's particle is stored;
+        # session 15: exact1 7 % and exact2 5 % faster on one CPU thread than with the round
+        # stored apart)
         for i in range(iterations):
-            s = body(i, s)
+            s = step(s, coarse(i))
         return s
-    return jax.lax.fori_loop(0, iterations, body, s if cheb else _keep(c, *s))
+    s = jax.lax.fori_loop(0, iterations - 1, lambda _, s: step(s, True), _keep(c, *s))
+    return step(s, False)
 
 
 def _invert_exact(c, q, iterations, radial):
