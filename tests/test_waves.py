@@ -351,13 +351,45 @@ def test_far_field_float32_matches_float64_to_1e_4(rng):
         h64 = np_iterate(L, xz.astype(float), t.astype(float), iters)[1]
         err = np.abs(h32 - h64)
         assert err.max() < 1e-4, err.max()
-        assert err.max() < 1e-5  # measured 2e-6 (docs/waves.md); 1e-4 is the requirement
+        assert err.max() < 1e-5  # measured 2.6e-6 (docs/waves.md); 1e-4 is the requirement
     # The analytic normal and velocity keep their accuracy out there too.
     cfg = waves.SamplingConfig(normal_mode=waves.NORMAL_ANALYTIC)
     s = waves.sample(lay, xz[:500], t[:500], cfg, 0.02)
     _, n64, v64 = np_sample(L, xz[:500].astype(float), t[:500].astype(float), 0, 4, 1)
     assert np.max(np.abs(np.asarray(s.normal) - n64)) < 2e-5
     assert np.max(np.abs(np.asarray(s.vertical_velocity) - v64)) < 5e-5
+
+
+def test_tile_phase_is_exact_out_to_the_diamond(rng):
+    """The tile part of the phase (``waves._tile_phase``: one reduction of ``nx·sx + nz·sz``,
+    the rest left to the sine) against float64 mod 2π, out to ``|nx| + |nz| = 2^15`` tiles
+    (the sum's exact range): within float32 rounding of its few cycles (the time part adds up
+    to 2 cycles at |nt| = 2^12)."""
+    n_l = 64
+    k = rng.uniform(0.01, 20.0, n_l).astype(np.float32)
+    ang = rng.uniform(0, 2 * np.pi, n_l)
+    kx = (k * np.sin(ang).astype(np.float32)).astype(np.float32)
+    kz = (k * np.cos(ang).astype(np.float32)).astype(np.float32)
+    w = -np.sqrt(9.81 * k).astype(np.float32)
+    sx, sz, st = (jax.jit(waves._tile_step, static_argnums=1)(v, tile)
+                  for v, tile in ((kx, waves.TILE), (kz, waves.TILE), (w, waves.TIME_TILE)))
+    m = 4000
+    nx = rng.integers(-2**15, 2**15 + 1, m)
+    nz = (2**15 - np.abs(nx)) * rng.choice([-1, 1], m)  # on the diamond's edge
+    near = np.arange(m) < m // 2  # half of them within 10 km
+    nx[near], nz[near] = rng.integers(-625, 626, (2, m // 2))
+    nt = rng.integers(-2**12, 2**12, m)
+    beta = jax.jit(jax.vmap(waves._tile_phase, in_axes=(0,) * 9 + (None,) * 3, out_axes=1))(
+        kx, kz, w, sx[0], sx[1], sz[0], sz[1], st[0], st[1], nx.astype(np.float32),
+        nz.astype(np.float32), nt.astype(np.float32))
+    exact = (kx.astype(float)[None] * (waves.TILE * nx[:, None])
+             + kz.astype(float)[None] * (waves.TILE * nz[:, None])
+             + w.astype(float)[None] * (waves.TIME_TILE * nt[:, None]))
+    diff = np.asarray(beta, float) - exact
+    diff = np.abs(diff - 2 * np.pi * np.round(diff / (2 * np.pi)))
+    assert np.max(np.abs(np.asarray(beta))) < 2 * np.pi * 18  # a few cycles, never more
+    assert diff[near].max() < 4e-6, diff[near].max()
+    assert diff[~near].max() < 3e-5, diff[~near].max()
 
 
 def test_tile_step_is_exact_to_double_float(rng):

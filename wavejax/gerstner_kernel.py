@@ -96,9 +96,9 @@ def _split(const, x, z, tile: float, tset: int):
     nx, nz = nx - const(G, mx), nz - const(G, mz)
     beta = []
     for i in range(NUM_LAYERS):
-        cyc = ((_frac(nx * const(SX_STEP, i)) + _frac(nz * const(SZ_STEP, i)) + const(tph, i))
+        cyc = ((_frac(nx * const(SX_STEP, i) + nz * const(SZ_STEP, i)) + const(tph, i))
                + (nx * const(SX_LO, i) + nz * const(SZ_LO, i)))
-        beta.append((2.0 * jnp.pi) * _frac(cyc) + const(wrt, i))
+        beta.append((2.0 * jnp.pi) * cyc + const(wrt, i))
     return rx, rz, beta
 
 

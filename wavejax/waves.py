@@ -551,12 +551,17 @@ class _Query(NamedTuple):
 
 @jax.custom_jvp
 def _tile_phase(kx, kz, w, sx_step, sx_lo, sz_step, sz_lo, st_step, st_lo, nx, nz, nt):
-    """``(kx · TILE · nx + kz · TILE · nz + w · TIME_TILE · nt) mod 2π`` in [−π, π] (``w = −ω``),
-    to float32 rounding of numbers below 2π for |n| ≤ 2^15: every ``n · step`` is exact."""
+    """``kx · TILE · nx + kz · TILE · nz + w · TIME_TILE · nt`` (``w = −ω``) reduced mod 2π to a
+    few cycles (|·| < 2π · (1 + (|nx| + |nz|) · 2^-11)), to float32 rounding of numbers of that
+    size for ``|nx| + |nz| ≤ 2^15`` (524 km from the offset in both axes together): every
+    ``n · step`` and their sum are exact."""
     del kx, kz, w
-    cyc = (_frac(nx * sx_step) + _frac(nz * sz_step) + (_frac(nt * st_step) + nt * st_lo)
+    # nx·sx_step + nz·sz_step is a multiple of 2^-10 below 2^14 in magnitude where
+    # |nx| + |nz| ≤ 2^15: exact, so one reduction serves both; the rest is a few cycles at most
+    # and the sine and cosine reduce it (session 15: 5 ops a layer and pass fewer)
+    cyc = (_frac(nx * sx_step + nz * sz_step) + (_frac(nt * st_step) + nt * st_lo)
            + (nx * sx_lo + nz * sz_lo))
-    return (2.0 * jnp.pi) * _frac(cyc)
+    return (2.0 * jnp.pi) * cyc
 
 
 def _tile_phase_jvp(primals, tangents):
