@@ -865,12 +865,6 @@ def _stack(x, z):
     return jnp.stack([x, z], axis=-1)
 
 
-def _normal_from(c: _Consts, e: _Eval):
-    """Unit normal from ``J`` and ``∇_p Y`` at a particle: ``∇h = J⁻ᵀ ∇_p Y``."""
-    hx, hz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, e.gx, e.gz)
-    return _unit_normal(*_keep(c, hx, hz))
-
-
 def _unit_normal(hx: Array, hz: Array) -> Array:
     """``normalise(−hx, 1, −hz)`` from the slopes, per component (no reduction over a trailing
     axis of 3: XLA's CPU reductions would pull the whole query into a slow fused kernel)."""
@@ -948,34 +942,62 @@ def _height(c, xz, t, cfg, min_wavelength, radial):
     return _eval(c, q, sx, sz, y=True, radial=radial).y
 
 
-def _height_particle(c, xz, t, cfg, min_wavelength, radial, keep_each=False):
-    """Height and the (stored) particle it came from, with the query."""
-    q = _prepare(c, xz, t, True, min_wavelength, radial)
-    sx, sz = _locate(c, q, cfg, radial, keep=True, keep_each=keep_each)
-    return _eval(c, q, sx, sz, y=True, radial=radial).y, (sx, sz, q)
-
-
-def _analytic_normal(c, particle, radial):
-    sx, sz, q = particle
-    return _normal_from(c, _eval(c, q, sx, sz, deriv=True, radial=radial))
-
-
 def _analytic_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
-    """Height, analytic normal and ``∂h/∂t``: forward-mode AD in ``t`` of the height through the
-    rounds; the normal at the particle, outside the AD (its derivative is not needed). The exact
-    mode has its closed form (:func:`_exact_sample`)."""
+    """Height, analytic normal and ``∂h/∂t`` in the iterated mode. ``∂h/∂t`` is the height's
+    derivative in ``t`` through the rounds (what forward-mode AD through them gives), carried
+    with them: ``s' = r − D(s, t)`` and ``ṡ' = ṙ − (∂D/∂s · ṡ + ∂D/∂t)`` with ``ṙ = −offset
+    velocity`` and ``∂D/∂s = J − I``, so each round is one pass over the layers for both; then
+    ``∂h/∂t = ∇_p Y · ṡ + ∂Y/∂t``. The normal is taken at the particle, its derivative not
+    through the particle's (as before session 15, when this was a ``jax.jvp``). The exact mode
+    has its closed form (:func:`_exact_sample`)."""
     if cfg.height_mode == HEIGHT_EXACT:
         return _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity)
-    if not need_velocity:
-        h, particle = _height_particle(c, xz, t, cfg, min_wavelength, radial)
-        return h, _analytic_normal(c, particle, radial), None
-    t = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
+    q = _prepare(c, xz, t, True, min_wavelength, radial)
+    ovx, ovz = c.offset_velocity[0], c.offset_velocity[1]
+    sx, sz = q.rx, q.rz
+    ux, uz = jnp.broadcast_to(-ovx, sx.shape), jnp.broadcast_to(-ovz, sz.shape)  # ṡ
+    for _ in range(cfg.height_iterations):
+        e = _eval(c, q, sx, sz, disp=True, deriv=need_velocity, vel=need_velocity,
+                  radial=radial)
+        if need_velocity:
+            ux, uz = (-ovx - ((e.jxx - 1.0) * ux + e.jxz * uz + e.vx),
+                      -ovz - (e.jxz * ux + (e.jzz - 1.0) * uz + e.vz))
+        sx, sz = q.rx - e.dx, q.rz - e.dz
+    # the rounds are one fusion; their results are stored for the final pass
+    if need_velocity:
+        sx, sz, ux, uz = _stored(c, sx, sz, ux, uz)
+    else:
+        sx, sz = _keep(c, sx, sz)
+    e = _eval(c, q, sx, sz, y=True, vel=need_velocity, radial=radial)
+    sxn, szn = jax.lax.stop_gradient(sx), jax.lax.stop_gradient(sz)
+    en = _eval(c, q, sxn, szn, deriv=True, radial=radial)
+    out = [e.y, *_solve2(en.jxx, en.jxz, en.jxz, en.jzz, en.gx, en.gz)]
+    if need_velocity:
+        # ∇_p Y at the particle (its primal is en's: XLA computes the pass once)
+        eg = _eval(c, q, sx, sz, deriv=True, radial=radial)
+        out.append(e.vy + eg.gx * ux + eg.gz * uz)
+    out = _together(c, *out)
+    return out[0], _unit_normal(out[1], out[2]), (out[3] if need_velocity else None)
 
-    def f(tt):
-        return _height_particle(c, xz, tt, cfg, min_wavelength, radial, keep_each=True)
 
-    (h, particle), (vv, _) = jax.jvp(f, (t,), (jnp.ones_like(t),))
-    return h, _analytic_normal(c, jax.lax.stop_gradient(particle), radial), vv
+def _together(c: _Consts, *xs):
+    """Outputs of one pass, computed together: on the CPU by :func:`_one_fusion`; elsewhere (and
+    eagerly) as they are."""
+    if _concrete(c.k[0]):
+        return xs
+    return jax.lax.platform_dependent(*xs, cpu=lambda *v: _one_fusion(*v),
+                                      default=lambda *v: tuple(v))
+
+
+def _stored(c: _Consts, *xs):
+    """A round's results computed together (:func:`_together`) and stored (:func:`_keep_tree`)
+    on the CPU, so the next pass reads them: a variadic ``reduce`` read by a large fusion is
+    otherwise fused into it, with its whole pass. Elsewhere, as they are."""
+    if _concrete(c.k[0]):
+        return list(xs)
+    return list(jax.lax.platform_dependent(
+        *xs, cpu=lambda *v: tuple(_keep_tree(c, list(_one_fusion(*v)))),
+        default=lambda *v: tuple(v)))
 
 
 def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
