@@ -5,6 +5,7 @@ AnimationCurve against SPEC §2."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from wavejax import curves, waves
 
@@ -93,6 +94,27 @@ def test_fd_normal_and_velocity_match_reference(x64, rng):
     np.testing.assert_allclose(np.asarray(s.height), h0, atol=1e-9)
     np.testing.assert_allclose(np.asarray(s.normal), n, atol=1e-8)
     np.testing.assert_allclose(np.asarray(s.vertical_velocity), (h0 - hp) / dt, atol=1e-6)
+
+
+@pytest.mark.parametrize("rounds", [0, 3, 6])
+def test_iterated_analytic_velocity_is_the_iterates_time_derivative(x64, rng, rounds):
+    """normal_mode analytic, height_mode iterate: ``∂h/∂t`` is the derivative in ``t`` of the
+    iterated height (SPEC §3.3's rounds), with a radial layer and a drifting offset: against
+    the float64 NumPy iterate's central difference in ``t``."""
+    off0, vel = np.array([3.0, -2.0]), np.array([0.7, -0.3])
+    prof = waves.make_profile(LAYERS, position_offset=tuple(off0), offset_velocity=tuple(vel))
+    lay = waves.effective_layers(prof)
+    L = _np_layers(LAYERS)
+    xz = rng.uniform(-80, 80, (300, 2))
+    t, eps = 1.7, 1e-5
+    cfg = waves.SamplingConfig(height_iterations=rounds, normal_mode=waves.NORMAL_ANALYTIC)
+    s = jax.jit(lambda x: waves.sample(lay, x, t, cfg, 0.02))(jnp.asarray(xz))
+    hp = _np_height(L, xz, t + eps, rounds, offset=off0 + vel * (t + eps))
+    hm = _np_height(L, xz, t - eps, rounds, offset=off0 + vel * (t - eps))
+    np.testing.assert_allclose(np.asarray(s.height),
+                               _np_height(L, xz, t, rounds, offset=off0 + vel * t), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(s.vertical_velocity), (hp - hm) / (2 * eps),
+                               atol=1e-7)
 
 
 def test_exact_mode_and_analytic_normal_converge(x64, rng):

@@ -960,13 +960,14 @@ def _analytic_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
         e = _eval(c, q, sx, sz, disp=True, deriv=need_velocity, vel=need_velocity,
                   radial=radial)
         if need_velocity:
+            # each round stored: chained in one fusion, 4 rounds ran 6× and 6 rounds 2·10^4×
+            # slower on the CPU (past some size XLA:CPU's loop is no longer vectorised)
             ux, uz = (-ovx - ((e.jxx - 1.0) * ux + e.jxz * uz + e.vx),
                       -ovz - (e.jxz * ux + (e.jzz - 1.0) * uz + e.vz))
-        sx, sz = q.rx - e.dx, q.rz - e.dz
-    # the rounds are one fusion; their results are stored for the final pass
-    if need_velocity:
-        sx, sz, ux, uz = _stored(c, sx, sz, ux, uz)
-    else:
+            sx, sz, ux, uz = _stored(c, q.rx - e.dx, q.rz - e.dz, ux, uz)
+        else:  # cosines and two sums a round: the rounds fuse, as the height's do
+            sx, sz = q.rx - e.dx, q.rz - e.dz
+    if not need_velocity:
         sx, sz = _keep(c, sx, sz)
     e = _eval(c, q, sx, sz, y=True, vel=need_velocity, radial=radial)
     sxn, szn = jax.lax.stop_gradient(sx), jax.lax.stop_gradient(sz)
