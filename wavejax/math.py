@@ -10,6 +10,8 @@ the clamp edges): the double-``where`` keeps NaN out of the branch not taken.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -261,32 +263,20 @@ def sincos32(x: Array, coarse: bool = False) -> tuple[Array, Array]:
     return flip(s), flip(c)
 
 
-@jax.custom_jvp
-def sincos(x: Array) -> tuple[Array, Array]:
-    """``(sin x, cos x)``: :func:`sincos32` in float32, ``jnp`` otherwise; exact derivatives."""
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def sincos(x: Array, coarse: bool = False) -> tuple[Array, Array]:
+    """``(sin x, cos x)``: :func:`sincos32` (``coarse`` as there) in float32, ``jnp`` otherwise;
+    exact derivatives."""
     if x.dtype == jnp.float32:
-        return sincos32(x)
+        return sincos32(x, coarse)
     return jnp.sin(x), jnp.cos(x)
 
 
-@jax.custom_jvp
-def sincos_coarse(x: Array) -> tuple[Array, Array]:
-    """:func:`sincos` with ``sincos32(x, coarse=True)`` in float32 (``jnp`` otherwise)."""
-    if x.dtype == jnp.float32:
-        return sincos32(x, coarse=True)
-    return jnp.sin(x), jnp.cos(x)
-
-
-def _sincos_jvp_of(fn):
-    def jvp(primals, tangents):
-        (x,), (dx,) = primals, tangents
-        s, c = fn(x)
-        return (s, c), (c * dx, -s * dx)
-    return jvp
-
-
-sincos.defjvp(_sincos_jvp_of(sincos))
-sincos_coarse.defjvp(_sincos_jvp_of(sincos_coarse))
+@sincos.defjvp
+def _sincos_jvp(coarse, primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = sincos(x, coarse)
+    return (s, c), (c * dx, -s * dx)
 
 
 def quat_from_axis_angle(axis: Array, angle: Array) -> Array:

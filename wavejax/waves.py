@@ -630,11 +630,11 @@ def _terms(c: _Consts, beta, amp, qa, keep, rad_x, rad_z, sx, sz, flags, radial,
            coarse=False) -> dict:
     """One layer's contribution to the sums. Directional: :func:`gerstner_kernel.layer_terms`'
     one multiply-add per term, the layer's sine and cosine zeroed where ``keep`` leaves it out;
-    ``coarse`` takes them from :func:`wavejax.math.sincos_coarse` (a search's passes)."""
+    ``coarse`` takes them from :func:`wavejax.math.sincos`'s coarse form (a search's passes)."""
     disp, y, deriv, vel, curv, taylor = flags
     phi = beta + c.kx * sx + c.kz * sz
     if not radial:
-        sn, cs = (wm.sincos_coarse if coarse else _sincos)(phi)  # an unused one is dead code
+        sn, cs = _sincos(phi, coarse)  # an unused one is dead code
         if keep is not None:
             sn, cs = jnp.where(keep, sn, 0.0), jnp.where(keep, cs, 0.0)
         terms = gk.layer_terms(c.qa, c.amp, c.k, c.omega, c.dx, c.dz, disp=disp, y=y,
@@ -969,36 +969,35 @@ def _analytic_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
             sx, sz = q.rx - e.dx, q.rz - e.dz
     if not need_velocity:
         sx, sz = _keep(c, sx, sz)
-    e = _eval(c, q, sx, sz, y=True, vel=need_velocity, radial=radial)
-    sxn, szn = jax.lax.stop_gradient(sx), jax.lax.stop_gradient(sz)
-    en = _eval(c, q, sxn, szn, deriv=True, radial=radial)
+    e = _eval(c, q, sx, sz, y=True, deriv=need_velocity, vel=need_velocity, radial=radial)
+    # the normal's pass at the particle with its derivative not through the particle (the same
+    # primal as e's: XLA computes the pass once)
+    en = _eval(c, q, *jax.lax.stop_gradient((sx, sz)), deriv=True, radial=radial)
     out = [e.y, *_solve2(en.jxx, en.jxz, en.jxz, en.jzz, en.gx, en.gz)]
     if need_velocity:
-        # ∇_p Y at the particle (its primal is en's: XLA computes the pass once)
-        eg = _eval(c, q, sx, sz, deriv=True, radial=radial)
-        out.append(e.vy + eg.gx * ux + eg.gz * uz)
+        out.append(e.vy + e.gx * ux + e.gz * uz)
     out = _together(c, *out)
     return out[0], _unit_normal(out[1], out[2]), (out[3] if need_velocity else None)
 
 
-def _together(c: _Consts, *xs):
-    """Outputs of one pass, computed together: on the CPU by :func:`_one_fusion`; elsewhere (and
-    eagerly) as they are."""
+def _on_cpu(c: _Consts, fn, *xs) -> tuple:
+    """``fn(*xs)`` where the program is lowered for the CPU; ``xs`` elsewhere and eagerly."""
     if _concrete(c.k[0]):
-        return xs
-    return jax.lax.platform_dependent(*xs, cpu=lambda *v: _one_fusion(*v),
-                                      default=lambda *v: tuple(v))
+        return tuple(xs)
+    return tuple(jax.lax.platform_dependent(*xs, cpu=lambda *v: tuple(fn(*v)),
+                                            default=lambda *v: tuple(v)))
 
 
-def _stored(c: _Consts, *xs):
-    """A round's results computed together (:func:`_together`) and stored (:func:`_keep_tree`)
-    on the CPU, so the next pass reads them: a variadic ``reduce`` read by a large fusion is
-    otherwise fused into it, with its whole pass. Elsewhere, as they are."""
-    if _concrete(c.k[0]):
-        return list(xs)
-    return list(jax.lax.platform_dependent(
-        *xs, cpu=lambda *v: tuple(_keep_tree(c, list(_one_fusion(*v)))),
-        default=lambda *v: tuple(v)))
+def _together(c: _Consts, *xs) -> tuple:
+    """Outputs of one pass, computed together: on the CPU by :func:`_one_fusion`."""
+    return _on_cpu(c, _one_fusion, *xs)
+
+
+def _stored(c: _Consts, *xs) -> tuple:
+    """A round's results computed together and stored (:func:`_keep_tree`) on the CPU, so the
+    next pass reads them: a variadic ``reduce`` read by a large fusion is otherwise fused into
+    it, with its whole pass."""
+    return _on_cpu(c, lambda *v: _keep_tree(c, list(_one_fusion(*v))), *xs)
 
 
 def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
@@ -1022,21 +1021,15 @@ def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
     sx, sz = _invert_exact(c, q, cfg.exact_iterations, radial)  # stored by its last step
     ovx, ovz = c.offset_velocity[0], c.offset_velocity[1]
 
-    def fused(sx, sz):
-        # One pass at the root: XLA:GPU computes its outputs in one multi-output fusion (on an
-        # H100 at 2^23 points 1.04-1.07 ms against 1.28-1.30 with them stored by one cond and
-        # 1.51-1.54 in two passes); on the CPU, _one_fusion does.
-        e = _eval(c, q, sx, sz, y=True, deriv=True, vel=need_velocity, radial=radial)
-        hx, hz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, e.gx, e.gz)
-        if not need_velocity:
-            return e.y, hx, hz
-        return e.y, hx, hz, gk.height_rate((e.vx, e.vy, e.vz), hx, hz, ovx, ovz)
-
-    if _concrete(c.k[0]):
-        out = fused(sx, sz)
-    else:
-        out = jax.lax.platform_dependent(sx, sz, cpu=lambda *s: _one_fusion(*fused(*s)),
-                                         default=fused)
+    # One pass at the root: XLA:GPU computes its outputs in one multi-output fusion (on an H100
+    # at 2^23 points 1.04-1.07 ms against 1.28-1.30 with them stored by one cond and 1.51-1.54
+    # in two passes); on the CPU, _one_fusion does (_together).
+    e = _eval(c, q, sx, sz, y=True, deriv=True, vel=need_velocity, radial=radial)
+    hx, hz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, e.gx, e.gz)
+    out = [e.y, hx, hz]
+    if need_velocity:
+        out.append(gk.height_rate((e.vx, e.vy, e.vz), hx, hz, ovx, ovz))
+    out = _together(c, *out)
     return out[0], _unit_normal(out[1], out[2]), (out[3] if need_velocity else None)
 
 
