@@ -25,6 +25,9 @@
 #   bash bench/gpu_suite.sh 18   # 17 for a card other than the target's: the A/B first, LOD and
 #                                # the work unit at 1e6 with the kernel, 1e7, then the kernels' tests
 #   bash bench/gpu_suite.sh 19   # the shortest of 18: the A/B, the kernels' tests, 1e6, LOD
+#   bash bench/gpu_suite.sh 20   # the target's card: the work unit at 1e6 with the kernel, the
+#                                # equal-accuracy A/B, the kernels' tests, LOD at 1e6, 1e7, then
+#                                # the work unit at 1e6 without the kernel
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -156,6 +159,15 @@ elif [ "$PART" = 19 ]; then
     tests/test_gerstner_kernel.py -k "float32 or vmap"
   group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
   group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
+elif [ "$PART" = 20 ]; then
+  group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
+  group ab_exact $PY bench/ab_gpu_kernel.py --points 8388608 --rounds 1 --repeats 9 \
+    --modes "fd(δ=0.005)/iter5" analytic/exact1 analytic/exact1x
+  group kernel_tests $PY -m pytest -q -o addopts="" -p no:cacheprovider tests/test_exact_root.py \
+    tests/test_gerstner_kernel.py -k "float32 or vmap"
+  group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
+  group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
+  group wu_1e6_xla $RUN --variants work_unit --sizes 1000000 --gpu-kernel off
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30

@@ -1327,17 +1327,9 @@ def vertical_velocity(layers: Layers, xz: Array, t: Array, dt: float,
     xz = jnp.asarray(xz, layers.k.dtype)
 
     def fn(c, radial):
-        if cfg.normal_mode == NORMAL_ANALYTIC and cfg.height_mode == HEIGHT_EXACT:
-            return _exact_sample(c, xz, t, cfg, min_wavelength, radial)[2]
         if cfg.normal_mode == NORMAL_ANALYTIC:
-            t_ = jnp.broadcast_to(jnp.asarray(t, xz.dtype), xz.shape[:-1])
-
-            def h(tt):
-                q = _prepare(c, xz, tt, True, min_wavelength, radial)
-                sx, sz = _locate(c, q, cfg, radial, keep_each=True)
-                return _eval(c, q, sx, sz, y=True, radial=radial).y
-
-            return jax.jvp(h, (t_,), (jnp.ones_like(t_),))[1]
+            # the sample's own dh/dt (the rounds carry it; the normal it also makes is dropped)
+            return _analytic_sample(c, xz, t, cfg, min_wavelength, radial)[2]
         return _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_normal=False)[2]
 
     return _dispatch(layers, fn)
