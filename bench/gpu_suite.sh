@@ -27,7 +27,7 @@
 #   bash bench/gpu_suite.sh 19   # the shortest of 18: the A/B, the kernels' tests, 1e6, LOD
 #   bash bench/gpu_suite.sh 20   # the target's card: the work unit at 1e6 with the kernel, the
 #                                # equal-accuracy A/B, the kernels' tests, LOD at 1e6 (and with
-#                                # fleet.PACK_COMPACTION), 1e7, then
+#                                # fleet.GATHER_BACK, PACK_COMPACTION), 1e7, then
 #                                # the work unit at 1e6 without the kernel
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
@@ -167,6 +167,8 @@ elif [ "$PART" = 20 ]; then
   group kernel_tests $PY -m pytest -q -o addopts="" -p no:cacheprovider tests/test_exact_root.py \
     tests/test_gerstner_kernel.py -k "float32 or vmap"
   group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
+  group lod_1e6_gather_back env WAVEJAX_GATHER_BACK=1 $RUN --variants lod --sizes 1000000 \
+    --gpu-kernel auto
   group lod_1e6_packed env WAVEJAX_PACK_COMPACTION=1 $RUN --variants lod --sizes 1000000 \
     --gpu-kernel auto
   group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto

@@ -224,6 +224,7 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype, gpu_kernel: s
     # an experiment's switch (fleet.PACK_COMPACTION), from the environment so that the children
     # of --isolate get it too; the row says which
     fleet.PACK_COMPACTION = os.environ.get("WAVEJAX_PACK_COMPACTION", "0") == "1"
+    fleet.GATHER_BACK = os.environ.get("WAVEJAX_GATHER_BACK", "0") == "1"
     t0 = time.perf_counter()
     config, params, state, info = build_fleet(variant, n, dtype, gpu_kernel=gpu_kernel)
     jax.block_until_ready(state)
@@ -247,6 +248,7 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype, gpu_kernel: s
         "lod_overflow_max": int(np.max(np.asarray(outs["lod_overflow"]))),
         "collision_overflow_max": int(np.max(np.asarray(outs["collision_overflow"]))),
         "lod_capacity": int(config.lod_capacity), "pack_compaction": fleet.PACK_COMPACTION,
+        "gather_back": fleet.GATHER_BACK,
         "lod_triangle_capacity": int(config.lod_triangle_capacity),
     }
     if config.lod:

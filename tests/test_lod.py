@@ -358,9 +358,11 @@ def test_compaction_takes_the_first_boats_of_the_mask(capacity):
 
 
 
-def test_packed_compaction_moves_every_leaf(monkeypatch):
+@pytest.mark.parametrize("flag", ["PACK_COMPACTION", "GATHER_BACK"])
+def test_packed_compaction_moves_every_leaf(monkeypatch, flag):
     """fleet.PACK_COMPACTION: a tree of mixed dtypes and trailing shapes goes through one
-    gather and one scatter per dtype, each leaf landing where its own gather would put it."""
+    gather and one scatter per dtype; fleet.GATHER_BACK: the buffer is written back by a gather
+    and a select, no scatter. Each leaf lands where its own gather and scatter put it."""
     rng = np.random.default_rng(3)
     n, cap = 40, 9
     mask = rng.uniform(size=n) < 0.5
@@ -372,7 +374,7 @@ def test_packed_compaction_moves_every_leaf(monkeypatch):
     want_buf = plain_g(tree)
     new = jax.tree_util.tree_map(lambda x: ~x if x.dtype == bool else x + 1, want_buf)
     want_back = plain_s(tree, new)
-    monkeypatch.setattr(fleet, "PACK_COMPACTION", True)
+    monkeypatch.setattr(fleet, flag, True)
     g, s, _ = fleet._compaction(jnp.asarray(mask), cap)
     buf, back = g(tree), s(tree, new)
     for k in tree:
@@ -382,6 +384,7 @@ def test_packed_compaction_moves_every_leaf(monkeypatch):
         np.testing.assert_array_equal(np.asarray(back[k]), np.asarray(want_back[k]))
     # the rows that moved really changed: the test compares something
     assert not np.array_equal(np.asarray(back["a"]), np.asarray(tree["a"]))
-    # one scatter per dtype (float32, int32, bool), not one per leaf
+    # one scatter per dtype (float32, int32, bool), not one per leaf; none for a gather back
     hlo = jax.jit(s).lower(tree, new).as_text()
-    assert hlo.count('"stablehlo.scatter"(') + hlo.count("= stablehlo.scatter ") == 3
+    scatters = hlo.count('"stablehlo.scatter"(') + hlo.count("= stablehlo.scatter ")
+    assert scatters == (3 if flag == "PACK_COMPACTION" else 0)

@@ -228,6 +228,15 @@ def _compaction(mask: Array, capacity: int):
         return jax.tree_util.tree_map(lambda x: jnp.take(x, gi, axis=0), tree)
 
     def scatter(base, new):
+        if GATHER_BACK:
+            # each boat reads its slot: a gather and a select, which fuse into their readers
+            inv = jnp.where(member, slot, 0)
+
+            def back(b, x):
+                m = member.reshape(member.shape + (1,) * (b.ndim - 1))
+                return jnp.where(m, jnp.take(x, inv, axis=0).astype(b.dtype), b)
+
+            return jax.tree_util.tree_map(back, base, new)
         if PACK_COMPACTION:
             return _by_dtype(lambda b, x: b.at[sc].set(x, mode="drop"), base, new)
         return jax.tree_util.tree_map(lambda b, x: b.at[sc].set(x, mode="drop"), base, new)
@@ -239,6 +248,9 @@ def _compaction(mask: Array, capacity: int):
 # scatter are one operation per dtype rather than one per leaf (34 scatters in the LOD step): an
 # experiment for the GPU, where that step is launch-bound (bench/gpu_suite.sh part 20 A/Bs it).
 PACK_COMPACTION = False
+# Write a buffer back by a gather from the buffer and a select (each boat reads its slot), not a
+# scatter: the same values, and ops that fuse with what reads them (an experiment for the GPU).
+GATHER_BACK = False
 
 
 def _by_dtype(fn, *trees):
