@@ -29,6 +29,7 @@
 #                                # equal-accuracy A/B, the kernels' tests, LOD at 1e6 (and with
 #                                # fleet.GATHER_BACK, PACK_COMPACTION), 1e7, then
 #                                # the work unit at 1e6 without the kernel
+#   bash bench/gpu_suite.sh 21   # the shortest of 20: the work unit at 1e6, the A/B, the tests
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -173,6 +174,13 @@ elif [ "$PART" = 20 ]; then
     --gpu-kernel auto
   group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
   group wu_1e6_xla $RUN --variants work_unit --sizes 1000000 --gpu-kernel off
+elif [ "$PART" = 21 ]; then
+  group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
+  group ab_exact $PY bench/ab_gpu_kernel.py --points 8388608 --rounds 1 --repeats 9 \
+    --modes "fd(δ=0.005)/iter5" analytic/exact1 analytic/exact1x
+  group kernel_tests $PY -m pytest -q -o addopts="" -p no:cacheprovider tests/test_exact_root.py \
+    tests/test_gerstner_kernel.py -k "float32 or vmap"
+  group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30
