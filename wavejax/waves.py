@@ -452,10 +452,18 @@ def _consts(layers: Layers) -> _Consts:
     sx = _tile_step(kx, TILE, kx_lo)
     sz = _tile_step(kz, TILE, kz_lo)
     st = _tile_step(-layers.omega, TIME_TILE)
+    made = (dx, dz, kx, kz, o_t[..., 0], o_t[..., 1], o_r[..., 0], o_r[..., 1], sx[0], sx[1],
+            sz[0], sz[1], st[0], st[1])
+    if not _concrete(layers.k) and all(v.shape == layers.k.shape for v in made):
+        # On the CPU the 14 [8] arrays come from one fusion, not 14: each fusion is a thunk of
+        # about a microsecond, a fixed cost of every call (sampling 32,768 points on two CPU
+        # threads took 0.34 ms, 0.03 ms of them these constants).
+        made = jax.lax.platform_dependent(*made, cpu=lambda *v: tuple(_one_fusion(*v)),
+                                          default=lambda *v: tuple(v))
+    (dx, dz, kx, kz, otx, otz, orx, orz, sx0, sx1, sz0, sz1, st0, st1) = made
     return _Consts(layers.k, layers.omega, layers.amplitude, layers.qa, layers.wavelength, dx, dz,
-                   kx, kz, radial, o_t[..., 0], o_t[..., 1], o_r[..., 0], o_r[..., 1], sx[0], sx[1],
-                   sz[0], sz[1], st[0], st[1], layers.offset, layers.offset_velocity,
-                   jnp.sum(jnp.abs(layers.qa)))
+                   kx, kz, radial, otx, otz, orx, orz, sx0, sx1, sz0, sz1, st0, st1,
+                   layers.offset, layers.offset_velocity, jnp.sum(jnp.abs(layers.qa)))
 
 
 def _unstack(c: _Consts) -> _Consts:
