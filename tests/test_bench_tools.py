@@ -1,5 +1,6 @@
 """The benchmark tools' bookkeeping (issue 8): the HLO byte and arithmetic counts of
-``bench/trace_ops.py --bytes`` and the per-card series of ``bench/run.py --plot``."""
+``bench/trace_ops.py --bytes``, the per-card series of ``bench/run.py --plot`` and the fixed-cost
+split of ``bench/cpu_fixed_cost.py``."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ BENCH = os.path.join(os.path.dirname(__file__), "..", "bench")
 if BENCH not in sys.path:
     sys.path.insert(0, BENCH)
 
+import cpu_fixed_cost  # noqa: E402
 import run as bench_run  # noqa: E402
 import trace_ops  # noqa: E402
 
@@ -90,3 +92,19 @@ def test_plot_draws_one_series_per_card_and_honours_since(tmp_path, monkeypatch)
     drawn.clear()
     bench_run.plot(res, tmp_path / "img")  # every row: the last per card and N wins
     assert drawn["wavejax work_unit (NVIDIA H100 80GB HBM3)"] == [1.5e8]
+
+
+def test_fixed_cost_line_through_the_two_largest_sizes():
+    """cpu_fixed_cost.fit: a call of ``a + b n`` gives back ``b`` a point and ``a`` a call, from
+    the two largest sizes (the smallest, off the line, is not used)."""
+    rows = []
+    for mode, (a, b) in {"analytic/exact1": (80e-6, 8e-9),
+                         "fd(δ=0.005)/iter5": (3e-6, 44e-9)}.items():
+        for n in (1024, 32768, 262144):
+            off = 50e-6 if n == 1024 else 0.0
+            rows.append({"mode": mode, "points": n, "call_s": a + b * n + off})
+    lines = cpu_fixed_cost.fit(rows)
+    ex, fd = lines["analytic/exact1"], lines["fd(δ=0.005)/iter5"]
+    assert abs(ex["per_point_s"] - 8e-9) < 1e-15 and abs(ex["fixed_s"] - 80e-6) < 1e-12
+    assert abs(fd["per_point_s"] - 44e-9) < 1e-15 and abs(fd["fixed_s"] - 3e-6) < 1e-12
+    assert ex["at"] == 32768 and abs(ex["call_s"] - (80e-6 + 8e-9 * 32768)) < 1e-15
