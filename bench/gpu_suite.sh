@@ -161,26 +161,24 @@ elif [ "$PART" = 19 ]; then
     tests/test_gerstner_kernel.py -k "float32 or vmap"
   group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
   group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
-elif [ "$PART" = 20 ]; then
+elif [ "$PART" = 20 ] || [ "$PART" = 21 ]; then
+  # The target's figure, the equal-accuracy A/B and the exact kernel's first tests on a card,
+  # LOD at 1e6; then (20 only) the compaction experiments (fleet.GATHER_BACK,
+  # fleet.PACK_COMPACTION), 1e7 and the work unit without the kernel.
   group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
   group ab_exact $PY bench/ab_gpu_kernel.py --points 8388608 --rounds 1 --repeats 9 \
     --modes "fd(δ=0.005)/iter5" analytic/exact1 analytic/exact1x
   group kernel_tests $PY -m pytest -q -o addopts="" -p no:cacheprovider tests/test_exact_root.py \
     tests/test_gerstner_kernel.py -k "float32 or vmap"
   group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
-  group lod_1e6_gather_back env WAVEJAX_GATHER_BACK=1 $RUN --variants lod --sizes 1000000 \
-    --gpu-kernel auto
-  group lod_1e6_packed env WAVEJAX_PACK_COMPACTION=1 $RUN --variants lod --sizes 1000000 \
-    --gpu-kernel auto
-  group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
-  group wu_1e6_xla $RUN --variants work_unit --sizes 1000000 --gpu-kernel off
-elif [ "$PART" = 21 ]; then
-  group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
-  group ab_exact $PY bench/ab_gpu_kernel.py --points 8388608 --rounds 1 --repeats 9 \
-    --modes "fd(δ=0.005)/iter5" analytic/exact1 analytic/exact1x
-  group kernel_tests $PY -m pytest -q -o addopts="" -p no:cacheprovider tests/test_exact_root.py \
-    tests/test_gerstner_kernel.py -k "float32 or vmap"
-  group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
+  if [ "$PART" = 20 ]; then
+    for flag in GATHER_BACK PACK_COMPACTION; do
+      group "lod_1e6_$flag" env "WAVEJAX_$flag=1" $RUN --variants lod --sizes 1000000 \
+        --gpu-kernel auto
+    done
+    group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
+    group wu_1e6_xla $RUN --variants work_unit --sizes 1000000 --gpu-kernel off
+  fi
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30
