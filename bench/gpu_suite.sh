@@ -29,7 +29,8 @@
 #                                # equal-accuracy A/B, the kernels' tests, LOD at 1e6 (and with
 #                                # fleet.GATHER_BACK, PACK_COMPACTION), 1e7, then
 #                                # the work unit at 1e6 without the kernel
-#   bash bench/gpu_suite.sh 21   # the shortest of 20: the work unit at 1e6, the A/B, the tests
+#   bash bench/gpu_suite.sh 21   # the shortest of 20: the work unit at 1e6, the A/B, the tests,
+#                                # LOD at 1e6
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u

@@ -221,8 +221,8 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype, gpu_kernel: s
 
     from wavejax import fleet
 
-    # an experiment's switch (fleet.PACK_COMPACTION), from the environment so that the children
-    # of --isolate get it too; the row says which
+    # the compaction experiments' switches (fleet.PACK_COMPACTION, fleet.GATHER_BACK), from the
+    # environment so that the children of --isolate get them too; the row says which
     fleet.PACK_COMPACTION = os.environ.get("WAVEJAX_PACK_COMPACTION", "0") == "1"
     fleet.GATHER_BACK = os.environ.get("WAVEJAX_GATHER_BACK", "0") == "1"
     t0 = time.perf_counter()

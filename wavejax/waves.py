@@ -454,12 +454,9 @@ def _consts(layers: Layers) -> _Consts:
     st = _tile_step(-layers.omega, TIME_TILE)
     made = (dx, dz, kx, kz, o_t[..., 0], o_t[..., 1], o_r[..., 0], o_r[..., 1], sx[0], sx[1],
             sz[0], sz[1], st[0], st[1])
-    if not _concrete(layers.k) and all(v.shape == layers.k.shape for v in made):
-        # On the CPU the 14 [8] arrays come from one fusion, not 14: each fusion is a thunk of
-        # about a microsecond, a fixed cost of every call (sampling 32,768 points on two CPU
-        # threads took 0.34 ms, 0.03 ms of them these constants).
-        made = jax.lax.platform_dependent(*made, cpu=lambda *v: tuple(_one_fusion(*v)),
-                                          default=lambda *v: tuple(v))
+    # On the CPU the 14 [8] arrays come from one fusion, not 14 thunks, each a fixed cost of
+    # every call (session 16, one CPU thread, 1,024 points: exact1 52-53 -> 41-43 us a call)
+    made = _on_cpu(layers.k, _one_fusion, *made)
     (dx, dz, kx, kz, otx, otz, orx, orz, sx0, sx1, sz0, sz1, st0, st1) = made
     return _Consts(layers.k, layers.omega, layers.amplitude, layers.qa, layers.wavelength, dx, dz,
                    kx, kz, radial, otx, otz, orx, orz, sx0, sx1, sz0, sz1, st0, st1,
@@ -988,9 +985,10 @@ def _analytic_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
     return out[0], _unit_normal(out[1], out[2]), (out[3] if need_velocity else None)
 
 
-def _on_cpu(c: _Consts, fn, *xs) -> tuple:
-    """``fn(*xs)`` where the program is lowered for the CPU; ``xs`` elsewhere and eagerly."""
-    if _concrete(c.k[0]):
+def _on_cpu(k: Array, fn, *xs) -> tuple:
+    """``fn(*xs)`` where the program is lowered for the CPU; ``xs`` elsewhere and where the
+    layers (their wavenumbers ``k``, any part of them) are concrete (eager)."""
+    if _concrete(k):
         return tuple(xs)
     return tuple(jax.lax.platform_dependent(*xs, cpu=lambda *v: tuple(fn(*v)),
                                             default=lambda *v: tuple(v)))
@@ -998,14 +996,14 @@ def _on_cpu(c: _Consts, fn, *xs) -> tuple:
 
 def _together(c: _Consts, *xs) -> tuple:
     """Outputs of one pass, computed together: on the CPU by :func:`_one_fusion`."""
-    return _on_cpu(c, _one_fusion, *xs)
+    return _on_cpu(c.k[0], _one_fusion, *xs)
 
 
 def _stored(c: _Consts, *xs) -> tuple:
     """A round's results computed together and stored (:func:`_keep_tree`) on the CPU, so the
     next pass reads them: a variadic ``reduce`` read by a large fusion is otherwise fused into
     it, with its whole pass."""
-    return _on_cpu(c, lambda *v: _keep_tree(c, list(_one_fusion(*v))), *xs)
+    return _on_cpu(c.k[0], lambda *v: _keep_tree(c, list(_one_fusion(*v))), *xs)
 
 
 def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
