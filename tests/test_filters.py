@@ -275,6 +275,120 @@ def test_custom_filter_registration(x64):
         wf.filter_code("flip_yaw_test")
 
 
+def _keel4(result, body, hull, filt):
+    """Extended form: τ −= c0 (ω·x̂) x̂ (× M), F.y += c1."""
+    m = jnp.where(hull.scale_forces_with_mass, hull.mass, 1.0)
+    x = jnp.asarray([1.0, 0.0, 0.0])
+    roll = jnp.sum(body.angular_velocity * x)
+    return result.replace(
+        torque=result.torque - filt.custom_params[0] * roll * x * m,
+        force=result.force + jnp.asarray([0.0, 1.0, 0.0]) * filt.custom_params[1],
+    )
+
+
+def _keel3(result, body, params):
+    """The same filter in SPEC §6's form ``(result, body, params)``."""
+    assert isinstance(params, wf.FilterArgs)
+    return _keel4(result, body, params.hull, params.filt)
+
+
+def test_spec_three_argument_filter_matches_four_argument(x64):
+    """SPEC §6's ``fn(result, body, params)`` registers and runs through ``apply_filters`` with
+    the very numbers of the equivalent ``fn(result, body, hull, filt)``, and both match NumPy."""
+    n = 8
+    rng = np.random.default_rng(7)
+    body, hull, filt, force, torque = random_case(rng, n)
+    cp = np.zeros((n, 4))
+    cp[:, 0] = rng.uniform(0.5, 3.0, n)
+    cp[:, 1] = rng.uniform(-5.0, 5.0, n)
+    c3 = wf.register_filter("keel3_test", _keel3)
+    c4 = wf.register_filter("keel4_test", _keel4)
+    try:
+        assert c3 != c4 and {c3, c4} <= set(wf.registered_filters().values())
+        outs = []
+        for name in ("keel3_test", "keel4_test"):
+            order = np.stack([wf.filter_order(["scale_forces", name, "clamp_forces"])] * n)
+            res, b, h, f = to_jax(body, hull, filt, force, torque, order)
+            f = f.replace(custom_params=jnp.asarray(cp))
+            outs.append(jax.jit(jax.vmap(wf.apply_filters))(res, b, h, f))
+        out3, out4 = outs
+        leaves3, leaves4 = jax.tree_util.tree_leaves(out3), jax.tree_util.tree_leaves(out4)
+        assert len(leaves3) == len(leaves4) == 8
+        for a, c in zip(leaves3, leaves4, strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
+        # and the numbers themselves: scale, then the keel term, then clamp (NumPy, float64)
+        m = np.where(hull["scale_forces_with_mass"], hull["mass"], 1.0)
+        for i in range(n):
+            fi = one(filt, i)
+            F, T = ref_scale(force[i], torque[i], None, None, fi)
+            roll = body["angular_velocity"][i, 0]
+            T = T - cp[i, 0] * roll * np.array([1.0, 0, 0]) * m[i]
+            F = F + np.array([0.0, cp[i, 1], 0.0])
+            F, T = ref_clamp(F, T, None, None, fi)
+            np.testing.assert_allclose(out3.force[i], F, rtol=RTOL, atol=ATOL)
+            np.testing.assert_allclose(out3.torque[i], T, rtol=RTOL, atol=ATOL)
+        # the keel term did act (the comparison is not of two untouched results)
+        assert not np.allclose(np.asarray(out3.torque), torque * filt["torque_scale"][:, None])
+    finally:
+        wf.unregister_filter("keel3_test")
+        wf.unregister_filter("keel4_test")
+
+
+def test_filter_form_from_signature(x64):
+    """Parameters with defaults are not counted; 2 or 5 required positionals are refused with a
+    message naming the filter and the rule."""
+
+    def spec_with_default(result, body, params, gain=2.0):
+        return result.replace(force=result.force * gain + params.filt.custom_params[0])
+
+    def ext_with_default(result, body, hull, filt, gain=2.0):
+        return result.replace(force=result.force * gain + filt.custom_params[0])
+
+    def two(result, body):
+        return result
+
+    def five(result, body, hull, filt, extra):
+        return result
+
+    def kw_only(result, body, params, *, extra):
+        return result
+
+    names = ("sig3d_test", "sig4d_test")
+    try:
+        c3 = wf.register_filter("sig3d_test", spec_with_default)
+        c4 = wf.register_filter("sig4d_test", ext_with_default)
+        force = np.array([[1.0, -2.0, 3.0]])
+        _, hull, filt, _, torque = random_case(np.random.default_rng(2), 1)
+        body, _, _, _, _ = random_case(np.random.default_rng(3), 1)
+        for code in (c3, c4):
+            res, b, h, f = to_jax(body, hull, filt, force, torque, [[code, -1, -1, -1]])
+            f = f.replace(custom_params=jnp.asarray([[0.5, 0.0, 0.0, 0.0]]))
+            out = jax.jit(jax.vmap(wf.apply_filters))(res, b, h, f)
+            np.testing.assert_array_equal(np.asarray(out.force), [[2.5, -3.5, 6.5]])
+            np.testing.assert_array_equal(np.asarray(out.torque), torque)
+    finally:
+        for nm in names:
+            wf.unregister_filter(nm)
+
+    for fn, n in ((two, 2), (five, 5)):
+        name = f"bad{n}_test"
+        try:
+            with pytest.raises(ValueError) as ei:
+                wf.register_filter(name, fn)
+            msg = str(ei.value)
+            assert f"filter {name!r} has {n} positional parameters without a default" in msg
+            assert "3 positional parameters without a default, (result, body, params)" in msg
+            assert "or 4, (result, body, hull, filt)" in msg
+            assert name not in wf.registered_filters()  # refused: nothing registered
+        finally:
+            wf.unregister_filter(name)
+    try:
+        with pytest.raises(ValueError, match="required keyword-only parameters \\['extra'\\]"):
+            wf.register_filter("kw_test", kw_only)
+    finally:
+        wf.unregister_filter("kw_test")
+
+
 def test_filter_order_from_config():
     order, faults = wf.filter_order_from_config(["capsizing_prevention", "vertical_range"])
     assert faults == [] and order.tolist() == [0, 3, -1, -1]

@@ -4,6 +4,7 @@ under vmap with one zero row; quaternion algebra against float64 NumPy."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from wavejax import math as wm
 
@@ -152,3 +153,29 @@ def test_twist_yaw_rebuilds_the_rotation(x64):
     tilted = wm.quat_mul(wm.quat_from_axis_angle(jnp.asarray([1.0, 0, 1.0]) / np.sqrt(2),
                                                  np.radians(20.0)), wm.quat_from_yaw(0.0))
     assert abs(float(wm.twist_yaw(tilted))) < 1e-12 < abs(float(wm.yaw_of(tilted)))
+
+
+@pytest.mark.parametrize("yaw", [0.0, 30.0, 135.0])
+def test_heading_of_a_vertical_boat_is_forward_in_float32(yaw):
+    # pitched to vertical, float32's forward keeps a ~1e-7 horizontal residue in some direction
+    q = wm.quat_from_euler_deg(jnp.float32(-90.0), jnp.float32(yaw), jnp.float32(0.0))
+    assert q.dtype == jnp.float32
+    np.testing.assert_array_equal(np.asarray(wm.heading(q)), [0.0, 0.0, 1.0])
+    # 1e-3 rad short of vertical the heading is the boat's own
+    q = wm.quat_from_euler_deg(jnp.float32(-90.0 + np.degrees(1e-3)), jnp.float32(yaw),
+                               jnp.float32(0.0))
+    want = [np.sin(np.radians(yaw)), 0.0, np.cos(np.radians(yaw))]
+    np.testing.assert_allclose(np.asarray(wm.heading(q)), want, atol=2e-3)
+
+
+@pytest.mark.parametrize("shape", [(), (5,), (2, 3)])
+def test_stack_last_equals_jnp_stack(shape):
+    rng = np.random.default_rng(3)
+    parts = [jnp.asarray(rng.normal(size=shape), jnp.float32) for _ in range(4)]
+    np.testing.assert_array_equal(wm.stack_last(parts), jnp.stack(parts, axis=-1))
+    np.testing.assert_array_equal(jax.jit(wm.stack_last)(parts), jnp.stack(parts, axis=-1))
+    # the derivative is the stack's
+    f = lambda *p: jnp.sum(wm.stack_last(p) * jnp.arange(1.0, 5.0))  # noqa: E731
+    grads = jax.grad(f, argnums=(0, 1, 2, 3))(*parts)
+    for i, g in enumerate(grads):
+        np.testing.assert_array_equal(g, np.full(shape, i + 1.0, np.float32))

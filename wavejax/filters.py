@@ -1,10 +1,14 @@
 """ForceFilters: post-processors run, in a configured order, on the summed ForceResult (SPEC §6).
 
-A filter is a pure function ``(result, body, hull, filt) -> result`` for ONE boat:
+A filter is a pure function ``(result, body, params) -> result`` for ONE boat (SPEC's form):
 ``result`` a :class:`wavejax.body.ForceResult`, ``body`` the :class:`~wavejax.body.BodyState` the
-forces were computed for, ``hull`` its :class:`~wavejax.hull.HullParams` (mass, centre of mass,
-``scale_forces_with_mass``), ``filt`` its :class:`FilterParams`. It must return a ForceResult of
-the same shapes and dtypes.
+forces were computed for, ``params`` a :class:`FilterArgs` pytree with ``params.hull`` its
+:class:`~wavejax.hull.HullParams` (mass, centre of mass, ``scale_forces_with_mass``) and
+``params.filt`` its :class:`FilterParams`. It must return a ForceResult of the same shapes and
+dtypes. The extended form ``(result, body, hull, filt) -> result`` (the two params passed apart)
+is accepted too, and is what the built-ins use; :func:`register_filter` tells the forms apart by
+the count of positional parameters without a default (3 or 4) and stores every filter in the
+four-argument form.
 
 Each boat has a fixed-capacity order ``filt.filter_order [F]`` of filter codes (``-1`` pads), so a
 mixed fleet runs different filter lists in one program: every slot computes each registered
@@ -21,7 +25,9 @@ multiplied by the mass when ``hull.scale_forces_with_mass`` is true.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+import functools
+import inspect
+from typing import Any, Callable, NamedTuple, Union
 
 import jax
 import jax.numpy as jnp
@@ -37,7 +43,9 @@ Array = jnp.ndarray
 
 __all__ = [
     "FilterParams",
+    "FilterArgs",
     "FilterFn",
+    "SpecFilterFn",
     "MAX_FILTERS",
     "CAPSIZING_PREVENTION",
     "CLAMP_FORCES",
@@ -88,7 +96,19 @@ class FilterParams:
     custom_params: Array = struct.field(default=(0.0, 0.0, 0.0, 0.0))
 
 
+class FilterArgs(NamedTuple):
+    """The ``params`` of SPEC's filter form ``fn(result, body, params)``: one boat's hull and
+    filter params (a pytree, as a NamedTuple is; leaves traced like any other parameter)."""
+
+    hull: HullParams
+    filt: FilterParams
+
+
+#: The four-argument (extended) form ``fn(result, body, hull, filt)``: the built-ins' form and
+#: the one the registry stores.
 FilterFn = Callable[[ForceResult, BodyState, HullParams, FilterParams], ForceResult]
+#: SPEC §6's three-argument form ``fn(result, body, params)``, ``params`` a :class:`FilterArgs`.
+SpecFilterFn = Callable[[ForceResult, BodyState, FilterArgs], ForceResult]
 
 
 def _mass_scale(hull: HullParams) -> Array:
@@ -170,12 +190,67 @@ _BUILTINS: dict[str, tuple[int, FilterFn]] = {
 _REGISTRY: dict[str, tuple[int, FilterFn]] = dict(_BUILTINS)
 
 
-def register_filter(name: str, fn: FilterFn) -> int:
-    """Register a custom filter ``fn(result, body, hull, filt) -> result`` under ``name``.
+_FORM_RULE = (
+    "a filter takes 3 positional parameters without a default, (result, body, params) with "
+    "params a FilterArgs(hull, filt) (SPEC §6), or 4, (result, body, hull, filt)"
+)
 
-    Returns its code (stable for the process; the next free one, from 4). Registering a name
-    again replaces its function and keeps its code. Built-in names cannot be replaced. Register
-    before tracing anything that calls :func:`apply_filters`.
+
+def _required_positional(name: str, fn: Callable) -> int:
+    """How many positional parameters of ``fn`` have no default (refusing what cannot be
+    called with positionals only)."""
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError) as e:
+        raise ValueError(
+            f"filter {name!r}: cannot read the signature of {fn!r} ({e}); rule: {_FORM_RULE}"
+        ) from None
+    params = sig.parameters.values()
+    kw_only = [p.name for p in params if p.kind is p.KEYWORD_ONLY and p.default is p.empty]
+    if kw_only:
+        raise ValueError(
+            f"filter {name!r} has required keyword-only parameters {kw_only}, which the filter "
+            f"pipeline never passes; rule: {_FORM_RULE}"
+        )
+    return sum(
+        1
+        for p in params
+        if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) and p.default is p.empty
+    )
+
+
+def _as_extended(name: str, fn: Callable) -> FilterFn:
+    """``fn`` in the four-argument form the registry stores (SPEC's form wrapped)."""
+    n = _required_positional(name, fn)
+    if n == 4:
+        return fn
+    if n == 3:
+
+        @functools.wraps(fn)
+        def extended(result, body, hull, filt):
+            return fn(result, body, FilterArgs(hull=hull, filt=filt))
+
+        return extended
+    raise ValueError(
+        f"filter {name!r} has {n} positional parameters without a default; rule: {_FORM_RULE}"
+    )
+
+
+def register_filter(name: str, fn: Union[SpecFilterFn, FilterFn]) -> int:
+    """Register a custom filter under ``name``; returns its code.
+
+    ``fn`` is SPEC §6's form ``fn(result, body, params) -> result``, ``params`` a
+    :class:`FilterArgs` (``params.hull``, ``params.filt``), or the extended form
+    ``fn(result, body, hull, filt) -> result``. The form is read from ``fn``'s signature here,
+    at registration: 3 positional parameters without a default → SPEC's form, 4 → the extended
+    one (parameters with defaults are not counted and are left at them); any other count, a
+    required keyword-only parameter, or an unreadable signature → ``ValueError`` naming the filter
+    and this rule. The registry stores the four-argument form (SPEC's wrapped), so
+    :func:`apply_filters` calls every filter alike.
+
+    The code is stable for the process (the next free one, from 4). Registering a name again
+    replaces its function and keeps its code. Built-in names cannot be replaced. Register before
+    tracing anything that calls :func:`apply_filters`.
     """
     if not isinstance(name, str) or not name:
         raise ValueError("a filter name must be a non-empty string")
@@ -183,11 +258,12 @@ def register_filter(name: str, fn: FilterFn) -> int:
         raise ValueError(f"{name!r} is a built-in filter and cannot be replaced")
     if not callable(fn):
         raise TypeError(f"filter {name!r} must be callable")
+    fn4 = _as_extended(name, fn)
     if name in _REGISTRY:
         code = _REGISTRY[name][0]
     else:
         code = max(c for c, _ in _REGISTRY.values()) + 1
-    _REGISTRY[name] = (code, fn)
+    _REGISTRY[name] = (code, fn4)
     return code
 
 

@@ -22,6 +22,26 @@ FORWARD = (0.0, 0.0, 1.0)
 RIGHT = (1.0, 0.0, 0.0)
 
 
+def stack_last(parts) -> Array:
+    """``jnp.stack(parts, axis=-1)`` (the parts broadcast together, their dtypes promoted),
+    built by selects on an index along the new axis.
+
+    XLA:CPU emits a concatenate along the minor axis as a loop it does not vectorise: stacking
+    three 32,768-point arrays into ``[32768, 3]`` took 57 µs against 19 µs by selects on one
+    thread (session 17). Each output element evaluates every part, though, and in the fleet
+    step the selects changed XLA:CPU's fusions for the worse (the work unit at 4096 boats 22 %
+    slower with every small stack so built): used only where measured faster (the sampler's
+    normal, ``waves._unit_normal``). The values are the same bit for bit; so are the
+    derivatives."""
+    dtype = jnp.result_type(*parts)
+    parts = jnp.broadcast_arrays(*[jnp.asarray(x, dtype) for x in parts])
+    idx = jax.lax.broadcasted_iota(jnp.int32, parts[0].shape + (len(parts),), parts[0].ndim)
+    out = parts[-1][..., None]
+    for i in range(len(parts) - 2, -1, -1):
+        out = jnp.where(idx == i, parts[i][..., None], out)
+    return out
+
+
 def _sumsq(x: Array, axis: int = -1, keepdims: bool = False) -> Array:
     """Sum of squares along ``axis``. Short axes (≤ 4) are summed component by component: XLA:CPU
     sends a vmapped ``jnp.sum`` over a length-3 axis to a fusion that ran 5× slower here."""
@@ -43,10 +63,12 @@ def safe_norm(x: Array, axis: int = -1, keepdims: bool = False, eps: float = 0.0
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, s, 1.0)), 0.0)
 
 
-def safe_normalize(x: Array, fallback: Array | None = None, axis: int = -1) -> Array:
-    """``x / |x|``; the zero vector maps to ``fallback`` (default: zero), with finite gradients."""
+def safe_normalize(x: Array, fallback: Array | None = None, axis: int = -1,
+                   eps: float = 0.0) -> Array:
+    """``x / |x|``; a vector with ``|x|² ≤ eps`` (default: only the zero vector) maps to
+    ``fallback`` (default: zero), with finite gradients."""
     s = _sumsq(x, axis=axis, keepdims=True)
-    ok = s > 0.0
+    ok = s > eps
     inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, s, 1.0)), 0.0)
     out = x * inv
     if fallback is not None:
@@ -388,10 +410,15 @@ def flatten_y(v: Array) -> Array:
     return v * jnp.asarray([1.0, 0.0, 1.0], v.dtype)
 
 
+HEADING_EPS = 1e-12  # |forward.xz|² at or below which a boat counts as vertical (|xz| ≤ 1e-6)
+
+
 def heading(q: Array) -> Array:
-    """Forward with y set to 0, normalised; +Z when the boat points straight up or down."""
+    """Forward with y set to 0, normalised; +Z when the boat points straight up or down (SPEC
+    §1's guard). "Vertical" is ``|forward.xz| ≤ 1e-6``, not exactly 0: a vertical boat's forward
+    keeps a rounding residue (~1e-7 in float32) whose direction is arbitrary."""
     f = flatten_y(forward(q))
-    return safe_normalize(f, fallback=jnp.asarray(FORWARD, q.dtype))
+    return safe_normalize(f, fallback=jnp.asarray(FORWARD, q.dtype), eps=HEADING_EPS)
 
 
 def yaw_of(q: Array) -> Array:

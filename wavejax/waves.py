@@ -631,6 +631,29 @@ def _prepare(c: _Consts, p: Array, t: Array, world: bool, min_wavelength, radial
     return _Query(nx, nz, rx, rz, *(tuple(v) for v in zip(*per)))
 
 
+class _Source(NamedTuple):
+    """A world-point query not yet split (:func:`_prepare`): the exact mode's search takes it
+    in place of a :class:`_Query`, so that each step's storing cond (:func:`_keep_made`) reads
+    the points themselves and splits them in its own fusion (a split query passed in would be
+    stored: 12 arrays more written and read). ``mw`` is ``None`` for no wavelength mask."""
+
+    p: Array
+    t: Array
+    mw: Any
+
+
+def _source(xz, t, min_wavelength) -> _Source:
+    none = isinstance(min_wavelength, (int, float)) and min_wavelength == 0
+    return _Source(xz, t, None if none else min_wavelength)
+
+
+def _query(c: _Consts, q, radial: bool) -> _Query:
+    """``q`` itself, or the query a :class:`_Source` splits into."""
+    if isinstance(q, _Source):
+        return _prepare(c, q.p, q.t, True, 0.0 if q.mw is None else q.mw, radial)
+    return q
+
+
 def _terms(c: _Consts, beta, amp, qa, keep, rad_x, rad_z, sx, sz, flags, radial,
            coarse=False) -> dict:
     """One layer's contribution to the sums. Directional: :func:`gerstner_kernel.layer_terms`'
@@ -769,6 +792,28 @@ def _keep(c: _Consts, *xs):
     return (jnp.real(v), jnp.imag(v)) if len(xs) == 2 else v
 
 
+COARSE_ROOT_PASS = True  # exact_iterations=1: the root's pass with the coarse sin/cos (A/B)
+KEEP_MADE = True  # the Newton step computed inside its storing cond (A/B switch, bench/)
+
+
+def _keep_made(c: _Consts, fn, *args):
+    """``fn(*args)`` (one array or a pair), computed inside the ``lax.cond`` that stores it
+    (:func:`_keep`): the branch's fusion writes the cond's result, where a cond that passes a
+    value computed before it copies that value. The other branch, never taken (the predicate
+    is false only where a wavenumber is NaN), returns NaN."""
+    pred = _run_time_true(c)
+    if pred is None or not KEEP_MADE:
+        return _keep(c, *fn(*args)) if pred is not None else fn(*args)
+
+    def made(a):
+        out = fn(*a)
+        return jax.lax.complex(*out) if isinstance(out, tuple) else out
+
+    shape = jax.eval_shape(made, args)
+    v = jax.lax.cond(pred, made, lambda a: jnp.full(shape.shape, jnp.nan, shape.dtype), args)
+    return (jnp.real(v), jnp.imag(v)) if jnp.iscomplexobj(v) else v
+
+
 def _fixed_point(c, q, iterations, radial, keep_each=False, coarse=False):
     """``s ← r − Σ Q A d cos φ(s)`` from ``s = r`` (SPEC §3.3), in the tile frame. The rounds are
     unrolled: for a height alone that is one fused loop over the points, faster to run and to
@@ -801,15 +846,24 @@ def _newton_raw(c, q, iterations, radial, chebyshev=None):
     Newton's steps on the directional path too (session 9's form, for ``bench/``'s A/Bs)."""
     cheb = not radial if chebyshev is None else (chebyshev and not radial)
 
+    rounds = _CHEBYSHEV_START_ROUNDS if cheb else _NEWTON_START_ROUNDS
+
     def step(s, coarse):
-        sx, sz = s
-        e = _eval(c, q, sx, sz, disp=True, deriv=True, curv=cheb, radial=radial, coarse=coarse)
-        if cheb:
-            ax, az = gk.chebyshev_step(e, sx, sz, q.rx, q.rz, _recip)
-        else:
-            ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, sx + e.dx - q.rx, sz + e.dz - q.rz)
-            ax, az = -ux, -uz
-        return _keep(c, *gk.clamp_root(ax, az, sx, sz, q.rx, q.rz, c.qa_sum, _rsqrt))
+        # s None: the first step, from the start rounds, which are computed in its fusion
+        def made(c, q, *s_):
+            q = _query(c, q, radial)
+            sx, sz = s_ if s_ else _fixed_point(c, q, rounds, radial, coarse=True)
+            e = _eval(c, q, sx, sz, disp=True, deriv=True, curv=cheb, radial=radial,
+                      coarse=coarse)
+            if cheb:
+                ax, az = gk.chebyshev_step(e, sx, sz, q.rx, q.rz, _recip)
+            else:
+                ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, sx + e.dx - q.rx,
+                                 sz + e.dz - q.rz)
+                ax, az = -ux, -uz
+            return gk.clamp_root(ax, az, sx, sz, q.rx, q.rz, c.qa_sum, _rsqrt)
+
+        return _keep_made(c, made, c, q, *(() if s is None else s))
 
     # The search's sine and cosine are coarse (math.sincos32's coarse form, error ~1e-6), as a
     # later step corrects it. The last of two or more steps is taken with the full form, so the
@@ -817,8 +871,7 @@ def _newton_raw(c, q, iterations, radial, chebyshev=None):
     def coarse(i):
         return iterations == 1 or i < iterations - 1
 
-    s = _fixed_point(c, q, _CHEBYSHEV_START_ROUNDS if cheb else _NEWTON_START_ROUNDS, radial,
-                     coarse=True)
+    s = None
     if _concrete(c.k[0]) or iterations <= _NEWTON_UNROLL:
         # eager: a Python loop (a fori_loop would compile its body each call); under jit, a few
         # steps unrolled, the start round fused into the first (each step's particle is stored;
@@ -826,8 +879,10 @@ def _newton_raw(c, q, iterations, radial, chebyshev=None):
         # stored apart)
         for i in range(iterations):
             s = step(s, coarse(i))
-        return s
-    s = jax.lax.fori_loop(0, iterations - 1, lambda _, s: step(s, True), _keep(c, *s))
+        return s if iterations else _fixed_point(c, _query(c, q, radial), rounds, radial,
+                                                 coarse=True)
+    s = step(None, True)
+    s = jax.lax.fori_loop(0, iterations - 2, lambda _, s: step(s, True), s)
     return step(s, False)
 
 
@@ -845,11 +900,12 @@ def _invert_exact(c, q, iterations, radial):
 
         # F(s; c, q) = s + D(s) − r = 0  →  J ds = −∂F/∂(c, q) · d(c, q)
         def resid(c, q):
+            q = _query(c, q, radial)
             e = _eval(c, q, sx, sz, disp=True, radial=radial)
             return sx + e.dx - q.rx, sz + e.dz - q.rz
 
         _, (fx, fz) = jax.jvp(resid, primals, tangents)
-        e = _eval(*primals, sx, sz, deriv=True, radial=radial)
+        e = _eval(primals[0], _query(*primals, radial), sx, sz, deriv=True, radial=radial)
         ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, fx, fz)
         return s, _keep(primals[0], -ux, -uz)
 
@@ -857,11 +913,12 @@ def _invert_exact(c, q, iterations, radial):
 
 
 def _locate(c, q, cfg: SamplingConfig, radial: bool, keep: bool = False,
-            keep_each: bool = False):
+            keep_each: bool = False, src: _Source | None = None):
     """The particle (local rest point) under ``cfg``'s height mode; ``keep`` when more than one
-    output will be computed from it, ``keep_each`` under forward-mode AD (see :func:`_keep`)."""
+    output will be computed from it, ``keep_each`` under forward-mode AD (see :func:`_keep`);
+    ``src`` the query unsplit, for the exact mode's search (:class:`_Source`)."""
     if cfg.height_mode == HEIGHT_EXACT:
-        return _invert_exact(c, q, cfg.exact_iterations, radial)
+        return _invert_exact(c, q if src is None else src, cfg.exact_iterations, radial)
     s = _fixed_point(c, q, cfg.height_iterations, radial, keep_each)
     return _keep(c, *s) if keep and not keep_each else s
 
@@ -874,7 +931,8 @@ def _unit_normal(hx: Array, hz: Array) -> Array:
     """``normalise(−hx, 1, −hz)`` from the slopes, per component (no reduction over a trailing
     axis of 3: XLA's CPU reductions would pull the whole query into a slow fused kernel)."""
     inv = jax.lax.rsqrt(1.0 + hx * hx + hz * hz)
-    return jnp.stack([-hx * inv, inv, -hz * inv], axis=-1)
+    # by selects: XLA:CPU's minor-axis concatenate ran 3x slower (wavejax.math.stack_last)
+    return wm.stack_last([-hx * inv, inv, -hz * inv])
 
 
 # ----------------------------------------------------------------------------- the surface
@@ -915,7 +973,7 @@ def surface_point(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig,
 
     def fn(c, radial):
         q = _prepare(c, xz, t, True, min_wavelength, radial)
-        sx, sz = _locate(c, q, cfg, radial)
+        sx, sz = _locate(c, q, cfg, radial, src=_source(xz, t, min_wavelength))
         return _stack(q.nx * TILE + sx, q.nz * TILE + sz)
 
     return _dispatch(layers, fn)
@@ -943,7 +1001,7 @@ def _height(c, xz, t, cfg, min_wavelength, radial):
     if _extrapolates(cfg, radial):
         return _extrapolated_ref(cfg.exact_iterations, c, xz, t, min_wavelength, False, False)[0]
     q = _prepare(c, xz, t, True, min_wavelength, radial)
-    sx, sz = _locate(c, q, cfg, radial)
+    sx, sz = _locate(c, q, cfg, radial, src=_source(xz, t, min_wavelength))
     return _eval(c, q, sx, sz, y=True, radial=radial).y
 
 
@@ -1024,13 +1082,18 @@ def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
                                               need_velocity)
         return h, _unit_normal(hx, hz), vv
     q = _prepare(c, xz, t, True, min_wavelength, radial)
-    sx, sz = _invert_exact(c, q, cfg.exact_iterations, radial)  # stored by its last step
+    # stored by its last step, which splits the points itself (_Source)
+    sx, sz = _invert_exact(c, _source(xz, t, min_wavelength), cfg.exact_iterations, radial)
     ovx, ovz = c.offset_velocity[0], c.offset_velocity[1]
 
     # One pass at the root: XLA:GPU computes its outputs in one multi-output fusion (on an H100
     # at 2^23 points 1.04-1.07 ms against 1.28-1.30 with them stored by one cond and 1.51-1.54
     # in two passes); on the CPU, _one_fusion does (_together).
-    e = _eval(c, q, sx, sz, y=True, deriv=True, vel=need_velocity, radial=radial)
+    # After one step the root's own error (~5e-4 m on the reference sea) dwarfs the coarse sine
+    # and cosine's (~1e-6 relative), so that pass takes them too; after more steps the root is
+    # float32's, and so is the pass.
+    e = _eval(c, q, sx, sz, y=True, deriv=True, vel=need_velocity, radial=radial,
+              coarse=COARSE_ROOT_PASS and cfg.exact_iterations == 1)
     hx, hz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, e.gx, e.gz)
     out = [e.y, hx, hz]
     if need_velocity:
