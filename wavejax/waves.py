@@ -805,8 +805,16 @@ def _keep_made(c: _Consts, fn, *args):
     if pred is None or not KEEP_MADE:
         return _keep(c, *fn(*args)) if pred is not None else fn(*args)
 
+    # Constants unstacked into scalars (the fast path's _Consts) go in restacked, as [8] arrays:
+    # each scalar operand of a cond is stored by a thunk of its own (~100 per step: more time
+    # than the copy this saves), and XLA folds the stack of an array's slices back into it.
+    packed = tuple(isinstance(a, _Consts) and isinstance(a.k, tuple) for a in args)
+    args = tuple(_Consts(**{n: (v if n in _SHARED else jnp.stack(v))
+                            for n, v in a._asdict().items()}) if p else a
+                 for a, p in zip(args, packed, strict=True))
+
     def made(a):
-        out = fn(*a)
+        out = fn(*(_unstack(x) if p else x for x, p in zip(a, packed, strict=True)))
         return jax.lax.complex(*out) if isinstance(out, tuple) else out
 
     shape = jax.eval_shape(made, args)
