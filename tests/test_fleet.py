@@ -5,6 +5,7 @@ test_fleet_long.py."""
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -208,3 +209,19 @@ def test_a_tilted_cheap_boat_keeps_its_yaw(cheap_fleet):
     assert int(np.asarray(out["lod_tier"])[4]) == 1
     assert max(tilt) > 2.0  # the waves do tilt it
     np.testing.assert_allclose(np.asarray(twist), 0.0, atol=1e-5)
+
+
+def test_rollout_takes_specs_argument_order(small_scenario):
+    """SPEC §12 writes ``rollout(params, state, inputs, n)``; the code's ``(…, n, inputs)`` and
+    that order give the same run, and a step count that is not an int is refused."""
+    config, params, state, _ = scenario.load(small_scenario)
+    base = fleet.no_inputs(13)
+    inp = base.replace(override=jnp.ones((13,), bool), throttle=jnp.full((13,), 0.5))
+    a = jax.jit(lambda p, s: fleet.rollout(config, p, s, 5, inp, ("position",)))(params, state)
+    b = jax.jit(lambda p, s: fleet.rollout(config, p, s, inp, 5, ("position",)))(params, state)
+    pa, pb = np.asarray(a[1]["position"]), np.asarray(b[1]["position"])
+    assert pa.shape == (5, 13, 3)
+    np.testing.assert_array_equal(pa, pb)
+    assert np.all(np.isfinite(pa)) and np.any(pa[-1] != np.asarray(state.body.position))
+    with pytest.raises(TypeError, match="step count must be an int"):
+        fleet.rollout(config, params, state, 5.0)

@@ -635,7 +635,14 @@ def rollout(config: FleetConfig, params: FleetParams, state: FleetState, num_ste
             inputs: FleetInputs | None = None, outputs: tuple[str, ...] | None = None):
     """Scan ``step`` for ``num_steps`` steps. ``inputs``: one FleetInputs used every step, or one
     with a leading time axis ``[num_steps]``; default :func:`no_inputs`. ``outputs``: the output
-    names to stack (default all). Returns ``(final_state, {name: [T, ...]})``."""
+    names to stack (default all). Returns ``(final_state, {name: [T, ...]})``.
+
+    SPEC §12's order, ``rollout(config, params, state, inputs, n)``, is accepted too: the two
+    are told apart by type (a FleetInputs or an int)."""
+    if isinstance(num_steps, FleetInputs) or (num_steps is None and isinstance(inputs, int)):
+        num_steps, inputs = inputs, num_steps
+    if not isinstance(num_steps, int) or isinstance(num_steps, bool):
+        raise TypeError(f"fleet.rollout: the step count must be an int, got {num_steps!r}")
     n_boats = state.tier.shape[0]
     if inputs is None:
         inputs = no_inputs(n_boats, state.body.position.dtype)
