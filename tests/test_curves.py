@@ -215,3 +215,12 @@ def test_helpers(x64):
     np.testing.assert_allclose(ev(curves.ease_in_out(), u), 3 * u**2 - 2 * u**3, atol=1e-12)
     np.testing.assert_allclose(ev(curves.ease_in_out(0.0, 2.0, 2.0, 4.0), [1.0]), [3.0])
     assert ev(curves.constant(-1.5), 7.0) == -1.5
+
+
+def test_linear_with_equal_times_is_unitys_single_key(x64):
+    """AnimationCurve.Linear(t, v0, t, v1) is one key (t, v0), not a division by zero."""
+    c = curves.linear(2.0, 3.0, 2.0, 9.0)
+    np.testing.assert_array_equal(np.asarray(c.keys), [[2.0, 3.0, 0.0, 0.0]])
+    np.testing.assert_array_equal(ev(c, [0.0, 2.0, 5.0]), [3.0, 3.0, 3.0])
+    # padded to a key capacity, it stays the constant v0
+    np.testing.assert_array_equal(ev(curves.pad(c, 4), [0.0, 2.0, 5.0]), [3.0, 3.0, 3.0])

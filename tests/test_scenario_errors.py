@@ -234,3 +234,65 @@ def test_the_sampling_extension_keys_are_read(tmp_path, monkeypatch):
     s = config.sampling
     assert (s.height_mode, s.normal_mode, s.exact_iterations, s.gpu_kernel, s.exact_root) == (
         1, 1, 1, "off", "extrapolate")
+
+
+# ---- 6. cross-key rules: crossfade windows, drivers, chase targets, the chase refresh interval
+
+@pytest.mark.parametrize("start,end", [("fade_out_start", "fade_out_end"),
+                                       ("fade_in_start", "fade_in_end")])
+def test_a_reversed_crossfade_window_is_refused(tmp_path, monkeypatch, start, end):
+    """SPEC §13: out-of-range values are refused at load. A window with start > end used to load
+    and be read as an empty window (a step at its end); start == end is that step on purpose."""
+    faults = _faults(_sea(**{start: 0.9, end: 0.1}), tmp_path)
+    rule = _rule_of(faults, f"sea.{start}")
+    assert f"must be <= {end}" in rule and "0.9 > 0.1" in rule, rule
+    assert f"rule: {start} <= {end}" in rule, rule
+    assert f"scn.yaml: sea.{start}: must be <= {end}" in str(cfgio.ConfigError(faults))
+    assert len(faults) == 1, faults
+    # A value refused by its own rule is not also compared with the other key's value.
+    faults = _faults(_sea(**{start: 0.9, end: 2.0}), tmp_path)
+    assert [k for _, k, _ in faults] == [f"sea.{end}"], faults
+    assert "must be in [0,1]" in faults[0][2]
+    # A zero-width window loads (it is a step at its end, sea._window).
+    monkeypatch.setattr(scenario.fleet, "init_state", lambda *a, **k: None)  # params only
+    _, params, _, _ = scenario.load_data(_sea(**{start: 0.5, end: 0.5}), str(tmp_path / "s.yaml"))
+    assert float(getattr(params.sea, start)) == float(getattr(params.sea, end)) == 0.5
+
+
+def test_the_driver_fault_lists_every_accepted_driver(tmp_path, monkeypatch):
+    from wavejax import fleet
+
+    rule = _rule_of(_faults(_boat0(driver="robot"), tmp_path), "boats[0].driver")
+    assert rule == "must be input, npc, none or policy, got 'robot'", rule
+    assert all(name in rule for name in fleet.DRIVER_NAMES)
+    monkeypatch.setattr(scenario.fleet, "init_state", lambda *a, **k: None)  # params only
+    _, params, _, _ = scenario.load_data(_boat0(driver="policy"), str(tmp_path / "scn.yaml"))
+    assert int(np.asarray(params.driver)[0]) == fleet.DRIVER_POLICY
+
+
+def test_a_bad_chase_target_is_reported_once_per_entry(tmp_path):
+    d = _boat0(count=3, chase_target=9)
+    faults = _faults(d, tmp_path)
+    hits = [(f, k, r) for f, k, r in faults if "chase_target" in k or "chase_target" in r]
+    assert len(hits) == 1, faults  # not once per boat of the count
+    assert _rule_of(faults, "boats[0].chase_target") == (
+        "must be a boat index < 4 (the fleet has 4 boats), got 9")
+
+
+def test_chase_refresh_interval_must_be_one_for_the_fleet(tmp_path, monkeypatch):
+    """fleet.step refreshes the chase fields with one interval (the first boat's): a boat's own
+    value would be ignored, so a fleet that mixes them is refused at load."""
+    d = _data()
+    d["boats"][1]["overrides"] = {"chase_refresh_interval": 2.5}
+    faults = _faults(d, tmp_path)
+    rule = _rule_of(faults, "chase_refresh_interval")
+    assert rule.startswith("must be the same for every boat (the chase field is refreshed "
+                           "fleet-wide)"), rule
+    assert "1 s for boats[0]" in rule and "2.5 s for boats[1]" in rule, rule
+    assert "scn.yaml: chase_refresh_interval: must be the same for every boat" in str(
+        cfgio.ConfigError(faults))
+    # The same value for every boat (here both entries override it) loads.
+    monkeypatch.setattr(scenario.fleet, "init_state", lambda *a, **k: None)  # params only
+    d["boats"][0]["overrides"] = {"chase_refresh_interval": 2.5}
+    _, params, _, _ = scenario.load_data(d, str(tmp_path / "scn.yaml"))
+    assert np.all(np.asarray(params.stats.npc.chase_refresh_interval) == 2.5)

@@ -538,3 +538,21 @@ def test_gradients_through_a_sea_rollout_are_finite(x64):
     assert all(np.all(np.isfinite(x)) for x in leaves if np.issubdtype(x.dtype, np.floating))
     assert float(gp.ocean_max_amplitude) > 0 and np.linalg.norm(np.asarray(gx)) > 0
     assert float(gp.fade_out_end) != 0.0  # the crossfade's shape is differentiable
+
+
+def test_check_fade_windows_refuses_a_reversed_window():
+    """Each crossfade window needs start <= end (the loader reports these under ``sea.<key>``);
+    start == end is allowed: ``_window`` makes it a step at ``end``."""
+    assert sea.check_fade_windows(sea.SeaParams()) == []
+    assert sea.check_fade_windows(sea.SeaParams(fade_in_start=0.34, fade_in_end=0.34)) == []
+    bad = sea.SeaParams(fade_out_start=0.9, fade_out_end=0.1, fade_in_start=0.8, fade_in_end=0.3)
+    got = sea.check_fade_windows(bad)
+    assert [k for k, _ in got] == ["fade_out_start", "fade_in_start"], got
+    assert got[0][1].startswith("must be <= fade_out_end (got 0.9 > 0.1; rule: fade_out_start "
+                                "<= fade_out_end"), got
+    assert "must be <= fade_in_end (got 0.8 > 0.3" in got[1][1], got
+    # a key whose own value was refused is not compared (its default stands in)
+    assert [k for k, _ in sea.check_fade_windows(bad, skip={"fade_out_end"})] == ["fade_in_start"]
+    # the zero-width window really is a step at its end
+    u = jnp.asarray([0.3, 0.34, 0.5])
+    np.testing.assert_array_equal(np.asarray(sea._window(u, 0.34, 0.34)), [0.0, 1.0, 1.0])

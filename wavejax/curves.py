@@ -84,6 +84,13 @@ def constant(value: float) -> Curve:
 
 
 def linear(t0: float, v0: float, t1: float, v1: float) -> Curve:
+    """Unity's ``AnimationCurve.Linear``: the straight line from ``(t0, v0)`` to ``(t1, v1)``,
+    both keys' tangents its slope (clamped outside the keys, as every curve).
+
+    ``t0 == t1`` (no slope to take) does what Unity does: one key ``(t0, v0)``, i.e. a constant
+    curve at ``v0`` (``v1`` is not used), instead of dividing by zero."""
+    if t0 == t1:
+        return _keys_to_curve([(float(t0), float(v0), 0.0, 0.0)])
     s = (v1 - v0) / (t1 - t0)
     return _keys_to_curve([(t0, v0, s, s), (t1, v1, s, s)])
 

@@ -57,6 +57,8 @@ __all__ = [
     "SeaParams",
     "SeaState",
     "SeaCommands",
+    "FADE_WINDOWS",
+    "check_fade_windows",
     "make_layer_set",
     "layer_set",
     "write_layer_set",
@@ -185,6 +187,7 @@ class SeaParams:
     amplitude multiplier), ``amplitude_blend_speed`` (1/s). Random profiles:
     ``amplitude_change_percentage`` (%, the ± jitter of each amplitude). Crossfade windows over the
     progress u ∈ [0, 1]: ``fade_out_start/end`` (layers 0–3), ``fade_in_start/end`` (layers 4–7),
+    each with start ≤ end (checked at load by :func:`check_fade_windows`; start = end is a step),
     with ``fade_out_curve`` / ``fade_in_curve`` (ease-in-out) mapping the window's fraction to the
     lerp factor; ``interrupt_duration`` (s). Beyond the design: ``amplitude_mode`` (``global=0``:
     one multiplier for the whole sea from the reference point, as the design; ``per_boat=1``: each
@@ -207,6 +210,28 @@ class SeaParams:
     interrupt_duration: Array = param(1.0, unit="s", rule=">=0")
     amplitude_mode: Array = param(0, kind="enum", enum=("global", "per_boat"))
     wave_ramp_duration: Array = param(0.0, unit="s", rule=">=0")
+
+
+# The crossfade windows, (start key, end key): each must have start <= end.
+FADE_WINDOWS = (("fade_out_start", "fade_out_end"), ("fade_in_start", "fade_in_end"))
+
+
+def check_fade_windows(params: SeaParams, skip=()) -> list[tuple[str, str]]:
+    """Cross-field faults of concrete SeaParams, as ``(key, rule)`` pairs: each crossfade window
+    must have ``start <= end`` (a reversed window would be read by :func:`_window` as an empty
+    one, silently). ``start == end`` is allowed: :func:`_window` makes a zero-width window a step
+    at ``end``. A window with a key in ``skip`` (keys whose own value was refused, so the default
+    stands in) is not checked. Single-field rules live in the ``rule=`` metadata the loader
+    checks."""
+    out = []
+    for k0, k1 in FADE_WINDOWS:
+        if k0 in skip or k1 in skip:
+            continue
+        a, b = float(np.asarray(getattr(params, k0))), float(np.asarray(getattr(params, k1)))
+        if a > b:
+            out.append((k0, f"must be <= {k1} (got {a:g} > {b:g}; rule: {k0} <= {k1}, a "
+                            "window runs from its start to its end, start == end is a step)"))
+    return out
 
 
 @struct.dataclass

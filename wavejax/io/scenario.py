@@ -329,7 +329,13 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
                 prof = cfgio.load_profile(ppath)
             except cfgio.ConfigError as exc:
                 faults.items.extend(exc.faults)
+    n_faults = len(faults.items)
     sea_params, _ = cfgio.fill(sea.SeaParams, sea_raw, faults, prefix="sea.")
+    # Cross-key rules (each crossfade window's start <= end), on the values read: a window with a
+    # key refused above would be checked against its default, so it is left out.
+    refused = {k.removeprefix("sea.") for _, k, _ in faults.items[n_faults:]}
+    for k, rule in sea.check_fade_windows(sea_params, skip=refused):
+        faults.add(f"sea.{k}", rule)
     # The boat files' enum rule (a name, or a whole-number code; not true/false, not 1.0).
     hm = cfgio.read_enum(HEIGHT_MODES, sea_raw.get("height_mode", 0), "sea.height_mode", faults)
     nm = cfgio.read_enum(NORMAL_MODES, sea_raw.get("normal_mode", 0), "sea.normal_mode", faults)
@@ -512,7 +518,9 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             driver = "npc" if ("route" in b or "chase_target" in b) else (
                 "input" if "inputs" in b else "none")
         if driver not in fleet.DRIVER_NAMES:
-            faults.add(f"{k}.driver", f"must be input, npc or none, got {driver!r}")
+            names = fleet.DRIVER_NAMES
+            alts = f"{', '.join(names[:-1])} or {names[-1]}"
+            faults.add(f"{k}.driver", f"must be {alts}, got {driver!r}")
             driver = "none"
         entries.append((i, b, int(count), driver))
 
@@ -542,6 +550,8 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     kind_stats: list[boats.BoatStats] = []
     pos, rot, vel, avel, type_idx, drv, route_names, chase_t = [], [], [], [], [], [], [], []
     tracks = []
+    entry_kind: dict[int, int] = {}   # entry -> its kind, for the fleet-wide rules below
+    entry_chase: dict[int, int] = {}  # entry -> its chase_target, checked once per entry
     for i, b, count, driver in entries:
         k = f"boats[{i}]"
         ov = b.get("overrides", {}) or {}  # a map: checked with the entries above
@@ -616,10 +626,28 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             route_names.append(b.get("route"))
             chase_t.append(ct)
             tracks.append(trk)
+        entry_kind[i] = ti
+        if ct is not None:
+            entry_chase[i] = ct
     n = len(pos)
-    for i, ct in enumerate(chase_t):
-        if ct is not None and ct >= n:
-            faults.add("boats", f"chase_target {ct} is not a boat index (the fleet has {n} boats)")
+    # Once per entry, not once per boat its count expands to.
+    for i, ct in entry_chase.items():
+        if ct >= n:
+            faults.add(f"boats[{i}].chase_target", f"must be a boat index < {n} (the fleet has "
+                                                   f"{n} boats), got {ct}")
+    # The fleet step refreshes the chase fields with one interval for the whole fleet (the first
+    # boat's), so a boat's own chase_refresh_interval would be ignored: refuse a fleet that mixes
+    # them (the values as resolved: the entry's overrides, else its boat file, else the default).
+    cri: dict[float, list[int]] = {}
+    for i, ti in entry_kind.items():
+        v = float(np.asarray(kind_stats[ti].npc.chase_refresh_interval).reshape(-1)[0])
+        cri.setdefault(v, []).append(i)
+    if len(cri) > 1:
+        got = "; ".join(f"{v:g} s for {', '.join(f'boats[{i}]' for i in ix)}"
+                        for v, ix in cri.items())
+        faults.add("chase_refresh_interval", "must be the same for every boat (the chase field "
+                   f"is refreshed fleet-wide); got {got} (from each boat's type file and "
+                   "overrides)")
     if lod_on and lod_ref >= n:
         faults.add("lod.reference", f"must be a boat index < {n}, got {lod_ref}")
     # SPEC 10: the manager's reference is "the player boat, or a given point". Without a
