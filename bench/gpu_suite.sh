@@ -31,6 +31,7 @@
 #                                # the work unit at 1e6 without the kernel
 #   bash bench/gpu_suite.sh 21   # the shortest of 20: the work unit at 1e6, the A/B, the tests,
 #                                # LOD at 1e6
+#   bash bench/gpu_suite.sh 22   # the kernels' tests on the card, the work unit and LOD at 1e6
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -67,6 +68,11 @@ group() {  # group NAME CMD...: run CMD with what is left of the deadline, or sk
 }
 
 RUN="$PY bench/run.py --device gpu --isolate on --steps 20 --repeats 7"
+# The kernels' tests on the card: tests/conftest.py defaults JAX_PLATFORMS to cpu, so it is set
+# empty here (JAX's default, the GPU); "-k auto" takes the tests' GPU parameters (MODES: "auto"
+# only where the default backend is a GPU; "interpret" runs on the CPU in CI). Before session
+# 17 this group ran on the host's CPU and never reached the card.
+KTESTS="env JAX_PLATFORMS= $PY -m pytest -q -rA -o addopts= -p no:cacheprovider tests/test_exact_root.py tests/test_gerstner_kernel.py -k auto"
 if [ "$PART" = 1 ]; then
   group wu_1e6 $RUN --variants work_unit --sizes 1000000
   group wu_1e7 $RUN --variants work_unit --sizes 10000000
@@ -153,13 +159,11 @@ elif [ "$PART" = 18 ]; then
   group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
   group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
   group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
-  group kernel_tests $PY -m pytest -q -o addopts="" -p no:cacheprovider tests/test_exact_root.py \
-    tests/test_gerstner_kernel.py -k "float32 or vmap"
+  group kernel_tests $KTESTS
 elif [ "$PART" = 19 ]; then
   group ab_exact $PY bench/ab_gpu_kernel.py --points 8388608 --rounds 1 --repeats 9 \
     --modes "fd(δ=0.005)/iter5" analytic/exact1 analytic/exact1x
-  group kernel_tests $PY -m pytest -q -o addopts="" -p no:cacheprovider tests/test_exact_root.py \
-    tests/test_gerstner_kernel.py -k "float32 or vmap"
+  group kernel_tests $KTESTS
   group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
   group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
 elif [ "$PART" = 20 ] || [ "$PART" = 21 ]; then
@@ -169,8 +173,7 @@ elif [ "$PART" = 20 ] || [ "$PART" = 21 ]; then
   group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
   group ab_exact $PY bench/ab_gpu_kernel.py --points 8388608 --rounds 1 --repeats 9 \
     --modes "fd(δ=0.005)/iter5" analytic/exact1 analytic/exact1x
-  group kernel_tests $PY -m pytest -q -o addopts="" -p no:cacheprovider tests/test_exact_root.py \
-    tests/test_gerstner_kernel.py -k "float32 or vmap"
+  group kernel_tests $KTESTS
   group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
   if [ "$PART" = 20 ]; then
     for flag in GATHER_BACK PACK_COMPACTION; do
@@ -180,6 +183,12 @@ elif [ "$PART" = 20 ] || [ "$PART" = 21 ]; then
     group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
     group wu_1e6_xla $RUN --variants work_unit --sizes 1000000 --gpu-kernel off
   fi
+elif [ "$PART" = 22 ]; then
+  # After session 17: the kernels' tests on the card, then the work unit and LOD at 1e6 again
+  # (session 17's figures came from a working tree with every physics stack by selects).
+  group kernel_tests $KTESTS
+  group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
+  group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30
