@@ -224,3 +224,13 @@ def test_linear_with_equal_times_is_unitys_single_key(x64):
     np.testing.assert_array_equal(ev(c, [0.0, 2.0, 5.0]), [3.0, 3.0, 3.0])
     # padded to a key capacity, it stays the constant v0
     np.testing.assert_array_equal(ev(curves.pad(c, 4), [0.0, 2.0, 5.0]), [3.0, 3.0, 3.0])
+
+
+def test_linear_with_reversed_times_is_the_same_line(x64):
+    """AnimationCurve keeps its keys sorted: Linear(2, 3, 0, 1) is the line through (0, 1) and
+    (2, 3), clamped outside."""
+    c = curves.linear(2.0, 3.0, 0.0, 1.0)
+    np.testing.assert_array_equal(np.asarray(c.keys)[:, 0], [0.0, 2.0])
+    np.testing.assert_allclose(ev(c, [-1.0, 0.5, 1.5, 4.0]), [1.0, 1.5, 2.5, 3.0], atol=1e-12)
+    np.testing.assert_allclose(ev(c, [0.5, 1.5]), ev(curves.linear(0.0, 1.0, 2.0, 3.0), [0.5, 1.5]),
+                               atol=1e-15)

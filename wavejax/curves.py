@@ -88,11 +88,12 @@ def linear(t0: float, v0: float, t1: float, v1: float) -> Curve:
     both keys' tangents its slope (clamped outside the keys, as every curve).
 
     ``t0 == t1`` (no slope to take) does what Unity does: one key ``(t0, v0)``, i.e. a constant
-    curve at ``v0`` (``v1`` is not used), instead of dividing by zero."""
+    curve at ``v0`` (``v1`` is not used), instead of dividing by zero. ``t1 < t0`` gives the same
+    line with its keys in time order (an AnimationCurve keeps its keys sorted)."""
     if t0 == t1:
         return _keys_to_curve([(float(t0), float(v0), 0.0, 0.0)])
     s = (v1 - v0) / (t1 - t0)
-    return _keys_to_curve([(t0, v0, s, s), (t1, v1, s, s)])
+    return _keys_to_curve(sorted([(t0, v0, s, s), (t1, v1, s, s)]))
 
 
 def ease_in_out(t0: float = 0.0, v0: float = 0.0, t1: float = 1.0, v1: float = 1.0) -> Curve:
