@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from np_reference import np_qmul
 
 from wavejax import applier as A
 from wavejax import math as wm
@@ -17,19 +18,6 @@ DT = 0.02
 
 # ----------------------------------------------------------------------------- NumPy reference
 # Written from SPEC §7, independently of wavejax.math.
-
-
-def np_qmul(a, b):
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
 
 
 def np_mat(q):

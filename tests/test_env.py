@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.envs import Env as BraxEnv
+from np_reference import np_rotate
 
 from wavejax import cli, drivers, fleet, policy_driver, waves
 from wavejax import env as wenv
@@ -44,13 +45,6 @@ def _tree_equal(a, b) -> bool:
     return len(la) == len(lb) and all(
         np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb, strict=True)
     )
-
-
-def _rotate(q, v):
-    """Hamilton rotation ``q v q*`` in float64 (q = w, x, y, z)."""
-    w, u = q[0], np.asarray(q[1:], np.float64)
-    v = np.asarray(v, np.float64)
-    return v + 2.0 * w * np.cross(u, v) + 2.0 * np.cross(u, np.cross(u, v))
 
 
 def _take(tree, i):
@@ -185,7 +179,7 @@ def _obs_by_hand(env, fs) -> np.ndarray:
     v = np.asarray(fs.body.velocity[b], np.float64)
     w = np.asarray(fs.body.angular_velocity[b], np.float64)
     q = np.asarray(fs.body.rotation[b], np.float64)
-    f3 = _rotate(q, [0, 0, 1])
+    f3 = np_rotate(q, [0, 0, 1])
     fwd = np.array([f3[0], f3[2]]) / np.hypot(f3[0], f3[2])
     right = np.array([fwd[1], -fwd[0]])
     xz = p[[0, 2]]
@@ -207,7 +201,7 @@ def _obs_by_hand(env, fs) -> np.ndarray:
         waves.height(layers, jnp.asarray(pts, jnp.float32), t, env.fleet_config.sampling),
         np.float64,
     )
-    up = _rotate(q, [0, 1, 0])
+    up = np_rotate(q, [0, 1, 0])
     oc = np.array([15.0, 45.0])  # the CI file's rock: a sphere of radius 4
     sd = np.linalg.norm(oc - xz) - 4.0
     so, co, _ = bearing(oc - xz)

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from np_reference import np_qmul, np_rotate
 
 from wavejax import fleet, lod, struct, waves
 from wavejax import math as wm
@@ -29,25 +30,6 @@ def _params(**kw):
 # ----------------------------------------------------------------------------- swing-twist
 
 
-def _np_qmul(a, b):
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
-
-
-def _np_rotate(q, v):
-    w, u = q[0], np.asarray(q[1:])
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
-
-
 def _same_rotation(a, b, tol=1e-12):
     return (
         min(
@@ -65,7 +47,7 @@ def test_swing_twist_recomposes_and_twists_about_the_axis(x64, rng):
     axis[:16] = [0.0, 1.0, 0.0]
     swing, twist = (np.asarray(x) for x in wm.swing_twist(jnp.asarray(q), jnp.asarray(axis)))
     for i in range(64):
-        assert _same_rotation(_np_qmul(swing[i], twist[i]), q[i])  # q = swing ⊗ twist
+        assert _same_rotation(np_qmul(swing[i], twist[i]), q[i])  # q = swing ⊗ twist
         assert np.linalg.norm(np.cross(twist[i, 1:], axis[i])) < 1e-12  # twist about the axis
         assert abs(np.dot(swing[i, 1:], axis[i])) < 1e-12  # swing has no part about it
         assert (
@@ -80,7 +62,7 @@ def test_swing_twist_keeps_yaw(x64, rng):
         tilt_axis /= np.linalg.norm(tilt_axis)
         tilt = np.concatenate([[math.cos(0.3)], math.sin(0.3) * tilt_axis])  # 0.6 rad tilt
         qy = np.array([math.cos(yaw / 2), 0.0, math.sin(yaw / 2), 0.0])
-        _, twist = wm.swing_twist(jnp.asarray(_np_qmul(tilt, qy)), jnp.asarray([0.0, 1.0, 0.0]))
+        _, twist = wm.swing_twist(jnp.asarray(np_qmul(tilt, qy)), jnp.asarray([0.0, 1.0, 0.0]))
         assert _same_rotation(twist, qy)
 
 
@@ -161,7 +143,7 @@ def _np_height(xz, t):
 
 def _np_plane(position, yaw, t):
     qy = np.array([math.cos(yaw / 2), 0.0, math.sin(yaw / 2), 0.0])
-    pts = np.array([position + _np_rotate(qy, v) for v in TRIANGLE])
+    pts = np.array([position + np_rotate(qy, v) for v in TRIANGLE])
     pts[:, 1] = [_np_height(p[[0, 2]], t) for p in pts]
     n = np.cross(pts[1] - pts[0], pts[2] - pts[0])
     n = n / np.linalg.norm(n) * np.sign(n[1])
@@ -228,7 +210,7 @@ def _np_slerp_swing(q0, n, a, yaw):
     the yaw rotation."""
     tw = np.array([q0[0], 0.0, q0[2], 0.0])
     tw /= np.linalg.norm(tw)
-    swing0 = _np_qmul(q0, tw * [1, -1, -1, -1])
+    swing0 = np_qmul(q0, tw * [1, -1, -1, -1])
     target = np.concatenate([[1.0 + n[1]], np.cross([0.0, 1.0, 0.0], n)])
     target /= np.linalg.norm(target)
     if np.dot(swing0, target) < 0:
@@ -238,7 +220,7 @@ def _np_slerp_swing(q0, n, a, yaw):
         swing = target
     else:
         swing = (math.sin((1 - a) * om) * swing0 + math.sin(a * om) * target) / math.sin(om)
-    return _np_qmul(swing, [math.cos(yaw / 2), 0.0, math.sin(yaw / 2), 0.0])
+    return np_qmul(swing, [math.cos(yaw / 2), 0.0, math.sin(yaw / 2), 0.0])
 
 
 def test_triangle_rotation_follows_by_the_blend_factor(x64):

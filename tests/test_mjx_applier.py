@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import mujoco  # the mjx extra (the test command installs every extra)
 import numpy as np
 import pytest
+from np_reference import np_qmul
 
 from wavejax import applier as A
 from wavejax import boats, collisions, fleet, forces, struct, waves
@@ -207,13 +208,6 @@ def _np_mat(q):
         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
-def _np_qmul(a, b):
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
-
-
 def _np_mujoco_euler(com, q, v, w_world, f, tau, mass, moments, k, dt):
     """MuJoCo's Euler step of a free body whose frame is its centre of mass, in float64 (written
     from MuJoCo's documentation): body-frame angular velocity with the gyroscopic bias,
@@ -229,7 +223,7 @@ def _np_mujoco_euler(com, q, v, w_world, f, tau, mass, moments, k, dt):
         th = np.linalg.norm(wb * dt)
         dq = (np.array([1.0, 0, 0, 0]) if th == 0 else
               np.concatenate([[np.cos(th / 2)], np.sin(th / 2) * wb * dt / th]))
-        q = _np_qmul(q, dq)
+        q = np_qmul(q, dq)
         q = q / np.linalg.norm(q)
         v, wb = v * k, wb * k
         out.append((com.copy(), q.copy(), v.copy(), _np_mat(q) @ wb))

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from np_reference import np_rotate
 
 from wavejax import sea, shapes, struct, waves
 
@@ -51,12 +52,6 @@ def _areas():
 # ----------------------------------------------------------------------------- NumPy references
 
 
-def _np_rotate(q, v):
-    w, u = q[0], np.asarray(q[1:])
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
-
-
 def _np_distance(area, p):
     p = np.asarray(p, float)
     if area["shape"] == "sphere":
@@ -64,7 +59,7 @@ def _np_distance(area, p):
     if area["shape"] == "box":
         q = np.asarray(area["rotation"], float)
         qc = np.array([q[0], -q[1], -q[2], -q[3]])
-        local = _np_rotate(qc, p - np.asarray(area["center"], float))
+        local = np_rotate(qc, p - np.asarray(area["center"], float))
         h = np.asarray(area["half_extents"], float)
         return float(np.linalg.norm(local - np.clip(local, -h, h)))
     a, b = np.asarray(area["a"], float), np.asarray(area["b"], float)
