@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from np_reference import np_qmul
 
 from wavejax import body as wb
 from wavejax import curves, struct
@@ -209,19 +210,7 @@ def quat(yaw=0.0, pitch=0.0, roll=0.0):
     def ax(a, v):
         return np.array([math.cos(a / 2), *(math.sin(a / 2) * np.asarray(v))])
 
-    def mul(a, b):
-        aw, ax_, ay, az = a
-        bw, bx, by, bz = b
-        return np.array(
-            [
-                aw * bw - ax_ * bx - ay * by - az * bz,
-                aw * bx + ax_ * bw + ay * bz - az * by,
-                aw * by - ax_ * bz + ay * bw + az * bx,
-                aw * bz + ax_ * by - ay * bx + az * bw,
-            ]
-        )
-
-    return mul(ax(yaw, [0, 1, 0]), mul(ax(pitch, [1, 0, 0]), ax(roll, [0, 0, 1])))
+    return np_qmul(ax(yaw, [0, 1, 0]), np_qmul(ax(pitch, [1, 0, 0]), ax(roll, [0, 0, 1])))
 
 
 def make_case(rng, **over):

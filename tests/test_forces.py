@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import test_filters as tfl
+from np_reference import np_qmul
 
 from wavejax import body as wb
 from wavejax import filters as wf
@@ -366,16 +367,7 @@ def random_quat(rng, max_angle):
     yaw = rng.uniform(-np.pi, np.pi)
     q = np.concatenate([[np.cos(a / 2)], np.sin(a / 2) * axis])
     qy = np.array([np.cos(yaw / 2), 0, np.sin(yaw / 2), 0])
-    w1, x1, y1, z1 = qy
-    w2, x2, y2, z2 = q
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
+    return np_qmul(qy, q)
 
 
 VERTICAL_Q = np.array([0.5, -0.5, -0.5, -0.5])  # forward (+Z) → +Y exactly
