@@ -222,6 +222,9 @@ def test_rollout_takes_specs_argument_order(small_scenario):
     pa, pb = np.asarray(a[1]["position"]), np.asarray(b[1]["position"])
     assert pa.shape == (5, 13, 3)
     np.testing.assert_array_equal(pa, pb)
+    c = jax.jit(lambda p, s: fleet.rollout(config, p, s, np.int64(5), inp, ("position",)))(
+        params, state)
+    np.testing.assert_array_equal(np.asarray(c[1]["position"]), pa)  # a NumPy count is a count
     assert np.all(np.isfinite(pa)) and np.any(pa[-1] != np.asarray(state.body.position))
     with pytest.raises(TypeError, match="step count must be an int"):
         fleet.rollout(config, params, state, 5.0)

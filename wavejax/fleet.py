@@ -26,6 +26,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from wavejax import applier as app
 from wavejax import boats, drivers, dynamics, forces, lod, navigation, props, sea
@@ -639,9 +640,12 @@ def rollout(config: FleetConfig, params: FleetParams, state: FleetState, num_ste
 
     SPEC §12's order, ``rollout(config, params, state, inputs, n)``, is accepted too: the two
     are told apart by type (a FleetInputs or an int)."""
-    if isinstance(num_steps, FleetInputs) or (num_steps is None and isinstance(inputs, int)):
+    def is_count(x):
+        return isinstance(x, (int, np.integer)) and not isinstance(x, bool)
+
+    if isinstance(num_steps, FleetInputs) or (num_steps is None and is_count(inputs)):
         num_steps, inputs = inputs, num_steps
-    if not isinstance(num_steps, int) or isinstance(num_steps, bool):
+    if not is_count(num_steps):
         raise TypeError(f"fleet.rollout: the step count must be an int, got {num_steps!r}")
     n_boats = state.tier.shape[0]
     if inputs is None:

@@ -822,17 +822,14 @@ def _keep_made(c: _Consts, fn, *args):
     return (jnp.real(v), jnp.imag(v)) if jnp.iscomplexobj(v) else v
 
 
-def _fixed_point(c, q, iterations, radial, keep_each=False, coarse=False):
+def _fixed_point(c, q, iterations, radial, coarse=False):
     """``s ← r − Σ Q A d cos φ(s)`` from ``s = r`` (SPEC §3.3), in the tile frame. The rounds are
     unrolled: for a height alone that is one fused loop over the points, faster to run and to
-    compile than a ``fori_loop``. ``keep_each`` stores every round's particle (:func:`_keep`):
-    under forward-mode AD, without it, XLA's compile time explodes."""
+    compile than a ``fori_loop``."""
     sx, sz = q.rx, q.rz
     for _ in range(iterations):
         e = _eval(c, q, sx, sz, disp=True, radial=radial, coarse=coarse)
         sx, sz = q.rx - e.dx, q.rz - e.dz
-        if keep_each:
-            sx, sz = _keep(c, sx, sz)
     return sx, sz
 
 
@@ -920,15 +917,13 @@ def _invert_exact(c, q, iterations, radial):
     return solve(c, q)
 
 
-def _locate(c, q, cfg: SamplingConfig, radial: bool, keep: bool = False,
-            keep_each: bool = False, src: _Source | None = None):
-    """The particle (local rest point) under ``cfg``'s height mode; ``keep`` when more than one
-    output will be computed from it, ``keep_each`` under forward-mode AD (see :func:`_keep`);
-    ``src`` the query unsplit, for the exact mode's search (:class:`_Source`)."""
+def _locate(c, q: _Query, src: _Source, cfg: SamplingConfig, radial: bool):
+    """The particle (local rest point) under ``cfg``'s height mode: the iterated rounds on the
+    split query ``q``, or the exact mode's search on the same query unsplit (``src``,
+    :class:`_Source`)."""
     if cfg.height_mode == HEIGHT_EXACT:
-        return _invert_exact(c, q if src is None else src, cfg.exact_iterations, radial)
-    s = _fixed_point(c, q, cfg.height_iterations, radial, keep_each)
-    return _keep(c, *s) if keep and not keep_each else s
+        return _invert_exact(c, src, cfg.exact_iterations, radial)
+    return _fixed_point(c, q, cfg.height_iterations, radial)
 
 
 def _stack(x, z):
@@ -981,7 +976,7 @@ def surface_point(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig,
 
     def fn(c, radial):
         q = _prepare(c, xz, t, True, min_wavelength, radial)
-        sx, sz = _locate(c, q, cfg, radial, src=_source(xz, t, min_wavelength))
+        sx, sz = _locate(c, q, _source(xz, t, min_wavelength), cfg, radial)
         return _stack(q.nx * TILE + sx, q.nz * TILE + sz)
 
     return _dispatch(layers, fn)
@@ -1009,7 +1004,7 @@ def _height(c, xz, t, cfg, min_wavelength, radial):
     if _extrapolates(cfg, radial):
         return _extrapolated_ref(cfg.exact_iterations, c, xz, t, min_wavelength, False, False)[0]
     q = _prepare(c, xz, t, True, min_wavelength, radial)
-    sx, sz = _locate(c, q, cfg, radial, src=_source(xz, t, min_wavelength))
+    sx, sz = _locate(c, q, _source(xz, t, min_wavelength), cfg, radial)
     return _eval(c, q, sx, sz, y=True, radial=radial).y
 
 
