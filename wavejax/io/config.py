@@ -123,6 +123,12 @@ def check_rule(value: float, rule: str) -> str | None:
     raise ValueError(f"unknown rule {rule!r}")
 
 
+def alternatives(names) -> str:
+    """``"a, b or c"``: the accepted names of a fault message."""
+    names = tuple(names)
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
+
+
 def read_enum(names, raw: Any, key: str, faults: Faults) -> int | None:
     """An enum value (SPEC §13: "enums may be written as codes or names"): one of ``names``, or
     its code, a whole number ``0..len(names)-1``. ``true``/``false`` and floats (``1.0`` too) are
@@ -135,8 +141,7 @@ def read_enum(names, raw: Any, key: str, faults: Faults) -> int | None:
     if (isinstance(raw, (int, np.integer)) and not isinstance(raw, bool)
             and 0 <= int(raw) < len(names)):
         return int(raw)
-    alts = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
-    faults.add(key, f"must be one of {alts}, or a whole-number code 0..{len(names) - 1} "
+    faults.add(key, f"must be one of {alternatives(names)}, or a whole-number code 0..{len(names) - 1} "
                     f"(not true/false or a float), got {raw!r}")
     return None
 

@@ -518,9 +518,8 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             driver = "npc" if ("route" in b or "chase_target" in b) else (
                 "input" if "inputs" in b else "none")
         if driver not in fleet.DRIVER_NAMES:
-            names = fleet.DRIVER_NAMES
-            alts = f"{', '.join(names[:-1])} or {names[-1]}"
-            faults.add(f"{k}.driver", f"must be {alts}, got {driver!r}")
+            faults.add(f"{k}.driver",
+                       f"must be {cfgio.alternatives(fleet.DRIVER_NAMES)}, got {driver!r}")
             driver = "none"
         entries.append((i, b, int(count), driver))
 
