@@ -44,11 +44,11 @@ NUM_WARPS = 4
 # then exact rather than float32's ``(xz + δ) − xz``, and the earlier time's phases are the
 # first's plus a per-layer constant), a third fewer instructions outside the sine and cosine.
 SHARE_PHASES = False
-# Whether "auto" picks the exact kernel (kernel_exact) on a GPU. Off until it has run on a card:
-# it is tested in Pallas' interpreter and lowered for CUDA on any machine, but no GPU was lent in
-# the session that wrote it. bench/ab_gpu_kernel.py and the GPU tests turn it on ("interpret"
-# runs it regardless).
-EXACT_ON_AUTO = False
+# Whether "auto" picks the exact kernel (kernel_exact) on a GPU. On since session 18, when its
+# tests ran on a card (H100, jax 0.11.2: tests/test_exact_root.py -k auto) and its A/B on the
+# same card gave the jnp path's errors at 2.40x its speed (docs/benchmarks.md, session 17). A
+# switch, so that the A/B and the lowering test can compare both choices.
+EXACT_ON_AUTO = True
 
 # Rows of the packed constants (columns: the 8 layers); row G holds the per-call scalars.
 (KX, KZ, QDX, QDZ, DB3, AMP, WL, SX_STEP, SX_LO, SZ_STEP, SZ_LO,
