@@ -76,3 +76,18 @@ def test_submerged_ratio():
     # fleet axis
     out = probes.submerged_ratio(np.stack([w, w]), np.stack([sub, ~sub]))
     np.testing.assert_allclose(out, [0.4, 0.6])
+
+
+def test_hull_params_default_probes_are_the_files_default():
+    """HullParams() carries the layout a boat file without probe keys gets (square8 over half
+    the default hull), so the Python default and the file default are one boat."""
+    from wavejax import boats
+    from wavejax.hull import HullParams
+
+    h = HullParams()
+    pos, w = probes.preset("square8", np.asarray(h.size)[[0, 2]] / 2.0)
+    np.testing.assert_array_equal(np.asarray(h.probe_position), pos)
+    np.testing.assert_array_equal(np.asarray(h.probe_weight), w)
+    d = boats.default_boat().hull
+    np.testing.assert_array_equal(np.asarray(d.probe_position), pos)
+    np.testing.assert_array_equal(np.asarray(d.probe_weight), w)

@@ -35,9 +35,13 @@ class HullParams:
     gravity_multiplier: Array = param(1.0, rule=">=0")
     scale_forces_with_mass: Array = param(True, kind="bool")
     buoyancy_force: Array = param(19.62, unit="N", rule=">=0")
+    # The default layout is the files' (SPEC §4 ``square8`` over half the default hull, at y 0,
+    # as wavejax.probes.preset("square8", (1, 2)) gives), so that HullParams() and a boat file
+    # without probe keys are the same boat.
     probe_position: Array = struct.field(
-        default=((-1.0, 0.0, -2.0), (1.0, 0.0, -2.0), (-1.0, 0.0, 2.0), (1.0, 0.0, 2.0)))
-    probe_weight: Array = struct.field(default=(0.25, 0.25, 0.25, 0.25))
+        default=((-1.0, 0.0, -2.0), (1.0, 0.0, -2.0), (-1.0, 0.0, 2.0), (1.0, 0.0, 2.0),
+                 (0.0, 0.0, 2.0), (0.0, 0.0, -2.0), (-1.0, 0.0, 0.0), (1.0, 0.0, 0.0)))
+    probe_weight: Array = struct.field(default=(0.125,) * 8)
 
     @property
     def num_probes(self) -> int:
