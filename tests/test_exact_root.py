@@ -202,11 +202,14 @@ def test_bad_exact_root_values_are_errors():
 def test_the_exact_kernel_lowers_for_cuda_from_any_machine(monkeypatch):
     """Lowered for CUDA on a CPU-only machine (Pallas' Triton lowering runs): one kernel; with
     gerstner_kernel.EXACT_ON_AUTO off, "auto" lowers none."""
+    from cuda_target import abstract_gpu
+
     monkeypatch.setattr(waves.jax, "default_backend", lambda: "gpu")
     lay = waves.effective_layers(waves.reference_profile())
     args = (lay, jnp.zeros((100, 2), jnp.float32), jnp.float32(1.0))
     for on, count in ((True, 1), (False, 0)):
         monkeypatch.setattr(gk, "EXACT_ON_AUTO", on)
         f = jax.jit(lambda ly, p, t: waves.sample(ly, p, t, _cfg(), 0.02))
-        text = f.trace(*args).lower(lowering_platforms=("cuda",)).as_text()
+        with abstract_gpu():  # jax 0.11 needs a target GPU to lower Triton for
+            text = f.trace(*args).lower(lowering_platforms=("cuda",)).as_text()
         assert text.count("__gpu$xla.gpu.triton") == count

@@ -185,16 +185,19 @@ def test_the_kernel_lowers_for_cuda_from_any_machine(monkeypatch):
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
     import run as bench_run
+    from cuda_target import abstract_gpu
 
     from wavejax import fleet
 
     monkeypatch.setattr(waves.jax, "default_backend", lambda: "gpu")
     lay = waves.effective_layers(waves.reference_profile())
     f = jax.jit(lambda ly, p, t: waves.sample(ly, p, t, waves.SamplingConfig(), 0.02))
-    text = f.trace(lay, jnp.zeros((100, 2), jnp.float32), jnp.float32(1.0)).lower(
-        lowering_platforms=("cuda",)).as_text()
+    args = (lay, jnp.zeros((100, 2), jnp.float32), jnp.float32(1.0))
+    with abstract_gpu():  # jax 0.11 needs a target GPU to lower Triton for
+        text = f.trace(*args).lower(lowering_platforms=("cuda",)).as_text()
     assert text.count("__gpu$xla.gpu.triton") == 1
     config, params, state, _ = bench_run.build_fleet("work_unit", 8, jnp.float32)
     g = jax.jit(lambda p, s: fleet.rollout(config, p, s, 2))
-    text = g.trace(params, state).lower(lowering_platforms=("cuda",)).as_text()
+    with abstract_gpu():
+        text = g.trace(params, state).lower(lowering_platforms=("cuda",)).as_text()
     assert text.count("__gpu$xla.gpu.triton") == 1
