@@ -26,8 +26,7 @@
 #                                # the work unit at 1e6 with the kernel, 1e7, then the kernels' tests
 #   bash bench/gpu_suite.sh 19   # the shortest of 18: the A/B, the kernels' tests, 1e6, LOD
 #   bash bench/gpu_suite.sh 20   # the target's card: the work unit at 1e6 with the kernel, the
-#                                # equal-accuracy A/B, the kernels' tests, LOD at 1e6 (and with
-#                                # fleet.GATHER_BACK, PACK_COMPACTION), 1e7, then
+#                                # equal-accuracy A/B, the kernels' tests, LOD at 1e6, 1e7, then
 #                                # the work unit at 1e6 without the kernel
 #   bash bench/gpu_suite.sh 21   # the shortest of 20: the work unit at 1e6, the A/B, the tests,
 #                                # LOD at 1e6
@@ -168,18 +167,14 @@ elif [ "$PART" = 19 ]; then
   group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
 elif [ "$PART" = 20 ] || [ "$PART" = 21 ]; then
   # The target's figure, the equal-accuracy A/B and the exact kernel's first tests on a card,
-  # LOD at 1e6; then (20 only) the compaction experiments (fleet.GATHER_BACK,
-  # fleet.PACK_COMPACTION), 1e7 and the work unit without the kernel.
+  # LOD at 1e6; then (20 only) 1e7 and the work unit without the kernel (session 17's part 20
+  # also timed two compaction experiments, since removed).
   group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
   group ab_exact $PY bench/ab_gpu_kernel.py --points 8388608 --rounds 1 --repeats 9 \
     --modes "fd(δ=0.005)/iter5" analytic/exact1 analytic/exact1x
   group kernel_tests $KTESTS
   group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
   if [ "$PART" = 20 ]; then
-    for flag in GATHER_BACK PACK_COMPACTION; do
-      group "lod_1e6_$flag" env "WAVEJAX_$flag=1" $RUN --variants lod --sizes 1000000 \
-        --gpu-kernel auto
-    done
     group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
     group wu_1e6_xla $RUN --variants work_unit --sizes 1000000 --gpu-kernel off
   fi

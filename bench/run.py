@@ -221,10 +221,6 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype, gpu_kernel: s
 
     from wavejax import fleet
 
-    # the compaction experiments' switches (fleet.PACK_COMPACTION, fleet.GATHER_BACK), from the
-    # environment so that the children of --isolate get them too; the row says which
-    fleet.PACK_COMPACTION = os.environ.get("WAVEJAX_PACK_COMPACTION", "0") == "1"
-    fleet.GATHER_BACK = os.environ.get("WAVEJAX_GATHER_BACK", "0") == "1"
     t0 = time.perf_counter()
     config, params, state, info = build_fleet(variant, n, dtype, gpu_kernel=gpu_kernel)
     jax.block_until_ready(state)
@@ -247,8 +243,7 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype, gpu_kernel: s
         "finite": finite, "gpu_kernel": config.sampling.gpu_kernel,
         "lod_overflow_max": int(np.max(np.asarray(outs["lod_overflow"]))),
         "collision_overflow_max": int(np.max(np.asarray(outs["collision_overflow"]))),
-        "lod_capacity": int(config.lod_capacity), "pack_compaction": fleet.PACK_COMPACTION,
-        "gather_back": fleet.GATHER_BACK,
+        "lod_capacity": int(config.lod_capacity),
         "lod_triangle_capacity": int(config.lod_triangle_capacity),
     }
     if config.lod:

@@ -92,7 +92,7 @@ def _with_lod(path, **lod):
     return config, params, state
 
 
-def test_compacted_lod_equals_masked_lod(small_scenario, monkeypatch):
+def test_compacted_lod_equals_masked_lod(small_scenario):
     """The compacted buffers (``lod.capacity``, ``lod.triangle_capacity``) change the cost, not
     the result: the same fleet with every tier present gives the masked run's states, and a
     buffer too small counts its overflow instead of failing."""
@@ -105,23 +105,6 @@ def test_compacted_lod_equals_masked_lod(small_scenario, monkeypatch):
         run = jax.jit(lambda p, s, c=config: fleet.rollout(
             c, p, s, steps, outputs=("lod_tier", "lod_overflow", "position")))
         runs[name] = jax.device_get(run(params, state))
-    # The buffers' leaves packed by dtype (fleet.PACK_COMPACTION), or written back by a gather
-    # (fleet.GATHER_BACK), move the same values; the program fuses otherwise: ulp-level
-    # differences that 60 steps of forces grow, as between the masked and the compacted runs.
-    config, params, state = _with_lod(small_scenario, distances=[20, 45], capacity=8,
-                                      triangle_capacity=8)
-    for flag in ("PACK_COMPACTION", "GATHER_BACK"):
-        with monkeypatch.context() as m:
-            m.setattr(fleet, flag, True)
-            other = jax.device_get(jax.jit(lambda p, s: fleet.rollout(
-                config, p, s, steps, outputs=("lod_tier", "lod_overflow", "position")))(
-                    params, state))
-        for a, b in zip(jax.tree_util.tree_leaves(runs["compact"]),
-                        jax.tree_util.tree_leaves(other), strict=True):
-            if np.issubdtype(np.asarray(a).dtype, np.floating):
-                np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=2e-4, atol=2e-4)
-            else:
-                np.testing.assert_array_equal(np.asarray(b), np.asarray(a))
     (fm, om), (fc, oc), (ft, ot) = runs["masked"], runs["compact"], runs["tiny"]
     tiers = np.asarray(om["lod_tier"])
     assert {0, 1, 2} <= set(np.unique(tiers).tolist())

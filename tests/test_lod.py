@@ -337,36 +337,3 @@ def test_compaction_takes_the_first_boats_of_the_mask(capacity):
     expect = np.zeros((n, 3), np.float32)
     expect[want] = np.asarray(x)[want] + 1.0
     np.testing.assert_array_equal(back, expect)
-
-
-
-@pytest.mark.parametrize("flag", ["PACK_COMPACTION", "GATHER_BACK"])
-def test_packed_compaction_moves_every_leaf(monkeypatch, flag):
-    """fleet.PACK_COMPACTION: a tree of mixed dtypes and trailing shapes goes through one
-    gather and one scatter per dtype; fleet.GATHER_BACK: the buffer is written back by a gather
-    and a select, no scatter. Each leaf lands where its own gather and scatter put it."""
-    rng = np.random.default_rng(3)
-    n, cap = 40, 9
-    mask = rng.uniform(size=n) < 0.5
-    tree = {"a": rng.normal(size=(n, 3)).astype(np.float32), "b": np.arange(n, dtype=np.int32),
-            "c": rng.normal(size=(n, 2, 2)).astype(np.float32), "d": mask.copy(),
-            "e": rng.normal(size=(n,)).astype(np.float32)}
-    tree = jax.tree_util.tree_map(jnp.asarray, tree)
-    plain_g, plain_s, _ = fleet._compaction(jnp.asarray(mask), cap)
-    want_buf = plain_g(tree)
-    new = jax.tree_util.tree_map(lambda x: ~x if x.dtype == bool else x + 1, want_buf)
-    want_back = plain_s(tree, new)
-    monkeypatch.setattr(fleet, flag, True)
-    g, s, _ = fleet._compaction(jnp.asarray(mask), cap)
-    buf, back = g(tree), s(tree, new)
-    for k in tree:
-        assert buf[k].shape == (cap,) + tree[k].shape[1:] and buf[k].dtype == tree[k].dtype
-        np.testing.assert_array_equal(np.asarray(buf[k]), np.asarray(want_buf[k]))
-        assert back[k].shape == tree[k].shape and back[k].dtype == tree[k].dtype
-        np.testing.assert_array_equal(np.asarray(back[k]), np.asarray(want_back[k]))
-    # the rows that moved really changed: the test compares something
-    assert not np.array_equal(np.asarray(back["a"]), np.asarray(tree["a"]))
-    # one scatter per dtype (float32, int32, bool), not one per leaf; none for a gather back
-    hlo = jax.jit(s).lower(tree, new).as_text()
-    scatters = hlo.count('"stablehlo.scatter"(') + hlo.count("= stablehlo.scatter ")
-    assert scatters == (3 if flag == "PACK_COMPACTION" else 0)

@@ -21,7 +21,6 @@ traced: new values never recompile. Per-boat BoatStats carry a leading axis of s
 from __future__ import annotations
 
 import functools
-import math
 from typing import Any
 
 import jax
@@ -224,57 +223,18 @@ def _compaction(mask: Array, capacity: int):
     sc = idx  # an empty slot holds n, out of range: its write is dropped by mode="drop"
 
     def gather(tree):
-        if PACK_COMPACTION:
-            return _by_dtype(lambda x: jnp.take(x, gi, axis=0), tree)
         return jax.tree_util.tree_map(lambda x: jnp.take(x, gi, axis=0), tree)
 
     def scatter(base, new):
-        if GATHER_BACK:
-            # each boat reads its slot: a gather and a select, which fuse into their readers
-            inv = jnp.where(member, slot, 0)
-
-            def back(b, x):
-                m = member.reshape(member.shape + (1,) * (b.ndim - 1))
-                return jnp.where(m, jnp.take(x, inv, axis=0).astype(b.dtype), b)
-
-            return jax.tree_util.tree_map(back, base, new)
-        if PACK_COMPACTION:
-            return _by_dtype(lambda b, x: b.at[sc].set(x, mode="drop"), base, new)
         return jax.tree_util.tree_map(lambda b, x: b.at[sc].set(x, mode="drop"), base, new)
 
     return gather, scatter, member
 
 
-# Pack a compaction's leaves of one dtype into one [rows, F] array, so that the gather and the
-# scatter are one operation per dtype rather than one per leaf (34 scatters in the LOD step): an
-# experiment for the GPU, where that step is launch-bound (bench/gpu_suite.sh part 20 A/Bs it).
-PACK_COMPACTION = False
-# Write a buffer back by a gather from the buffer and a select (each boat reads its slot), not a
-# scatter: the same values, and ops that fuse with what reads them (an experiment for the GPU).
-GATHER_BACK = False
-
-
-def _by_dtype(fn, *trees):
-    """``fn`` over the ``[rows, ...]`` leaves of ``trees`` (same structure, the first tree's
-    dtypes), one call per dtype on the leaves packed side by side as ``[rows, F]``; the result
-    has the first tree's structure, with each leaf's trailing shape and the rows ``fn`` gives."""
-    flat = [jax.tree_util.tree_flatten(t) for t in trees]
-    leaves = [f[0] for f in flat]
-    out = [None] * len(leaves[0])
-    groups: dict = {}
-    for i, x in enumerate(leaves[0]):
-        groups.setdefault(jnp.result_type(x), []).append(i)
-    for dt, idx in groups.items():
-        widths = [math.prod(leaves[0][i].shape[1:]) for i in idx]
-        packed = [jnp.concatenate([jnp.reshape(ls[i], (ls[i].shape[0], w)).astype(dt)
-                                   for i, w in zip(idx, widths, strict=True)], axis=1)
-                  for ls in leaves]
-        r = fn(*packed)
-        start = 0
-        for i, w in zip(idx, widths, strict=True):
-            out[i] = r[:, start:start + w].reshape((r.shape[0],) + leaves[0][i].shape[1:])
-            start += w
-    return jax.tree_util.tree_unflatten(flat[0][1], out)
+# Two other forms of the buffers were tried and removed in session 18, both slower on the CPU
+# and on an H100 (docs/benchmarks.md, sessions 16 and 17): the leaves of each dtype packed into
+# one [rows, F] array (one gather and one scatter per dtype, 0.63x), and the buffer written back
+# by a gather and a select instead of a scatter (0.85x).
 
 
 def _materialise(pred: Array, tree):
