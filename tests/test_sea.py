@@ -486,6 +486,32 @@ def test_custom_windows_and_interrupt_duration(x64):
         )
 
 
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+def test_an_empty_window_steps_on_the_step_that_reaches_it(x64, dtype):
+    """Empty windows at u = 0.5 of a 0.4 s crossfade (dt 0.02): the step is at the 10th step
+    after the request, as SPEC §10's u = k·dt/duration has it, although the running sum of ten
+    0.02 s steps is a hair under 0.2 s (audit, session 18: it stepped one step late)."""
+    ref = waves.reference_profile()
+    p = struct.to_arrays(_params(fade_out_start=0.5, fade_out_end=0.5, fade_in_start=0.5,
+                                 fade_in_end=0.5), dtype)
+    shp = shapes.empty_shapes()
+    s = sea.init_sea(struct.to_arrays(ref, dtype), p)
+    machine = RefTweener(np.asarray(ref.amplitude), fo=(0.5, 0.5), fi=(0.5, 0.5))
+    tgt = np.asarray([lay["amplitude"] for lay in MANUAL] + [0.0])
+    amp0 = []
+    for n in range(25):
+        c = sea.make_commands(request="manual", duration=0.4, manual=MANUAL, dtype=dtype) \
+            if n == 0 else sea.no_commands()
+        s = _STEP(p, s, c, jnp.zeros(3, dtype), shp, DT)
+        machine.step((tgt, 0.4) if n == 0 else None)
+        np.testing.assert_allclose(np.asarray(s.active.amplitude), machine.amp,
+                                   atol=TOL if dtype == jnp.float64 else 2e-6, err_msg=f"step {n}")
+        amp0.append(float(s.active.amplitude[0]))
+    # the step really is at the 10th step: layer 0 at its start before, at MIN_AMPLITUDE from it
+    assert amp0[9] == pytest.approx(float(ref.amplitude[0]), rel=1e-5)
+    assert amp0[10] == pytest.approx(MIN, rel=1e-5)
+
+
 def test_sea_step_jits_once_for_new_params_and_commands():
     ref = waves.reference_profile()
     step = _STEP

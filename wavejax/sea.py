@@ -491,12 +491,14 @@ def _fraction(progress: Array, duration: Array, dt: Array) -> tuple[Array, Array
     return jnp.where(done, 1.0, u), done
 
 
-def _window(u: Array, start: Array, end: Array) -> Array:
+def _window(u: Array, start: Array, end: Array, tol: Array = 0.0) -> Array:
     """The fraction of the window ``[start, end]`` that ``u`` has covered (a step at ``end`` when
-    the window is empty)."""
+    the window is empty, reached within ``tol`` of it: ``u`` is a running sum of steps, so the
+    step at which ``k·dt/duration`` equals ``end`` may add up to a hair under it; the tweener
+    passes :func:`_fraction`'s thousandth of a step)."""
     width = end - start
     s = jnp.clip(wm.safe_div(u - start, width, 0.0), 0.0, 1.0)
-    return jnp.where(width <= 0, jnp.where(u >= end, 1.0, 0.0), s)
+    return jnp.where(width <= 0, jnp.where(u + tol >= end, 1.0, 0.0), s)
 
 
 def _tweener_step(params: SeaParams, state: SeaState, cmd: SeaCommands, dt: Array) -> SeaState:
@@ -536,11 +538,12 @@ def _tweener_step(params: SeaParams, state: SeaState, cmd: SeaCommands, dt: Arra
     cf_start = jnp.where(start_cf, lo.amplitude, state.start_amplitude)
     cf_prog = jnp.where(start_cf, 0.0, state.progress + dt)
     u, cf_done = _fraction(cf_prog, cf_dur, dt)
+    tol = wm.safe_div(_DONE_TOLERANCE * dt, cf_dur, 0.0)  # a thousandth of a step, in u
     f_out = curves.evaluate(
-        params.fade_out_curve, _window(u, params.fade_out_start, params.fade_out_end)
+        params.fade_out_curve, _window(u, params.fade_out_start, params.fade_out_end, tol)
     )
     f_in = curves.evaluate(
-        params.fade_in_curve, _window(u, params.fade_in_start, params.fade_in_end)
+        params.fade_in_curve, _window(u, params.fade_in_start, params.fade_in_end, tol)
     )
     lo_cf_amp = wm.lerp(cf_start, min_amp, f_out)
     hi_cf_amp = wm.lerp(min_amp, cf_target.amplitude, f_in)
