@@ -211,3 +211,54 @@ def test_rollout_takes_specs_argument_order(small_scenario):
     assert np.all(np.isfinite(pa)) and np.any(pa[-1] != np.asarray(state.body.position))
     with pytest.raises(TypeError, match="step count must be an int"):
         fleet.rollout(config, params, state, 5.0)
+
+
+PROPS = """
+dt: 0.02
+steps: 40
+seed: 0
+sea: {{profile: {configs}/waves/reference.yaml, height_iterations: 4}}
+boat_types: {{npc: {configs}/boats/npc.yaml}}
+lod: {{reference: 0, distances: [100, 250], hysteresis: 10}}
+boats:
+  - {{type: npc, position: [0, 0, 0], yaw: 0, driver: input, velocity: [0, 0, 4.0],
+     inputs: {{throttle: [[0, 1.0]], turning: [[0, 0.3]]}},
+     overrides: {{props: [{{input: speed, mode: target_angle, max_angle: 40, angle_speed: 3}},
+                         {{input: horizontal_speed, mode: target_angle, max_angle: 40,
+                           angle_speed: 3}}]}}}}
+  - {{type: npc, position: [150, 0.3, 20], yaw: 30, driver: none, velocity: [1.0, 0.0, 2.0],
+     overrides: {{props: [{{input: speed, mode: target_angle, max_angle: 40, angle_speed: 3}},
+                         {{input: horizontal_speed, mode: target_angle, max_angle: 40,
+                           angle_speed: 3}}]}}}}
+"""
+
+
+def test_props_read_the_steps_resulting_speed(tmp_path, x64):
+    """BoatProp runs in LateUpdate, after all physics (the design document): a target-angle prop
+    on ``speed`` / ``horizontal_speed`` moves toward ``|v| / max_speed · max_angle`` with ``v``
+    the velocity the step ends with, for a full-physics boat (after the applier) and for a
+    cheap-tier one (its fallback velocity)."""
+    import math
+
+    p = tmp_path / "props.yaml"
+    p.write_text(PROPS.format(configs=CONFIGS))
+    config, params, state, _ = scenario.load(str(p), dtype=jnp.float64)
+    inputs = scenario.default_inputs(config, params, state)
+    # max_speed per boat kind ([1] here: both boats are one kind), as the fleet step takes it
+    vmax = np.broadcast_to(np.asarray(jax.vmap(fleet._max_speed)(params.stats)), (2,))
+    a, max_angle = 1.0 - math.exp(-3.0 * 0.02), math.radians(40.0)
+    step = jax.jit(fleet.step, static_argnums=0)
+    gap_before = 0.0
+    for _ in range(30):
+        new, _ = step(config, params, state, inputs)
+        used = (np.asarray(new.props.angle) - np.asarray(state.props.angle) * (1 - a)) / (
+            a * max_angle)  # [N, 2]: the speed inputs the props moved toward
+        v_new, v_old = np.asarray(new.body.velocity), np.asarray(state.body.velocity)
+        want = np.stack([np.linalg.norm(v_new, axis=-1),
+                         np.linalg.norm(v_new[:, [0, 2]], axis=-1)], -1) / vmax[:, None]
+        np.testing.assert_allclose(used, want, atol=1e-9)
+        gap_before = max(gap_before, float(np.max(np.abs(
+            used[0, 0] - np.linalg.norm(v_old[0]) / vmax[0]))))
+        state = new
+    assert np.asarray(state.tier).tolist() == [0, 1]
+    assert gap_before > 1e-4  # the test tells the step's result from the velocity before it

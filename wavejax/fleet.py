@@ -539,8 +539,10 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
 
     with jax.named_scope("props"):
         ms = jax.vmap(_max_speed, in_axes=(s_axis,))(stats) if s_axis == 0 else _max_speed(stats)
-        v_h = wm.safe_norm(wm.flatten_y(result_out.velocity))
-        v_all = wm.safe_norm(result_out.velocity)
+        # BoatProp runs in LateUpdate, "after all physics": the speeds are the step's result
+        # (after the applier and collisions; a cheap-tier boat's fallback velocity).
+        v_h = wm.safe_norm(wm.flatten_y(body_out.velocity))
+        v_all = wm.safe_norm(body_out.velocity)
         prop_state = jax.vmap(props.prop_step, in_axes=(s_axis, 0, 0, 0, 0, 0, None))(
             stats.props, state.props, dyn.throttle, dyn.turning, wm.safe_div(v_all, ms),
             wm.safe_div(v_h, ms), dt)
