@@ -296,3 +296,24 @@ def test_chase_refresh_interval_must_be_one_for_the_fleet(tmp_path, monkeypatch)
     d["boats"][0]["overrides"] = {"chase_refresh_interval": 2.5}
     _, params, _, _ = scenario.load_data(d, str(tmp_path / "scn.yaml"))
     assert np.all(np.asarray(params.stats.npc.chase_refresh_interval) == 2.5)
+
+
+def test_a_boat_that_fails_adds_no_index_faults(tmp_path):
+    """An entry whose boat does not load is missing from the fleet's count: its own fault is
+    listed, and the index keys (player, chase_target, lod.reference) are not checked against
+    the short count (audit, session 18: "player: must be a boat index < 1, got 1")."""
+    d = _data(player=1, lod={"reference": 1, "distances": [50, 100]})
+    d["boats"][1].update(overrides={"mass": -1})
+    d["boats"][0].update(chase_target=1)
+    faults = _faults(d, tmp_path)
+    keys = [k for _, k, _ in faults]
+    assert keys == ["mass"], faults
+    assert faults[0][0].endswith("(boats[1].overrides on " + os.path.join(
+        CONFIGS, "boats", "npc.yaml") + ")"), faults
+    assert faults[0][2].startswith("must be > 0"), faults
+
+
+def test_a_track_time_past_the_int32_step_counter_is_a_fault(tmp_path):
+    d = _boat0(driver="input", inputs={"throttle": [[0, 0.5], [1e9, 1.0]]})
+    rule = _rule_of(_faults(d, tmp_path), "boats[0].inputs.throttle[1][0]")
+    assert rule.startswith("must be < 4.29497e+07 s (2147483646 steps of dt = 0.02 s"), rule

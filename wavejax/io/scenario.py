@@ -210,9 +210,18 @@ def _track(faults, key, raw, dt):
         if t < last_t:
             faults.add(f"{key}[{i}]", "times must be non-decreasing")
         last_t = t
-        steps.append(int(math.ceil(float(t) / dt - 1e-9)))
+        step = int(math.ceil(float(t) / dt - 1e-9))
+        if step >= _TRACK_STEP_LIMIT:  # the step counter and the track steps are int32
+            faults.add(f"{key}[{i}][0]", f"must be < {_TRACK_STEP_LIMIT * dt:g} s "
+                       f"({_TRACK_STEP_LIMIT} steps of dt = {dt:g} s: steps are int32), got {t:g}")
+            continue
+        steps.append(step)
         vals.append(float(v))
     return steps, vals
+
+
+# A track key's step must fit int32 below the padding value (int32 max, "never").
+_TRACK_STEP_LIMIT = int(np.iinfo(np.int32).max) - 1
 
 
 def _kind_key(b: dict) -> tuple:
@@ -551,6 +560,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     tracks = []
     entry_kind: dict[int, int] = {}   # entry -> its kind, for the fleet-wide rules below
     entry_chase: dict[int, int] = {}  # entry -> its chase_target, checked once per entry
+    dropped = False  # an entry whose boat type failed to load
     for i, b, count, driver in entries:
         k = f"boats[{i}]"
         ov = b.get("overrides", {}) or {}  # a map: checked with the entries above
@@ -578,6 +588,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             st = boats.stats_from_dict(tdata, tf)
             faults.extend(tf)
             if st is None:
+                dropped = True  # this entry's boats are missing from the fleet's count
                 continue
             kinds[key] = len(kind_stats)
             kind_stats.append(st)
@@ -629,6 +640,10 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         if ct is not None:
             entry_chase[i] = ct
     n = len(pos)
+    if dropped:
+        # An entry whose boat type failed is missing from n: checking indices against that n
+        # would add faults that are not the file's (fix the boat first; its fault is listed).
+        faults.raise_if_any()
     # Once per entry, not once per boat its count expands to.
     for i, ct in entry_chase.items():
         if ct >= n:
