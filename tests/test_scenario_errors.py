@@ -317,3 +317,15 @@ def test_a_track_time_past_the_int32_step_counter_is_a_fault(tmp_path):
     d = _boat0(driver="input", inputs={"throttle": [[0, 0.5], [1e9, 1.0]]})
     rule = _rule_of(_faults(d, tmp_path), "boats[0].inputs.throttle[1][0]")
     assert rule.startswith("must be < 4.29497e+07 s (2147483646 steps of dt = 0.02 s"), rule
+
+
+def test_a_boat_cannot_chase_itself(tmp_path):
+    """chase_target naming one of the entry's own boats is refused (distance 0: it would chase
+    at once and never escape); another entry's boat loads."""
+    rule = _rule_of(_faults(_boat0(chase_target=0), tmp_path), "boats[0].chase_target")
+    assert rule == ("must be another entry's boat (a boat cannot chase itself; this entry is "
+                    "boat 0), got 0"), rule
+    d = _data()
+    d["boats"][1].update(count=3, chase_target=2)  # boats 1-3
+    rule = _rule_of(_faults(d, tmp_path), "boats[1].chase_target")
+    assert "this entry is boats 1-3), got 2" in rule, rule
