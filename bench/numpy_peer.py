@@ -660,7 +660,7 @@ def _push_pipeline(p: Params, s: State, raw_f, raw_t, hdg):
     # c. strength × the first matching angle band
     mult = np.full(n_b, p.fallback_mult, d)
     if p.angle_enabled:
-        dot = np.sum(hdg * _normalize(cl_f), axis=-1)
+        dot = np.clip(np.sum(hdg * _normalize(cl_f), axis=-1), -1.0, 1.0)  # as wavejax
         done = np.zeros(n_b, bool)
         for lo, hi, m in zip(p.band_min, p.band_max, p.band_mult, strict=True):
             hit = ~done & (lo <= dot) & (dot <= hi)

@@ -985,6 +985,27 @@ def test_first_matching_angle_band_wins(x64):
     assert mult(fp3, np.array([0, 0, -2.0])) == pytest.approx(2.0)
 
 
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+def test_a_push_along_the_heading_is_in_a_band_with_edge_one(x64, dtype):
+    """A push exactly along ±heading has dot ±1: it is in [a, 1] and [−1, b] (inclusive, SPEC
+    §5.4c), although normalising it can give 1 + an ulp (audit, session 18: 31 % of random
+    yaws in float64, 25 % in float32 got the fallback)."""
+    bands = F.angle_bands([(0.5, 1.0, 2.0), (-1.0, -0.5, 3.0)])
+    fp = struct.to_arrays(_pipe_params(wave_push_angle_enabled=True,
+                                       wave_push_angle_fallback_multiplier=0.25, **bands), dtype)
+    run = jax.jit(jax.vmap(lambda push, hdg: _pipeline(fp, F.init_force_state(2), push,
+                                                      jnp.zeros(3, dtype), hdg, DT)[0]))
+    yaw = np.random.default_rng(5).uniform(-np.pi, np.pi, 400)
+    hdg = np.stack([np.sin(yaw), np.zeros_like(yaw), np.cos(yaw)], -1)
+    for sign, want in ((1.0, 2.0), (-1.0, 3.0)):
+        push = sign * 5.0 * hdg
+        out = np.asarray(run(jnp.asarray(push, dtype), jnp.asarray(hdg, dtype)))
+        ratio = np.linalg.norm(out, axis=-1) / 5.0
+        np.testing.assert_allclose(ratio, want, rtol=1e-5)
+        # the push keeps its direction
+        np.testing.assert_allclose(out, want * push, rtol=1e-5, atol=1e-5)
+
+
 def test_damping_follows_the_exponential(x64):
     k = 3.0
     fp = _pipe_params(wave_push_damping_speed=k)

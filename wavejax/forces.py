@@ -478,7 +478,9 @@ def wave_push_pipeline(
     cl_f = jnp.where(valid, sm_f, below_f)
     cl_t = jnp.where(valid, sm_t, below_t)
     # c. strength × the first matching angle band
-    d = wm.dot(heading, wm.safe_normalize(cl_f))
+    # clipped: a push along ±heading normalises to a dot of 1 ± an ulp, which would miss a
+    # band whose edge is ±1 (the natural "ahead" / "astern" bands; SPEC's test is inclusive)
+    d = jnp.clip(wm.dot(heading, wm.safe_normalize(cl_f)), -1.0, 1.0)
     nb = fp.wave_push_angle_dot_min.shape[-1]
     inband = (
         (jnp.arange(nb) < fp.wave_push_angle_count)
