@@ -262,3 +262,15 @@ def test_props_read_the_steps_resulting_speed(tmp_path, x64):
         state = new
     assert np.asarray(state.tier).tolist() == [0, 1]
     assert gap_before > 1e-4  # the test tells the step's result from the velocity before it
+
+
+def test_init_state_refuses_a_ring_shorter_than_the_smoothing(small_scenario):
+    """A ring buffer shorter than a boat's wave_push_smoothing_frames would average fewer frames
+    than asked (audit, session 18): fleet.init_state refuses it, naming the rule."""
+    from wavejax import forces
+
+    config, params, state, info = scenario.load(small_scenario)
+    need = forces.ring_size_for(params.stats.forces)
+    assert need >= 2
+    with pytest.raises(ValueError, match=r"ring_size >= every boat's wave_push_smoothing_frames"):
+        fleet.init_state(config, params, state.body, state.sea.reference, ring_size=need - 1)

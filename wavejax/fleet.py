@@ -671,6 +671,16 @@ def init_state(config: FleetConfig, params: FleetParams, bodies: BodyState, refe
     """
     n = bodies.position.shape[0]
     fdt = bodies.position.dtype
+    frames = params.stats.forces.wave_push_smoothing_frames
+    if not isinstance(frames, jax.core.Tracer):
+        # A ring shorter than a boat's smoothing window would average fewer frames than asked
+        # (the loader sizes it; params built in code are checked here).
+        need = forces.ring_size_for(params.stats.forces)
+        if need > int(ring_size):
+            raise ValueError(
+                f"fleet.init_state: wave_push_smoothing_frames reaches {need} but ring_size is "
+                f"{int(ring_size)} (rule: ring_size >= every boat's wave_push_smoothing_frames; "
+                "pass ring_size=forces.ring_size_for(params.stats.forces))")
     stats, s_axis = _boat_axis(params.stats, n)
     sea_state = sea.init_sea(reference, params.sea)
     fs0 = forces.init_force_state(ring_size, fdt)
