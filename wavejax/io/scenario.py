@@ -560,8 +560,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     tracks = []
     entry_kind: dict[int, int] = {}   # entry -> its kind, for the fleet-wide rules below
     entry_chase: dict[int, int] = {}  # entry -> its chase_target, checked once per entry
-    entry_first: dict[int, int] = {}  # entry -> the fleet index of its first boat
-    entry_count: dict[int, int] = {}  # entry -> its number of boats
+    entry_span: dict[int, range] = {}  # entry -> the fleet indices of its boats
     dropped = False  # an entry whose boat type failed to load
     for i, b, count, driver in entries:
         k = f"boats[{i}]"
@@ -632,7 +631,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             rot.append(q0 or [1, 0, 0, 0])
             vel.append(v0 or [0, 0, 0])
             avel.append(w0 or [0, 0, 0])
-        entry_first[i], entry_count[i] = len(type_idx), count  # its boats: first + 0..count-1
+        entry_span[i] = range(len(type_idx), len(type_idx) + count)
         for _ in range(count):
             type_idx.append(ti)
             drv.append(fleet.DRIVER_NAMES.index(driver))
@@ -649,15 +648,15 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         faults.raise_if_any()
     # Once per entry, not once per boat its count expands to.
     for i, ct in entry_chase.items():
-        first, count = entry_first[i], entry_count[i]
+        own = entry_span[i]
         if ct >= n:
             faults.add(f"boats[{i}].chase_target", f"must be a boat index < {n} (the fleet has "
                                                    f"{n} boats), got {ct}")
-        elif first <= ct < first + count:
+        elif ct in own:
             # The target would be the boat itself: distance 0, chase at once, never escaped.
-            own = f"boat {first}" if count == 1 else f"boats {first}-{first + count - 1}"
+            span = f"boat {own[0]}" if len(own) == 1 else f"boats {own[0]}-{own[-1]}"
             faults.add(f"boats[{i}].chase_target", f"must be another entry's boat (a boat "
-                                                   f"cannot chase itself; this entry is {own}), "
+                                                   f"cannot chase itself; this entry is {span}), "
                                                    f"got {ct}")
     # The fleet step refreshes the chase fields with one interval for the whole fleet (the first
     # boat's), so a boat's own chase_refresh_interval would be ignored: refuse a fleet that mixes
