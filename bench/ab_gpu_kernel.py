@@ -53,6 +53,8 @@ def main(argv=None) -> list[dict]:
     ap = ab_parser(__doc__)
     ap.add_argument("--blocks", nargs="*", default=[], help="more kernel shapes, e.g. 512x4")
     ap.add_argument("--shared", action="store_true", help="also the shared-phases form")
+    ap.add_argument("--no-off", action="store_true",
+                    help="time the kernels only (not XLA's form of each mode)")
     ap.add_argument("--modes", nargs="*", default=list(MODES), choices=list(MODES),
                     help="the modes to time (default all)")
     a = ap.parse_args(argv)
@@ -65,7 +67,7 @@ def main(argv=None) -> list[dict]:
     # the float64 NumPy surface at the points and time as float32 represents them
     check = min(CHECK, a.points)
     ref = exact_surface(lay, np.asarray(xz, float)[:check], np.full(check, float(t)))
-    forms = [(name, kw, "off", False) for name, kw in modes.items()]
+    forms = [] if a.no_off else [(name, kw, "off", False) for name, kw in modes.items()]
     for shared in (False, True) if a.shared else (False,):
         # the kernels: the finite differences' (both phase forms), the extrapolated exact root's
         forms += [(name, kw, "auto", shared) for name, kw in modes.items()
@@ -77,6 +79,7 @@ def main(argv=None) -> list[dict]:
         for name, kw, kernel, shared in forms:
             for block, warps in (shapes if kernel == "auto" else [(0, 0)]):
                 gk.BLOCK, gk.NUM_WARPS = (block, warps) if block else (shapes[0])
+                gk.EXACT_BLOCK, gk.EXACT_NUM_WARPS = gk.BLOCK, gk.NUM_WARPS
                 gk.SHARE_PHASES = shared
                 gk.EXACT_ON_AUTO = True  # "auto" times the exact kernel too
                 cfg = waves.SamplingConfig(**kw, gpu_kernel=kernel)
@@ -97,7 +100,7 @@ def main(argv=None) -> list[dict]:
                       f"{en:.3f} deg", flush=True)
                 if not a.no_record:
                     harness.record(f"gpu_kernel_{dev.platform}", row)
-    gk.BLOCK, gk.NUM_WARPS = shapes[0]
+    gk.BLOCK, gk.NUM_WARPS = gk.EXACT_BLOCK, gk.EXACT_NUM_WARPS = shapes[0]
     gk.SHARE_PHASES = False
     print(f"\n{dev.device_kind}, {a.points} points, best of {a.rounds} x {a.repeats}:")
     ex = best.get(("analytic/exact1", "off"), np.nan)

@@ -211,6 +211,25 @@ def auto_steps(n: int) -> int:
     return int(min(100, max(2, 2_000_000 // max(n, 1))))
 
 
+def set_kernel_block(shape: str) -> None:
+    """Both GPU kernels' points and warps a program from ``"BLOCKxWARPS"`` (an A/B knob)."""
+    from wavejax import gerstner_kernel as gk
+
+    try:
+        block, warps = (int(v) for v in shape.split("x"))
+    except ValueError:
+        raise SystemExit(f"--kernel-block: {shape!r} is not BLOCKxWARPS (e.g. 128x4)") from None
+    if block < 1 or block & (block - 1) or warps < 1 or warps & (warps - 1):
+        raise SystemExit(f"--kernel-block: {shape!r}: both numbers must be powers of two")
+    gk.BLOCK, gk.NUM_WARPS = gk.EXACT_BLOCK, gk.EXACT_NUM_WARPS = block, warps
+
+
+def kernel_block() -> str:
+    from wavejax import gerstner_kernel as gk
+
+    return f"fd {gk.BLOCK}x{gk.NUM_WARPS}, exact {gk.EXACT_BLOCK}x{gk.EXACT_NUM_WARPS}"
+
+
 def measure(variant: str, n: int, steps: int, repeats: int, dtype, gpu_kernel: str = "") -> dict:
     """Build, compile and time one (variant, N); returns the JSON row. ``gpu_kernel`` replaces
     the work unit's ``sea.gpu_kernel`` (``waves.SamplingConfig.gpu_kernel``) where given."""
@@ -241,6 +260,7 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype, gpu_kernel: s
         "boat_steps_per_cpu_s": n * steps / timing["cpu_s_per_call"],
         "compile_s": compile_s, "compile_cpu_s": compile_cpu_s, "build_s": build_s,
         "finite": finite, "gpu_kernel": config.sampling.gpu_kernel,
+        "kernel_block": kernel_block(),
         "lod_overflow_max": int(np.max(np.asarray(outs["lod_overflow"]))),
         "collision_overflow_max": int(np.max(np.asarray(outs["collision_overflow"]))),
         "lod_capacity": int(config.lod_capacity),
@@ -652,6 +672,9 @@ def main(argv=None) -> int:
     ap.add_argument("--gpu-kernel", choices=("auto", "off"), default="",
                     help="the finite-difference sampler's GPU kernel (waves.SamplingConfig."
                          "gpu_kernel); default: the work unit's (auto)")
+    ap.add_argument("--kernel-block", default="",
+                    help="the GPU kernels' points and warps a program, e.g. 128x4 (both "
+                         "kernels; default: wavejax.gerstner_kernel's)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
@@ -673,6 +696,8 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
 
     dtype = jnp.float64 if args.dtype == "float64" else jnp.float32
+    if args.kernel_block:
+        set_kernel_block(args.kernel_block)
     platform = jax.devices()[0].platform
     device = ("gpu" if platform in ("gpu", "cuda", "rocm") else platform) + args.tag
     gpu = platform != "cpu"
@@ -755,6 +780,8 @@ def measure_in_child(args, variant: str, n: int, steps: int) -> dict:
         cmd += ["--device", args.device]
     if args.gpu_kernel:
         cmd += ["--gpu-kernel", args.gpu_kernel]
+    if args.kernel_block:
+        cmd += ["--kernel-block", args.kernel_block]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     for line in proc.stdout.splitlines():
         if line.startswith(CHILD_TAG):

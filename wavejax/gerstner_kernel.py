@@ -36,8 +36,13 @@ import jax.numpy as jnp
 Array = jax.Array
 
 NUM_LAYERS = 8
-BLOCK = 256  # points per program
+# A program's points and warps: the finite-difference kernel's (BLOCK, NUM_WARPS) and the exact
+# kernel's (EXACT_BLOCK, EXACT_NUM_WARPS), read when a program is traced (bench/ab_gpu_kernel.py
+# --blocks and bench/run.py --kernel-block set them for A/Bs).
+BLOCK = 256
 NUM_WARPS = 4
+EXACT_BLOCK = 256
+EXACT_NUM_WARPS = 4
 # The phases' form (an A/B knob for bench/ab_gpu_kernel.py, read when a program is traced):
 # False, each of the four queries splits its own point into a tile and computes its own 8 tile
 # phases; True, the three neighbours reuse the first query's tile and phases (the offsets δ are
@@ -360,27 +365,28 @@ def _kernel(c_ref, px_ref, pz_ref, *refs, values, approx, has_mw):
         o[...] = v
 
 
-def _launch(body, pack_shape, packed, px, pz, mw, interpret):
-    """``body`` over blocks of :data:`BLOCK` points (padded), four ``[M]`` outputs."""
+def _launch(body, pack_shape, packed, px, pz, mw, interpret, block, warps):
+    """``body`` over blocks of ``block`` points (padded) with ``warps`` warps a program, four
+    ``[M]`` outputs."""
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import triton as plgpu
 
     m = px.shape[0]
     if m == 0:  # an empty buffer (a LOD tier's, say): no grid to launch
         return tuple(jnp.zeros((0,), px.dtype) for _ in range(4))
-    pad = (-m) % BLOCK
+    pad = (-m) % block
     args = [px, pz] + ([mw] if mw is not None else [])
     if pad:
         args = [jnp.pad(a, (0, pad)) for a in args]
     mp = m + pad
-    spec = pl.BlockSpec((BLOCK,), lambda i: (i,))
+    spec = pl.BlockSpec((block,), lambda i: (i,))
     out = pl.pallas_call(
         body,
         out_shape=[jax.ShapeDtypeStruct((mp,), px.dtype)] * 4,
-        grid=(mp // BLOCK,),
+        grid=(mp // block,),
         in_specs=[pl.BlockSpec(pack_shape, lambda i: (0, 0))] + [spec] * len(args),
         out_specs=[spec] * 4,
-        compiler_params=plgpu.CompilerParams(num_warps=NUM_WARPS, num_stages=1),
+        compiler_params=plgpu.CompilerParams(num_warps=warps, num_stages=1),
         interpret=interpret,
     )(packed, *args)
     return tuple(o[:m] for o in out) if pad else tuple(out)
@@ -394,7 +400,7 @@ def kernel_heights(packed: Array, px: Array, pz: Array, mw: Array | None, *, ite
     values = functools.partial(heights, iterations=iterations, tile=tile, shared=shared)
     return _launch(functools.partial(_kernel, values=values, approx=approx,
                                      has_mw=mw is not None),
-                   PACK_SHAPE, packed, px, pz, mw, interpret)
+                   PACK_SHAPE, packed, px, pz, mw, interpret, BLOCK, NUM_WARPS)
 
 
 def kernel_exact(packed: Array, px: Array, pz: Array, mw: Array | None, *, steps: int,
@@ -404,4 +410,5 @@ def kernel_exact(packed: Array, px: Array, pz: Array, mw: Array | None, *, steps
     values = functools.partial(exact_values, steps=steps, tile=tile)
     return _launch(functools.partial(_kernel, values=values, approx=approx,
                                      has_mw=mw is not None),
-                   EXACT_PACK_SHAPE, packed, px, pz, mw, interpret)
+                   EXACT_PACK_SHAPE, packed, px, pz, mw, interpret, EXACT_BLOCK,
+                   EXACT_NUM_WARPS)
