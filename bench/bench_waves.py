@@ -33,7 +33,11 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--no-record", action="store_true")
     a = ap.parse_args(argv)
 
-    layers = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else x, waves.effective_layers(waves.reference_profile()))
+    def f32(x):
+        return jnp.asarray(x, jnp.float32) if jnp.issubdtype(jnp.asarray(x).dtype,
+                                                             jnp.floating) else x
+
+    layers = jax.tree_util.tree_map(f32, waves.effective_layers(waves.reference_profile()))
     modes = [(f"iterate {i}", waves.SamplingConfig(height_iterations=i)) for i in a.iterations]
     if not a.no_exact:
         modes.append(("exact", waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT)))

@@ -5,8 +5,8 @@
 Points uniform in discs of the given radii (m) about the origin, times in [0, 100] s, the
 reference layers with a drifting offset (as ``tests/test_waves.py``'s far-field test); jitted
 ``waves.height`` in float32 against the same float32 numbers (points, times and layers) sampled
-in float64 (``jax.enable_x64``), for 0 and 4 fixed-point rounds. Prints the max and the 99.9th percentile of
-|h32 − h64| (m); rows go to ``bench/results/far_field.jsonl``.
+in float64 (``jax.enable_x64``), for 0 and 4 fixed-point rounds. Prints the max and the 99.9th
+percentile of |h32 − h64| (m); rows go to ``bench/results/far_field.jsonl``.
 """
 
 from __future__ import annotations

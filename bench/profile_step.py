@@ -190,7 +190,8 @@ def stage_functions(config, params, state, inputs):
                 st.lod, lod.align_mode(tier), st_align, pos, yaw, lay, tt,
                 triangle_points(st.hull), config.sampling, dt)
 
-        add("cheap_tiers (all boats, masked)", cheap_fn, body, state.align, steer, state.tier, layers, t)
+        add("cheap_tiers (all boats, masked)", cheap_fn, body, state.align, steer, state.tier,
+            layers, t)
 
     def props_fn(pr, ps, ds, res):
         st = squeeze(pr.stats)

@@ -164,7 +164,7 @@ def test_gradients_finite_at_stepped_and_zero_length_keys(x64):
     assert g[0, 1] == 1.0
 
 
-# ----------------------------------------------------------------------------- YAML forms and helpers
+# ------------------------------------------------------------------------- YAML forms and helpers
 
 
 def test_yaml_number_is_constant(x64):

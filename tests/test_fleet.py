@@ -74,7 +74,7 @@ def test_mixed_fleet_step_traced_once(small_scenario):
     assert traces["n"] == 1
     # The carry keeps its tree, shapes and dtypes from step to step.
     assert jax.tree_util.tree_structure(s1) == jax.tree_util.tree_structure(state)
-    for a, b in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(state)):
+    for a, b in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(state), strict=True):
         assert a.shape == b.shape and a.dtype == b.dtype
     assert int(s3.step) == 3
     assert np.all(np.isfinite(np.asarray(out3["position"])))

@@ -67,9 +67,8 @@ def test_quaternions_against_numpy(x64, rng):
     np.testing.assert_allclose(wm.quat_from_rotvec(jnp.zeros(3)), [1, 0, 0, 0])
     r = jnp.asarray([0.3, -0.2, 0.5])
     th = float(np.linalg.norm(r))
-    np.testing.assert_allclose(wm.quat_from_rotvec(r),
-                               np.concatenate([[np.cos(th / 2)], np.sin(th / 2) * np.asarray(r) / th]),
-                               atol=1e-12)
+    want = np.concatenate([[np.cos(th / 2)], np.sin(th / 2) * np.asarray(r) / th])
+    np.testing.assert_allclose(wm.quat_from_rotvec(r), want, atol=1e-12)
     assert np.all(np.isfinite(jax.jacfwd(wm.quat_from_rotvec)(jnp.zeros(3))))
     # heading of a vertical boat falls back to +Z.
     up = wm.quat_from_axis_angle(jnp.asarray([1.0, 0, 0]), -np.pi / 2)

@@ -104,9 +104,10 @@ def test_one_enum_rule_for_the_scenario_the_profile_and_the_boat_files(tmp_path)
     """``read_enum`` is the boat files' rule: ``true`` and ``1.0`` are refused everywhere, names
     and whole-number codes are read."""
     for raw in (True, 1.0):
-        for read in (lambda f: cfgio.read_enum(("iterate", "exact"), raw, "k", f),
-                     lambda f: cfgio.read_value({"kind": "enum", "unit": "", "rule": "",
-                                                 "enum": ("off", "center_of_mass")}, raw, "k", f)):
+        for read in (lambda f, raw=raw: cfgio.read_enum(("iterate", "exact"), raw, "k", f),
+                     lambda f, raw=raw: cfgio.read_value(
+                         {"kind": "enum", "unit": "", "rule": "",
+                          "enum": ("off", "center_of_mass")}, raw, "k", f)):
             f = cfgio.Faults("x.yaml")
             assert read(f) is None and f.items and "not true/false or a float" in f.items[0][2]
     f = cfgio.Faults("x.yaml")

@@ -222,7 +222,8 @@ def test_reference_yaml_is_the_reference_profile():
     from wavejax.io import config
 
     loaded = config.load_profile(path)
-    for a, b in zip(jax.tree.leaves(loaded), jax.tree.leaves(waves.reference_profile())):
+    for a, b in zip(jax.tree.leaves(loaded), jax.tree.leaves(waves.reference_profile()),
+                    strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
@@ -345,7 +346,8 @@ def test_far_field_float32_matches_float64_to_1e_4(rng):
     for iters in (0, 4):
         cfg = waves.SamplingConfig(height_iterations=iters)
         if iters == 4:  # what the fleet runs: jitted
-            h32 = np.asarray(jax.jit(lambda lay, x, t: waves.height(lay, x, t, cfg))(lay, xz, t))
+            h32 = np.asarray(jax.jit(lambda lay, x, t, cfg=cfg: waves.height(lay, x, t, cfg))(
+                lay, xz, t))
         else:
             h32 = np.asarray(waves.height(lay, xz, t, cfg))
         h64 = np_iterate(L, xz.astype(float), t.astype(float), iters)[1]
@@ -479,7 +481,7 @@ def test_one_fusion_is_the_identity_and_one_cpu_fusion(rng):
     assert len(re.findall(four, txt)) == 2, "the root pass is not one fusion"
 
 
-# ----------------------------------------------------------------------------- accuracy of the modes
+# ---------------------------------------------------------------------------- accuracy of the modes
 
 
 def test_iteration_error_table(x64, rng, capsys):
@@ -498,7 +500,7 @@ def test_iteration_error_table(x64, rng, capsys):
         for n, mx, p99, mean in rows:
             print(f"  {n:6d}   {mx:11.2e}   {p99:11.2e}   {mean:12.2e}")
     mx = [r[1] for r in rows]
-    assert all(a > b for a, b in zip(mx, mx[1:]))  # every round helps
+    assert all(a > b for a, b in zip(mx, mx[1:], strict=False))  # every round helps
     # The default (4 rounds): 2.4 mm at worst on the reference sea, 1.4 mm at p99 (measured).
     assert rows[4][1] < 5e-3 and rows[4][2] < 2e-3
     assert rows[0][1] > 0.3  # the naive Y(xz) most game code uses is off by tens of cm
@@ -518,7 +520,7 @@ def test_analytic_normals_and_velocities_agree_with_fd(x64, rng):
         verrs.append(np.max(np.abs(np.asarray(fd.vertical_velocity - s.vertical_velocity))[ok]))
     # Forward differences: first order in δ and dt.
     for e in (errs, verrs):
-        assert all(a > 5 * b for a, b in zip(e, e[1:])), e
+        assert all(a > 5 * b for a, b in zip(e, e[1:], strict=False)), e
     assert errs[-1] < 1e-3 and verrs[-1] < 1e-3
     # In the iterate mode the analytic quantities follow the iteration: they approach the
     # exact ones as the rounds add up.
@@ -675,14 +677,14 @@ def test_height_gradients_every_parameter(x64, height_mode):
              "position_offset", "offset_velocity"]
 
     def f(*vals):
-        p = prof.replace(**dict(zip(names, vals)))
+        p = prof.replace(**dict(zip(names, vals, strict=True)))
         return jnp.sum(jnp.sin(waves.height(waves.effective_layers(p), xz, t, cfg)))
 
     args = [getattr(prof, n) for n in names]
     grads = jax.grad(f, argnums=tuple(range(len(names))))(*args)
     rng = np.random.default_rng(7)
     h = 1e-6
-    for i, (name, a, g) in enumerate(zip(names, args, grads)):
+    for i, (name, a, g) in enumerate(zip(names, args, grads, strict=True)):
         assert np.all(np.isfinite(np.asarray(g))), name  # the disabled padding layer too
         v = rng.normal(size=np.shape(a))
         up, dn = list(args), list(args)

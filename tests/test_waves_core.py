@@ -73,7 +73,7 @@ def test_height_matches_numpy_reference_every_iteration_count(x64, rng):
     off = np.array([3.0, -2.0]) + np.array([0.5, 0.25]) * t
     for iters in (0, 1, 3, 6):
         cfg = waves.SamplingConfig(height_iterations=iters)
-        h = np.asarray(jax.jit(lambda x: waves.height(lay, x, t, cfg))(jnp.asarray(xz)))
+        h = np.asarray(jax.jit(lambda x, cfg=cfg: waves.height(lay, x, t, cfg))(jnp.asarray(xz)))
         np.testing.assert_allclose(h, _np_height(L, xz, t, iters, off), atol=1e-9)
 
 
@@ -220,7 +220,7 @@ def test_height_gradients_finite_and_match_fd(x64):
     xz = jnp.asarray([[3.0, 7.0], [-20.0, 11.0]])
     for cfg in (waves.SamplingConfig(height_iterations=4),
                 waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT)):
-        def f(a, wl, q, th):
+        def f(a, wl, q, th, cfg=cfg):
             p = prof.replace(amplitude=a, wavelength=wl, steepness=q, direction=th)
             return jnp.sum(waves.height(waves.effective_layers(p), xz, 1.3, cfg))
 

@@ -1,3 +1,5 @@
-from wavejax.cli import main
 import sys
+
+from wavejax.cli import main
+
 sys.exit(main())

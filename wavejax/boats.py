@@ -24,8 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wavejax import curves, drivers, dynamics, filters, forces, hull, lod, probes, props, struct
 from wavejax import applier as applier_mod
+from wavejax import curves, drivers, dynamics, filters, forces, hull, lod, probes, props, struct
 from wavejax.io import config as cfgio
 
 Array = jnp.ndarray
@@ -405,7 +405,7 @@ def to_yaml_dict(stats: BoatStats) -> dict[str, Any]:
     w = np.asarray(h.probe_weight).reshape(-1)
     pos = np.asarray(h.probe_position).reshape(-1, 3)
     out["probes"] = [{"position": [float(c) for c in p], "weight": float(x)}
-                     for p, x in zip(pos, w) if x > 0]
+                     for p, x in zip(pos, w, strict=True) if x > 0]
     names = {c: n for n, c in filters.registered_filters().items()}
     out["filters"] = [names[int(c)] for c in np.asarray(stats.filters.filter_order) if c >= 0]
     fp = stats.forces

@@ -28,10 +28,21 @@ import jax.numpy as jnp
 import numpy as np
 
 from wavejax import applier as app
-from wavejax import boats, drivers, dynamics, forces, lod, navigation, props, sea
+from wavejax import (
+    boats,
+    drivers,
+    dynamics,
+    forces,
+    lod,
+    navigation,
+    props,
+    sea,
+    shapes,
+    struct,
+    waves,
+)
 from wavejax import collisions as coll
 from wavejax import math as wm
-from wavejax import shapes, struct, waves
 from wavejax.body import BodyState, ForceResult, Pending
 
 Array = jnp.ndarray
@@ -83,7 +94,8 @@ class FleetConfig:
 @struct.dataclass
 class InputTracks:
     """Recorded inputs per boat: key ``k`` holds from step ``*_step[:, k]`` on (SPEC §13: the first
-    step with n·dt ≥ t); ``*_step`` is int32 ``[N, K]`` padded with a huge step, ``*_value [N, K]``."""
+    step with n·dt ≥ t); ``*_step`` is int32 ``[N, K]`` padded with a huge step,
+    ``*_value [N, K]``."""
 
     throttle_step: Array
     throttle_value: Array

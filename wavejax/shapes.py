@@ -41,7 +41,8 @@ class Shapes:
 
     @property
     def counts(self) -> tuple[int, int, int]:
-        return (self.sphere_radius.shape[-1], self.box_mask.shape[-1], self.capsule_radius.shape[-1])
+        return (self.sphere_radius.shape[-1], self.box_mask.shape[-1],
+                self.capsule_radius.shape[-1])
 
 
 def make_shapes(items: list[dict], min_counts: tuple[int, int, int] = (1, 1, 1)) -> Shapes:

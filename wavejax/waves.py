@@ -270,7 +270,7 @@ def effective_layers(profile: WaveProfile, min_wavelength: Array = 0.0) -> Layer
     )
 
 
-# ----------------------------------------------------------------------------- error-free arithmetic
+# ---------------------------------------------------------------------------- error-free arithmetic
 # Used once per call on the 8 layers' numbers (and on the offset), never per point and layer.
 
 
@@ -526,7 +526,7 @@ def _keep_tree(c: _Consts, tree):
         return tree
     vals = jax.lax.cond(pred, lambda v: v, lambda v: [x + 0.0 * x for x in v],
                         [leaves[i] for i in fl])
-    for i, v in zip(fl, vals):
+    for i, v in zip(fl, vals, strict=True):
         leaves[i] = v
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
@@ -574,7 +574,7 @@ def _tile_phase_jvp(primals, tangents):
     nx, nz, nt = primals[9:]
     out = _tile_phase(*primals)
     tan = jnp.zeros_like(out)
-    for d, n, size in zip(tangents[:3], (nx, nz, nt), (TILE, TILE, TIME_TILE)):
+    for d, n, size in zip(tangents[:3], (nx, nz, nt), (TILE, TILE, TIME_TILE), strict=True):
         if not isinstance(d, SymbolicZero):
             tan = tan + (size * n) * d
     return out, jnp.broadcast_to(tan, out.shape).astype(out.dtype)
@@ -628,7 +628,7 @@ def _prepare(c: _Consts, p: Array, t: Array, world: bool, min_wavelength, radial
         return beta, amp, qa, keep, rad_x, rad_z
 
     per = [layer(i) for i in range(NUM_LAYERS)]
-    return _Query(nx, nz, rx, rz, *(tuple(v) for v in zip(*per)))
+    return _Query(nx, nz, rx, rz, *(tuple(v) for v in zip(*per, strict=True)))
 
 
 class _Source(NamedTuple):

@@ -90,7 +90,8 @@ def read_yaml(path: str | os.PathLike) -> dict:
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError([(path, "", f"the top level must be a mapping, got {type(data).__name__}")])
+        raise ConfigError([(path, "", "the top level must be a mapping, got "
+                                      f"{type(data).__name__}")])
     return data
 
 
@@ -141,8 +142,8 @@ def read_enum(names, raw: Any, key: str, faults: Faults) -> int | None:
     if (isinstance(raw, (int, np.integer)) and not isinstance(raw, bool)
             and 0 <= int(raw) < len(names)):
         return int(raw)
-    faults.add(key, f"must be one of {alternatives(names)}, or a whole-number code 0..{len(names) - 1} "
-                    f"(not true/false or a float), got {raw!r}")
+    faults.add(key, f"must be one of {alternatives(names)}, or a whole-number code "
+                    f"0..{len(names) - 1} (not true/false or a float), got {raw!r}")
     return None
 
 

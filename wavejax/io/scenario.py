@@ -34,10 +34,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-
-from wavejax import boats, collisions, drivers, fleet, forces, navigation, sea, shapes, struct
+from wavejax import (
+    boats,
+    collisions,
+    drivers,
+    fleet,
+    forces,
+    navigation,
+    sea,
+    shapes,
+    struct,
+    waves,
+)
 from wavejax import math as wm
-from wavejax import waves
 from wavejax.body import BodyState
 from wavejax.io import config as cfgio
 
@@ -166,7 +175,8 @@ def _shapes(faults, key, raw, with_value=False):
             faults.add(f"{k}.shape", f"must be sphere, box or capsule, got {shape!r}")
             continue
         for x in sorted(set(it) - allowed):
-            faults.add(f"{k}.{x}", f"unknown key for a {shape} (known: {', '.join(sorted(allowed))})")
+            faults.add(f"{k}.{x}",
+                       f"unknown key for a {shape} (known: {', '.join(sorted(allowed))})")
         d: dict[str, Any] = {"shape": shape}
         if with_value:
             if "target_amplitude" not in it:
@@ -539,8 +549,8 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         scal = [e for e in entries if "count" in e[1]]
         want = int(boats_override) - fixed
         if want < len(scal) or (not scal and want != 0):
-            faults.add("boats", f"--boats {boats_override} cannot be met: {fixed} explicit boats and "
-                                f"{len(scal)} count entries")
+            faults.add("boats", f"--boats {boats_override} cannot be met: {fixed} explicit "
+                                f"boats and {len(scal)} count entries")
         elif scal:
             tot = sum(e[2] for e in scal)
             new = [max(1, int(round(e[2] * want / tot))) for e in scal]
@@ -584,8 +594,8 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
                 tdata["lod_distances"] = lod_d
             if lod_h is not None and "lod_hysteresis" not in ov:
                 tdata["lod_hysteresis"] = lod_h
-            tf = cfgio.Faults(type_files.get(b["type"], path) if not ov else f"{path} ({k}.overrides"
-                              f" on {type_files.get(b['type'])})")
+            tf = cfgio.Faults(type_files.get(b["type"], path) if not ov else
+                              f"{path} ({k}.overrides on {type_files.get(b['type'])})")
             st = boats.stats_from_dict(tdata, tf)
             faults.extend(tf)
             if st is None:
@@ -734,7 +744,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
 
     # ---- navigation
     nav_raw = data.get("navigation", None)
-    npc_routes = any(r for r, d in zip(route_names, drv) if d == fleet.DRIVER_NPC)
+    npc_routes = any(r for r, d in zip(route_names, drv, strict=True) if d == fleet.DRIVER_NPC)
     nav_on = bool(obstacles) and (npc_routes or chase_boats_list)
     cell, inflate, margin = 4.0, None, 40.0
     if nav_raw is not None:

@@ -101,7 +101,7 @@ def load_state(path: str, like):
         raise
     except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
         raise bad(f"not a readable state file ({type(exc).__name__}: {exc})") from None
-    for i, (a, b) in enumerate(zip(leaves, leaves_like)):
+    for i, (a, b) in enumerate(zip(leaves, leaves_like, strict=True)):
         if a.shape != np.shape(b) or a.dtype != np.asarray(b).dtype:
             raise bad(f"leaf {i} has shape {a.shape} {a.dtype}, expected {np.shape(b)} "
                       f"{np.asarray(b).dtype}")

@@ -1,0 +1,19 @@
+"""The repository reads as ``STYLE.md`` asks, by ruff's rules in ``pyproject.toml`` (pycodestyle,
+pyflakes, import order, bugbear; lines of 100): the package, the tests, the benchmarks and the
+notebooks. ruff is pinned in the ``test`` extra, so a new release cannot add findings here."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_ruff_finds_nothing():
+    proc = subprocess.run(
+        [sys.executable, "-m", "ruff", "check", "--no-cache", "--output-format", "concise", "."],
+        cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "All checks passed" in proc.stdout, proc.stdout
