@@ -9,7 +9,9 @@ work unit's finite differences (δ = 0.5 m, 3 rounds) and the cheapest ones at t
 "auto" (:mod:`wavejax.gerstner_kernel`), and ``analytic/exact1`` for the equal-accuracy ratio,
 with its root evaluated (XLA) and extrapolated (``exact1x``: XLA, and the exact kernel).
 ``--blocks`` also times the kernel at other points per program × warps, ``--shared`` the
-kernel with the neighbours' phases shared (``gerstner_kernel.SHARE_PHASES``). Prints the table, the
+kernel with the neighbours' phases shared (``gerstner_kernel.SHARE_PHASES``),
+``--computed-terms`` the exact kernel forming its coefficients itself
+(``gerstner_kernel.EXACT_PACKED_TERMS`` off). Prints the table, the
 best-of ratios and each form's error against the float64 exact surface (height m, normal deg)
 on the first 65,536 points; rows go to ``bench/results/gpu_kernel_<platform>.jsonl``.
 """
@@ -53,6 +55,9 @@ def main(argv=None) -> list[dict]:
     ap = ab_parser(__doc__)
     ap.add_argument("--blocks", nargs="*", default=[], help="more kernel shapes, e.g. 512x4")
     ap.add_argument("--shared", action="store_true", help="also the shared-phases form")
+    ap.add_argument("--computed-terms", action="store_true",
+                    help="also the exact kernel forming its coefficients itself "
+                         "(gerstner_kernel.EXACT_PACKED_TERMS off)")
     ap.add_argument("--no-off", action="store_true",
                     help="time the kernels only (not XLA's form of each mode)")
     ap.add_argument("--modes", nargs="*", default=list(MODES), choices=list(MODES),
@@ -73,16 +78,20 @@ def main(argv=None) -> list[dict]:
         forms += [(name, kw, "auto", shared) for name, kw in modes.items()
                   if kw["normal_mode"] == 0 or (kw.get("exact_root") == "extrapolate"
                                                 and not shared)]
+    if a.computed_terms:
+        forms += [(name, kw, "auto computed", False) for name, kw in modes.items()
+                  if kw.get("exact_root") == "extrapolate"]
     shapes = [(gk.BLOCK, gk.NUM_WARPS)] + [tuple(int(v) for v in b.split("x")) for b in a.blocks]
     rows, best = [], {}
     for rnd in range(a.rounds):
         for name, kw, kernel, shared in forms:
-            for block, warps in (shapes if kernel == "auto" else [(0, 0)]):
+            for block, warps in (shapes if kernel.startswith("auto") else [(0, 0)]):
                 gk.BLOCK, gk.NUM_WARPS = (block, warps) if block else (shapes[0])
                 gk.EXACT_BLOCK, gk.EXACT_NUM_WARPS = gk.BLOCK, gk.NUM_WARPS
                 gk.SHARE_PHASES = shared
                 gk.EXACT_ON_AUTO = True  # "auto" times the exact kernel too
-                cfg = waves.SamplingConfig(**kw, gpu_kernel=kernel)
+                gk.EXACT_PACKED_TERMS = kernel != "auto computed"
+                cfg = waves.SamplingConfig(**kw, gpu_kernel=kernel.split()[0])
                 compiled, comp_s = harness.compile_fn(
                     lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02), lay, xz, t)
                 tm = harness.time_compiled(compiled, lay, xz, t, repeats=a.repeats, warmup=1)
@@ -102,6 +111,7 @@ def main(argv=None) -> list[dict]:
                     harness.record(f"gpu_kernel_{dev.platform}", row)
     gk.BLOCK, gk.NUM_WARPS = gk.EXACT_BLOCK, gk.EXACT_NUM_WARPS = shapes[0]
     gk.SHARE_PHASES = False
+    gk.EXACT_PACKED_TERMS = True
     print(f"\n{dev.device_kind}, {a.points} points, best of {a.rounds} x {a.repeats}:")
     ex = best.get(("analytic/exact1", "off"), np.nan)
     for (name, form), v in sorted(best.items()):

@@ -157,6 +157,33 @@ def test_exact_kernel_under_vmap_batched_layers_and_min_wavelength(mode, rng):
     assert np.max(np.abs(np.asarray(plain.height) - np.asarray(ker[0])[3])) > 1e-2
 
 
+def test_packed_term_coefficients_are_the_kernels_own_products(monkeypatch, rng):
+    """The coefficients read from the packed constants (gerstner_kernel.EXACT_PACKED_TERMS) are
+    the products the kernel would form itself: the interpreted kernel gives the same float32
+    bits either way, with a minimum wavelength too; the packed rows hold every term in order."""
+    lay = waves.effective_layers(_profile(DIRECTIONAL))
+    xz = jnp.asarray(rng.uniform(-300, 300, (700, 2)), jnp.float32)
+    mw = jnp.float32(12.0)
+    out = {}
+    for packed in (True, False):
+        monkeypatch.setattr(gk, "EXACT_PACKED_TERMS", packed)
+        s = jax.jit(lambda x: waves.sample(lay, x, 31.7, _cfg(gpu_kernel="interpret"), 0.02,
+                                           mw))(xz)
+        out[packed] = [np.asarray(v) for v in (s.height, s.normal, s.vertical_velocity)]
+    for a, b in zip(out[True], out[False], strict=True):
+        np.testing.assert_array_equal(a, b)
+    # one layer's row against the closed forms: ∂³Y/∂p³'s xxx term −A k³ dx³ and ∂X/∂t's
+    # x term Q A ω dx (on the sine)
+    qa, amp, k, om, dx, dz = 0.3, 0.7, 0.25, 1.9, 0.6, -0.8
+    coefs = dict(zip([t[0] for t in gk.TERMS],
+                     gk.term_coefficients(qa, amp, k, om, dx, dz), strict=True))
+    assert coefs["tyxxx"] == pytest.approx(-amp * k ** 3 * dx ** 3)
+    assert coefs["vx"] == pytest.approx(qa * om * dx)
+    assert dict((t[0], t[1]) for t in gk.TERMS)["vx"] is True
+    assert [t[0] for t in gk.TERMS if t[2]] == ["dx", "dz", "jxx", "jxz", "jzz", "gx", "gz",
+                                                "txxx", "txxz", "txzz", "tzzz"]
+
+
 def test_exact_kernel_derivatives_are_the_jnp_paths(rng):
     """Derivatives through the kernel's sample (points and profile, forward mode: the custom_jvp
     rule; reverse mode is JAX's transpose of it, as for the finite-difference kernel) are the

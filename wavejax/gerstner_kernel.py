@@ -67,7 +67,16 @@ PACK_SHAPE = (16, 16)
 # for t, the offset velocity and Σ|Q A| (the step's clamp). Triton's blocks are powers of two.
 K, OMEGA, DIRX, DIRZ, QA = range(16, 21)
 OVX, OVZ, QA_SUM = 11, 12, 13
-EXACT_PACK_SHAPE = (32, 16)
+# Rows 32-63: each term's per-layer coefficient (TERMS below: the order of :func:`layer_terms`
+# with every sum), when EXACT_PACKED_TERMS is on.
+TERM_ROW = 32
+EXACT_PACK_SHAPE = (64, 16)
+# Whether the exact kernel reads its terms' coefficients from the packed constants (computed once
+# per call outside) rather than forming them from k, ω, d, Q·A and A. Triton has no scalar unit:
+# a per-layer constant costs every thread its multiplies, and with 2 points a thread the
+# coefficients' 705 multiplies were about 40 % of the per-point arithmetic. A switch for the A/B
+# (bench/ab_gpu_kernel.py --computed-terms); both forms compute the same float32 products.
+EXACT_PACKED_TERMS = True
 
 
 def _round(x):
@@ -192,6 +201,14 @@ def layer_terms(qa, amp, k, omega, dx, dz, *, disp=False, y=False, deriv=False, 
     return out
 
 
+def term_coefficients(qa, amp, k, omega, dx, dz):
+    """Every term's coefficient (:data:`TERMS`' order), each of the layers' shape: the rows
+    :data:`TERM_ROW` on of the exact kernel's constants."""
+    terms = layer_terms(qa, amp, k, omega, dx, dz, disp=True, y=True, deriv=True, vel=True,
+                        curv=True, taylor=True)
+    return [terms[name][0] for name, _, _ in TERMS]
+
+
 def taylor_terms(qa, amp, k, omega, dx, dz, velocity: bool = True) -> dict:
     """One directional layer's coefficients of the further sums the extrapolated root needs,
     ``name: (coefficient, on_sin)`` (the term is ``coefficient · sin φ`` or ``· cos φ``):
@@ -213,6 +230,17 @@ def taylor_terms(qa, amp, k, omega, dx, dz, velocity: bool = True) -> dict:
                     "vzz": (v1 * (dz * dz), False), "vyx": (v2 * dx, True),
                     "vyz": (v2 * dz, True)})
     return out
+
+
+def _term_table():
+    """``(name, on_sin, in_step)`` of every term of the exact sample, in :func:`layer_terms`'
+    order: ``in_step`` the terms of the sums at each Chebyshev step (the displacement, its
+    first and second derivatives), the rest only at the last pass."""
+    one = 1.0
+    step = layer_terms(one, one, one, one, one, one, disp=True, deriv=True, curv=True)
+    every = layer_terms(one, one, one, one, one, one, disp=True, y=True, deriv=True, vel=True,
+                        curv=True, taylor=True)
+    return tuple((name, on_sin, name in step) for name, (_, on_sin) in every.items())
 
 
 def chebyshev_step(e, sx, sz, rx, rz, recip=_reciprocal):
@@ -284,6 +312,10 @@ def height_rate(vel, hx, hz, ovx, ovz):
     return vel[1] - hx * (vel[0] + ovx) - hz * (vel[2] + ovz)
 
 
+TERMS = _term_table()
+assert len(TERMS) == EXACT_PACK_SHAPE[0] - TERM_ROW
+
+
 class _Sums(dict):
     __getattr__ = dict.__getitem__
 
@@ -301,13 +333,17 @@ def exact_values(const: Callable[[int, int], Array], px: Array, pz: Array, mw: A
     kz = [const(KZ, i) for i in layers]
     qdx = [const(QDX, i) for i in layers]
     qdz = [const(QDZ, i) for i in layers]
-    k = [const(K, i) for i in layers]
-    dx = [const(DIRX, i) for i in layers]
-    dz = [const(DIRZ, i) for i in layers]
-    qa = [const(QA, i) for i in layers]
-    amp = [const(AMP, i) for i in layers]
-    om = [const(OMEGA, i) for i in layers]
     keep = None if mw is None else [const(WL, i) >= mw for i in layers]
+    packed = EXACT_PACKED_TERMS
+
+    def terms_of(i, final):
+        """Layer ``i``'s terms, ``name: (coefficient, on_sin)`` (:func:`layer_terms`)."""
+        if packed:
+            return {name: (const(TERM_ROW + j, i), on_sin)
+                    for j, (name, on_sin, in_step) in enumerate(TERMS) if final or in_step}
+        return layer_terms(const(QA, i), const(AMP, i), const(K, i), const(OMEGA, i),
+                           const(DIRX, i), const(DIRZ, i), disp=True, deriv=True, curv=True,
+                           y=final, vel=final, taylor=final)
     rx, rz, beta = _split(const, px, pz, tile, 0)
 
     def trig(i, sx, sz, want_sin=True):
@@ -326,9 +362,7 @@ def exact_values(const: Callable[[int, int], Array], px: Array, pz: Array, mw: A
 
         for i in layers:
             sn, cs = trig(i, sx, sz)
-            terms = layer_terms(qa[i], amp[i], k[i], om[i], dx[i], dz[i], disp=True,
-                                deriv=True, curv=True, y=final, vel=final, taylor=final)
-            for name, (coef, on_sin) in terms.items():
+            for name, (coef, on_sin) in terms_of(i, final).items():
                 add(name, coef * (sn if on_sin else cs))
         acc["jxx"] = 1.0 + acc["jxx"]
         acc["jzz"] = 1.0 + acc["jzz"]

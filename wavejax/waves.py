@@ -1276,16 +1276,23 @@ def _pack_fd(c: _Consts, t: Array, dt: float, delta: float) -> Array:
 def _pack_exact(c: _Consts, t: Array) -> Array:
     """The exact kernel's constants (:data:`gerstner_kernel.EXACT_PACK_SHAPE`): those of
     :func:`_pack_fd` for ``t``, then per layer ``k``, ``ω``, ``d`` and ``Q A``; the offset
-    velocity and ``Σ|Q A|`` in row G."""
+    velocity and ``Σ|Q A|`` in row G; from row :data:`gerstner_kernel.TERM_ROW` each term's
+    coefficient per layer (:func:`gerstner_kernel.term_coefficients`)."""
     dtype = c.offset.dtype
     fd = _pack_fd(c, t, 0.0, 0.0)
     g = fd[gk.G]
     g = g.at[gk.OVX].set(c.offset_velocity[0]).at[gk.OVZ].set(c.offset_velocity[1])
     g = g.at[gk.QA_SUM].set(c.qa_sum)
-    rows = [jnp.stack(list(v) + [jnp.zeros((), dtype)] * (16 - NUM_LAYERS)).astype(dtype)
-            for v in (c.k, c.omega, c.dx, c.dz, c.qa)]
-    pad = jnp.zeros((gk.EXACT_PACK_SHAPE[0] - gk.QA - 1, 16), dtype)
-    return jnp.concatenate([fd.at[gk.G].set(g), jnp.stack(rows), pad])
+
+    def row(v):
+        return jnp.stack(list(v) + [jnp.zeros((), dtype)] * (16 - NUM_LAYERS)).astype(dtype)
+
+    rows = [row(v) for v in (c.k, c.omega, c.dx, c.dz, c.qa)]
+    pad = jnp.zeros((gk.TERM_ROW - gk.QA - 1, 16), dtype)
+    per_layer = [gk.term_coefficients(c.qa[i], c.amp[i], c.k[i], c.omega[i], c.dx[i], c.dz[i])
+                 for i in range(NUM_LAYERS)]
+    terms = [row([per_layer[i][j] for i in range(NUM_LAYERS)]) for j in range(len(gk.TERMS))]
+    return jnp.concatenate([fd.at[gk.G].set(g), jnp.stack(rows), pad, jnp.stack(terms)])
 
 
 def _fd_heights_ref(iterations, dt, delta, c, xz, t, mw):
