@@ -1,6 +1,7 @@
 """The benchmark tools' bookkeeping (issue 8): the HLO byte and arithmetic counts of
-``bench/trace_ops.py --bytes``, the per-card series of ``bench/run.py --plot`` and the fixed-cost
-split of ``bench/cpu_fixed_cost.py``."""
+``bench/trace_ops.py --bytes``, the per-card series of ``bench/run.py --plot``, the fixed-cost
+split of ``bench/cpu_fixed_cost.py`` and the kernels' operation counts of
+``bench/kernel_ops.py``."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ if BENCH not in sys.path:
     sys.path.insert(0, BENCH)
 
 import cpu_fixed_cost  # noqa: E402
+import kernel_ops  # noqa: E402
 import run as bench_run  # noqa: E402
 import trace_ops  # noqa: E402
 
@@ -108,3 +110,19 @@ def test_fixed_cost_line_through_the_two_largest_sizes():
     assert abs(ex["per_point_s"] - 8e-9) < 1e-15 and abs(ex["fixed_s"] - 80e-6) < 1e-12
     assert abs(fd["per_point_s"] - 44e-9) < 1e-15 and abs(fd["fixed_s"] - 3e-6) < 1e-12
     assert ex["at"] == 32768 and abs(ex["call_s"] - (80e-6 + 8e-9 * 32768)) < 1e-15
+
+
+def test_kernel_operation_counts_follow_the_formulas(capsys):
+    """The finite differences' kernel takes 4 queries, each ``R`` rounds of 8 cosines and one
+    pass of 8 sines; the exact one (one step) a round of 8 cosines and one pass of 8 sines and
+    cosines, and its packed coefficients leave almost no work a thread (the computed ones
+    cost the 705 multiplies the docs give)."""
+    counts = kernel_ops.main(["--block", "64"])
+    fd5, fd3 = counts["fd(δ=0.005)/iter5"][0], counts["fd(δ=0.5)/iter3"][0]
+    assert (fd5["cos"], fd5["sin"]) == (4 * 5 * 8, 4 * 8)
+    assert (fd3["cos"], fd3["sin"]) == (4 * 3 * 8, 4 * 8)
+    packed, computed = counts["exact1x packed"], counts["exact1x computed"]
+    assert (packed[0]["cos"], packed[0]["sin"]) == (8 + 8, 8)
+    assert packed[0] == computed[0]  # the same per-point work either way
+    assert sum(packed[1].values()) <= 8 and computed[1]["mul"] == 705
+    assert "takes 3.97x analytic/exact1x" in capsys.readouterr().out

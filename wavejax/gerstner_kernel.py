@@ -74,8 +74,9 @@ EXACT_PACK_SHAPE = (64, 16)
 # Whether the exact kernel reads its terms' coefficients from the packed constants (computed once
 # per call outside) rather than forming them from k, ω, d, Q·A and A. Triton has no scalar unit:
 # a per-layer constant costs every thread its multiplies, and with 2 points a thread the
-# coefficients' 705 multiplies were about 40 % of the per-point arithmetic. A switch for the A/B
-# (bench/ab_gpu_kernel.py --computed-terms); both forms compute the same float32 products.
+# coefficients' 705 multiplies added about 40 % to the per-point arithmetic
+# (bench/kernel_ops.py). A switch for the A/B (bench/ab_gpu_kernel.py --computed-terms); both
+# forms compute the same float32 products.
 EXACT_PACKED_TERMS = True
 
 
