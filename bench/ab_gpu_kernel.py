@@ -10,8 +10,9 @@ work unit's finite differences (δ = 0.5 m, 3 rounds) and the cheapest ones at t
 with its root evaluated (XLA) and extrapolated (``exact1x``: XLA, and the exact kernel).
 ``--blocks`` also times the kernel at other points per program × warps, ``--shared`` the
 kernel with the neighbours' phases shared (``gerstner_kernel.SHARE_PHASES``),
-``--computed-terms`` the exact kernel forming its coefficients itself
-(``gerstner_kernel.EXACT_PACKED_TERMS`` off). Prints the table, the
+``--computed-terms`` the exact kernel both ways, its coefficients read from the packed
+constants (``auto packed``) and formed by every thread (``auto computed``;
+``gerstner_kernel.EXACT_PACKED_TERMS``). Prints the table, the
 best-of ratios and each form's error against the float64 exact surface (height m, normal deg)
 on the first 65,536 points; rows go to ``bench/results/gpu_kernel_<platform>.jsonl``.
 """
@@ -56,8 +57,9 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--blocks", nargs="*", default=[], help="more kernel shapes, e.g. 512x4")
     ap.add_argument("--shared", action="store_true", help="also the shared-phases form")
     ap.add_argument("--computed-terms", action="store_true",
-                    help="also the exact kernel forming its coefficients itself "
-                         "(gerstner_kernel.EXACT_PACKED_TERMS off)")
+                    help="time the exact kernel both ways: reading its coefficients from the "
+                         "packed constants (auto packed) and forming them itself (auto "
+                         "computed; gerstner_kernel.EXACT_PACKED_TERMS)")
     ap.add_argument("--no-off", action="store_true",
                     help="time the kernels only (not XLA's form of each mode)")
     ap.add_argument("--modes", nargs="*", default=list(MODES), choices=list(MODES),
@@ -78,9 +80,12 @@ def main(argv=None) -> list[dict]:
         forms += [(name, kw, "auto", shared) for name, kw in modes.items()
                   if kw["normal_mode"] == 0 or (kw.get("exact_root") == "extrapolate"
                                                 and not shared)]
-    if a.computed_terms:
-        forms += [(name, kw, "auto computed", False) for name, kw in modes.items()
-                  if kw.get("exact_root") == "extrapolate"]
+    if a.computed_terms:  # the exact kernel's two forms, named apart
+        exact = [f for f in forms if f[2] == "auto" and f[1].get("exact_root") == "extrapolate"]
+        forms = [f for f in forms if f not in exact]
+        forms += [(name, kw, f"auto {terms}", False) for name, kw, _, _ in exact
+                  for terms in ("packed", "computed")]
+    packed_terms = gk.EXACT_PACKED_TERMS
     shapes = [(gk.BLOCK, gk.NUM_WARPS)] + [tuple(int(v) for v in b.split("x")) for b in a.blocks]
     rows, best = [], {}
     for rnd in range(a.rounds):
@@ -90,7 +95,8 @@ def main(argv=None) -> list[dict]:
                 gk.EXACT_BLOCK, gk.EXACT_NUM_WARPS = gk.BLOCK, gk.NUM_WARPS
                 gk.SHARE_PHASES = shared
                 gk.EXACT_ON_AUTO = True  # "auto" times the exact kernel too
-                gk.EXACT_PACKED_TERMS = kernel != "auto computed"
+                gk.EXACT_PACKED_TERMS = packed_terms if kernel == "auto" else \
+                    kernel == "auto packed"
                 cfg = waves.SamplingConfig(**kw, gpu_kernel=kernel.split()[0])
                 compiled, comp_s = harness.compile_fn(
                     lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02), lay, xz, t)
@@ -111,7 +117,7 @@ def main(argv=None) -> list[dict]:
                     harness.record(f"gpu_kernel_{dev.platform}", row)
     gk.BLOCK, gk.NUM_WARPS = gk.EXACT_BLOCK, gk.EXACT_NUM_WARPS = shapes[0]
     gk.SHARE_PHASES = False
-    gk.EXACT_PACKED_TERMS = True
+    gk.EXACT_PACKED_TERMS = packed_terms
     print(f"\n{dev.device_kind}, {a.points} points, best of {a.rounds} x {a.repeats}:")
     ex = best.get(("analytic/exact1", "off"), np.nan)
     for (name, form), v in sorted(best.items()):

@@ -68,16 +68,17 @@ PACK_SHAPE = (16, 16)
 K, OMEGA, DIRX, DIRZ, QA = range(16, 21)
 OVX, OVZ, QA_SUM = 11, 12, 13
 # Rows 32-63: each term's per-layer coefficient (TERMS below: the order of :func:`layer_terms`
-# with every sum), when EXACT_PACKED_TERMS is on.
+# with every sum), read when EXACT_PACKED_TERMS is on.
 TERM_ROW = 32
 EXACT_PACK_SHAPE = (64, 16)
 # Whether the exact kernel reads its terms' coefficients from the packed constants (computed once
 # per call outside) rather than forming them from k, ω, d, Q·A and A. Triton has no scalar unit:
 # a per-layer constant costs every thread its multiplies, and with 2 points a thread the
 # coefficients' 705 multiplies added about 40 % to the per-point arithmetic
-# (bench/kernel_ops.py). A switch for the A/B (bench/ab_gpu_kernel.py --computed-terms); both
-# forms compute the same float32 products.
-EXACT_PACKED_TERMS = True
+# (bench/kernel_ops.py). Both forms compute the same float32 products (the interpreted kernel
+# gives the same bits). Off until a card times it: written in session 19, when no card came for
+# the A/B (bench/ab_gpu_kernel.py --computed-terms times both forms).
+EXACT_PACKED_TERMS = False
 
 
 def _round(x):
