@@ -29,7 +29,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import harness  # noqa: E402
 from ab_sincos import ab_parser  # noqa: E402
-from run import exact_surface  # noqa: E402
+from run import exact_surface, parse_kernel_block  # noqa: E402
 
 from wavejax import gerstner_kernel as gk  # noqa: E402
 from wavejax import waves  # noqa: E402
@@ -86,7 +86,7 @@ def main(argv=None) -> list[dict]:
         forms += [(name, kw, f"auto {terms}", False) for name, kw, _, _ in exact
                   for terms in ("packed", "computed")]
     packed_terms = gk.EXACT_PACKED_TERMS
-    shapes = [(gk.BLOCK, gk.NUM_WARPS)] + [tuple(int(v) for v in b.split("x")) for b in a.blocks]
+    shapes = [(gk.BLOCK, gk.NUM_WARPS)] + [parse_kernel_block(b, "--blocks") for b in a.blocks]
     rows, best = [], {}
     for rnd in range(a.rounds):
         for name, kw, kernel, shared in forms:

@@ -211,17 +211,22 @@ def auto_steps(n: int) -> int:
     return int(min(100, max(2, 2_000_000 // max(n, 1))))
 
 
+def parse_kernel_block(shape: str, flag: str = "--kernel-block") -> tuple[int, int]:
+    """``(points, warps)`` a program from ``"BLOCKxWARPS"``, both powers of two (Triton's)."""
+    try:
+        block, warps = (int(v) for v in shape.split("x"))
+    except ValueError:
+        raise SystemExit(f"{flag}: {shape!r} is not BLOCKxWARPS (e.g. 128x4)") from None
+    if block < 1 or block & (block - 1) or warps < 1 or warps & (warps - 1):
+        raise SystemExit(f"{flag}: {shape!r}: both numbers must be powers of two")
+    return block, warps
+
+
 def set_kernel_block(shape: str) -> None:
     """Both GPU kernels' points and warps a program from ``"BLOCKxWARPS"`` (an A/B knob)."""
     from wavejax import gerstner_kernel as gk
 
-    try:
-        block, warps = (int(v) for v in shape.split("x"))
-    except ValueError:
-        raise SystemExit(f"--kernel-block: {shape!r} is not BLOCKxWARPS (e.g. 128x4)") from None
-    if block < 1 or block & (block - 1) or warps < 1 or warps & (warps - 1):
-        raise SystemExit(f"--kernel-block: {shape!r}: both numbers must be powers of two")
-    gk.BLOCK, gk.NUM_WARPS = gk.EXACT_BLOCK, gk.EXACT_NUM_WARPS = block, warps
+    gk.BLOCK, gk.NUM_WARPS = gk.EXACT_BLOCK, gk.EXACT_NUM_WARPS = parse_kernel_block(shape)
 
 
 def kernel_block() -> str:

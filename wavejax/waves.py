@@ -1277,7 +1277,8 @@ def _pack_exact(c: _Consts, t: Array) -> Array:
     """The exact kernel's constants (:data:`gerstner_kernel.EXACT_PACK_SHAPE`): those of
     :func:`_pack_fd` for ``t``, then per layer ``k``, ``ω``, ``d`` and ``Q A``; the offset
     velocity and ``Σ|Q A|`` in row G; from row :data:`gerstner_kernel.TERM_ROW` each term's
-    coefficient per layer (:func:`gerstner_kernel.term_coefficients`)."""
+    coefficient per layer (:func:`gerstner_kernel.term_coefficients`), zeros while
+    ``gerstner_kernel.EXACT_PACKED_TERMS`` is off (the kernel then forms them itself)."""
     dtype = c.offset.dtype
     fd = _pack_fd(c, t, 0.0, 0.0)
     g = fd[gk.G]
@@ -1289,10 +1290,12 @@ def _pack_exact(c: _Consts, t: Array) -> Array:
 
     rows = [row(v) for v in (c.k, c.omega, c.dx, c.dz, c.qa)]
     pad = jnp.zeros((gk.TERM_ROW - gk.QA - 1, 16), dtype)
-    per_layer = [gk.term_coefficients(c.qa[i], c.amp[i], c.k[i], c.omega[i], c.dx[i], c.dz[i])
-                 for i in range(NUM_LAYERS)]
-    terms = [row([per_layer[i][j] for i in range(NUM_LAYERS)]) for j in range(len(gk.TERMS))]
-    return jnp.concatenate([fd.at[gk.G].set(g), jnp.stack(rows), pad, jnp.stack(terms)])
+    if gk.EXACT_PACKED_TERMS:  # the 8 layers at once: elementwise, the kernel's own products
+        layer = [jnp.stack(v).astype(dtype) for v in (c.qa, c.amp, c.k, c.omega, c.dx, c.dz)]
+        terms = jnp.stack([row(v) for v in gk.term_coefficients(*layer)])
+    else:
+        terms = jnp.zeros((len(gk.TERMS), 16), dtype)
+    return jnp.concatenate([fd.at[gk.G].set(g), jnp.stack(rows), pad, terms])
 
 
 def _fd_heights_ref(iterations, dt, delta, c, xz, t, mw):
