@@ -330,3 +330,18 @@ def test_a_boat_cannot_chase_itself(tmp_path):
     d["boats"][1].update(count=3, chase_target=2)  # boats 1-3
     rule = _rule_of(_faults(d, tmp_path), "boats[1].chase_target")
     assert "this entry is boats 1-3), got 2" in rule, rule
+
+
+def test_a_boats_angular_velocity_is_read_in_degrees_per_second(tmp_path):
+    """SPEC §1: angular rates in files are deg/s; the state holds rad/s (like `yaw`, converted
+    once at load), for a single boat and for a spawned entry."""
+    d = _data()
+    d["boats"][0].update(yaw=90, angular_velocity=[0, 90, -45])
+    d["boats"][1].update(count=3, spawn={"center": [20, 0, 0], "radius": 5},
+                         angular_velocity=[180, 0, 0])
+    _, _, state, _ = scenario.load_data(d, str(tmp_path / "scn.yaml"))
+    w = np.asarray(state.body.angular_velocity, np.float64)
+    np.testing.assert_allclose(w[0], [0, np.pi / 2, -np.pi / 4], rtol=1e-6)
+    np.testing.assert_allclose(w[1:], [[np.pi, 0, 0]] * 3, rtol=1e-6)
+    q = np.asarray(state.body.rotation[0], np.float64)  # yaw 90° stays a rotation of pi/2
+    np.testing.assert_allclose(q, [np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], atol=1e-6)
