@@ -196,19 +196,25 @@ def test_a_tilted_cheap_boat_keeps_its_yaw(cheap_fleet):
 
 def test_rollout_takes_specs_argument_order(small_scenario):
     """SPEC §12 writes ``rollout(params, state, inputs, n)``; the code's ``(…, n, inputs)`` and
-    that order give the same run, and a step count that is not an int is refused."""
+    that order trace to the same program (so give the same run), and a step count that is not an
+    int is refused. One order is compiled and run; the others are compared as jaxprs (tracing
+    only: three compiles of the rollout were a minute and a half of the suite)."""
     config, params, state, _ = scenario.load(small_scenario)
     base = fleet.no_inputs(13)
     inp = base.replace(override=jnp.ones((13,), bool), throttle=jnp.full((13,), 0.5))
-    a = jax.jit(lambda p, s: fleet.rollout(config, p, s, 5, inp, ("position",)))(params, state)
-    b = jax.jit(lambda p, s: fleet.rollout(config, p, s, inp, 5, ("position",)))(params, state)
-    pa, pb = np.asarray(a[1]["position"]), np.asarray(b[1]["position"])
+
+    def run(*order):
+        return lambda p, s: fleet.rollout(config, p, s, *order, ("position",))
+
+    traced = jax.jit(run(5, inp)).trace(params, state)
+    a = traced.lower().compile()(params, state)
+    pa = np.asarray(a[1]["position"])
     assert pa.shape == (5, 13, 3)
-    np.testing.assert_array_equal(pa, pb)
-    c = jax.jit(lambda p, s: fleet.rollout(config, p, s, np.int64(5), inp, ("position",)))(
-        params, state)
-    np.testing.assert_array_equal(np.asarray(c[1]["position"]), pa)  # a NumPy count is a count
     assert np.all(np.isfinite(pa)) and np.any(pa[-1] != np.asarray(state.body.position))
+    want = str(traced.jaxpr)
+    assert "scan" in want and "length=5" in want and "13,3" in want.replace(" ", "")
+    for order in ((inp, 5), (np.int64(5), inp)):  # SPEC's order; a NumPy count is a count
+        assert str(jax.make_jaxpr(run(*order))(params, state)) == want, order
     with pytest.raises(TypeError, match="step count must be an int"):
         fleet.rollout(config, params, state, 5.0)
 
