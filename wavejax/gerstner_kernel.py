@@ -76,9 +76,10 @@ EXACT_PACK_SHAPE = (64, 16)
 # a per-layer constant costs every thread its multiplies, and with 2 points a thread the
 # coefficients' 705 multiplies added about 40 % to the per-point arithmetic
 # (bench/kernel_ops.py). Both forms compute the same float32 products (the interpreted kernel
-# gives the same bits). Off until a card times it: written in session 19, when no card came for
-# the A/B (bench/ab_gpu_kernel.py --computed-terms times both forms).
-EXACT_PACKED_TERMS = False
+# gives the same bits). On since session 20's A/B on an H100 (bench/ab_gpu_kernel.py
+# --computed-terms, 2^23 points, 8 rounds of 9): 0.757 ms against 0.808 ms at best, faster in 7
+# of the 8 rounds; the kernels' tests passed on the card both ways.
+EXACT_PACKED_TERMS = True
 
 
 def _round(x):
