@@ -362,7 +362,9 @@ def test_reset_momentum_without_teleport_does_nothing(rng):
     b = body0(rng, jnp.float32)
     cmd = A.Commands.none(jnp.float32).replace(reset_momentum=jnp.asarray(True))
     out = A.apply_commands(hull, b, cmd)
-    np.testing.assert_array_equal(np.asarray(out.velocity), np.asarray(b.velocity))
+    # the whole body, not only the velocity: momentum is angular too, and the pose stays
+    for x, y in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 def test_add_impulse_is_a_velocity_change_not_masked(rng):

@@ -353,6 +353,7 @@ def test_chase_leash_and_cooldown(chase_run):
     give_ups = [int(k) for k, s0, s1 in zip(starts[1:], seq[:-1], seq[1:], strict=True)
                 if s0 == drivers.CHASE and s1 == drivers.FOLLOW_PATH]
     assert give_ups
+    rechased = 0
     for k in give_ups:
         # The leash ended the chase with the bait still in detection range ...
         assert home[k] > leash and d[k] <= det, (k, home[k], d[k])
@@ -368,6 +369,8 @@ def test_chase_leash_and_cooldown(chase_run):
         if nxt and d[k + cool + 1] <= det and np.all(d[k + cool:j] <= det):
             # ... and once the cooldown is over it chases again at once.
             assert j in (k + cool, k + cool + 1), (k, j)
+            rechased += 1
+    assert rechased >= 1  # the scenario holds a give-up with the bait in range to the re-chase
 
 
 def test_anchor_holds_against_constant_push(chase_run):

@@ -686,7 +686,8 @@ def test_no_recompile_on_new_param_values(rng):
 
 
 def test_gradients_finite(x64, rng):
-    """d(outputs)/d(thrust_force, rudder_torque), at rest (zero speed, zero anchor offset) too."""
+    """d(outputs)/d(thrust_force, rudder_torque), at rest (zero speed, zero anchor offset) too:
+    finite, and equal to central differences."""
 
     def loss(tf, rt, c):
         p = make_dp(dict(FULL))
@@ -697,6 +698,7 @@ def test_gradients_finite(x64, rng):
         return jnp.sum(pend.force) + jnp.sum(pend.torque) + ns.bank
 
     g = jax.jit(jax.grad(loss, argnums=(0, 1)), static_argnums=())
+    f = jax.jit(loss)
     rest = _still(
         s__throttle=0.5,
         u__throttle=1.0,
@@ -710,9 +712,14 @@ def test_gradients_finite(x64, rng):
         make_case(rng),
         make_case(rng, s__anchored=True, s__anchor_point=np.array([9.0, 0, 9.0])),
     ):
-        gt, gr = g(jnp.asarray(5000.0), jnp.asarray(2.0), c)
+        tf, rt = jnp.asarray(5000.0), jnp.asarray(2.0)
+        gt, gr = g(tf, rt, c)
         assert np.isfinite(float(gt)) and np.isfinite(float(gr))
         assert float(gt) != 0.0 and float(gr) != 0.0
+        fd_t = (float(f(tf + 0.5, rt, c)) - float(f(tf - 0.5, rt, c))) / 1.0
+        fd_r = (float(f(tf, rt + 1e-4, c)) - float(f(tf, rt - 1e-4, c))) / 2e-4
+        assert float(gt) == pytest.approx(fd_t, rel=1e-6, abs=1e-9)
+        assert float(gr) == pytest.approx(fd_r, rel=1e-6, abs=1e-9)
 
 
 # ------------------------------------------------------------------- settle (needs forces)

@@ -154,7 +154,7 @@ def test_twist_yaw_rebuilds_the_rotation(x64):
     assert abs(float(wm.twist_yaw(tilted))) < 1e-12 < abs(float(wm.yaw_of(tilted)))
 
 
-@pytest.mark.parametrize("yaw", [0.0, 30.0, 135.0])
+@pytest.mark.parametrize("yaw", [10.0, 30.0, 135.0])  # not 0: its heading is the fallback's
 def test_heading_of_a_vertical_boat_is_forward_in_float32(yaw):
     # pitched to vertical, float32's forward keeps a ~1e-7 horizontal residue in some direction
     q = wm.quat_from_euler_deg(jnp.float32(-90.0), jnp.float32(yaw), jnp.float32(0.0))
@@ -164,7 +164,8 @@ def test_heading_of_a_vertical_boat_is_forward_in_float32(yaw):
     q = wm.quat_from_euler_deg(jnp.float32(-90.0 + np.degrees(1e-3)), jnp.float32(yaw),
                                jnp.float32(0.0))
     want = [np.sin(np.radians(yaw)), 0.0, np.cos(np.radians(yaw))]
-    np.testing.assert_allclose(np.asarray(wm.heading(q)), want, atol=2e-3)
+    # the ~1e-7 residue against a 1e-3 horizontal part: ~1e-4 of the direction
+    np.testing.assert_allclose(np.asarray(wm.heading(q)), want, atol=3e-4)
 
 
 @pytest.mark.parametrize("shape", [(), (5,), (2, 3)])

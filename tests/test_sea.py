@@ -180,11 +180,15 @@ def test_idw_without_areas_is_the_ocean(x64):
 def test_idw_gradient_is_finite_with_padding_and_inside(x64):
     areas = shapes.make_shapes(_areas()[:1], min_counts=(2, 2, 2))  # padding of every kind
     p = _params()
+    f = jax.jit(lambda x: sea.idw_amplitude(p, areas, x))
     grad = jax.jit(jax.grad(lambda x: sea.idw_amplitude(p, areas, x)))
-    g = grad(jnp.asarray([40.0, 0.0, 10.0]))
+    g = grad(jnp.asarray([40.0, 0.0, 10.0]))  # the sphere's centre: inside, distance 0
     assert np.all(np.isfinite(np.asarray(g)))
-    g = grad(jnp.asarray([0.0, 0.0, 0.0]))
-    assert np.all(np.isfinite(np.asarray(g))) and np.linalg.norm(np.asarray(g)) > 0
+    x = jnp.asarray([0.0, 0.0, 0.0])  # outside every area
+    g = grad(x)
+    assert np.all(np.isfinite(np.asarray(g))) and np.linalg.norm(np.asarray(g)) > 1e-6
+    fd = [(float(f(x + h)) - float(f(x - h))) / 2e-5 for h in 1e-5 * jnp.eye(3)]
+    np.testing.assert_allclose(np.asarray(g), fd, rtol=1e-5, atol=1e-12)  # the value, not only
 
 
 def test_blend_lock_unlock_match_numpy(x64):

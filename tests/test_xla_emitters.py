@@ -51,10 +51,17 @@ def _run(tmp_path, name: str, flags: str) -> dict:
 
 
 def test_default_emitters_give_the_suites_results(tmp_path):
+    # The second run has the older emitters' flag whatever this process has (under
+    # WAVEJAX_XLA_DEFAULTS=1 the suite's own flags would make the two runs one program).
+    if not xla_setup.flag_known(FAST):
+        # An XLA without the flag: the suite itself runs under the defaults (the rules' test
+        # below), and there is nothing to compare.
+        assert FAST not in os.environ.get("XLA_FLAGS", "").split()
+        return
     default_flags = os.environ.get("XLA_FLAGS", "").replace(FAST, "").strip()
-    suite_flags = os.environ.get("XLA_FLAGS", "")
+    suite_flags = f"{default_flags} {FAST}".strip()
     a, b = _run(tmp_path, "default", default_flags), _run(tmp_path, "suite", suite_flags)
-    assert FAST not in str(a["xla_flags"])
+    assert FAST not in str(a["xla_flags"]) and FAST in str(b["xla_flags"])
     assert np.all(np.isfinite(a["position"])) and a["position"].shape == (40, 16, 3)
     # The boats move (a fixed state would compare equal whatever the emitters did).
     assert np.max(np.abs(a["position"][-1] - a["position"][0])) > 0.5
