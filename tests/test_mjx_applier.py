@@ -232,8 +232,10 @@ def _np_mujoco_euler(com, q, v, w_world, f, tau, mass, moments, k, dt):
 
 def test_mjx_integrates_as_mujoco_euler(harness):
     """Open loop: the forces MJX was given, integrated in float64 by MuJoCo's Euler step.
-    Tolerance 2e-3 m / 2e-3 over 5 s: float32 rounding of 250 steps (MJX runs float32); the
-    reference is the exact same arithmetic in float64."""
+    The reference is the exact same arithmetic in float64, so the gap is float32 rounding of 250
+    steps (MJX runs float32): measured here at most 2.7e-5 m (centre of mass), 5.5e-6
+    (quaternion), 2.1e-6 m/s and 1.5e-5 rad/s over 5 s, with speeds up to 6.4 m/s and 3.3 rad/s;
+    the tolerances are about 10x those."""
     _, (_, _, bj, f, tau) = harness["out"]
     st = harness["stats"]
     mass = float(st.hull.mass)
@@ -251,12 +253,12 @@ def test_mjx_integrates_as_mujoco_euler(harness):
         pos = np.asarray(bj.position[:, i], float)
         rot = np.asarray(bj.rotation[:, i], float)
         com = pos + np.einsum("tij,j->ti", np.stack([_np_mat(q) for q in rot]), com_off)
-        np.testing.assert_allclose(com, np.stack([r[0] for r in ref]), atol=2e-3)
-        np.testing.assert_allclose(rot, np.stack([r[1] for r in ref]), atol=2e-3)
+        np.testing.assert_allclose(com, np.stack([r[0] for r in ref]), atol=3e-4)
+        np.testing.assert_allclose(rot, np.stack([r[1] for r in ref]), atol=1e-4)
         np.testing.assert_allclose(np.asarray(bj.velocity[:, i]), np.stack([r[2] for r in ref]),
-                                   atol=2e-2)
+                                   atol=1e-4)
         np.testing.assert_allclose(np.asarray(bj.angular_velocity[:, i]),
-                                   np.stack([r[3] for r in ref]), atol=2e-2)
+                                   np.stack([r[3] for r in ref]), atol=2e-4)
 
 
 def test_mjx_agrees_with_the_manual_applier(harness):
