@@ -180,8 +180,10 @@ def test_idw_without_areas_is_the_ocean(x64):
 def test_idw_gradient_is_finite_with_padding_and_inside(x64):
     areas = shapes.make_shapes(_areas()[:1], min_counts=(2, 2, 2))  # padding of every kind
     p = _params()
-    f = jax.jit(lambda x: sea.idw_amplitude(p, areas, x))
-    grad = jax.jit(jax.grad(lambda x: sea.idw_amplitude(p, areas, x)))
+    def amplitude(x):
+        return sea.idw_amplitude(p, areas, x)
+
+    f, grad = jax.jit(amplitude), jax.jit(jax.grad(amplitude))
     g = grad(jnp.asarray([40.0, 0.0, 10.0]))  # the sphere's centre: inside, distance 0
     assert np.all(np.isfinite(np.asarray(g)))
     x = jnp.asarray([0.0, 0.0, 0.0])  # outside every area

@@ -608,7 +608,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         v0 = _vec(faults, f"{k}.velocity", b.get("velocity", [0, 0, 0]), 3)
         w0 = _vec(faults, f"{k}.angular_velocity", b.get("angular_velocity", [0, 0, 0]), 3)
         if w0 is not None:  # deg/s in files (SPEC §1), rad/s inside
-            w0 = [math.radians(float(x)) for x in w0]
+            w0 = [math.radians(x) for x in w0]
         q0 = _rotation(faults, k, b)
         inputs = b.get("inputs", {}) or {}
         for x in sorted(set(inputs) - {"throttle", "turning"}):
