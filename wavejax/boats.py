@@ -351,13 +351,26 @@ def stack_types(types: list[BoatStats], dtype=None) -> BoatStats:
     """Stack boat types into one BoatStats with a leading type axis ``[T]`` (arrays)."""
     p, k, r = capacities(types)
     padded = [struct.to_arrays(pad_stats(t, p, k, r), dtype) for t in types]
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *padded)
+    if _traced(padded):
+        return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *padded)
+    # On the host: a jnp.stack per leaf is a compile per leaf shape (about a hundred, a second
+    # or more of every scenario load).
+    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])),
+                                  *padded)
 
 
 def take(stats: BoatStats, index) -> BoatStats:
     """Per-boat stats ``[N]`` from per-type stats ``[T]`` and the boats' type indices ``[N]``."""
-    idx = jnp.asarray(index, jnp.int32)
-    return jax.tree_util.tree_map(lambda x: jnp.take(x, idx, axis=0), stats)
+    if _traced((stats, index)):
+        idx = jnp.asarray(index, jnp.int32)
+        return jax.tree_util.tree_map(lambda x: jnp.take(x, idx, axis=0), stats)
+    idx = np.asarray(index, np.int32)  # on the host, as stack_types
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(np.take(np.asarray(x), idx, axis=0)),
+                                  stats)
+
+
+def _traced(tree) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
 
 
 def fleet_stats(types: list[BoatStats], type_index, dtype=None) -> BoatStats:

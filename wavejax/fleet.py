@@ -682,7 +682,6 @@ def init_state(config: FleetConfig, params: FleetParams, bodies: BodyState, refe
     forces, filters applied, force-state not advanced), so step 0's dynamics read it too (SPEC §8).
     """
     n = bodies.position.shape[0]
-    fdt = bodies.position.dtype
     frames = params.stats.forces.wave_push_smoothing_frames
     if not isinstance(frames, jax.core.Tracer):
         # A ring shorter than a boat's smoothing window would average fewer frames than asked
@@ -693,23 +692,37 @@ def init_state(config: FleetConfig, params: FleetParams, bodies: BodyState, refe
                 f"fleet.init_state: wave_push_smoothing_frames reaches {need} but ring_size is "
                 f"{int(ring_size)} (rule: ring_size >= every boat's wave_push_smoothing_frames; "
                 "pass ring_size=forces.ring_size_for(params.stats.forces))")
+    tier = jnp.zeros((n,), jnp.int32) if tiers is None else jnp.asarray(tiers, jnp.int32)
     stats, s_axis = _boat_axis(params.stats, n)
+    sea_state, fstate, layers, dyn, npc, pst, align = _initial_parts(
+        config, int(ring_size), s_axis, params, bodies, reference)
+    l_axis = 0 if config.per_boat_amplitude else None  # as _layers_for's
+    last = _initial_result(config.dt, config.sampling, config.features, s_axis, l_axis, stats,
+                           layers, params.env, bodies, fstate)
+    return FleetState(step=jnp.zeros((), jnp.int32), body=bodies, forces=fstate, last=last,
+                      dynamics=dyn, npc=npc, tier=tier, align=align, props=pst, sea=sea_state,
+                      chase=chase, mjx=mjx_state)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _initial_parts(config: FleetConfig, ring_size: int, s_axis, params: FleetParams,
+                   bodies: BodyState, reference):
+    """The initial state's arrays other than the first ForceResult, as one program: run op by op
+    they were about a hundred small compiles a new fleet size, seconds of every load."""
+    n = bodies.position.shape[0]
+    fdt = bodies.position.dtype
+    stats, _ = _boat_axis(params.stats, n)
     sea_state = sea.init_sea(reference, params.sea)
     fs0 = forces.init_force_state(ring_size, fdt)
     fstate = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), fs0)
-    layers, l_axis = _layers_for(config, params, sea_state, bodies.position)
-    last = _initial_result(config.dt, config.sampling, config.features, s_axis, l_axis, stats,
-                           layers, params.env, bodies, fstate)
+    layers, _ = _layers_for(config, params, sea_state, bodies.position)
     dyn = jax.vmap(dynamics.init_dynamics_state)(bodies)
     npc = jax.vmap(drivers.init_npc_state)(params.route)
     pst = jax.vmap(props.init_props, in_axes=(s_axis,))(stats.props) if s_axis == 0 else \
         jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape),
                                props.init_props(stats.props))
-    tier = jnp.zeros((n,), jnp.int32) if tiers is None else jnp.asarray(tiers, jnp.int32)
     align = lod.init_align(bodies.position, bodies.rotation)
-    return FleetState(step=jnp.zeros((), jnp.int32), body=bodies, forces=fstate, last=last,
-                      dynamics=dyn, npc=npc, tier=tier, align=align, props=pst, sea=sea_state,
-                      chase=chase, mjx=mjx_state)
+    return sea_state, fstate, layers, dyn, npc, pst, align
 
 
 __all__ = ["FleetConfig", "FleetParams", "FleetState", "FleetInputs", "InputTracks", "step",
