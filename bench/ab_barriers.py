@@ -17,6 +17,7 @@ boat's chain per output component; session 10 found ``pv`` 1.25× faster for the
 compiled and timed on it (median of REPS calls of STEPS steps), rows to
 ``ab_barriers_<variant>.jsonl``.
 """
+
 import contextlib
 import json
 import os
@@ -36,11 +37,18 @@ from wavejax import drivers, dynamics, fleet, forces, lod, waves  # noqa: E402
 
 # form part -> (module, function) whose outputs get a barrier (pv has one in the library since
 # session 10: a second adds nothing)
-STAGES = {"pv": (forces, "_probe_vertical"), "cf": (forces, "compute_forces"),
-          "bd": (dynamics, "boat_dynamics"), "wp": (forces, "wave_push_pipeline"),
-          "ws": (waves, "sample"), "npc": (drivers, "npc_update"), "ig": (app, "integrate"),
-          "ft": (lod, "follow_targets"), "st": (lod, "single_target"),
-          "fm": (drivers, "fallback_move")}
+STAGES = {
+    "pv": (forces, "_probe_vertical"),
+    "cf": (forces, "compute_forces"),
+    "bd": (dynamics, "boat_dynamics"),
+    "wp": (forces, "wave_push_pipeline"),
+    "ws": (waves, "sample"),
+    "npc": (drivers, "npc_update"),
+    "ig": (app, "integrate"),
+    "ft": (lod, "follow_targets"),
+    "st": (lod, "single_target"),
+    "fm": (drivers, "fallback_move"),
+}
 
 
 @contextlib.contextmanager
@@ -78,21 +86,36 @@ def main() -> list[dict]:
         for form in sys.argv[1:]:
             t0 = time.perf_counter()
             with form_applied(set(form.split("+"))):
-                c = jax.jit(lambda p, s: fleet.rollout(config, p, s, steps, outputs=R.OUTPUTS)
-                            ).lower(params, state).compile()
+                c = (
+                    jax.jit(lambda p, s: fleet.rollout(config, p, s, steps, outputs=R.OUTPUTS))
+                    .lower(params, state)
+                    .compile()
+                )
             comp = time.perf_counter() - t0
             fin, _ = c(params, state)
             tm = harness.time_compiled(c, params, state, repeats=reps, warmup=0)
             ok = bool(jnp.all(jnp.isfinite(fin.body.position)))
-            row = dict(harness.environment(), bench="ab_barriers", variant=variant, form=form,
-                       round=rnd, n=n, steps=steps, compile_s=comp, **tm,
-                       boat_steps_per_s=n * steps / tm["median_s"], finite=ok,
-                       timestamp=time.strftime("%Y-%m-%dT%H:%M:%S"))
+            row = dict(
+                harness.environment(),
+                bench="ab_barriers",
+                variant=variant,
+                form=form,
+                round=rnd,
+                n=n,
+                steps=steps,
+                compile_s=comp,
+                **tm,
+                boat_steps_per_s=n * steps / tm["median_s"],
+                finite=ok,
+                timestamp=time.strftime("%Y-%m-%dT%H:%M:%S"),
+            )
             rows.append(row)
-            print(f"{form:16s} r{rnd} {row['boat_steps_per_s']:.4e} boat-steps/s  median "
-                  f"{1e3 * tm['median_s'] / steps:.3f} ms/step  min "
-                  f"{1e3 * tm['min_s'] / steps:.3f}  compile {comp:.1f} s  finite {ok}",
-                  flush=True)
+            print(
+                f"{form:16s} r{rnd} {row['boat_steps_per_s']:.4e} boat-steps/s  median "
+                f"{1e3 * tm['median_s'] / steps:.3f} ms/step  min "
+                f"{1e3 * tm['min_s'] / steps:.3f}  compile {comp:.1f} s  finite {ok}",
+                flush=True,
+            )
             with open(os.path.join(out, f"ab_barriers_{variant}.jsonl"), "a") as f:
                 f.write(json.dumps(row) + "\n")
             del c, fin

@@ -57,8 +57,9 @@ def step_form(form: str, start: int | None = None):
         waves._CHEBYSHEV_START_ROUNDS, waves._NEWTON_START_ROUNDS, waves._newton_raw = saved
 
 
-def time_steps(forms: dict, n: int, steps: int, rounds: int, repeats: int,
-               record: str | None) -> list[dict]:
+def time_steps(
+    forms: dict, n: int, steps: int, rounds: int, repeats: int, record: str | None
+) -> list[dict]:
     """The work unit's rollout at ``n`` boats with each of :data:`MODES` as its sampling, under
     every form, rounds alternating; prints the best-of table."""
     config, params, state, _ = R.build_fleet("work_unit", n)
@@ -71,23 +72,39 @@ def time_steps(forms: dict, n: int, steps: int, rounds: int, repeats: int,
                 with enter():
                     compiled, comp_s = harness.compile_fn(
                         lambda p, s, cfg=cfg: fleet.rollout(cfg, p, s, steps, outputs=()),
-                        params, state)
+                        params,
+                        state,
+                    )
                 tm = harness.time_compiled(compiled, params, state, repeats=repeats, warmup=1)
-                row = {"bench": "exact_step_fleet", "form": form, "mode": name, "round": rnd,
-                       "n": n, "steps": steps, "device_kind": dev.device_kind, **tm,
-                       "boat_steps_per_s": n * steps / tm["median_s"], "compile_s": comp_s}
+                row = {
+                    "bench": "exact_step_fleet",
+                    "form": form,
+                    "mode": name,
+                    "round": rnd,
+                    "n": n,
+                    "steps": steps,
+                    "device_kind": dev.device_kind,
+                    **tm,
+                    "boat_steps_per_s": n * steps / tm["median_s"],
+                    "compile_s": comp_s,
+                }
                 rows.append(row)
                 k = (form, name)
                 best[k] = min(best.get(k, np.inf), tm["min_s"])
-                print(f"{form:10s} {name:18s} r{rnd}  {row['boat_steps_per_s']:.4g} boat-steps/s"
-                      f"  min {1e3 * tm['min_s'] / steps:.3f} ms/step", flush=True)
+                print(
+                    f"{form:10s} {name:18s} r{rnd}  {row['boat_steps_per_s']:.4g} boat-steps/s"
+                    f"  min {1e3 * tm['min_s'] / steps:.3f} ms/step",
+                    flush=True,
+                )
                 if record:
                     harness.record(record, row)
     print(f"\n{dev.device_kind}, the work unit's step at {n} boats, best of {rounds} × {repeats}:")
     for name in MODES:
         p, c = (best[(f, name)] for f in forms)
-        print(f"  {name:18s} {' '.join(forms)}: {1e3 * p / steps:.3f} {1e3 * c / steps:.3f} "
-              f"ms/step  {p / c:.2f}x")
+        print(
+            f"  {name:18s} {' '.join(forms)}: {1e3 * p / steps:.3f} {1e3 * c / steps:.3f} "
+            f"ms/step  {p / c:.2f}x"
+        )
     return rows
 
 
@@ -104,12 +121,15 @@ def main(argv=None) -> list[dict]:
     rng = np.random.default_rng(1)
     xz = jnp.asarray(rng.uniform(-300, 300, (a.points, 2)), jnp.float32)
     t = jnp.asarray(rng.uniform(0, 100, a.points), jnp.float32)
-    rows, best = ab_sincos.ab_rounds(forms, MODES, lay, xz, t, a.rounds, a.repeats, "exact_step",
-                                     record)
+    rows, best = ab_sincos.ab_rounds(
+        forms, MODES, lay, xz, t, a.rounds, a.repeats, "exact_step", record
+    )
     fd = "fd(δ=0.005)/iter5"
     for form in forms:
-        print(f"  {form}: {fd} / analytic/exact1 = "
-              f"{best[(form, fd)] / best[(form, 'analytic/exact1')]:.2f}x")
+        print(
+            f"  {form}: {fd} / analytic/exact1 = "
+            f"{best[(form, fd)] / best[(form, 'analytic/exact1')]:.2f}x"
+        )
     return rows
 
 

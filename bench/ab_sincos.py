@@ -39,8 +39,9 @@ _PIO2 = (1.5703125, 4.837512969970703125e-4, 7.549789948768648e-8)
 
 MODES = {
     "fd(δ=0.5)/iter3": dict(height_mode=0, height_iterations=3, normal_mode=0),
-    "fd(δ=0.005)/iter5": dict(height_mode=0, height_iterations=5, normal_mode=0,
-                              normal_sample_offset=0.005),
+    "fd(δ=0.005)/iter5": dict(
+        height_mode=0, height_iterations=5, normal_mode=0, normal_sample_offset=0.005
+    ),
     "analytic/exact1": dict(height_mode=1, normal_mode=1, exact_iterations=1),
 }
 
@@ -51,8 +52,11 @@ def previous_sincos32(x):
     y = ((x - j * _PIO2[0]) - j * _PIO2[1]) - j * _PIO2[2]
     z = y * y
     s = y + y * z * (-1.6666654611e-1 + z * (8.3321608736e-3 + z * -1.9515295891e-4))
-    c = 1.0 - 0.5 * z + z * z * (4.166664568298827e-2 + z * (-1.388731625493765e-3
-                                                            + z * 2.443315711809948e-5))
+    c = (
+        1.0
+        - 0.5 * z
+        + z * z * (4.166664568298827e-2 + z * (-1.388731625493765e-3 + z * 2.443315711809948e-5))
+    )
     quad = j - 4.0 * jnp.floor(j * 0.25)
     odd = (quad == 1.0) | (quad == 3.0)
     sn = jnp.where(odd, c, s)
@@ -73,8 +77,20 @@ def sincos_form(fn):
         wm.sincos32 = current
 
 
-_FREE = {"bitcast", "broadcast", "parameter", "constant", "slice", "reshape", "get-tuple-element",
-         "tuple", "concatenate", "transpose", "copy", "iota"}
+_FREE = {
+    "bitcast",
+    "broadcast",
+    "parameter",
+    "constant",
+    "slice",
+    "reshape",
+    "get-tuple-element",
+    "tuple",
+    "concatenate",
+    "transpose",
+    "copy",
+    "iota",
+}
 
 
 def fusion_instructions(hlo_text: str) -> list[int]:
@@ -82,14 +98,25 @@ def fusion_instructions(hlo_text: str) -> list[int]:
     counts = []
     for comp in re.split(r"\n(?=\S)", hlo_text):
         if comp.lstrip("%").startswith("fused"):
-            ops = collections.Counter(m.group(1) for m in re.finditer(
-                r"= \S+(?: \S+)*? ([a-z][\w-]*)\(", comp))
+            ops = collections.Counter(
+                m.group(1) for m in re.finditer(r"= \S+(?: \S+)*? ([a-z][\w-]*)\(", comp)
+            )
             counts.append(sum(v for k, v in ops.items() if k not in _FREE))
     return counts
 
 
-def ab_rounds(forms: dict, modes: dict, lay, xz, t, rounds: int, repeats: int, bench: str,
-              record: str | None, dt: float = 0.02):
+def ab_rounds(
+    forms: dict,
+    modes: dict,
+    lay,
+    xz,
+    t,
+    rounds: int,
+    repeats: int,
+    bench: str,
+    record: str | None,
+    dt: float = 0.02,
+):
     """Time ``waves.sample`` for every form (name → a context manager factory, entered while
     compiling) and mode (name → ``SamplingConfig`` kwargs), the layers as an argument, rounds
     alternating so that a machine's drift hits every form alike. Rows go to ``record`` (a
@@ -103,14 +130,26 @@ def ab_rounds(forms: dict, modes: dict, lay, xz, t, rounds: int, repeats: int, b
                 cfg = waves.SamplingConfig(**kw)
                 with enter():
                     compiled, comp_s = harness.compile_fn(
-                        lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, dt), lay, xz, t)
+                        lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, dt), lay, xz, t
+                    )
                 tm = harness.time_compiled(compiled, lay, xz, t, repeats=repeats, warmup=1)
-                row = {"bench": bench, "form": form, "mode": name, "round": rnd,
-                       "points": int(xz.shape[0]), "device_kind": dev.device_kind, **tm,
-                       "samples_per_s": xz.shape[0] / tm["median_s"], "compile_s": comp_s}
+                row = {
+                    "bench": bench,
+                    "form": form,
+                    "mode": name,
+                    "round": rnd,
+                    "points": int(xz.shape[0]),
+                    "device_kind": dev.device_kind,
+                    **tm,
+                    "samples_per_s": xz.shape[0] / tm["median_s"],
+                    "compile_s": comp_s,
+                }
                 rows.append(row)
-                print(f"{form:10s} {name:18s} r{rnd}  min {1e3 * tm['min_s']:8.3f} ms  "
-                      f"median {1e3 * tm['median_s']:8.3f} ms", flush=True)
+                print(
+                    f"{form:10s} {name:18s} r{rnd}  min {1e3 * tm['min_s']:8.3f} ms  "
+                    f"median {1e3 * tm['median_s']:8.3f} ms",
+                    flush=True,
+                )
                 if record:
                     harness.record(record, row)
     best = {}
@@ -150,24 +189,45 @@ def main(argv=None) -> list[dict]:
         for form, fn in (("previous", previous_sincos32), ("current", current)):
             for i, part in ((1, "cosine"), (0, "sine")):  # one output alone: one fusion
                 text = jax.jit(lambda v, fn=fn, i=i: fn(v)[i]).lower(t).compile().as_text()
-                print(f"{dev.platform}: {form:9s} a {part} alone: "
-                      f"{sum(fusion_instructions(text))} arithmetic HLO instructions")
+                print(
+                    f"{dev.platform}: {form:9s} a {part} alone: "
+                    f"{sum(fusion_instructions(text))} arithmetic HLO instructions"
+                )
         for form, fn in (("previous", previous_sincos32), ("current", current)):
             for name, kw in MODES.items():
                 cfg = waves.SamplingConfig(**kw)
                 with sincos_form(fn):
-                    text = jax.jit(lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02)
-                                   ).lower(lay, xz, t).compile().as_text()
+                    text = (
+                        jax.jit(lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02))
+                        .lower(lay, xz, t)
+                        .compile()
+                        .as_text()
+                    )
                 c = fusion_instructions(text)
-                rows.append({"form": form, "mode": name, "largest_fusion": max(c),
-                             "all_fusions": sum(c)})
-                print(f"{dev.platform}: {form:9s} {name:18s} largest fusion {max(c):6d}  "
-                      f"all fusions {sum(c):6d}  (arithmetic HLO instructions)", flush=True)
+                rows.append(
+                    {"form": form, "mode": name, "largest_fusion": max(c), "all_fusions": sum(c)}
+                )
+                print(
+                    f"{dev.platform}: {form:9s} {name:18s} largest fusion {max(c):6d}  "
+                    f"all fusions {sum(c):6d}  (arithmetic HLO instructions)",
+                    flush=True,
+                )
         return rows
-    forms = {"previous": lambda: sincos_form(previous_sincos32),
-             "current": lambda: sincos_form(current)}
-    rows, best = ab_rounds(forms, MODES, lay, xz, t, a.rounds, a.repeats, "sincos",
-                           None if a.no_record else f"sincos_{dev.platform}")
+    forms = {
+        "previous": lambda: sincos_form(previous_sincos32),
+        "current": lambda: sincos_form(current),
+    }
+    rows, best = ab_rounds(
+        forms,
+        MODES,
+        lay,
+        xz,
+        t,
+        a.rounds,
+        a.repeats,
+        "sincos",
+        None if a.no_record else f"sincos_{dev.platform}",
+    )
     fd, ex = "fd(δ=0.005)/iter5", "analytic/exact1"
     for form in ("previous", "current"):
         print(f"  {form}: {fd} / {ex} = {best[(form, fd)] / best[(form, ex)]:.2f}x")

@@ -35,8 +35,9 @@ import sys
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                               " --xla_cpu_multi_thread_eigen=false").strip()
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
+    ).strip()
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
@@ -56,8 +57,18 @@ from wavejax.io import scenario  # noqa: E402
 
 CONFIGS = os.path.join(os.path.dirname(HERE), "configs")
 BASE = os.path.join(CONFIGS, "scenarios", "npc_fleet.yaml")
-COLUMNS = ["applier", "collisions", "boats", "steps", "load_s", "compile_s", "median_s",
-           "boat_steps_per_s", "cpu_s", "load_avg"]
+COLUMNS = [
+    "applier",
+    "collisions",
+    "boats",
+    "steps",
+    "load_s",
+    "compile_s",
+    "median_s",
+    "boat_steps_per_s",
+    "cpu_s",
+    "load_avg",
+]
 
 
 def scenario_file(applier: str, collisions: bool, folder: str) -> str:
@@ -79,23 +90,37 @@ def rollout_positions(config, params, state, steps):
     return fleet.rollout(config, params, state, steps, None, ("position",))
 
 
-def bench_one(applier: str, collisions: bool, boats: int, steps: int, repeats: int,
-              folder: str) -> dict:
+def bench_one(
+    applier: str, collisions: bool, boats: int, steps: int, repeats: int, folder: str
+) -> dict:
     path = scenario_file(applier, collisions, folder)
     t0 = time.perf_counter()
     config, params, state, info = scenario.load(path, boats_override=boats)
     load_s = time.perf_counter() - t0
-    compiled, compile_s = harness.compile_fn(rollout_positions, config, params, state, steps,
-                                             static_argnums=(0, 3))
+    compiled, compile_s = harness.compile_fn(
+        rollout_positions, config, params, state, steps, static_argnums=(0, 3)
+    )
     c0 = time.process_time()
     timing = harness.time_compiled(compiled, params, state, repeats=repeats, warmup=1)
     cpu_s = (time.process_time() - c0) / (repeats + 1)
     n = int(info["num_boats"])
-    row = dict(bench="appliers", applier=applier, collisions=bool(collisions), boats=n,
-               steps=steps, dtype="float32", load_s=load_s, compile_s=compile_s, **timing,
-               boat_steps_per_s=n * steps / timing["median_s"], cpu_s=cpu_s,
-               load_avg=os.getloadavg()[0], cores_used=len(os.sched_getaffinity(0)),
-               obstacles=3, lod=False)
+    row = dict(
+        bench="appliers",
+        applier=applier,
+        collisions=bool(collisions),
+        boats=n,
+        steps=steps,
+        dtype="float32",
+        load_s=load_s,
+        compile_s=compile_s,
+        **timing,
+        boat_steps_per_s=n * steps / timing["median_s"],
+        cpu_s=cpu_s,
+        load_avg=os.getloadavg()[0],
+        cores_used=len(os.sched_getaffinity(0)),
+        obstacles=3,
+        lod=False,
+    )
     if config.mjx is not None:
         row["mjx_options"] = dataclasses.asdict(config.mjx.options)
         row["mjx_contact_slots"] = config.mjx.ncon
@@ -105,8 +130,9 @@ def bench_one(applier: str, collisions: bool, boats: int, steps: int, repeats: i
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000])
-    ap.add_argument("--appliers", nargs="+", default=["manual", "dynamic"],
-                    choices=["manual", "dynamic"])
+    ap.add_argument(
+        "--appliers", nargs="+", default=["manual", "dynamic"], choices=["manual", "dynamic"]
+    )
     ap.add_argument("--collisions", nargs="+", default=["off", "on"], choices=["off", "on"])
     ap.add_argument("--steps", type=int, default=10, help="fleet steps per timed call")
     ap.add_argument("--repeats", type=int, default=5)
@@ -121,14 +147,18 @@ def main() -> None:
                     if not args.dry:
                         harness.record("appliers", row)
                     rows.append(row)
-                    print(f"  {applier:8s} collisions {coll:3s} {row['boats']:6d} boats: "
-                          f"{row['boat_steps_per_s']:.3g} boat-steps/s (compile "
-                          f"{row['compile_s']:.0f} s, load avg {row['load_avg']:.1f})",
-                          flush=True)
+                    print(
+                        f"  {applier:8s} collisions {coll:3s} {row['boats']:6d} boats: "
+                        f"{row['boat_steps_per_s']:.3g} boat-steps/s (compile "
+                        f"{row['compile_s']:.0f} s, load avg {row['load_avg']:.1f})",
+                        flush=True,
+                    )
     env = harness.environment()
-    print(f"\nfull fleet step, {env['platform']} ({env['device_kind']}, {env['cpu_count']} "
-          f"cores), float32, {args.steps} steps per call, median of {args.repeats}, "
-          f"XLA_FLAGS={env['xla_flags']!r}")
+    print(
+        f"\nfull fleet step, {env['platform']} ({env['device_kind']}, {env['cpu_count']} "
+        f"cores), float32, {args.steps} steps per call, median of {args.repeats}, "
+        f"XLA_FLAGS={env['xla_flags']!r}"
+    )
     harness.print_table(rows, COLUMNS)
 
 

@@ -82,8 +82,9 @@ def build(n: int, capacity: int, seed: int = 0, triangle_capacity: int = 0):
         return np.stack([c[0] + r * np.cos(th), np.full(count, c[1]), c[2] + r * np.sin(th)], -1)
 
     near = max(1, int(round(NEAR_FRACTION * n)))
-    pos = np.concatenate([disk(near, (0, 0, 0), NEAR_RADIUS), disk(n - near, FAR_CENTER,
-                                                                    FAR_RADIUS)])
+    pos = np.concatenate(
+        [disk(near, (0, 0, 0), NEAR_RADIUS), disk(n - near, FAR_CENTER, FAR_RADIUS)]
+    )
     pos[0] = 0.0
     yaw = rng.uniform(-np.pi, np.pi, n)
     fdt = state1.body.position.dtype
@@ -91,10 +92,12 @@ def build(n: int, capacity: int, seed: int = 0, triangle_capacity: int = 0):
     params, bodies = harness.tile_fleet(params, pos, yaw, fdt)
     d = np.linalg.norm(pos - pos[0], axis=-1)
     d1, d2 = LOD["distances"]
-    tiers = np.where(d > d2, lod.SINGLE_POINT, np.where(d > d1, lod.TRIANGLE_SAMPLE,
-                                                        lod.FULL_PHYSICS))
-    state = fleet.init_state(config, params, bodies, state1.sea.reference,
-                             ring_size=state1.forces.ring_size, tiers=tiers)
+    tiers = np.where(
+        d > d2, lod.SINGLE_POINT, np.where(d > d1, lod.TRIANGLE_SAMPLE, lod.FULL_PHYSICS)
+    )
+    state = fleet.init_state(
+        config, params, bodies, state1.sea.reference, ring_size=state1.forces.ring_size, tiers=tiers
+    )
     return config, params, state
 
 
@@ -121,20 +124,33 @@ def measure(name: str, config, params, state, steps: int, repeats: int) -> dict:
     cpu = (time.process_time() - c0) / (timing["repeats"] + 1)
     final, outs = compiled(params, state)
     tiers = np.asarray(outs["lod_tier"])
-    row = {"bench": "lod", "config": name, "n": n, "steps": steps,
-           "lod": bool(config.lod), "lod_capacity": int(config.lod_capacity),
-           "lod_triangle_capacity": int(config.lod_triangle_capacity), **timing,
-           "cpu_s_per_call": cpu, "cores_busy": cpu / timing["median_s"],
-           "boat_steps_per_s": n * steps / timing["median_s"],
-           "boat_steps_per_cpu_s": n * steps / cpu, "compile_s": compile_s,
-           "full_fraction": float(np.mean(tiers == 0)),
-           "lod_overflow_max": int(np.max(np.asarray(outs["lod_overflow"]))),
-           "finite": bool(np.all(np.isfinite(np.asarray(final.body.position)))),
-           "state_bytes_per_boat": tree_bytes(state) / n}
+    row = {
+        "bench": "lod",
+        "config": name,
+        "n": n,
+        "steps": steps,
+        "lod": bool(config.lod),
+        "lod_capacity": int(config.lod_capacity),
+        "lod_triangle_capacity": int(config.lod_triangle_capacity),
+        **timing,
+        "cpu_s_per_call": cpu,
+        "cores_busy": cpu / timing["median_s"],
+        "boat_steps_per_s": n * steps / timing["median_s"],
+        "boat_steps_per_cpu_s": n * steps / cpu,
+        "compile_s": compile_s,
+        "full_fraction": float(np.mean(tiers == 0)),
+        "lod_overflow_max": int(np.max(np.asarray(outs["lod_overflow"]))),
+        "finite": bool(np.all(np.isfinite(np.asarray(final.body.position)))),
+        "state_bytes_per_boat": tree_bytes(state) / n,
+    }
     try:
         ma = compiled.memory_analysis()
-        xla = (ma.argument_size_in_bytes + ma.output_size_in_bytes + ma.temp_size_in_bytes
-               - ma.alias_size_in_bytes)
+        xla = (
+            ma.argument_size_in_bytes
+            + ma.output_size_in_bytes
+            + ma.temp_size_in_bytes
+            - ma.alias_size_in_bytes
+        )
         row["xla_bytes_per_boat"] = xla / n
         row["xla_temp_bytes"] = int(ma.temp_size_in_bytes)
     except Exception:  # noqa: BLE001 - not every backend reports it
@@ -157,8 +173,10 @@ def scope_profile(config, params, state, steps: int, trace_dir: str) -> list[dic
     compiled = jax.jit(run).lower(params, state).compile()
     tb = harness.trace_breakdown(compiled, (params, state), 2, trace_dir)
     all_us = tb["device_us"] or 1
-    return [{"scope": k, "ms_per_step": v / 1e3 / (2 * steps), "share": v / all_us}
-            for k, v in tb["scopes"].most_common()]
+    return [
+        {"scope": k, "ms_per_step": v / 1e3 / (2 * steps), "share": v / all_us}
+        for k, v in tb["scopes"].most_common()
+    ]
 
 
 def main(argv=None) -> int:
@@ -166,14 +184,25 @@ def main(argv=None) -> int:
     ap.add_argument("--boats", type=int, default=100_000)
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--capacity", type=float, default=0.11,
-                    help="lod_capacity as a fraction of N (10 %% of the boats are full physics)")
-    ap.add_argument("--triangle-capacity", type=float, default=0.11,
-                    help="lod_triangle_capacity as a fraction of N (0: every boat computes the "
-                         "triangle target)")
+    ap.add_argument(
+        "--capacity",
+        type=float,
+        default=0.11,
+        help="lod_capacity as a fraction of N (10 %% of the boats are full physics)",
+    )
+    ap.add_argument(
+        "--triangle-capacity",
+        type=float,
+        default=0.11,
+        help="lod_triangle_capacity as a fraction of N (0: every boat computes the "
+        "triangle target)",
+    )
     ap.add_argument("--masked", action="store_true", help="also time lod_capacity 0")
-    ap.add_argument("--profile", action="store_true",
-                    help="also trace the LOD step and split its time by named scope")
+    ap.add_argument(
+        "--profile",
+        action="store_true",
+        help="also trace the LOD step and split its time by named scope",
+    )
     ap.add_argument("--no-record", action="store_true")
     args = ap.parse_args(argv)
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -194,11 +223,12 @@ def main(argv=None) -> int:
     load = [round(x, 2) for x in os.getloadavg()]
     print(f"built {n} boats in {build_s:.1f} s; load average {load}", flush=True)
 
-    configs = [("full", config.replace(lod=False, lod_capacity=0, lod_triangle_capacity=0)),
-               ("lod", config)]
+    configs = [
+        ("full", config.replace(lod=False, lod_capacity=0, lod_triangle_capacity=0)),
+        ("lod", config),
+    ]
     if args.masked:
-        configs.insert(1, ("lod_masked", config.replace(lod_capacity=0,
-                                                        lod_triangle_capacity=0)))
+        configs.insert(1, ("lod_masked", config.replace(lod_capacity=0, lod_triangle_capacity=0)))
     rows = []
     for name, cfg in configs:
         row = measure(name, cfg, params, state, args.steps, args.repeats)
@@ -209,26 +239,49 @@ def main(argv=None) -> int:
     for r in rows:
         r["speedup_vs_full"] = base["median_s"] / r["median_s"]
         r["cpu_speedup_vs_full"] = base["cpu_s_per_call"] / r["cpu_s_per_call"]
-    harness.print_table(rows, ["config", "n", "lod_capacity", "lod_triangle_capacity",
-                               "full_fraction", "median_s",
-                               "boat_steps_per_s", "boat_steps_per_cpu_s", "speedup_vs_full",
-                               "cpu_speedup_vs_full", "compile_s", "xla_bytes_per_boat",
-                               "state_bytes_per_boat", "lod_overflow_max"])
+    harness.print_table(
+        rows,
+        [
+            "config",
+            "n",
+            "lod_capacity",
+            "lod_triangle_capacity",
+            "full_fraction",
+            "median_s",
+            "boat_steps_per_s",
+            "boat_steps_per_cpu_s",
+            "speedup_vs_full",
+            "cpu_speedup_vs_full",
+            "compile_s",
+            "xla_bytes_per_boat",
+            "state_bytes_per_boat",
+            "lod_overflow_max",
+        ],
+    )
     if not args.no_record:
         for r in rows:
             harness.record(f"lod_{device}", dict(r, build_s=build_s))
     if args.profile:
         import tempfile
 
-        prows = scope_profile(configs[-1][1], params, state, args.steps,
-                              tempfile.mkdtemp(prefix="lod_"))
+        prows = scope_profile(
+            configs[-1][1], params, state, args.steps, tempfile.mkdtemp(prefix="lod_")
+        )
         harness.print_table(prows, ["scope", "ms_per_step", "share"])
         if not args.no_record:
-            harness.record(f"lod_{device}", {
-                "bench": "lod_profile", "config": "lod", "n": n, "steps": args.steps,
-                "lod_capacity": cap, "loadavg": [round(x, 2) for x in os.getloadavg()],
-                "ms_per_step_by_scope": {p["scope"]: p["ms_per_step"] for p in prows},
-                "share_by_scope": {p["scope"]: round(p["share"], 4) for p in prows}})
+            harness.record(
+                f"lod_{device}",
+                {
+                    "bench": "lod_profile",
+                    "config": "lod",
+                    "n": n,
+                    "steps": args.steps,
+                    "lod_capacity": cap,
+                    "loadavg": [round(x, 2) for x in os.getloadavg()],
+                    "ms_per_step_by_scope": {p["scope"]: p["ms_per_step"] for p in prows},
+                    "share_by_scope": {p["scope"]: round(p["share"], 4) for p in prows},
+                },
+            )
     ok = rows[-1]["lod_overflow_max"] == 0 and all(r["finite"] for r in rows)
     return 0 if ok else 1
 

@@ -34,8 +34,9 @@ def main(argv=None) -> list[dict]:
     a = ap.parse_args(argv)
 
     def f32(x):
-        return jnp.asarray(x, jnp.float32) if jnp.issubdtype(jnp.asarray(x).dtype,
-                                                             jnp.floating) else x
+        return (
+            jnp.asarray(x, jnp.float32) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else x
+        )
 
     layers = jax.tree_util.tree_map(f32, waves.effective_layers(waves.reference_profile()))
     modes = [(f"iterate {i}", waves.SamplingConfig(height_iterations=i)) for i in a.iterations]
@@ -48,16 +49,27 @@ def main(argv=None) -> list[dict]:
         t = jnp.float32(12.5)
         for name, cfg in modes:
             compiled, compile_s = harness.compile_fn(
-                lambda ly, p, tt, cfg=cfg: waves.height(ly, p, tt, cfg), layers, xz, t)
+                lambda ly, p, tt, cfg=cfg: waves.height(ly, p, tt, cfg), layers, xz, t
+            )
             tm = harness.time_compiled(compiled, layers, xz, t, repeats=a.repeats)
-            row = {"bench": "waves_height", "mode": name, "points": n, "dtype": "float32",
-                   **tm, "queries_per_s": n / tm["median_s"], "compile_s": compile_s,
-                   "loadavg": list(os.getloadavg())}
+            row = {
+                "bench": "waves_height",
+                "mode": name,
+                "points": n,
+                "dtype": "float32",
+                **tm,
+                "queries_per_s": n / tm["median_s"],
+                "compile_s": compile_s,
+                "loadavg": list(os.getloadavg()),
+            }
             rows.append(row)
             if not a.no_record:
                 harness.record("waves", row)
-            print(f"{name:>10}  {n:>9,d} points  {n / tm['median_s']:.3e} queries/s  "
-                  f"compile {compile_s:.2f} s", flush=True)
+            print(
+                f"{name:>10}  {n:>9,d} points  {n / tm['median_s']:.3e} queries/s  "
+                f"compile {compile_s:.2f} s",
+                flush=True,
+            )
     print()
     harness.print_table(rows, ["mode", "points", "queries_per_s", "median_s", "compile_s"])
     print(f"device: {jax.devices()[0].device_kind}, load average {os.getloadavg()[0]:.1f}")

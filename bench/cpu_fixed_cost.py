@@ -34,8 +34,9 @@ from wavejax import waves  # noqa: E402
 
 MODES = {
     "analytic/exact1": dict(height_mode=1, normal_mode=1, exact_iterations=1),
-    "fd(δ=0.005)/iter5": dict(height_mode=0, height_iterations=5, normal_mode=0,
-                              normal_sample_offset=0.005),
+    "fd(δ=0.005)/iter5": dict(
+        height_mode=0, height_iterations=5, normal_mode=0, normal_sample_offset=0.005
+    ),
 }
 
 
@@ -45,8 +46,7 @@ def best_call_s(compiled, args, repeats: int, rounds: int) -> float:
         jax.block_until_ready(compiled(*args))
     best = np.inf
     for _ in range(rounds):
-        best = min(best, harness.time_compiled(compiled, *args, repeats=repeats,
-                                               warmup=0)["min_s"])
+        best = min(best, harness.time_compiled(compiled, *args, repeats=repeats, warmup=0)["min_s"])
     return float(best)
 
 
@@ -60,12 +60,24 @@ def sampler_rows(sizes, repeats: int, rounds: int) -> list[dict]:
         for name, kw in MODES.items():
             cfg = waves.SamplingConfig(**kw)
             compiled, _ = harness.compile_fn(
-                lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02), lay, xz, t)
+                lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02), lay, xz, t
+            )
             s = best_call_s(compiled, (lay, xz, t), repeats, rounds)
-            rows.append({"bench": "fixed_cost", "part": "sampler", "mode": name, "points": n,
-                         "call_s": s, "ns_per_point": 1e9 * s / n})
-            print(f"{name:18s} {n:8d} points  {1e6 * s:9.1f} us a call  "
-                  f"{1e9 * s / n:7.2f} ns a point", flush=True)
+            rows.append(
+                {
+                    "bench": "fixed_cost",
+                    "part": "sampler",
+                    "mode": name,
+                    "points": n,
+                    "call_s": s,
+                    "ns_per_point": 1e9 * s / n,
+                }
+            )
+            print(
+                f"{name:18s} {n:8d} points  {1e6 * s:9.1f} us a call  "
+                f"{1e9 * s / n:7.2f} ns a point",
+                flush=True,
+            )
     return rows
 
 
@@ -99,17 +111,29 @@ def probe_rows(sizes, repeats: int, rounds: int) -> list[dict]:
             compiled, _ = harness.compile_fn(lambda v, k=k: stages(v, k), x)
             per[k] = best_call_s(compiled, (x,), 10 * repeats, rounds)
         stage = (per[8] - per[4]) / 4
-        rows.append({"bench": "fixed_cost", "part": "probe", "points": n, "one_s": per[0],
-                     "four_s": per[4], "eight_s": per[8], "stage_s": stage})
-        print(f"probe {n:8d} elements: one fusion {1e6 * per[0]:8.1f} us, 4 stored "
-              f"{1e6 * per[4]:8.1f}, 8 stored {1e6 * per[8]:8.1f}: {1e6 * stage:7.1f} us a stage",
-              flush=True)
+        rows.append(
+            {
+                "bench": "fixed_cost",
+                "part": "probe",
+                "points": n,
+                "one_s": per[0],
+                "four_s": per[4],
+                "eight_s": per[8],
+                "stage_s": stage,
+            }
+        )
+        print(
+            f"probe {n:8d} elements: one fusion {1e6 * per[0]:8.1f} us, 4 stored "
+            f"{1e6 * per[4]:8.1f}, 8 stored {1e6 * per[8]:8.1f}: {1e6 * stage:7.1f} us a stage",
+            flush=True,
+        )
     return rows
 
 
 def main(argv=None) -> list[dict]:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--sizes", type=int, nargs="+", default=[1024, 32768, 262144])
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--rounds", type=int, default=3)
@@ -117,19 +141,25 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--no-record", action="store_true")
     a = ap.parse_args(argv)
     env = harness.environment()
-    print(f"device {env['device_kind']}, jax {env['jax']}, XLA_FLAGS={env['xla_flags']!r}, "
-          f"load average {env.get('loadavg')}")
+    print(
+        f"device {env['device_kind']}, jax {env['jax']}, XLA_FLAGS={env['xla_flags']!r}, "
+        f"load average {env.get('loadavg')}"
+    )
     rows = sampler_rows(a.sizes, a.repeats, a.rounds)
     harness.print_table(rows, ["mode", "points", "call_s", "ns_per_point"])
     lines = fit(rows)
     ex, fd = lines.get("analytic/exact1"), lines.get("fd(δ=0.005)/iter5")
     for name, ln in lines.items():
-        print(f"{name:18s} {1e9 * ln['per_point_s']:7.2f} ns a point + {1e6 * ln['fixed_s']:7.1f} "
-              f"us a call (fixed {100 * ln['fixed_s'] / ln['call_s']:4.1f} % at {ln['at']} points)")
+        print(
+            f"{name:18s} {1e9 * ln['per_point_s']:7.2f} ns a point + {1e6 * ln['fixed_s']:7.1f} "
+            f"us a call (fixed {100 * ln['fixed_s'] / ln['call_s']:4.1f} % at {ln['at']} points)"
+        )
     if ex and fd:
         n = ex["at"]
-        print(f"fd / exact1 at {n} points: {fd['call_s'] / ex['call_s']:.2f}x as measured, "
-              f"{fd['per_point_s'] / ex['per_point_s']:.2f}x without the fixed costs")
+        print(
+            f"fd / exact1 at {n} points: {fd['call_s'] / ex['call_s']:.2f}x as measured, "
+            f"{fd['per_point_s'] / ex['per_point_s']:.2f}x without the fixed costs"
+        )
         rows.append({"bench": "fixed_cost", "part": "fit", "points": n, "lines": lines})
     if not a.no_probe:
         rows += probe_rows(a.sizes, a.repeats, a.rounds)

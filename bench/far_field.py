@@ -26,16 +26,20 @@ from wavejax import waves  # noqa: E402
 
 
 def float32_layers():
-    prof = waves.make_profile(waves.REFERENCE_LAYERS, position_offset=(123.4, -56.7),
-                              offset_velocity=(0.7, -0.3))
+    prof = waves.make_profile(
+        waves.REFERENCE_LAYERS, position_offset=(123.4, -56.7), offset_velocity=(0.7, -0.3)
+    )
     return jax.tree_util.tree_map(np.asarray, waves.effective_layers(prof))
 
 
 def as_float64(lay):
     """The same float32 numbers as float64 arrays (call under ``jax.enable_x64``)."""
     return jax.tree_util.tree_map(
-        lambda x: jnp.asarray(x, jnp.float64) if np.issubdtype(x.dtype, np.floating)
-        else jnp.asarray(x), lay)
+        lambda x: (
+            jnp.asarray(x, jnp.float64) if np.issubdtype(x.dtype, np.floating) else jnp.asarray(x)
+        ),
+        lay,
+    )
 
 
 def main(argv=None) -> list[dict]:
@@ -55,19 +59,31 @@ def main(argv=None) -> list[dict]:
         t = rng.uniform(0.0, 100.0, a.points).astype(np.float32)
         for rounds in (0, 4):
             cfg = waves.SamplingConfig(height_iterations=rounds)
-            h32 = np.asarray(jax.jit(lambda ly, p, tt, cfg=cfg: waves.height(ly, p, tt, cfg))(
-                lay32, xz, t), np.float64)
+            h32 = np.asarray(
+                jax.jit(lambda ly, p, tt, cfg=cfg: waves.height(ly, p, tt, cfg))(lay32, xz, t),
+                np.float64,
+            )
             with jax.enable_x64(True):
-                h64 = np.asarray(waves.height(as_float64(lay32), xz.astype(np.float64),
-                                              t.astype(np.float64), cfg))
+                h64 = np.asarray(
+                    waves.height(
+                        as_float64(lay32), xz.astype(np.float64), t.astype(np.float64), cfg
+                    )
+                )
             err = np.abs(h32 - h64)
-            row = {"bench": "far_field", "radius_m": radius, "rounds": rounds,
-                   "points": a.points, "max_err_m": float(err.max()),
-                   "p999_err_m": float(np.quantile(err, 0.999)),
-                   **harness.environment()}
+            row = {
+                "bench": "far_field",
+                "radius_m": radius,
+                "rounds": rounds,
+                "points": a.points,
+                "max_err_m": float(err.max()),
+                "p999_err_m": float(np.quantile(err, 0.999)),
+                **harness.environment(),
+            }
             rows.append(row)
-            print(f"{radius:10.0f} {rounds:6d} {row['max_err_m']:10.2e} {row['p999_err_m']:10.2e}",
-                  flush=True)
+            print(
+                f"{radius:10.0f} {rounds:6d} {row['max_err_m']:10.2e} {row['p999_err_m']:10.2e}",
+                flush=True,
+            )
             if not a.no_record:
                 harness.record("far_field", row)
     return rows

@@ -19,8 +19,9 @@ import jax
 
 # WAVEJAX_BENCH_RESULTS redirects the JSON lines (the GPU suite writes them straight to $OUT, so
 # that what a run measured comes back even when the run is stopped at its time limit).
-RESULTS = os.environ.get("WAVEJAX_BENCH_RESULTS") or os.path.join(os.path.dirname(__file__),
-                                                                  "results")
+RESULTS = os.environ.get("WAVEJAX_BENCH_RESULTS") or os.path.join(
+    os.path.dirname(__file__), "results"
+)
 
 
 def environment() -> dict[str, Any]:
@@ -56,8 +57,11 @@ def compile_fn(fn: Callable, *args, static_argnums=(), donate_argnums=()):
     global LAST_COMPILE_CPU_S
     c0 = time.process_time()
     t0 = time.perf_counter()
-    compiled = jax.jit(fn, static_argnums=static_argnums,
-                       donate_argnums=donate_argnums).lower(*args).compile()
+    compiled = (
+        jax.jit(fn, static_argnums=static_argnums, donate_argnums=donate_argnums)
+        .lower(*args)
+        .compile()
+    )
     wall = time.perf_counter() - t0
     LAST_COMPILE_CPU_S = time.process_time() - c0
     return compiled, wall
@@ -74,15 +78,19 @@ def xla_cost(compiled, n: int) -> dict[str, float]:
     except Exception:  # some backends have none
         return {}
     ca = (ca[0] if ca else {}) if isinstance(ca, (list, tuple)) else (ca or {})
-    keys = {"flops": "xla_flops_per_boat", "transcendentals": "xla_transcendentals_per_boat",
-            "bytes accessed": "xla_bytes_per_boat"}
+    keys = {
+        "flops": "xla_flops_per_boat",
+        "transcendentals": "xla_transcendentals_per_boat",
+        "bytes accessed": "xla_bytes_per_boat",
+    }
     return {out: float(ca[k]) / n for k, out in keys.items() if k in ca}
 
 
 def format_cost(cost: dict[str, float]) -> str:
     """``xla_cost``'s figures on one line: ``flops 9.7e+04, transcendentals 54, bytes 1.7e+04``."""
-    return ", ".join(f"{k.removeprefix('xla_').removesuffix('_per_boat')} {v:.4g}"
-                     for k, v in cost.items())
+    return ", ".join(
+        f"{k.removeprefix('xla_').removesuffix('_per_boat')} {v:.4g}" for k, v in cost.items()
+    )
 
 
 def time_compiled(compiled, *args, repeats: int = 5, warmup: int = 1) -> dict[str, float]:
@@ -122,8 +130,9 @@ def print_table(rows: list[dict[str, Any]], columns: list[str]) -> None:
         return str(v)
 
     cells = [[fmt(r.get(c, "")) for c in columns] for r in rows]
-    widths = [max(len(c), *(len(x[i]) for x in cells)) if cells else len(c)
-              for i, c in enumerate(columns)]
+    widths = [
+        max(len(c), *(len(x[i]) for x in cells)) if cells else len(c) for i, c in enumerate(columns)
+    ]
     print("  ".join(c.rjust(w) for c, w in zip(columns, widths, strict=True)))
     for x in cells:
         print("  ".join(v.rjust(w) for v, w in zip(x, widths, strict=True)))
@@ -145,12 +154,19 @@ def tile_fleet(params, pos, yaw, dtype):
     def tile(x):
         return jnp.asarray(np.repeat(np.asarray(x)[:1], n, axis=0))
 
-    params = params.replace(driver=tile(params.driver), route=jax.tree_util.tree_map(
-        tile, params.route), route_index=tile(params.route_index),
-        chase_slot=tile(params.chase_slot), tracks=jax.tree_util.tree_map(tile, params.tracks))
-    bodies = BodyState(position=jnp.asarray(pos, dtype),
-                       rotation=wm.quat_from_yaw(jnp.asarray(yaw, dtype)),
-                       velocity=jnp.zeros((n, 3), dtype), angular_velocity=jnp.zeros((n, 3), dtype))
+    params = params.replace(
+        driver=tile(params.driver),
+        route=jax.tree_util.tree_map(tile, params.route),
+        route_index=tile(params.route_index),
+        chase_slot=tile(params.chase_slot),
+        tracks=jax.tree_util.tree_map(tile, params.tracks),
+    )
+    bodies = BodyState(
+        position=jnp.asarray(pos, dtype),
+        rotation=wm.quat_from_yaw(jnp.asarray(yaw, dtype)),
+        velocity=jnp.zeros((n, 3), dtype),
+        angular_velocity=jnp.zeros((n, 3), dtype),
+    )
     return params, bodies
 
 
@@ -197,8 +213,11 @@ def op_scope_of(op_name: str) -> str | None:
             if not w:
                 break
             part = w.group(1)
-        if re.fullmatch(r"\w+", part) and part not in ("cond", "while", "body", "scan") \
-                and not part.startswith("branch_"):
+        if (
+            re.fullmatch(r"\w+", part)
+            and part not in ("cond", "while", "body", "scan")
+            and not part.startswith("branch_")
+        ):
             parts.append(part)
         if len(parts) == 2:
             break
@@ -237,8 +256,7 @@ def breakdown_from(hlo_text: str, trace_path: str) -> dict:
     name_re = re.compile(r'op_name="([^"]+)"')
     comp_scope = {}
     for m in re.finditer(r"\n%?([\w.\-]+) [^\n]*\{\n(.*?)\n\}", txt, re.S):
-        ops = collections.Counter(sc for sc in map(op_scope_of, name_re.findall(m.group(2)))
-                                  if sc)
+        ops = collections.Counter(sc for sc in map(op_scope_of, name_re.findall(m.group(2))) if sc)
         if ops:
             comp_scope[m.group(1)] = ops.most_common(1)[0][0]
     inst_scope = {}
@@ -254,8 +272,11 @@ def breakdown_from(hlo_text: str, trace_path: str) -> dict:
     with gzip.open(trace_path) as fh:
         trace = json.load(fh)
     events = trace["traceEvents"] if isinstance(trace, dict) else trace
-    pname = {e.get("pid"): str(e.get("args", {}).get("name", "")) for e in events
-             if e.get("ph") == "M" and e.get("name") == "process_name"}
+    pname = {
+        e.get("pid"): str(e.get("args", {}).get("name", ""))
+        for e in events
+        if e.get("ph") == "M" and e.get("name") == "process_name"
+    }
     gpu_pids = {p for p, nm in pname.items() if "GPU" in nm or "gpu" in nm}
     scopes, ops, counts = collections.Counter(), collections.Counter(), collections.Counter()
     op_scope = {}
@@ -271,8 +292,7 @@ def breakdown_from(hlo_text: str, trace_path: str) -> dict:
         else:
             # Leaf thunks only: the executor, Python frames and control-flow containers (cond,
             # while) hold other thunks and would count them twice.
-            if name.startswith(("ThunkExecutor", "$", "Pjit", "end:", "cond", "while",
-                                "Common")):
+            if name.startswith(("ThunkExecutor", "$", "Pjit", "end:", "cond", "while", "Common")):
                 continue
             op = name
         dur = e.get("dur", 0)
@@ -281,5 +301,11 @@ def breakdown_from(hlo_text: str, trace_path: str) -> dict:
         counts[op] += 1
         op_scope[op] = inst_scope.get(op, inst_scope.get(name, "other"))
         scopes[op_scope[op]] += dur
-    return {"scopes": scopes, "ops": ops, "op_counts": counts, "op_scope": op_scope,
-            "events": n_events, "device_us": sum(ops.values())}
+    return {
+        "scopes": scopes,
+        "ops": ops,
+        "op_counts": counts,
+        "op_scope": op_scope,
+        "events": n_events,
+        "device_us": sum(ops.values()),
+    }

@@ -30,14 +30,41 @@ for _p in (str(HERE.parent), str(HERE)):
     if _p not in sys.path:
         sys.path.insert(0, _p)
 
-_BYTES = {"pred": 1, "s8": 1, "u8": 1, "f16": 2, "bf16": 2, "s16": 2, "u16": 2, "f32": 4,
-          "s32": 4, "u32": 4, "f64": 8, "s64": 8, "u64": 8, "c64": 8, "c128": 16}
+_BYTES = {
+    "pred": 1,
+    "s8": 1,
+    "u8": 1,
+    "f16": 2,
+    "bf16": 2,
+    "s16": 2,
+    "u16": 2,
+    "f32": 4,
+    "s32": 4,
+    "u32": 4,
+    "f64": 8,
+    "s64": 8,
+    "u64": 8,
+    "c64": 8,
+    "c128": 16,
+}
 _SHAPE = re.compile(r"\b(" + "|".join(_BYTES) + r")\[([\d,]*)\]")
 _INSTR = re.compile(r"\s+(?:ROOT )?%?(\S+) = (.+?) ([a-z][\w-]*)\((.*)$")
 _HEAD = re.compile(r"^(ENTRY )?%?(\S+) .*\{$")
 # Instructions that move no data of their own.
-_FREE = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast", "while",
-         "conditional", "call", "after-all", "partition-id", "replica-id", "add-dependency"}
+_FREE = {
+    "parameter",
+    "constant",
+    "get-tuple-element",
+    "tuple",
+    "bitcast",
+    "while",
+    "conditional",
+    "call",
+    "after-all",
+    "partition-id",
+    "replica-id",
+    "add-dependency",
+}
 
 
 def shape_bytes(text: str) -> int:
@@ -67,8 +94,10 @@ def computations(hlo: str) -> dict[str, dict]:
 def loop_computations(comps: dict) -> list[str]:
     """The computations a ``while`` or ``conditional`` runs (the step's body and its branches),
     found transitively; their instructions are the kernels of one step."""
-    called = re.compile(r"(?:body|condition|branch_computations|true_computation|"
-                        r"false_computation)=\{?(%[\w.-]+(?:, %[\w.-]+)*)\}?")
+    called = re.compile(
+        r"(?:body|condition|branch_computations|true_computation|"
+        r"false_computation)=\{?(%[\w.-]+(?:, %[\w.-]+)*)\}?"
+    )
     out, todo = [], [k for k, v in comps.items() if v["entry"]]
     seen = set(todo)
     while todo:
@@ -108,8 +137,15 @@ def kernels(hlo: str, entry: bool = False) -> list[dict]:
             operands = rest.split(")")[0].split(",")
             b_in = sum(sizes.get(a.strip().lstrip("%"), 0) for a in operands)
             meta = re.search(r'op_name="([^"]*)"', line)
-            rows.append({"name": name, "op": op, "in": b_in, "out": shape_bytes(out),
-                         "scope": meta.group(1) if meta else ""})
+            rows.append(
+                {
+                    "name": name,
+                    "op": op,
+                    "in": b_in,
+                    "out": shape_bytes(out),
+                    "scope": meta.group(1) if meta else "",
+                }
+            )
     return rows
 
 
@@ -119,9 +155,21 @@ def scope_of(op_name: str, depth: int) -> str:
     parts = []
     for p in op_name.split("/")[:-1]:
         p = re.sub(r"^(?:vmap|jit|closed_call|checkpoint|remat)\((.*)\)$", r"\1", p)
-        if p and not p.startswith("jit(") and p not in ("while", "body", "closed_call", "vmap",
-                                                        "<lambda>", "cond", "branch_0_fun",
-                                                        "branch_1_fun"):
+        if (
+            p
+            and not p.startswith("jit(")
+            and p
+            not in (
+                "while",
+                "body",
+                "closed_call",
+                "vmap",
+                "<lambda>",
+                "cond",
+                "branch_0_fun",
+                "branch_1_fun",
+            )
+        ):
             parts.append(p)
     return "/".join(parts[:depth]) or "(no scope)"
 
@@ -132,17 +180,24 @@ def report(hlo: str, n: int, top: int = 25, depth: int = 2) -> dict:
     by_scope = collections.Counter()
     for r in rows:
         by_scope[scope_of(r["scope"], depth)] += r["in"] + r["out"]
-    print(f"{len(rows)} kernels in the loop body, {total / n:,.0f} B per boat-step "
-          f"(in + out, both branches of each conditional)")
+    print(
+        f"{len(rows)} kernels in the loop body, {total / n:,.0f} B per boat-step "
+        f"(in + out, both branches of each conditional)"
+    )
     for k, v in by_scope.most_common():
         print(f"{v / n:9,.0f} B  {k}")
     print(f"--- the {top} largest")
     for r in sorted(rows, key=lambda r: -(r["in"] + r["out"]))[:top]:
-        print(f"{(r['in'] + r['out']) / n:8,.0f} B (in {r['in'] / n:,.0f}, out "
-              f"{r['out'] / n:,.0f})  {r['op']:10s} {r['name'][:32]:32s} "
-              f"{scope_of(r['scope'], 9)}")
-    return {"kernels": len(rows), "bytes_per_boat": total / n,
-            "by_scope": {k: v / n for k, v in by_scope.items()}}
+        print(
+            f"{(r['in'] + r['out']) / n:8,.0f} B (in {r['in'] / n:,.0f}, out "
+            f"{r['out'] / n:,.0f})  {r['op']:10s} {r['name'][:32]:32s} "
+            f"{scope_of(r['scope'], 9)}"
+        )
+    return {
+        "kernels": len(rows),
+        "bytes_per_boat": total / n,
+        "by_scope": {k: v / n for k, v in by_scope.items()},
+    }
 
 
 def main(argv=None) -> int:
@@ -174,8 +229,10 @@ def main(argv=None) -> int:
 
         compiled, _ = harness.compile_fn(run, params, state)
         cost = harness.xla_cost(compiled, args.boats)
-        print(f"{args.variant}, {args.boats} boats; XLA cost analysis per boat-step: "
-              f"{harness.format_cost(cost)}")
+        print(
+            f"{args.variant}, {args.boats} boats; XLA cost analysis per boat-step: "
+            f"{harness.format_cost(cost)}"
+        )
         hlo = compiled.as_text()
     report(hlo, args.boats, args.top, args.depth)
     return 0

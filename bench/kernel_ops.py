@@ -70,14 +70,26 @@ def main(argv=None) -> dict:
     ap.add_argument("--block", type=int, default=256)
     a = ap.parse_args(argv)
     forms = {
-        "fd(δ=0.005)/iter5": (functools.partial(gk.heights, iterations=5, tile=waves.TILE),
-                              gk.PACK_SHAPE, None),
-        "fd(δ=0.5)/iter3": (functools.partial(gk.heights, iterations=3, tile=waves.TILE),
-                            gk.PACK_SHAPE, None),
-        "exact1x packed": (functools.partial(gk.exact_values, steps=1, tile=waves.TILE),
-                           gk.EXACT_PACK_SHAPE, True),
-        "exact1x computed": (functools.partial(gk.exact_values, steps=1, tile=waves.TILE),
-                             gk.EXACT_PACK_SHAPE, False),
+        "fd(δ=0.005)/iter5": (
+            functools.partial(gk.heights, iterations=5, tile=waves.TILE),
+            gk.PACK_SHAPE,
+            None,
+        ),
+        "fd(δ=0.5)/iter3": (
+            functools.partial(gk.heights, iterations=3, tile=waves.TILE),
+            gk.PACK_SHAPE,
+            None,
+        ),
+        "exact1x packed": (
+            functools.partial(gk.exact_values, steps=1, tile=waves.TILE),
+            gk.EXACT_PACK_SHAPE,
+            True,
+        ),
+        "exact1x computed": (
+            functools.partial(gk.exact_values, steps=1, tile=waves.TILE),
+            gk.EXACT_PACK_SHAPE,
+            False,
+        ),
     }
     counts, was = {}, gk.EXACT_PACKED_TERMS
     try:
@@ -96,8 +108,10 @@ def main(argv=None) -> dict:
     print(f"{'scalar/thread':16s}" + "".join(f"{sum(counts[n][1].values()):20d}" for n in forms))
     print(f"{'clocks/pt/SM':16s}" + "".join(f"{clocks(counts[n][0]):20.2f}" for n in forms))
     bound = clocks(counts["fd(δ=0.005)/iter5"][0]) / clocks(counts["exact1x packed"][0])
-    print(f"\nat an H100's rates, with both kernels at their bound, fd(δ=0.005)/iter5 takes "
-          f"{bound:.2f}x analytic/exact1x")
+    print(
+        f"\nat an H100's rates, with both kernels at their bound, fd(δ=0.005)/iter5 takes "
+        f"{bound:.2f}x analytic/exact1x"
+    )
     return {n: (dict(v), dict(s)) for n, (v, s) in counts.items()}
 
 

@@ -46,8 +46,9 @@ def _cpus() -> int:
         return os.cpu_count() or 1
 
 
-def model_xml(boxes: int, dt: float = DT, density: float = 1000.0,
-              viscosity: float = 0.0009) -> str:
+def model_xml(
+    boxes: int, dt: float = DT, density: float = 1000.0, viscosity: float = 0.0009
+) -> str:
     """An MJCF model of ``boxes`` free boxes in a fluid medium, contacts off."""
     hx, hy, hz = HALF
     ix = MASS * (hy * hy + hz * hz) * 4 / 12
@@ -60,11 +61,14 @@ def model_xml(boxes: int, dt: float = DT, density: float = 1000.0,
         bodies.append(
             f'<body pos="{x} {z} 0"><freejoint/>'
             f'<inertial pos="0 0 0" mass="{MASS}" diaginertia="{ix} {iy} {iz}"/>'
-            f'<geom type="box" size="{hx} {hz} {hy}" contype="0" conaffinity="0"/></body>')
+            f'<geom type="box" size="{hx} {hz} {hy}" contype="0" conaffinity="0"/></body>'
+        )
     # MuJoCo's +Z is up: the box's long axis (the hull's z) lies along MuJoCo's y.
-    return (f'<mujoco><option timestep="{dt}" density="{density}" viscosity="{viscosity}" '
-            f'integrator="Euler"><flag contact="disable"/></option>'
-            f'<worldbody>{"".join(bodies)}</worldbody></mujoco>')
+    return (
+        f'<mujoco><option timestep="{dt}" density="{density}" viscosity="{viscosity}" '
+        f'integrator="Euler"><flag contact="disable"/></option>'
+        f"<worldbody>{''.join(bodies)}</worldbody></mujoco>"
+    )
 
 
 def make(n: int, boxes_per_model: int = 64, seed: int = 0):
@@ -86,8 +90,14 @@ def make(n: int, boxes_per_model: int = 64, seed: int = 0):
     return model, nbatch, init, b
 
 
-def bench(n: int, steps: int, repeats: int = 5, boxes_per_model: int = 64,
-          nthread: int | None = None, max_buffer_bytes: int = 256 << 20) -> dict[str, Any]:
+def bench(
+    n: int,
+    steps: int,
+    repeats: int = 5,
+    boxes_per_model: int = 64,
+    nthread: int | None = None,
+    max_buffer_bytes: int = 256 << 20,
+) -> dict[str, Any]:
     """Boat-steps per second of MuJoCo stepping ``n`` boxes for ``steps`` steps per timed call
     (median of ``repeats`` after one warm-up call)."""
     import mujoco
@@ -102,6 +112,7 @@ def bench(n: int, steps: int, repeats: int = 5, boxes_per_model: int = 64,
     last = np.empty_like(init)
 
     with rollout.Rollout(nthread=nthread) as ro:
+
         def call():
             start = init
             done = 0
@@ -126,12 +137,22 @@ def bench(n: int, steps: int, repeats: int = 5, boxes_per_model: int = 64,
     med = statistics.median(times)
     # the time stamp of the last state advanced by steps · dt (the rollout ran)
     t_adv = float(final[0, 0] - init[0, 0])
-    return {"median_s": med, "min_s": min(times), "repeats": len(times), "steps": steps,
-            "boat_steps_per_s": nbatch * b * steps / med, "boxes_per_model": b,
-            "nbatch": nbatch, "nthread": nthread, "simulated_boxes": nbatch * b,
-            "time_advanced_s": t_adv, "finite": bool(np.all(np.isfinite(final))),
-            "cpu_s_per_call": cpu / len(times), "cores_busy": cpu / sum(times),
-            "mujoco": mujoco.__version__}
+    return {
+        "median_s": med,
+        "min_s": min(times),
+        "repeats": len(times),
+        "steps": steps,
+        "boat_steps_per_s": nbatch * b * steps / med,
+        "boxes_per_model": b,
+        "nbatch": nbatch,
+        "nthread": nthread,
+        "simulated_boxes": nbatch * b,
+        "time_advanced_s": t_adv,
+        "finite": bool(np.all(np.isfinite(final))),
+        "cpu_s_per_call": cpu / len(times),
+        "cores_busy": cpu / sum(times),
+        "mujoco": mujoco.__version__,
+    }
 
 
 def main(argv=None) -> int:
@@ -145,9 +166,11 @@ def main(argv=None) -> int:
     for n in args.sizes:
         for b in args.boxes_per_model:
             r = bench(n, args.steps, args.repeats, b)
-            print(f"N={n:>8} B={r['boxes_per_model']:>4} nbatch={r['nbatch']:>6}: "
-                  f"{r['boat_steps_per_s']:.3e} boat-steps/s ({r['median_s'] * 1e3:.1f} ms / "
-                  f"{args.steps} steps)")
+            print(
+                f"N={n:>8} B={r['boxes_per_model']:>4} nbatch={r['nbatch']:>6}: "
+                f"{r['boat_steps_per_s']:.3e} boat-steps/s ({r['median_s'] * 1e3:.1f} ms / "
+                f"{args.steps} steps)"
+            )
     return 0
 
 

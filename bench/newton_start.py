@@ -40,23 +40,36 @@ def main(argv=None) -> list[dict]:
     for form in ("chebyshev", "newton"):
         for start in (2, 1, 0):
             for steps in (1, 2):
-                cfg = waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT, exact_iterations=steps,
-                                           normal_mode=waves.NORMAL_ANALYTIC)
+                cfg = waves.SamplingConfig(
+                    height_mode=waves.HEIGHT_EXACT,
+                    exact_iterations=steps,
+                    normal_mode=waves.NORMAL_ANALYTIC,
+                )
                 with step_form(form, start):
                     s = jax.jit(lambda ly, p, tt, cfg=cfg: waves.sample(ly, p, tt, cfg, 0.02))(
-                        layers, xz, t)
+                        layers, xz, t
+                    )
                 nn = np.asarray(s.normal, float)
                 cosang = np.sum(nn * n_ref, -1) / np.linalg.norm(nn, axis=-1)
-                row = {"step": form, "rounds_before_first_step": start, "steps": steps,
-                       "height_err_max_m": float(np.max(np.abs(np.asarray(s.height) - h_ref))),
-                       "normal_err_max_deg": float(np.max(np.degrees(np.arccos(
-                           np.clip(cosang, -1, 1))))),
-                       "vvel_err_max_mps": float(np.max(np.abs(
-                           np.asarray(s.vertical_velocity) - v_ref)))}
+                row = {
+                    "step": form,
+                    "rounds_before_first_step": start,
+                    "steps": steps,
+                    "height_err_max_m": float(np.max(np.abs(np.asarray(s.height) - h_ref))),
+                    "normal_err_max_deg": float(
+                        np.max(np.degrees(np.arccos(np.clip(cosang, -1, 1))))
+                    ),
+                    "vvel_err_max_mps": float(
+                        np.max(np.abs(np.asarray(s.vertical_velocity) - v_ref))
+                    ),
+                }
                 rows.append(row)
-                print(f"{form:9s} {start} rounds, {steps} steps: height "
-                      f"{row['height_err_max_m']:.3g} m, normal {row['normal_err_max_deg']:.3g}°, "
-                      f"dh/dt {row['vvel_err_max_mps']:.3g} m/s", flush=True)
+                print(
+                    f"{form:9s} {start} rounds, {steps} steps: height "
+                    f"{row['height_err_max_m']:.3g} m, normal {row['normal_err_max_deg']:.3g}°, "
+                    f"dh/dt {row['vvel_err_max_mps']:.3g} m/s",
+                    flush=True,
+                )
     return rows
 
 

@@ -69,10 +69,15 @@ def _rotate_inv(q, v):
 def _quat_mul(a, b):
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
 
 
 def _norm(v):
@@ -151,8 +156,12 @@ def curve(keys: np.ndarray, x):
     m0 = np.where(stepped, 0, m0)
     m1 = np.where(stepped, 0, m1)
     u2, u3 = u * u, u * u * u
-    y = ((2 * u3 - 3 * u2 + 1) * values[i] + (u3 - 2 * u2 + u) * seg * m0
-         + (-2 * u3 + 3 * u2) * values[i + 1] + (u3 - u2) * seg * m1)
+    y = (
+        (2 * u3 - 3 * u2 + 1) * values[i]
+        + (u3 - 2 * u2 + u) * seg * m0
+        + (-2 * u3 + 3 * u2) * values[i + 1]
+        + (u3 - u2) * seg * m1
+    )
     y = np.where(stepped, values[i], y)
     y = np.where(zero, values[i + 1], y)
     y = np.where(x <= times[0], values[0], y)
@@ -304,8 +313,12 @@ class State:
     cooldown: np.ndarray
 
     def copy(self) -> "State":
-        return State(**{k: (v.copy() if isinstance(v, np.ndarray) else v)
-                        for k, v in dataclasses.asdict(self).items()})
+        return State(
+            **{
+                k: (v.copy() if isinstance(v, np.ndarray) else v)
+                for k, v in dataclasses.asdict(self).items()
+            }
+        )
 
 
 def _one(x, dtype=None):
@@ -346,8 +359,10 @@ def from_wavejax(config, params, state, dtype=np.float32) -> tuple[Params, State
         raise ValueError("the NumPy peer has directional layers only")
     if int(np.asarray(state.sea.phase)) != 0 or bool(np.asarray(state.sea.locked)):
         raise ValueError("the NumPy peer needs an idle tweener and an unlocked sea")
-    if float(np.asarray(params.sea.wave_ramp_duration)) != 0 or \
-            int(np.asarray(params.sea.amplitude_mode)) != 0:
+    if (
+        float(np.asarray(params.sea.wave_ramp_duration)) != 0
+        or int(np.asarray(params.sea.amplitude_mode)) != 0
+    ):
         raise ValueError("the NumPy peer has no wave ramp and a global amplitude")
     route = params.route
     if not np.all(np.asarray(route.waypoints) == np.asarray(route.waypoints)[:1]):
@@ -356,10 +371,14 @@ def from_wavejax(config, params, state, dtype=np.float32) -> tuple[Params, State
     d = np.dtype(dtype)
     bm = int(_one(fp.wave_backside_mode))
     p = Params(
-        dtype=d, dt=float(config.dt), iterations=int(cfg.height_iterations),
+        dtype=d,
+        dt=float(config.dt),
+        iterations=int(cfg.height_iterations),
         delta=float(cfg.normal_sample_offset),
-        wavelength=np.asarray(prof.wavelength, d), amplitude=np.asarray(prof.amplitude, d),
-        steepness=np.asarray(prof.steepness, d), direction=np.asarray(prof.direction, d),
+        wavelength=np.asarray(prof.wavelength, d),
+        amplitude=np.asarray(prof.amplitude, d),
+        steepness=np.asarray(prof.steepness, d),
+        direction=np.asarray(prof.direction, d),
         enabled=np.asarray(prof.enabled, bool),
         wavelength_multiplier=float(np.asarray(prof.wavelength_multiplier)),
         steepness_multiplier=float(np.asarray(prof.steepness_multiplier)),
@@ -372,72 +391,110 @@ def from_wavejax(config, params, state, dtype=np.float32) -> tuple[Params, State
         ocean_strength=float(np.asarray(params.sea.ocean_strength)),
         ocean_max_amplitude=float(np.asarray(params.sea.ocean_max_amplitude)),
         blend_speed=float(np.asarray(params.sea.amplitude_blend_speed)),
-        mass=f(hull.mass), inertia=_one(hull.inertia, d), com=_one(hull.center_of_mass, d),
-        hull_depth=f(hull.hull_depth), draft=f(hull.draft),
+        mass=f(hull.mass),
+        inertia=_one(hull.inertia, d),
+        com=_one(hull.center_of_mass, d),
+        hull_depth=f(hull.hull_depth),
+        draft=f(hull.draft),
         gravity_multiplier=f(hull.gravity_multiplier),
         m_scale=f(hull.mass) if bool(_one(hull.scale_forces_with_mass)) else 1.0,
-        buoyancy=f(hull.buoyancy_force), probe_pos=_one(hull.probe_position, d),
+        buoyancy=f(hull.buoyancy_force),
+        probe_pos=_one(hull.probe_position, d),
         probe_w=_one(hull.probe_weight, d),
-        vertical_drag=f(fp.vertical_drag), exit_drag=f(fp.exit_drag),
-        slam_threshold=f(fp.slamming_threshold), slam_ramp=f(fp.slamming_ramp_speed),
-        slam_power=f(fp.slamming_power), relative=int(_one(fp.velocity_mode)) == 1,
+        vertical_drag=f(fp.vertical_drag),
+        exit_drag=f(fp.exit_drag),
+        slam_threshold=f(fp.slamming_threshold),
+        slam_ramp=f(fp.slamming_ramp_speed),
+        slam_power=f(fp.slamming_power),
+        relative=int(_one(fp.velocity_mode)) == 1,
         backside_mult=(f(fp.wave_backside_multiplier) if bm == 1 else 0.0 if bm == 2 else 1.0),
         smoothing=int(_one(fp.wave_push_smoothing_frames)),
         min_magnitude=f(fp.wave_push_min_magnitude),
         clamp_dir=bool(_one(fp.wave_push_clamp_direction)),
         clamp_mag=bool(_one(fp.wave_push_clamp_magnitude)),
-        falloff=int(_one(fp.wave_push_clamp_falloff_frames)), strength=f(fp.wave_push_strength),
+        falloff=int(_one(fp.wave_push_clamp_falloff_frames)),
+        strength=f(fp.wave_push_strength),
         angle_enabled=bool(_one(fp.wave_push_angle_enabled)),
         band_min=_one(fp.wave_push_angle_dot_min, d)[: int(_one(fp.wave_push_angle_count))],
         band_max=_one(fp.wave_push_angle_dot_max, d)[: int(_one(fp.wave_push_angle_count))],
         band_mult=_one(fp.wave_push_angle_multiplier, d)[: int(_one(fp.wave_push_angle_count))],
         fallback_mult=f(fp.wave_push_angle_fallback_multiplier),
         damping_speed=f(fp.wave_push_damping_speed),
-        forward_drag=f(fp.forward_drag), lateral_drag=f(fp.lateral_drag),
-        scale_sub=bool(_one(fp.scale_drag_with_submersion)), tilt_drag=f(fp.tilt_drag),
+        forward_drag=f(fp.forward_drag),
+        lateral_drag=f(fp.lateral_drag),
+        scale_sub=bool(_one(fp.scale_drag_with_submersion)),
+        tilt_drag=f(fp.tilt_drag),
         yaw_drag=f(fp.yaw_drag),
-        caps_min=f(filt.capsizing_min_angle), caps_max=f(filt.capsizing_max_angle),
-        caps_spring=f(filt.capsizing_spring), caps_damper=f(filt.capsizing_damper),
+        caps_min=f(filt.capsizing_min_angle),
+        caps_max=f(filt.capsizing_max_angle),
+        caps_spring=f(filt.capsizing_spring),
+        caps_damper=f(filt.capsizing_damper),
         exponential_damping=int(_one(st.applier.damping_mode)) == 1,
         damping_eps=f(st.applier.damping_epsilon),
         mask_v=_one(st.applier.apply_position).astype(bool),
         mask_w=_one(st.applier.apply_rotation).astype(bool),
-        thrust=f(dy.thrust_force), reverse=f(dy.reverse_thrust),
-        throttle_curve=_one(dy.throttle_curve.keys, d), accel_boost=f(dy.acceleration_boost),
-        boost_curve=_one(dy.acceleration_boost_curve.keys, d), rudder=f(dy.rudder_torque),
-        rudder_curve=_one(dy.rudder_curve.keys, d), turn_boost=f(dy.throttle_turn_boost),
-        planing=f(dy.planing_torque), planing_curve=_one(dy.planing_curve.keys, d),
-        banking=f(dy.banking_torque), banking_speed=f(dy.banking_speed),
-        heading_speed=f(dy.heading_speed), ramp_up=f(dy.throttle_ramp_up),
-        ramp_down=f(dy.throttle_ramp_down), turning_ramp=f(dy.turning_ramp),
-        arrival=f(npc.arrival_radius), anticipation=f(npc.anticipation),
-        anticipation_distance=f(npc.anticipation_distance), full_angle=f(npc.full_angle),
+        thrust=f(dy.thrust_force),
+        reverse=f(dy.reverse_thrust),
+        throttle_curve=_one(dy.throttle_curve.keys, d),
+        accel_boost=f(dy.acceleration_boost),
+        boost_curve=_one(dy.acceleration_boost_curve.keys, d),
+        rudder=f(dy.rudder_torque),
+        rudder_curve=_one(dy.rudder_curve.keys, d),
+        turn_boost=f(dy.throttle_turn_boost),
+        planing=f(dy.planing_torque),
+        planing_curve=_one(dy.planing_curve.keys, d),
+        banking=f(dy.banking_torque),
+        banking_speed=f(dy.banking_speed),
+        heading_speed=f(dy.heading_speed),
+        ramp_up=f(dy.throttle_ramp_up),
+        ramp_down=f(dy.throttle_ramp_down),
+        turning_ramp=f(dy.turning_ramp),
+        arrival=f(npc.arrival_radius),
+        anticipation=f(npc.anticipation),
+        anticipation_distance=f(npc.anticipation_distance),
+        full_angle=f(npc.full_angle),
         steering_curve=_one(npc.steering_curve.keys, d),
-        yaw_full_rate=f(npc.yaw_damping_full_rate), yaw_gain=f(npc.yaw_damping_gain),
-        slowdown=f(npc.slowdown_distance), distance_curve=_one(npc.distance_curve.keys, d),
+        yaw_full_rate=f(npc.yaw_damping_full_rate),
+        yaw_gain=f(npc.yaw_damping_gain),
+        slowdown=f(npc.slowdown_distance),
+        distance_curve=_one(npc.distance_curve.keys, d),
         alignment_curve=_one(npc.alignment_curve.keys, d),
         min_turn_throttle=f(npc.min_turning_throttle),
-        waypoints=np.asarray(route.waypoints, d)[0], count=int(np.asarray(route.count)[0]),
+        waypoints=np.asarray(route.waypoints, d)[0],
+        count=int(np.asarray(route.count)[0]),
         ping_pong=bool(np.asarray(route.ping_pong)[0]),
         ring=int(np.asarray(state.forces.push_buffer_force).shape[-2]),
     )
     s = state
     a = lambda x, t=d: np.array(x, dtype=t)  # noqa: E731
     ns = State(
-        step=int(np.asarray(s.step)), amplitude=float(np.asarray(s.sea.amplitude)),
-        pos=a(s.body.position), rot=a(s.body.rotation), vel=a(s.body.velocity),
-        avel=a(s.body.angular_velocity), last_vel=a(s.last.velocity),
-        last_avel=a(s.last.angular_velocity), last_sub=a(s.last.submerged_ratio),
-        buf_f=a(s.forces.push_buffer_force), buf_t=a(s.forces.push_buffer_torque),
-        push_count=a(s.forces.push_count, np.int32), push_index=a(s.forces.push_index, np.int32),
-        clamp_f=a(s.forces.clamp_force), clamp_t=a(s.forces.clamp_torque),
+        step=int(np.asarray(s.step)),
+        amplitude=float(np.asarray(s.sea.amplitude)),
+        pos=a(s.body.position),
+        rot=a(s.body.rotation),
+        vel=a(s.body.velocity),
+        avel=a(s.body.angular_velocity),
+        last_vel=a(s.last.velocity),
+        last_avel=a(s.last.angular_velocity),
+        last_sub=a(s.last.submerged_ratio),
+        buf_f=a(s.forces.push_buffer_force),
+        buf_t=a(s.forces.push_buffer_torque),
+        push_count=a(s.forces.push_count, np.int32),
+        push_index=a(s.forces.push_index, np.int32),
+        clamp_f=a(s.forces.clamp_force),
+        clamp_t=a(s.forces.clamp_torque),
         has_valid=a(s.forces.clamp_has_valid, bool),
         frames_below=a(s.forces.clamp_frames_below, np.int32),
-        push_f=a(s.forces.push_force), push_t=a(s.forces.push_torque),
-        throttle=a(s.dynamics.throttle), turning=a(s.dynamics.turning),
-        direction=a(s.dynamics.direction), bank=a(s.dynamics.bank),
-        waypoint=a(s.npc.waypoint, np.int32), wdir=a(s.npc.direction, np.int32),
-        cooldown=a(s.npc.cooldown))
+        push_f=a(s.forces.push_force),
+        push_t=a(s.forces.push_torque),
+        throttle=a(s.dynamics.throttle),
+        turning=a(s.dynamics.turning),
+        direction=a(s.dynamics.direction),
+        bank=a(s.dynamics.bank),
+        waypoint=a(s.npc.waypoint, np.int32),
+        wdir=a(s.npc.direction, np.int32),
+        cooldown=a(s.npc.cooldown),
+    )
     return p, ns
 
 
@@ -472,16 +529,24 @@ def effective_layers(p: Params, amplitude_multiplier: float) -> Layers:
         q = (q * (STEEPNESS_LIMIT / s)).astype(d)
     dx, dz = np.sin(p.direction).astype(d), np.cos(p.direction).astype(d)
     qa = q * amp
-    return Layers(kdx=k * dx, kdz=k * dz, omega=omega, amp=amp, qadx=qa * dx, qadz=qa * dz,
-                  offset=p.position_offset)
+    return Layers(
+        kdx=k * dx,
+        kdz=k * dz,
+        omega=omega,
+        amp=amp,
+        qadx=qa * dx,
+        qadz=qa * dz,
+        offset=p.position_offset,
+    )
 
 
 def heights(lay: Layers, x: np.ndarray, z: np.ndarray, t: np.ndarray, iterations: int):
     """Surface heights at world points ``(x, z)`` (any equal shapes) at times ``t`` (broadcast):
     ``iterations`` fixed-point rounds ``p ← xz − Σ Q A d cos φ(p)`` from ``p = xz``, then
     ``Y(p) = Σ A sin φ(p)`` (SPEC §3.2–3.3)."""
-    active = [i for i in range(NUM_LAYERS) if lay.amp[i] != 0 or lay.qadx[i] != 0
-              or lay.qadz[i] != 0]
+    active = [
+        i for i in range(NUM_LAYERS) if lay.amp[i] != 0 or lay.qadx[i] != 0 or lay.qadz[i] != 0
+    ]
     wt = [lay.omega[i] * t for i in active]
     px, pz = x, z
     for _ in range(iterations):
@@ -557,8 +622,11 @@ def _npc(p: Params, s: State):
     wnext, _ = nxt(wi, wdir)
     wp2 = wp_all[wnext]
     d_wp = _norm(wp - pos)
-    blend = np.where((p.anticipation > 0) & (d_wp <= p.anticipation_distance),
-                     np.clip(p.anticipation * (1 - d_wp / p.anticipation_distance), 0, 1), 0)
+    blend = np.where(
+        (p.anticipation > 0) & (d_wp <= p.anticipation_distance),
+        np.clip(p.anticipation * (1 - d_wp / p.anticipation_distance), 0, 1),
+        0,
+    )
     goal = (wp + (wp2 - wp) * blend[:, None]).astype(d)
     hd = _heading(s.rot)[:, [0, 2]]
     to = goal - pos
@@ -569,8 +637,9 @@ def _npc(p: Params, s: State):
     tn = np.where((_norm(to) > 0)[:, None], _normalize(to), hd)  # fallback: the heading
     align = np.sum(hd * tn, axis=-1)
     dist = _norm(goal - pos)
-    a = (curve(p.distance_curve, dist / d.type(p.slowdown))
-         * curve(p.alignment_curve, 0.5 * (align + 1)))
+    a = curve(p.distance_curve, dist / d.type(p.slowdown)) * curve(
+        p.alignment_curve, 0.5 * (align + 1)
+    )
     b = p.min_turn_throttle * np.clip(np.abs(alpha) / p.full_angle, 0, 1)
     throttle = np.maximum(a, b).astype(d)
     return wi, wdir, cooldown, throttle, turning.astype(d)
@@ -588,8 +657,9 @@ def _dynamics(p: Params, s: State, th_in, tu_in):
     hd = _heading(s.rot)
     blend = d.type(1 - np.exp(-d.type(p.heading_speed) * dt))
     direction = _normalize(s.direction + (hd - s.direction) * blend)
-    direction = np.where(_norm(s.direction + (hd - s.direction) * blend)[:, None] > 0,
-                         direction, hd)
+    direction = np.where(
+        _norm(s.direction + (hd - s.direction) * blend)[:, None] > 0, direction, hd
+    )
     tu_eff = np.where(th < 0, -tu, tu)
     speed = _norm(_flat(s.last_vel))
     t_full = float(curve(p.throttle_curve, np.asarray(1.0, d))) * p.thrust
@@ -601,13 +671,19 @@ def _dynamics(p: Params, s: State, th_in, tu_in):
     curved = curved * np.where(th < 0, d.type(p.reverse), 1)
     boost = curve(p.boost_curve, n) * d.type(p.accel_boost) * np.maximum(th, 0)
     thrust = direction * ((curved + boost) * s.last_sub)[:, None]
-    rudder = (tu_eff * d.type(p.rudder) * curve(p.rudder_curve, n)
-              * (1 + d.type(p.turn_boost) * np.abs(th)) * d.type(p.mass))
+    rudder = (
+        tu_eff
+        * d.type(p.rudder)
+        * curve(p.rudder_curve, n)
+        * (1 + d.type(p.turn_boost) * np.abs(th))
+        * d.type(p.mass)
+    )
     torque = np.zeros_like(s.pos)
     torque[:, 1] = rudder
     torque -= (curve(p.planing_curve, n) * d.type(p.planing * p.mass))[:, None] * _right(s.rot)
     bank = s.bank + (tu_eff * n * d.type(p.banking) - s.bank) * d.type(
-        1 - np.exp(-d.type(p.banking_speed) * dt))
+        1 - np.exp(-d.type(p.banking_speed) * dt)
+    )
     torque -= (bank * d.type(p.mass))[:, None] * _forward(s.rot)
     return th, tu, direction.astype(d), bank.astype(d), thrust.astype(d), torque.astype(d)
 
@@ -641,8 +717,7 @@ def _push_pipeline(p: Params, s: State, raw_f, raw_t, hdg):
         direction = _normalize(snap_f) if p.clamp_dir else _normalize(sm_f)
         if p.clamp_mag:
             F = d.type(p.falloff)
-            fall = (np.clip((F - j.astype(d) + 1) / F, 0, 1) if p.falloff > 0
-                    else np.zeros_like(mag))
+            fall = np.clip((F - j.astype(d) + 1) / F, 0, 1) if p.falloff > 0 else np.zeros_like(mag)
             magnitude = _norm(snap_f) * fall
         else:
             magnitude = mag
@@ -675,17 +750,22 @@ def _push_pipeline(p: Params, s: State, raw_f, raw_t, hdg):
     k = d.type(1 - np.exp(-d.type(p.damping_speed) * d.type(p.dt))) if p.damping_speed > 0 else 1
     cur_f = (s.push_f + (tgt_f - s.push_f) * k).astype(d)
     cur_t = (s.push_t + (tgt_t - s.push_t) * k).astype(d)
-    new = dict(buf_f=buf_f, buf_t=buf_t, push_count=count.astype(np.int32),
-               push_index=np.mod(s.push_index + 1, R).astype(np.int32),
-               clamp_f=np.where(valid[:, None], sm_f, snap_f).astype(d),
-               clamp_t=np.where(valid[:, None], sm_t, snap_t).astype(d),
-               has_valid=s.has_valid | valid,
-               frames_below=np.where(valid, 0, j).astype(np.int32), push_f=cur_f, push_t=cur_t)
+    new = dict(
+        buf_f=buf_f,
+        buf_t=buf_t,
+        push_count=count.astype(np.int32),
+        push_index=np.mod(s.push_index + 1, R).astype(np.int32),
+        clamp_f=np.where(valid[:, None], sm_f, snap_f).astype(d),
+        clamp_t=np.where(valid[:, None], sm_t, snap_t).astype(d),
+        has_valid=s.has_valid | valid,
+        frames_below=np.where(valid, 0, j).astype(np.int32),
+        push_f=cur_f,
+        push_t=cur_t,
+    )
     return cur_f, cur_t, new
 
 
-def water_forces(p: Params, lay: Layers, s: State, t: float, pend_f, pend_t,
-                 advance: bool = True):
+def water_forces(p: Params, lay: Layers, s: State, t: float, pend_f, pend_t, advance: bool = True):
     """WaterForces for every boat (SPEC §5) and the capsizing filter (SPEC §6).
 
     Returns ``(force [N, 3], torque [N, 3], submerged_ratio [N], push_force [N, 3],
@@ -710,8 +790,9 @@ def water_forces(p: Params, lay: Layers, s: State, t: float, pend_f, pend_t,
     ratio = depth / d.type(p.hull_depth)
     buoy = ratio * d.type(p.buoyancy) * wgt * ms
     vdrag = -uy * d.type(p.vertical_drag) * wgt * ms
-    exitd = np.where((p.exit_drag > 0) & (uy > 0),
-                     -uy * d.type(p.exit_drag) * (1 - ratio) * wgt * ms, 0)
+    exitd = np.where(
+        (p.exit_drag > 0) & (uy > 0), -uy * d.type(p.exit_drag) * (1 - ratio) * wgt * ms, 0
+    )
     sp = -uy
     slam_on = (p.slam_ramp > 0) & (sp > p.slam_threshold)
     s_pos = np.where(slam_on, sp, 1)
@@ -744,8 +825,9 @@ def water_forces(p: Params, lay: Layers, s: State, t: float, pend_f, pend_t,
     scale = np.where(any_sub, ms * (sub_ratio if p.scale_sub else 1), 0).astype(d)[:, None]
     force += (-d.type(p.forward_drag) * fwd - d.type(p.lateral_drag) * lat) * scale
     wl = _rotate_inv(q, w_ang)
-    tl = np.stack([-wl[:, 0] * p.tilt_drag, -wl[:, 1] * p.yaw_drag, -wl[:, 2] * p.tilt_drag],
-                  -1).astype(d)
+    tl = np.stack(
+        [-wl[:, 0] * p.tilt_drag, -wl[:, 1] * p.yaw_drag, -wl[:, 2] * p.tilt_drag], -1
+    ).astype(d)
     torque += _rotate(q, tl) * scale
     # 7. pending (the dynamics' forces)
     force += pend_f
@@ -760,8 +842,9 @@ def water_forces(p: Params, lay: Layers, s: State, t: float, pend_f, pend_t,
     upside = (np.sum(c * c, -1) == 0) & (upv[:, 1] < 0)
     axis = np.where(upside[:, None], _forward(q), axis)
     w_ax = np.sum(w_ang * axis, -1)
-    torque += axis * ((d.type(p.caps_spring) * tilt - d.type(p.caps_damper) * w_ax) * e
-                      * ms)[:, None]
+    torque += (
+        axis * ((d.type(p.caps_spring) * tilt - d.type(p.caps_damper) * w_ax) * e * ms)[:, None]
+    )
     return force.astype(d), torque.astype(d), sub_ratio, push_f, new
 
 
@@ -803,12 +886,32 @@ def step(p: Params, s: State) -> tuple[State, dict[str, np.ndarray]]:
     # WaterForces, the applier
     force, torque, sub, _, new_push = water_forces(p, lay, s, t, pend_f, pend_t)
     pos, rot, vel, avel = integrate(p, s, force, torque)
-    ns = State(step=s.step + 1, amplitude=amp, pos=pos, rot=rot, vel=vel, avel=avel,
-               last_vel=s.vel.copy(), last_avel=s.avel.copy(), last_sub=sub.astype(d),
-               throttle=th, turning=tu, direction=direction, bank=bank, waypoint=wi, wdir=wdir,
-               cooldown=cooldown, **new_push)
-    return ns, {"force": force, "torque": torque, "submerged_ratio": sub, "throttle": th,
-                "turning": tu}
+    ns = State(
+        step=s.step + 1,
+        amplitude=amp,
+        pos=pos,
+        rot=rot,
+        vel=vel,
+        avel=avel,
+        last_vel=s.vel.copy(),
+        last_avel=s.avel.copy(),
+        last_sub=sub.astype(d),
+        throttle=th,
+        turning=tu,
+        direction=direction,
+        bank=bank,
+        waypoint=wi,
+        wdir=wdir,
+        cooldown=cooldown,
+        **new_push,
+    )
+    return ns, {
+        "force": force,
+        "torque": torque,
+        "submerged_ratio": sub,
+        "throttle": th,
+        "turning": tu,
+    }
 
 
 def rollout(p: Params, s: State, num_steps: int) -> State:
@@ -831,10 +934,27 @@ def bench(p: Params, s0: State, steps: int, repeats: int = 5, warmup: int = 1) -
         times.append(time.perf_counter() - t0)
         cpu += time.process_time() - c0
     med = float(np.median(times))
-    return {"median_s": med, "min_s": float(min(times)), "repeats": len(times),
-            "boat_steps_per_s": n * steps / med, "cpu_s_per_call": cpu / len(times),
-            "cores_busy": cpu / sum(times)}
+    return {
+        "median_s": med,
+        "min_s": float(min(times)),
+        "repeats": len(times),
+        "boat_steps_per_s": n * steps / med,
+        "cpu_s_per_call": cpu / len(times),
+        "cores_busy": cpu / sum(times),
+    }
 
 
-__all__ = ["Params", "State", "from_wavejax", "effective_layers", "heights", "sample_fd",
-           "water_forces", "integrate", "step", "rollout", "bench", "curve"]
+__all__ = [
+    "Params",
+    "State",
+    "from_wavejax",
+    "effective_layers",
+    "heights",
+    "sample_fd",
+    "water_forces",
+    "integrate",
+    "step",
+    "rollout",
+    "bench",
+    "curve",
+]

@@ -47,8 +47,9 @@ def count_programs(config, params, state, inputs, steps: int):
     from wavejax import fleet
 
     t0 = time.perf_counter()
-    compiled = jax.jit(lambda p, s, i: fleet.step(config, p, s, i)).lower(
-        params, state, inputs).compile()
+    compiled = (
+        jax.jit(lambda p, s, i: fleet.step(config, p, s, i)).lower(params, state, inputs).compile()
+    )
     step_compile_s = time.perf_counter() - t0
     text = compiled.as_text()
     out = {
@@ -128,22 +129,40 @@ def stage_functions(config, params, state, inputs):
     def drv_fn(pr, npc_state, b, last, cmd):
         tgt = b.position[pr.chase_boats[jnp.maximum(pr.chase_slot, 0)]]
         return jax.vmap(drivers.npc_step, in_axes=(sa, 0, 0, 0, 0, 0, 0, 0, None, None))(
-            squeeze(pr.stats).npc, npc_state, pr.route, b, last, tgt, pr.chase_slot >= 0, cmd,
-            None, dt)
+            squeeze(pr.stats).npc,
+            npc_state,
+            pr.route,
+            b,
+            last,
+            tgt,
+            pr.chase_slot >= 0,
+            cmd,
+            None,
+            dt,
+        )
 
-    npc_state, th, tu, anc, steer = add("drivers", drv_fn, state.npc, body, state.last,
-                                        inputs.npc_command)
-    dyn_in = dynamics.DynamicsInputs(throttle=th, turning=tu, boost_thrust=inputs.boost_thrust,
-                                     boost_torque_reduction=inputs.boost_torque_reduction,
-                                     anchor=anc)
+    npc_state, th, tu, anc, steer = add(
+        "drivers", drv_fn, state.npc, body, state.last, inputs.npc_command
+    )
+    dyn_in = dynamics.DynamicsInputs(
+        throttle=th,
+        turning=tu,
+        boost_thrust=inputs.boost_thrust,
+        boost_torque_reduction=inputs.boost_torque_reduction,
+        anchor=anc,
+    )
 
     def dyn_fn(pr, ds, di, b, last, ext):
-        return jax.vmap(lambda st, d, i, bb, la, e: dynamics.boat_dynamics(
-            st.hull, st.forces, st.dynamics, d, i, bb, la, dt, pending=e),
-            in_axes=(sa, 0, 0, 0, 0, 0))(squeeze(pr.stats), ds, di, b, last, ext)
+        return jax.vmap(
+            lambda st, d, i, bb, la, e: dynamics.boat_dynamics(
+                st.hull, st.forces, st.dynamics, d, i, bb, la, dt, pending=e
+            ),
+            in_axes=(sa, 0, 0, 0, 0, 0),
+        )(squeeze(pr.stats), ds, di, b, last, ext)
 
-    dyn, pending = add("dynamics", dyn_fn, state.dynamics, dyn_in, body, state.last,
-                       inputs.external)
+    dyn, pending = add(
+        "dynamics", dyn_fn, state.dynamics, dyn_in, body, state.last, inputs.external
+    )
 
     def samp_fn(pr, b, lay, tt):
         def one(st, bb):
@@ -155,20 +174,38 @@ def stage_functions(config, params, state, inputs):
     add("  water sampling (8 probes)", samp_fn, body, layers, t)
 
     def forces_fn(pr, b, lay, fs, pend, tt):
-        return jax.vmap(lambda st, bb, f, pe: forces.compute_forces(
-            st.hull, st.forces, st.filters, bb, lay, tt, f, pe, dt, config.sampling, pr.env,
-            config.features), in_axes=(sa, 0, 0, 0))(squeeze(pr.stats), b, fs, pend)
+        return jax.vmap(
+            lambda st, bb, f, pe: forces.compute_forces(
+                st.hull,
+                st.forces,
+                st.filters,
+                bb,
+                lay,
+                tt,
+                f,
+                pe,
+                dt,
+                config.sampling,
+                pr.env,
+                config.features,
+            ),
+            in_axes=(sa, 0, 0, 0),
+        )(squeeze(pr.stats), b, fs, pend)
 
-    result, fstate = add("forces (WaterForces + filters)", forces_fn, body, layers, state.forces,
-                         pending, t)
+    result, fstate = add(
+        "forces (WaterForces + filters)", forces_fn, body, layers, state.forces, pending, t
+    )
 
     def integ_fn(pr, b, res):
-        return jax.vmap(lambda st, bb, f, tq: app.integrate(st.hull, st.applier, bb, f, tq, dt),
-                        in_axes=(sa, 0, 0, 0))(squeeze(pr.stats), b, res.force, res.torque)
+        return jax.vmap(
+            lambda st, bb, f, tq: app.integrate(st.hull, st.applier, bb, f, tq, dt),
+            in_axes=(sa, 0, 0, 0),
+        )(squeeze(pr.stats), b, res.force, res.torque)
 
     new_body = add("applier (integrate)", integ_fn, body, result)
 
     if config.collisions:
+
         def coll_fn(pr, b):
             st = squeeze(pr.stats)
             half = 0.5 * jnp.broadcast_to(st.hull.size, (n, 3))
@@ -180,27 +217,47 @@ def stage_functions(config, params, state, inputs):
         add("collisions", coll_fn, new_body)
 
     if config.lod:
+
         def cheap_fn(pr, b, st_align, steer_xz, tier, lay, tt):
             st = squeeze(pr.stats)
             xz, yaw = jax.vmap(drivers.fallback_move, in_axes=(sa, 0, 0, None))(
-                st.npc, b, steer_xz, dt)
+                st.npc, b, steer_xz, dt
+            )
             pos = jnp.stack([xz[:, 0], b.position[:, 1], xz[:, 1]], -1)
-            return jax.vmap(lod.simple_water_align,
-                            in_axes=(sa, 0, 0, 0, 0, None, None, None, None, None))(
-                st.lod, lod.align_mode(tier), st_align, pos, yaw, lay, tt,
-                triangle_points(st.hull), config.sampling, dt)
+            return jax.vmap(
+                lod.simple_water_align, in_axes=(sa, 0, 0, 0, 0, None, None, None, None, None)
+            )(
+                st.lod,
+                lod.align_mode(tier),
+                st_align,
+                pos,
+                yaw,
+                lay,
+                tt,
+                triangle_points(st.hull),
+                config.sampling,
+                dt,
+            )
 
-        add("cheap_tiers (all boats, masked)", cheap_fn, body, state.align, steer, state.tier,
-            layers, t)
+        add(
+            "cheap_tiers (all boats, masked)",
+            cheap_fn,
+            body,
+            state.align,
+            steer,
+            state.tier,
+            layers,
+            t,
+        )
 
     def props_fn(pr, ps, ds, res):
         st = squeeze(pr.stats)
-        ms = dynamics.max_speed(st.hull, st.dynamics, st.forces.forward_drag,
-                                st.forces.drag_mode)
+        ms = dynamics.max_speed(st.hull, st.dynamics, st.forces.forward_drag, st.forces.drag_mode)
         vh = wm.safe_norm(wm.flatten_y(res.velocity))
         va = wm.safe_norm(res.velocity)
         return jax.vmap(props.prop_step, in_axes=(sa, 0, 0, 0, 0, 0, None))(
-            st.props, ps, ds.throttle, ds.turning, wm.safe_div(va, ms), wm.safe_div(vh, ms), dt)
+            st.props, ps, ds.throttle, ds.turning, wm.safe_div(va, ms), wm.safe_div(vh, ms), dt
+        )
 
     add("props", props_fn, state.props, dyn, result)
     del npc_state, sea_state, fstate
@@ -229,16 +286,20 @@ def main(argv=None) -> int:
 
     n = args.boats
     env = harness.environment()
-    print(f"device {env['device_kind']}, jax {env['jax']}, N = {n}, variant {args.variant}, "
-          f"load average {bench_run.env_row().get('loadavg')}")
+    print(
+        f"device {env['device_kind']}, jax {env['jax']}, N = {n}, variant {args.variant}, "
+        f"load average {bench_run.env_row().get('loadavg')}"
+    )
     config, params, state, _ = bench_run.build_fleet(args.variant, n)
     inputs = fleet.no_inputs(n, state.body.position.dtype)
     device = "gpu" if jax.devices()[0].platform != "cpu" else "cpu"
 
     progs, step_c, step_compile, ro = count_programs(config, params, state, inputs, args.steps)
     print("programs:", ", ".join(f"{k} {v}" for k, v in progs.items()))
-    harness.record(f"profile_{device}", {"bench": "programs", "variant": args.variant, "n": n,
-                                         **progs, **bench_run.env_row()})
+    harness.record(
+        f"profile_{device}",
+        {"bench": "programs", "variant": args.variant, "n": n, **progs, **bench_run.env_row()},
+    )
 
     rows = []
     t_full = bench_run.timed(step_c, (params, state, inputs), args.repeats)
@@ -246,32 +307,65 @@ def main(argv=None) -> int:
     t_ro = bench_run.timed(ro, (params, state), max(5, args.repeats // 2))
     per_step_ro = t_ro["median_s"] / args.steps
     cpu_step_ro = t_ro["cpu_s_per_call"] / args.steps
-    rows.append({"stage": "full step (jit, one call)", "ms": 1e3 * t_full["median_s"],
-                 "cpu_ms": 1e3 * t_full["cpu_s_per_call"], "compile_s": step_compile})
-    rows.append({"stage": f"full step (in a {args.steps}-step rollout)", "ms": 1e3 * per_step_ro,
-                 "cpu_ms": 1e3 * cpu_step_ro, "compile_s": ro_compile})
+    rows.append(
+        {
+            "stage": "full step (jit, one call)",
+            "ms": 1e3 * t_full["median_s"],
+            "cpu_ms": 1e3 * t_full["cpu_s_per_call"],
+            "compile_s": step_compile,
+        }
+    )
+    rows.append(
+        {
+            "stage": f"full step (in a {args.steps}-step rollout)",
+            "ms": 1e3 * per_step_ro,
+            "cpu_ms": 1e3 * cpu_step_ro,
+            "compile_s": ro_compile,
+        }
+    )
     total = total_cpu = 0.0
     for name, c, fargs, comp in stage_functions(config, params, state, inputs):
         tm = bench_run.timed(c, fargs, args.repeats)
-        rows.append({"stage": name, "ms": 1e3 * tm["median_s"],
-                     "cpu_ms": 1e3 * tm["cpu_s_per_call"], "compile_s": comp})
+        rows.append(
+            {
+                "stage": name,
+                "ms": 1e3 * tm["median_s"],
+                "cpu_ms": 1e3 * tm["cpu_s_per_call"],
+                "compile_s": comp,
+            }
+        )
         if not name.startswith("  "):
             total += tm["median_s"]
             total_cpu += tm["cpu_s_per_call"]
-    rows.append({"stage": "sum of the stages", "ms": 1e3 * total, "cpu_ms": 1e3 * total_cpu,
-                 "compile_s": 0.0})
+    rows.append(
+        {
+            "stage": "sum of the stages",
+            "ms": 1e3 * total,
+            "cpu_ms": 1e3 * total_cpu,
+            "compile_s": 0.0,
+        }
+    )
     samp = next(r for r in rows if r["stage"].startswith("  water"))
     frc = next(r for r in rows if r["stage"].startswith("forces"))
-    rows.insert(rows.index(frc) + 1, {"stage": "  forces excl. sampling",
-                                      "ms": frc["ms"] - samp["ms"],
-                                      "cpu_ms": frc["cpu_ms"] - samp["cpu_ms"], "compile_s": 0.0})
+    rows.insert(
+        rows.index(frc) + 1,
+        {
+            "stage": "  forces excl. sampling",
+            "ms": frc["ms"] - samp["ms"],
+            "cpu_ms": frc["cpu_ms"] - samp["cpu_ms"],
+            "compile_s": 0.0,
+        },
+    )
     for r in rows:
         r["pct_of_step_cpu"] = 100.0 * r["cpu_ms"] / (1e3 * cpu_step_ro)
         r["boat_steps_per_s"] = n / (r["ms"] * 1e-3) if r["ms"] > 0 else float("inf")
-        harness.record(f"profile_{device}", {"bench": "stage", "variant": args.variant, "n": n,
-                                             **r, **bench_run.env_row()})
-    harness.print_table(rows, ["stage", "ms", "cpu_ms", "pct_of_step_cpu", "boat_steps_per_s",
-                               "compile_s"])
+        harness.record(
+            f"profile_{device}",
+            {"bench": "stage", "variant": args.variant, "n": n, **r, **bench_run.env_row()},
+        )
+    harness.print_table(
+        rows, ["stage", "ms", "cpu_ms", "pct_of_step_cpu", "boat_steps_per_s", "compile_s"]
+    )
 
     if args.trace:
         with jax.profiler.trace(args.trace):

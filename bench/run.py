@@ -75,9 +75,16 @@ LOD_NEAR_RADIUS = 80.0
 LOD_FAR_CENTER = (2000.0, 0.0, 0.0)
 LOD_FAR_RADIUS = 1000.0
 LOD_CAPACITY_FRACTION = 0.12
-TARGETS = {"cpu_boat_steps_per_s_4096": 4.0e5, "cpu_vs_numpy": 3.0, "compile_s": 20.0,
-           "height_error_m": 2e-3, "normal_error_deg": 0.2, "mode_speedup": 5.0,
-           "gpu_boat_steps_per_s_1e6": 3.0e8, "lod_speedup_1e5": 4.0}
+TARGETS = {
+    "cpu_boat_steps_per_s_4096": 4.0e5,
+    "cpu_vs_numpy": 3.0,
+    "compile_s": 20.0,
+    "height_error_m": 2e-3,
+    "normal_error_deg": 0.2,
+    "mode_speedup": 5.0,
+    "gpu_boat_steps_per_s_1e6": 3.0e8,
+    "lod_speedup_1e5": 4.0,
+}
 
 
 def _setup_platform(device: str | None, dtype: str) -> None:
@@ -117,9 +124,13 @@ def variant_data(variant: str, n: int) -> dict:
         sea["height_mode"] = "exact"
         sea["normal_mode"] = "analytic"
     elif variant == "lod":
-        data["lod"] = {"reference": 0, "distances": [100, 250], "hysteresis": 10,
-                       "capacity": max(1, int(math.ceil(LOD_CAPACITY_FRACTION * n))),
-                       "triangle_capacity": max(1, int(math.ceil(LOD_CAPACITY_FRACTION * n)))}
+        data["lod"] = {
+            "reference": 0,
+            "distances": [100, 250],
+            "hysteresis": 10,
+            "capacity": max(1, int(math.ceil(LOD_CAPACITY_FRACTION * n))),
+            "triangle_capacity": max(1, int(math.ceil(LOD_CAPACITY_FRACTION * n))),
+        }
     elif variant == "collisions":
         data["collisions"] = True
     elif variant == "mjx":
@@ -143,8 +154,9 @@ def spawn(variant: str, n: int, seed: int = 0):
 
     if variant == "lod":
         near = max(1, int(round(0.1 * n)))
-        pos = np.concatenate([disk(near, (0, 0, 0), LOD_NEAR_RADIUS),
-                              disk(n - near, LOD_FAR_CENTER, LOD_FAR_RADIUS)])
+        pos = np.concatenate(
+            [disk(near, (0, 0, 0), LOD_NEAR_RADIUS), disk(n - near, LOD_FAR_CENTER, LOD_FAR_RADIUS)]
+        )
         pos[0] = 0.0  # the LOD reference boat at the origin
     elif variant == "collisions":
         pos = disk(n, (0, 0, 0), 300.0 * math.sqrt(n / 4096.0))
@@ -154,8 +166,14 @@ def spawn(variant: str, n: int, seed: int = 0):
     return pos, yaw
 
 
-def build_fleet(variant: str, n: int, dtype=None, seed: int = 0, ring_size: int | None = None,
-                gpu_kernel: str = ""):
+def build_fleet(
+    variant: str,
+    n: int,
+    dtype=None,
+    seed: int = 0,
+    ring_size: int | None = None,
+    gpu_kernel: str = "",
+):
     """``(config, params, state, info)`` of a variant with ``n`` boats (see the module docstring).
     ``ring_size``: the wave-push ring buffer's slots (default: the fleet's, as the loader sizes
     it), for experiments; ``gpu_kernel`` replaces the work unit's ``sea.gpu_kernel``."""
@@ -168,8 +186,9 @@ def build_fleet(variant: str, n: int, dtype=None, seed: int = 0, ring_size: int 
 
     fdt = dtype or jnp.zeros(()).dtype
     data = variant_data(variant, n)
-    config, params, state1, info = scenario.load_data(data, str(WORK_UNIT), boats_override=1,
-                                                      dtype=fdt)
+    config, params, state1, info = scenario.load_data(
+        data, str(WORK_UNIT), boats_override=1, dtype=fdt
+    )
     if gpu_kernel:
         config = config.replace(sampling=config.sampling.replace(gpu_kernel=gpu_kernel))
     pos, yaw = spawn(variant, n, seed)
@@ -179,19 +198,27 @@ def build_fleet(variant: str, n: int, dtype=None, seed: int = 0, ring_size: int 
     if config.lod:
         d = np.linalg.norm(pos - pos[config.lod_reference], axis=-1)
         d1, d2 = np.asarray(params.stats.lod.lod_distances, float).reshape(-1)[:2]
-        tiers = np.where(d > d2, lod.SINGLE_POINT, np.where(d > d1, lod.TRIANGLE_SAMPLE,
-                                                            lod.FULL_PHYSICS))
+        tiers = np.where(
+            d > d2, lod.SINGLE_POINT, np.where(d > d1, lod.TRIANGLE_SAMPLE, lod.FULL_PHYSICS)
+        )
     mjx_state = None
     if config.applier == fleet.APPLIER_DYNAMIC:
         from wavejax import boats, mjx_applier
 
         st = boats.load_boat(str(HERE / "work_unit_boat.yaml"))
-        mjx_cfg, mjx_state = mjx_applier.build([st], np.zeros(n, np.int32), bodies, [],
-                                               params.collision, float(config.dt))
+        mjx_cfg, mjx_state = mjx_applier.build(
+            [st], np.zeros(n, np.int32), bodies, [], params.collision, float(config.dt)
+        )
         config = config.replace(mjx=mjx_cfg)
-    state = fleet.init_state(config, params, bodies, state1.sea.reference,
-                             ring_size=ring_size or state1.forces.ring_size, mjx_state=mjx_state,
-                             tiers=tiers)
+    state = fleet.init_state(
+        config,
+        params,
+        bodies,
+        state1.sea.reference,
+        ring_size=ring_size or state1.forces.ring_size,
+        mjx_state=mjx_state,
+        tiers=tiers,
+    )
     info = dict(info, num_boats=n, variant=variant)
     return config, params, state, info
 
@@ -259,12 +286,19 @@ def measure(variant: str, n: int, steps: int, repeats: int, dtype, gpu_kernel: s
     final, outs = compiled(params, state)
     finite = bool(jnp.all(jnp.isfinite(final.body.position)))
     row = {
-        "bench": "fleet", "variant": variant, "n": n, "steps": steps,
-        "dtype": str(jnp.zeros((), dtype).dtype), **timing,
+        "bench": "fleet",
+        "variant": variant,
+        "n": n,
+        "steps": steps,
+        "dtype": str(jnp.zeros((), dtype).dtype),
+        **timing,
         "boat_steps_per_s": n * steps / timing["median_s"],
         "boat_steps_per_cpu_s": n * steps / timing["cpu_s_per_call"],
-        "compile_s": compile_s, "compile_cpu_s": compile_cpu_s, "build_s": build_s,
-        "finite": finite, "gpu_kernel": config.sampling.gpu_kernel,
+        "compile_s": compile_s,
+        "compile_cpu_s": compile_cpu_s,
+        "build_s": build_s,
+        "finite": finite,
+        "gpu_kernel": config.sampling.gpu_kernel,
         "kernel_block": kernel_block(),
         "lod_overflow_max": int(np.max(np.asarray(outs["lod_overflow"]))),
         "collision_overflow_max": int(np.max(np.asarray(outs["collision_overflow"]))),
@@ -297,8 +331,12 @@ def memory_row(compiled, params, state, outs, n: int) -> dict:
     out: dict = {}
     try:
         ma = compiled.memory_analysis()
-        xla = int(ma.argument_size_in_bytes + ma.output_size_in_bytes + ma.temp_size_in_bytes
-                  - ma.alias_size_in_bytes)
+        xla = int(
+            ma.argument_size_in_bytes
+            + ma.output_size_in_bytes
+            + ma.temp_size_in_bytes
+            - ma.alias_size_in_bytes
+        )
         out["xla_bytes"] = xla
         out["xla_temp_bytes"] = int(ma.temp_size_in_bytes)
     except Exception:  # noqa: BLE001 - not every backend reports it
@@ -313,8 +351,10 @@ def memory_row(compiled, params, state, outs, n: int) -> dict:
     else:
         total = est + (out.get("xla_temp_bytes") or 0)
         out["bytes_per_boat"] = total / n
-        out["memory_source"] = ("estimate: params + state in and out + outputs bytes, plus XLA "
-                                "temp buffers (CPU reports no device peak)")
+        out["memory_source"] = (
+            "estimate: params + state in and out + outputs bytes, plus XLA "
+            "temp buffers (CPU reports no device peak)"
+        )
     return out
 
 
@@ -345,8 +385,9 @@ def run_peers(n: int, steps: int, repeats: int, dtype, which: tuple[str, ...]) -
         import numpy_peer
 
         config, params, state, _ = build_fleet("work_unit", n, dtype)
-        p, s = numpy_peer.from_wavejax(config, params, state,
-                                       np.float64 if "64" in str(dtype) else np.float32)
+        p, s = numpy_peer.from_wavejax(
+            config, params, state, np.float64 if "64" in str(dtype) else np.float32
+        )
         k = max(2, min(steps, 200_000 // n + 1))
         r = numpy_peer.bench(p, s, k, repeats)
         r["boat_steps_per_cpu_s"] = n * k / r["cpu_s_per_call"]
@@ -416,12 +457,17 @@ def accuracy_modes():
     heights = [("iterate", k) for k in (2, 3, 4, 5, 6, 8)] + [("exact", None)]
     for nm, deltas in (("fd", (0.5, 0.01, 0.005, 0.002)), ("analytic", (None,))):
         for delta in deltas:
-            extra = [("iterate", 1), ("exact", 1), ("exact", 2), ("exact", 3)] \
-                if nm == "analytic" else []
+            extra = (
+                [("iterate", 1), ("exact", 1), ("exact", 2), ("exact", 3)]
+                if nm == "analytic"
+                else []
+            )
             for hm, iters in extra + heights:
-                kw = {"height_mode": 1 if hm == "exact" else 0,
-                      "height_iterations": iters if hm == "iterate" else 3,
-                      "normal_mode": 1 if nm == "analytic" else 0}
+                kw = {
+                    "height_mode": 1 if hm == "exact" else 0,
+                    "height_iterations": iters if hm == "iterate" else 3,
+                    "normal_mode": 1 if nm == "analytic" else 0,
+                }
                 if hm == "exact" and iters is not None:
                     kw["exact_iterations"] = iters
                 if delta is not None:
@@ -430,9 +476,18 @@ def accuracy_modes():
                 modes.append((f"{nm}{'' if delta is None else f'(δ={delta:g})'}/{label}", kw))
     # exactNx: the root's values extrapolated from the last step's sums (SamplingConfig.exact_root)
     for iters in (1, 2):
-        modes.append((f"analytic/exact{iters}x", {"height_mode": 1, "height_iterations": 3,
-                                                   "normal_mode": 1, "exact_iterations": iters,
-                                                   "exact_root": "extrapolate"}))
+        modes.append(
+            (
+                f"analytic/exact{iters}x",
+                {
+                    "height_mode": 1,
+                    "height_iterations": 3,
+                    "normal_mode": 1,
+                    "exact_iterations": iters,
+                    "exact_root": "extrapolate",
+                },
+            )
+        )
     return modes
 
 
@@ -451,9 +506,16 @@ def accuracy_setup(m: int, dtype=None):
     data = variant_data("work_unit", 1)
     dt = float(data.get("dt", 0.02))
     prof = cfgio.load_profile(scenario.resolve_path(str(WORK_UNIT), data["sea"]["profile"]))
-    layers = waves.effective_layers(jax.tree_util.tree_map(
-        lambda x: jnp.asarray(x, fdt) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)
-        else jnp.asarray(x), prof))
+    layers = waves.effective_layers(
+        jax.tree_util.tree_map(
+            lambda x: (
+                jnp.asarray(x, fdt)
+                if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)
+                else jnp.asarray(x)
+            ),
+            prof,
+        )
+    )
     rng = np.random.default_rng(1)
     r = 300.0 * np.sqrt(rng.uniform(0, 1, m))
     th = rng.uniform(0, 2 * np.pi, m)
@@ -480,7 +542,8 @@ def run_accuracy(args, device: str) -> list[dict]:
         # The layers are an argument, as in the fleet step (where they come from the profile
         # each step): closed over, they are constants XLA folds, and waves._keep with them.
         compiled, comp_s = harness.compile_fn(
-            lambda lay, p, tt, cfg=cfg: waves.sample(lay, p, tt, cfg, dt), layers, xz_j, t_j)
+            lambda lay, p, tt, cfg=cfg: waves.sample(lay, p, tt, cfg, dt), layers, xz_j, t_j
+        )
         s = compiled(layers, xz_j, t_j)
         h = np.asarray(s.height, float)
         nn = np.asarray(s.normal, float)
@@ -488,21 +551,40 @@ def run_accuracy(args, device: str) -> list[dict]:
         cosang = np.clip(np.sum(nn * n_ref, -1) / np.linalg.norm(nn, axis=-1), -1, 1)
         ang = np.degrees(np.arccos(cosang))
         tm = timed(compiled, (layers, xz_j, t_j), args.repeats)
-        row = {"bench": "accuracy", "layers": "argument", "mode": name, **kw, "points": m,
-               "height_err_max_m": float(np.max(np.abs(h - h_ref))),
-               "height_err_rms_m": float(np.sqrt(np.mean((h - h_ref) ** 2))),
-               "normal_err_max_deg": float(np.max(ang)),
-               "normal_err_rms_deg": float(np.sqrt(np.mean(ang ** 2))),
-               "vvel_err_max_mps": float(np.max(np.abs(vv - v_ref))),
-               "sample_median_s": tm["median_s"], "samples_per_s": m / tm["median_s"],
-               "samples_per_cpu_s": m / tm["cpu_s_per_call"], "compile_s": comp_s}
-        row["meets_targets"] = bool(row["height_err_max_m"] <= TARGETS["height_error_m"]
-                                    and row["normal_err_max_deg"] <= TARGETS["normal_error_deg"])
+        row = {
+            "bench": "accuracy",
+            "layers": "argument",
+            "mode": name,
+            **kw,
+            "points": m,
+            "height_err_max_m": float(np.max(np.abs(h - h_ref))),
+            "height_err_rms_m": float(np.sqrt(np.mean((h - h_ref) ** 2))),
+            "normal_err_max_deg": float(np.max(ang)),
+            "normal_err_rms_deg": float(np.sqrt(np.mean(ang**2))),
+            "vvel_err_max_mps": float(np.max(np.abs(vv - v_ref))),
+            "sample_median_s": tm["median_s"],
+            "samples_per_s": m / tm["median_s"],
+            "samples_per_cpu_s": m / tm["cpu_s_per_call"],
+            "compile_s": comp_s,
+        }
+        row["meets_targets"] = bool(
+            row["height_err_max_m"] <= TARGETS["height_error_m"]
+            and row["normal_err_max_deg"] <= TARGETS["normal_error_deg"]
+        )
         rows.append(row)
         harness.record(f"accuracy_{device}", dict(row, **env_row()))
-    harness.print_table(rows, ["mode", "height_err_max_m", "normal_err_max_deg",
-                               "vvel_err_max_mps", "samples_per_s", "samples_per_cpu_s",
-                               "meets_targets"])
+    harness.print_table(
+        rows,
+        [
+            "mode",
+            "height_err_max_m",
+            "normal_err_max_deg",
+            "vvel_err_max_mps",
+            "samples_per_s",
+            "samples_per_cpu_s",
+            "meets_targets",
+        ],
+    )
     # whole-step throughput: the work unit's mode, the cheapest FD and analytic modes that meet
     # the targets
     ok = [r for r in rows if r["meets_targets"]]
@@ -522,20 +604,23 @@ def run_accuracy(args, device: str) -> list[dict]:
         row.update(role=role, mode=r["mode"])
         full.append(row)
         harness.record(f"accuracy_{device}", dict(row, **env_row()))
-    harness.print_table(full, ["role", "mode", "n", "boat_steps_per_s", "boat_steps_per_cpu_s",
-                               "compile_s"])
+    harness.print_table(
+        full, ["role", "mode", "n", "boat_steps_per_s", "boat_steps_per_cpu_s", "compile_s"]
+    )
     by = {r["role"]: r for r in full}
     if "fastest_at_target" in by:
         fa, pf = by["fastest_at_target"], pick["fastest_at_target"]
         for ref in ("work_unit", "fd_at_target"):
             if ref in by:
                 b, pr = by[ref], pick[ref]
-                print(f"fastest mode at target ({fa['mode']}) / {ref} ({b['mode']}): whole step "
-                      f"{fa['boat_steps_per_s'] / b['boat_steps_per_s']:.2f}x wall, "
-                      f"{fa['boat_steps_per_cpu_s'] / b['boat_steps_per_cpu_s']:.2f}x per "
-                      f"CPU-second; sampler {pf['samples_per_s'] / pr['samples_per_s']:.2f}x "
-                      f"wall, {pf['samples_per_cpu_s'] / pr['samples_per_cpu_s']:.2f}x per "
-                      "CPU-second")
+                print(
+                    f"fastest mode at target ({fa['mode']}) / {ref} ({b['mode']}): whole step "
+                    f"{fa['boat_steps_per_s'] / b['boat_steps_per_s']:.2f}x wall, "
+                    f"{fa['boat_steps_per_cpu_s'] / b['boat_steps_per_cpu_s']:.2f}x per "
+                    f"CPU-second; sampler {pf['samples_per_s'] / pr['samples_per_s']:.2f}x "
+                    f"wall, {pf['samples_per_cpu_s'] / pr['samples_per_cpu_s']:.2f}x per "
+                    "CPU-second"
+                )
     return rows + full
 
 
@@ -547,8 +632,17 @@ def measure_sampling(mode_row: dict, n: int, steps: int, repeats: int) -> dict:
     from wavejax import fleet, waves
 
     config, params, state, _ = build_fleet("work_unit", n)
-    kw = {k: mode_row[k] for k in ("height_mode", "height_iterations", "exact_iterations",
-                                   "normal_mode", "normal_sample_offset") if k in mode_row}
+    kw = {
+        k: mode_row[k]
+        for k in (
+            "height_mode",
+            "height_iterations",
+            "exact_iterations",
+            "normal_mode",
+            "normal_sample_offset",
+        )
+        if k in mode_row
+    }
     config = config.replace(sampling=waves.SamplingConfig(**kw))
 
     def run(params, state):
@@ -557,17 +651,24 @@ def measure_sampling(mode_row: dict, n: int, steps: int, repeats: int) -> dict:
     compiled, compile_s = harness.compile_fn(run, params, state)
     tm = timed(compiled, (params, state), repeats)
     jax.block_until_ready(compiled(params, state))
-    return {"bench": "accuracy_step", "n": n, "steps": steps, **tm,
-            "boat_steps_per_s": n * steps / tm["median_s"],
-            "boat_steps_per_cpu_s": n * steps / tm["cpu_s_per_call"], "compile_s": compile_s,
-            **kw}
+    return {
+        "bench": "accuracy_step",
+        "n": n,
+        "steps": steps,
+        **tm,
+        "boat_steps_per_s": n * steps / tm["median_s"],
+        "boat_steps_per_cpu_s": n * steps / tm["cpu_s_per_call"],
+        "compile_s": compile_s,
+        **kw,
+    }
 
 
 # ----------------------------------------------------------------------------- plot
 
 
-def plot(results_dir: Path, out_dir: Path, since: str = "",
-         devices: tuple[str, ...] = ()) -> list[Path]:
+def plot(
+    results_dir: Path, out_dir: Path, since: str = "", devices: tuple[str, ...] = ()
+) -> list[Path]:
     """``boat_steps_<device>.png`` per ``run_<device>.jsonl`` (only ``devices`` if given), from
     its rows timestamped ``since`` or later (ISO text; the last row per series and N wins). The
     GPU rows with the sampler's kernel (``gpu_kernel: auto``) are their own series."""
@@ -583,7 +684,7 @@ def plot(results_dir: Path, out_dir: Path, since: str = "",
         rows = [r for r in rows if str(r.get("timestamp", "")) >= since]
         if not rows:
             continue
-        device = f.stem[len("run_"):]
+        device = f.stem[len("run_") :]
         if devices and device not in devices:
             continue
         # wall and per-CPU-second figures side by side: on a shared host the first measures the
@@ -606,17 +707,25 @@ def plot(results_dir: Path, out_dir: Path, since: str = "",
             if r.get("loadavg"):
                 loads.append(r["loadavg"][0])
             series.setdefault(key, {})[int(r["n"])] = (  # last wins
-                float(r["boat_steps_per_s"]), float(r.get("boat_steps_per_cpu_s") or "nan"))
+                float(r["boat_steps_per_s"]),
+                float(r.get("boat_steps_per_cpu_s") or "nan"),
+            )
         # On a GPU the host's CPU time mostly waits on the device: only the wall-clock panel.
-        whats = ("wall clock", "per CPU-second (all threads)")[:1 if device != "cpu" else 2]
-        fig, axes = plt.subplots(1, len(whats), figsize=(6 * len(whats), 4.8), sharey=True,
-                                 squeeze=False)
+        whats = ("wall clock", "per CPU-second (all threads)")[: 1 if device != "cpu" else 2]
+        fig, axes = plt.subplots(
+            1, len(whats), figsize=(6 * len(whats), 4.8), sharey=True, squeeze=False
+        )
         axes = axes[0]
         for j, (ax, what) in enumerate(zip(axes, whats, strict=True)):
             for key, pts in sorted(series.items()):
                 ns = sorted(pts)
-                ax.plot(ns, [pts[n][j] for n in ns], marker="o", label=key,
-                        linestyle="--" if "peer" in key else "-")
+                ax.plot(
+                    ns,
+                    [pts[n][j] for n in ns],
+                    marker="o",
+                    label=key,
+                    linestyle="--" if "peer" in key else "-",
+                )
             ax.set_xscale("log")
             ax.set_yscale("log")
             ax.set_xlabel("fleet size N (boats)")
@@ -638,54 +747,108 @@ def plot(results_dir: Path, out_dir: Path, since: str = "",
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--device", choices=("cpu", "gpu"), default=None,
-                    help="JAX platform (default: whatever JAX picks)")
-    ap.add_argument("--sizes", type=int, nargs="+", default=None,
-                    help=f"fleet sizes (default CPU {list(CPU_SIZES)}, GPU {list(GPU_SIZES)})")
-    ap.add_argument("--variants", nargs="+", default=None,
-                    help=f"from {', '.join(VARIANTS)} (default: all available)")
-    ap.add_argument("--steps", type=int, default=0,
-                    help="steps per timed call (default: clip(2e6 / N, 2, 100))")
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--device",
+        choices=("cpu", "gpu"),
+        default=None,
+        help="JAX platform (default: whatever JAX picks)",
+    )
+    ap.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        default=None,
+        help=f"fleet sizes (default CPU {list(CPU_SIZES)}, GPU {list(GPU_SIZES)})",
+    )
+    ap.add_argument(
+        "--variants",
+        nargs="+",
+        default=None,
+        help=f"from {', '.join(VARIANTS)} (default: all available)",
+    )
+    ap.add_argument(
+        "--steps", type=int, default=0, help="steps per timed call (default: clip(2e6 / N, 2, 100))"
+    )
     ap.add_argument("--repeats", type=int, default=5, help="timed calls per figure (≥ 5)")
     ap.add_argument("--dtype", choices=("float32", "float64"), default="float32")
-    ap.add_argument("--peers", nargs="*", default=None, choices=("numpy", "mujoco"),
-                    help="also time the peers (default both) at each size")
-    ap.add_argument("--peer-max", type=int, default=100000,
-                    help="largest fleet the peers are run at")
+    ap.add_argument(
+        "--peers",
+        nargs="*",
+        default=None,
+        choices=("numpy", "mujoco"),
+        help="also time the peers (default both) at each size",
+    )
+    ap.add_argument(
+        "--peer-max", type=int, default=100000, help="largest fleet the peers are run at"
+    )
     ap.add_argument("--accuracy", action="store_true", help="the sampling-mode accuracy sweep")
-    ap.add_argument("--accuracy-points", type=int, default=0,
-                    help="query points of the sweep (default 8 × --accuracy-boats)")
+    ap.add_argument(
+        "--accuracy-points",
+        type=int,
+        default=0,
+        help="query points of the sweep (default 8 × --accuracy-boats)",
+    )
     ap.add_argument("--accuracy-boats", type=int, default=4096)
-    ap.add_argument("--modes", nargs="+", default=None,
-                    help="only these sweep modes (names as printed, e.g. analytic/iter4)")
-    ap.add_argument("--plot", action="store_true",
-                    help="draw docs/img/boat_steps_<device>.png from bench/results/run_*.jsonl")
-    ap.add_argument("--plot-since", default="",
-                    help="plot only the rows timestamped at or after this (e.g. 2026-12-23T16)")
-    ap.add_argument("--plot-devices", nargs="*", default=[],
-                    help="plot only these results (cpu, gpu); default every run_*.jsonl")
+    ap.add_argument(
+        "--modes",
+        nargs="+",
+        default=None,
+        help="only these sweep modes (names as printed, e.g. analytic/iter4)",
+    )
+    ap.add_argument(
+        "--plot",
+        action="store_true",
+        help="draw docs/img/boat_steps_<device>.png from bench/results/run_*.jsonl",
+    )
+    ap.add_argument(
+        "--plot-since",
+        default="",
+        help="plot only the rows timestamped at or after this (e.g. 2026-12-23T16)",
+    )
+    ap.add_argument(
+        "--plot-devices",
+        nargs="*",
+        default=[],
+        help="plot only these results (cpu, gpu); default every run_*.jsonl",
+    )
     ap.add_argument("--no-run", action="store_true", help="skip the fleet timings")
     ap.add_argument("--tag", default="", help="suffix of the results file name")
-    ap.add_argument("--isolate", choices=("auto", "on", "off"), default="auto",
-                    help="one subprocess per (variant, N): a clean device peak-memory figure and "
-                         "a run that survives an out-of-memory size (auto: on for GPU)")
-    ap.add_argument("--older-cpu-emitters", action="store_true",
-                    help="XLA:CPU's older fusion emitters, as `wavejax run --older-cpu-emitters` "
-                         "(default: XLA's defaults, as in a program of one's own)")
-    ap.add_argument("--gpu-kernel", choices=("auto", "off"), default="",
-                    help="the finite-difference sampler's GPU kernel (waves.SamplingConfig."
-                         "gpu_kernel); default: the work unit's (auto)")
-    ap.add_argument("--kernel-block", default="",
-                    help="the GPU kernels' points and warps a program, e.g. 128x4 (both "
-                         "kernels; default: wavejax.gerstner_kernel's)")
+    ap.add_argument(
+        "--isolate",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="one subprocess per (variant, N): a clean device peak-memory figure and "
+        "a run that survives an out-of-memory size (auto: on for GPU)",
+    )
+    ap.add_argument(
+        "--older-cpu-emitters",
+        action="store_true",
+        help="XLA:CPU's older fusion emitters, as `wavejax run --older-cpu-emitters` "
+        "(default: XLA's defaults, as in a program of one's own)",
+    )
+    ap.add_argument(
+        "--gpu-kernel",
+        choices=("auto", "off"),
+        default="",
+        help="the finite-difference sampler's GPU kernel (waves.SamplingConfig."
+        "gpu_kernel); default: the work unit's (auto)",
+    )
+    ap.add_argument(
+        "--kernel-block",
+        default="",
+        help="the GPU kernels' points and warps a program, e.g. 128x4 (both "
+        "kernels; default: wavejax.gerstner_kernel's)",
+    )
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
     if args.plot and args.no_run and not args.accuracy:
-        for p in plot(HERE / "results", ROOT / "docs" / "img", args.plot_since,
-                      tuple(args.plot_devices)):
+        for p in plot(
+            HERE / "results", ROOT / "docs" / "img", args.plot_since, tuple(args.plot_devices)
+        ):
             print("wrote", p)
         return 0
 
@@ -717,13 +880,21 @@ def main(argv=None) -> int:
     if args.repeats < 5:
         print(f"note: --repeats {args.repeats} is below the protocol's 5")
     env = harness.environment()
-    print(f"device {env['device_kind']} ({env['platform']} x{env['device_count']}), jax "
-          f"{env['jax']}, {args.dtype}, XLA_FLAGS={env['xla_flags']!r}, load average "
-          f"{env_row().get('loadavg')}")
+    print(
+        f"device {env['device_kind']} ({env['platform']} x{env['device_count']}), jax "
+        f"{env['jax']}, {args.dtype}, XLA_FLAGS={env['xla_flags']!r}, load average "
+        f"{env_row().get('loadavg')}"
+    )
 
     if args.child:  # one measurement for a parent process: print the row, record nothing
-        row = measure(args.variants[0], args.sizes[0], args.steps or auto_steps(args.sizes[0]),
-                      args.repeats, dtype, args.gpu_kernel)
+        row = measure(
+            args.variants[0],
+            args.sizes[0],
+            args.steps or auto_steps(args.sizes[0]),
+            args.repeats,
+            dtype,
+            args.gpu_kernel,
+        )
         print(CHILD_TAG + json.dumps(row))
         return 0
     isolate = args.isolate == "on" or (args.isolate == "auto" and gpu)
@@ -732,8 +903,18 @@ def main(argv=None) -> int:
     if not args.no_run:
         name = f"run_{device}"
         peers = None if args.peers is None else tuple(args.peers or ("numpy", "mujoco"))
-        cols = ["variant", "n", "steps", "boat_steps_per_s", "boat_steps_per_cpu_s",
-                "cores_busy", "median_s", "compile_s", "bytes_per_boat", "finite"]
+        cols = [
+            "variant",
+            "n",
+            "steps",
+            "boat_steps_per_s",
+            "boat_steps_per_cpu_s",
+            "cores_busy",
+            "median_s",
+            "compile_s",
+            "bytes_per_boat",
+            "finite",
+        ]
         for variant in variants:
             for n in sorted(sizes):
                 steps = args.steps or auto_steps(n)
@@ -744,8 +925,16 @@ def main(argv=None) -> int:
                         row = measure(variant, n, steps, args.repeats, dtype, args.gpu_kernel)
                 except Exception as exc:  # noqa: BLE001 - report and go on with the next size
                     print(f"{variant} N={n}: failed: {type(exc).__name__}: {exc}")
-                    harness.record(name, {"bench": "fleet", "variant": variant, "n": n,
-                                          "error": f"{type(exc).__name__}: {exc}", **env_row()})
+                    harness.record(
+                        name,
+                        {
+                            "bench": "fleet",
+                            "variant": variant,
+                            "n": n,
+                            "error": f"{type(exc).__name__}: {exc}",
+                            **env_row(),
+                        },
+                    )
                     continue
                 row.update(env_row())
                 harness.record(name, row)
@@ -758,15 +947,18 @@ def main(argv=None) -> int:
                         rows.append(pr)
                         ratio = row["boat_steps_per_s"] / pr["boat_steps_per_s"]
                         cratio = row["boat_steps_per_cpu_s"] / pr["boat_steps_per_cpu_s"]
-                        print(f"   {pr['peer']} peer N={n}: {pr['boat_steps_per_s']:.3e} "
-                              f"boat-steps/s; wavejax / {pr['peer']} = {ratio:.2f}x wall, "
-                              f"{cratio:.2f}x per CPU-second")
+                        print(
+                            f"   {pr['peer']} peer N={n}: {pr['boat_steps_per_s']:.3e} "
+                            f"boat-steps/s; wavejax / {pr['peer']} = {ratio:.2f}x wall, "
+                            f"{cratio:.2f}x per CPU-second"
+                        )
         summary(rows)
     if args.accuracy:
         run_accuracy(args, device)
     if args.plot:
-        for p in plot(HERE / "results", ROOT / "docs" / "img", args.plot_since,
-                      tuple(args.plot_devices)):
+        for p in plot(
+            HERE / "results", ROOT / "docs" / "img", args.plot_since, tuple(args.plot_devices)
+        ):
             print("wrote", p)
     return 0
 
@@ -778,9 +970,21 @@ def measure_in_child(args, variant: str, n: int, steps: int) -> dict:
     """:func:`measure` in a fresh Python process (same platform, dtype and environment)."""
     import subprocess
 
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", "--variants", variant,
-           "--sizes", str(n), "--steps", str(steps), "--repeats", str(args.repeats),
-           "--dtype", args.dtype]
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--child",
+        "--variants",
+        variant,
+        "--sizes",
+        str(n),
+        "--steps",
+        str(steps),
+        "--repeats",
+        str(args.repeats),
+        "--dtype",
+        args.dtype,
+    ]
     if args.device:
         cmd += ["--device", args.device]
     if args.gpu_kernel:
@@ -790,7 +994,7 @@ def measure_in_child(args, variant: str, n: int, steps: int) -> dict:
     proc = subprocess.run(cmd, capture_output=True, text=True)
     for line in proc.stdout.splitlines():
         if line.startswith(CHILD_TAG):
-            return json.loads(line[len(CHILD_TAG):])
+            return json.loads(line[len(CHILD_TAG) :])
     tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
     raise RuntimeError(f"child exited {proc.returncode}: {' | '.join(tail)}")
 
@@ -803,9 +1007,19 @@ def summary(rows: list[dict]) -> None:
     import harness
 
     print("\nsummary")
-    harness.print_table(fleet_rows, ["variant", "n", "steps", "boat_steps_per_s",
-                                     "boat_steps_per_cpu_s", "compile_s", "bytes_per_boat",
-                                     "loadavg"])
+    harness.print_table(
+        fleet_rows,
+        [
+            "variant",
+            "n",
+            "steps",
+            "boat_steps_per_s",
+            "boat_steps_per_cpu_s",
+            "compile_s",
+            "bytes_per_boat",
+            "loadavg",
+        ],
+    )
     by = {(r["variant"], r["n"]): r for r in fleet_rows}
     peers = [r for r in rows if r.get("bench") == "peer"]
     if peers:
@@ -813,15 +1027,30 @@ def summary(rows: list[dict]) -> None:
         for pr in peers:
             wj = by.get(("work_unit", pr["n"]))
             if wj:
-                ratio_rows.append({
-                    "peer": pr["peer"], "n": pr["n"],
-                    "peer_boat_steps_per_s": pr["boat_steps_per_s"],
-                    "wavejax_boat_steps_per_s": wj["boat_steps_per_s"],
-                    "ratio": wj["boat_steps_per_s"] / pr["boat_steps_per_s"],
-                    "ratio_per_cpu_s": (wj.get("boat_steps_per_cpu_s", float("nan"))
-                                        / pr.get("boat_steps_per_cpu_s", float("nan")))})
-        harness.print_table(ratio_rows, ["peer", "n", "peer_boat_steps_per_s",
-                                         "wavejax_boat_steps_per_s", "ratio", "ratio_per_cpu_s"])
+                ratio_rows.append(
+                    {
+                        "peer": pr["peer"],
+                        "n": pr["n"],
+                        "peer_boat_steps_per_s": pr["boat_steps_per_s"],
+                        "wavejax_boat_steps_per_s": wj["boat_steps_per_s"],
+                        "ratio": wj["boat_steps_per_s"] / pr["boat_steps_per_s"],
+                        "ratio_per_cpu_s": (
+                            wj.get("boat_steps_per_cpu_s", float("nan"))
+                            / pr.get("boat_steps_per_cpu_s", float("nan"))
+                        ),
+                    }
+                )
+        harness.print_table(
+            ratio_rows,
+            [
+                "peer",
+                "n",
+                "peer_boat_steps_per_s",
+                "wavejax_boat_steps_per_s",
+                "ratio",
+                "ratio_per_cpu_s",
+            ],
+        )
     for n in sorted({r["n"] for r in fleet_rows}):
         if ("lod", n) in by and ("work_unit", n) in by:
             ratio = by[("lod", n)]["boat_steps_per_s"] / by[("work_unit", n)]["boat_steps_per_s"]

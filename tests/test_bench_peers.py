@@ -71,26 +71,36 @@ def _compare(loaded, dtype, tol):
         state, out = fleet.step_jit(config, params, state, inputs)
         s, o = numpy_peer.step(p, s)
         ctx = f"step {i}, {np.dtype(dtype).name}"
-        np.testing.assert_allclose(o["throttle"], np.asarray(out["throttle"]), atol=tol["input"],
-                                   err_msg=ctx)
-        np.testing.assert_allclose(o["turning"], np.asarray(out["turning"]), atol=tol["input"],
-                                   err_msg=ctx)
-        np.testing.assert_allclose(o["force"], np.asarray(out["force"]), atol=tol["force"],
-                                   rtol=0, err_msg=ctx)
-        np.testing.assert_allclose(o["torque"], np.asarray(out["torque"]), atol=tol["torque"],
-                                   rtol=0, err_msg=ctx)
-        np.testing.assert_allclose(o["submerged_ratio"], np.asarray(out["submerged_ratio"]),
-                                   atol=tol["sub"], err_msg=ctx)
-        np.testing.assert_allclose(s.pos, np.asarray(state.body.position), atol=tol["pos"],
-                                   rtol=0, err_msg=ctx)
-        np.testing.assert_allclose(s.rot, np.asarray(state.body.rotation), atol=tol["rot"],
-                                   rtol=0, err_msg=ctx)
-        np.testing.assert_allclose(s.vel, np.asarray(state.body.velocity), atol=tol["vel"],
-                                   rtol=0, err_msg=ctx)
-        np.testing.assert_allclose(s.avel, np.asarray(state.body.angular_velocity),
-                                   atol=tol["vel"], rtol=0, err_msg=ctx)
-        np.testing.assert_allclose(s.push_f, np.asarray(state.forces.push_force),
-                                   atol=tol["force"], rtol=0, err_msg=ctx)
+        np.testing.assert_allclose(
+            o["throttle"], np.asarray(out["throttle"]), atol=tol["input"], err_msg=ctx
+        )
+        np.testing.assert_allclose(
+            o["turning"], np.asarray(out["turning"]), atol=tol["input"], err_msg=ctx
+        )
+        np.testing.assert_allclose(
+            o["force"], np.asarray(out["force"]), atol=tol["force"], rtol=0, err_msg=ctx
+        )
+        np.testing.assert_allclose(
+            o["torque"], np.asarray(out["torque"]), atol=tol["torque"], rtol=0, err_msg=ctx
+        )
+        np.testing.assert_allclose(
+            o["submerged_ratio"], np.asarray(out["submerged_ratio"]), atol=tol["sub"], err_msg=ctx
+        )
+        np.testing.assert_allclose(
+            s.pos, np.asarray(state.body.position), atol=tol["pos"], rtol=0, err_msg=ctx
+        )
+        np.testing.assert_allclose(
+            s.rot, np.asarray(state.body.rotation), atol=tol["rot"], rtol=0, err_msg=ctx
+        )
+        np.testing.assert_allclose(
+            s.vel, np.asarray(state.body.velocity), atol=tol["vel"], rtol=0, err_msg=ctx
+        )
+        np.testing.assert_allclose(
+            s.avel, np.asarray(state.body.angular_velocity), atol=tol["vel"], rtol=0, err_msg=ctx
+        )
+        np.testing.assert_allclose(
+            s.push_f, np.asarray(state.forces.push_force), atol=tol["force"], rtol=0, err_msg=ctx
+        )
         np.testing.assert_array_equal(s.waypoint, np.asarray(state.npc.waypoint), err_msg=ctx)
         moved = max(moved, float(np.max(np.abs(s.vel))))
     # the comparison is not vacuous: the boats move, some are wet and some dry, waves push
@@ -101,8 +111,19 @@ def _compare(loaded, dtype, tol):
 
 def test_numpy_peer_matches_wavejax_float32(loaded32):
     """The whole step, STEPS steps, at float32 tolerance (see the module docstring)."""
-    _compare(loaded32, np.float32, {"force": 1.0, "torque": 1.0, "input": 1e-5, "pos": 1e-5,
-                                    "rot": 1e-6, "vel": 1e-4, "sub": 1e-6})
+    _compare(
+        loaded32,
+        np.float32,
+        {
+            "force": 1.0,
+            "torque": 1.0,
+            "input": 1e-5,
+            "pos": 1e-5,
+            "rot": 1e-6,
+            "vel": 1e-4,
+            "sub": 1e-6,
+        },
+    )
 
 
 def test_numpy_peer_water_forces_float64(x64):
@@ -116,8 +137,9 @@ def test_numpy_peer_water_forces_float64(x64):
 def test_numpy_peer_refuses_what_it_does_not_implement(loaded32):
     config, params, state, _ = loaded32
     with pytest.raises(ValueError, match="finite-difference"):
-        numpy_peer.from_wavejax(config.replace(sampling=waves.SamplingConfig(normal_mode=1)),
-                                params, state)
+        numpy_peer.from_wavejax(
+            config.replace(sampling=waves.SamplingConfig(normal_mode=1)), params, state
+        )
     with pytest.raises(ValueError, match="LOD"):
         numpy_peer.from_wavejax(config.replace(lod=True), params, state)
 
@@ -132,8 +154,9 @@ def test_exact_surface_reference_matches_wavejax_exact_mode(x64):
     t = rng.uniform(0, 50, 64)
     h, n, v = bench_run.exact_surface(layers, xz, t)
     cfg = waves.SamplingConfig(height_mode=1, normal_mode=1)
-    s = jax.jit(lambda p, tt: waves.sample(layers, p, tt, cfg, 0.02))(jnp.asarray(xz),
-                                                                       jnp.asarray(t))
+    s = jax.jit(lambda p, tt: waves.sample(layers, p, tt, cfg, 0.02))(
+        jnp.asarray(xz), jnp.asarray(t)
+    )
     np.testing.assert_allclose(h, np.asarray(s.height), atol=1e-8)
     np.testing.assert_allclose(n, np.asarray(s.normal), atol=1e-8)
     np.testing.assert_allclose(v, np.asarray(s.vertical_velocity), atol=1e-7)
@@ -145,8 +168,9 @@ def test_tiled_fleet_matches_the_loader(loaded32):
     config, params, state, info = bench_run.build_fleet("work_unit", N_BOATS)
     l_config, l_params, l_state, _ = loaded32
     assert config == l_config
-    for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(l_params),
-                    strict=True):
+    for a, b in zip(
+        jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(l_params), strict=True
+    ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert jax.tree_util.tree_structure(state) == jax.tree_util.tree_structure(l_state)
     r = np.linalg.norm(np.asarray(state.body.position)[:, [0, 2]], axis=-1)
@@ -172,10 +196,14 @@ def test_trace_scopes_read_both_jax_op_name_forms():
     import harness
 
     of = harness.op_scope_of
-    assert of("jit(run)/while/body/eval_jaxpr/physics/vmap(probe_sampling)/cond/"
-              "branch_0_fun/add") == "physics/probe_sampling"
-    assert of("jit(run)/while/body/closed_call/physics/vmap(probe_sampling)/mul") == \
-        "physics/probe_sampling"
+    assert (
+        of("jit(run)/while/body/eval_jaxpr/physics/vmap(probe_sampling)/cond/branch_0_fun/add")
+        == "physics/probe_sampling"
+    )
+    assert (
+        of("jit(run)/while/body/closed_call/physics/vmap(probe_sampling)/mul")
+        == "physics/probe_sampling"
+    )
     assert of("jit(run)/while/body/eval_jaxpr/cheap_tiers/scatter-add") == "cheap_tiers"
     assert of("jit(run)/while/body/eval_jaxpr/physics/vmap()/mul") == "physics"
     assert of("jit(run)/while/body/add") is None
@@ -192,17 +220,29 @@ def test_both_branch_fusions_found_in_hlo_text():
     from wavejax import waves
 
     op = 'metadata={{op_name="jit(run)/while/body/eval_jaxpr/cheap_tiers/vmap()/{}/mul"}}'
-    both = ("%fused_add (p: f32[4]) -> f32[4] {\n  %a = f32[4] multiply(%p, %p), "
-            + op.format("cond/branch_0_fun") + "\n  %b = f32[4] multiply(%a, %p), "
-            + op.format("cond/branch_1_fun") + "\n}\n")
-    nested = ("%fused_mul (p: f32[4]) -> f32[4] {\n  %a = f32[4] multiply(%p, %p), "
-              + op.format("cond/branch_1_fun") + "\n  %b = f32[4] multiply(%a, %p), "
-              + op.format("cond/branch_1_fun/cond/branch_0_fun") + "\n}\n")
+    both = (
+        "%fused_add (p: f32[4]) -> f32[4] {\n  %a = f32[4] multiply(%p, %p), "
+        + op.format("cond/branch_0_fun")
+        + "\n  %b = f32[4] multiply(%a, %p), "
+        + op.format("cond/branch_1_fun")
+        + "\n}\n"
+    )
+    nested = (
+        "%fused_mul (p: f32[4]) -> f32[4] {\n  %a = f32[4] multiply(%p, %p), "
+        + op.format("cond/branch_1_fun")
+        + "\n  %b = f32[4] multiply(%a, %p), "
+        + op.format("cond/branch_1_fun/cond/branch_0_fun")
+        + "\n}\n"
+    )
     assert harness.fusions_of_both_branches(both + nested) == ["fused_add"]
     assert harness.fusions_of_both_branches(nested) == []
     lay = waves.effective_layers(waves.reference_profile())
     xz = jnp.zeros((64, 2), jnp.float32)
-    txt = jax.jit(lambda ly, p: jax.vmap(lambda q: waves.height(ly, q, 0.5))(p)).lower(
-        lay, xz).compile().as_text()
+    txt = (
+        jax.jit(lambda ly, p: jax.vmap(lambda q: waves.height(ly, q, 0.5))(p))
+        .lower(lay, xz)
+        .compile()
+        .as_text()
+    )
     assert " conditional(" in txt
     assert harness.fusions_of_both_branches(txt) == []

@@ -53,23 +53,56 @@ def test_kernel_bytes_and_arithmetic_from_hlo():
     assert nb["copy.1"] == 64_000
     ar = trace_ops.fusion_arithmetic(HLO)
     assert ar["loop_add_fusion"] == (3, 8_000)  # multiply, add, compare; the [1000, 8] output
-    assert [trace_ops.kernel_kind(k) for k in ("input_reduce_fusion.1", "copy.3",
-                                              "loop_add_fusion", "wrapped_gather")] == [
-        "reduce", "copy", "other", "gather"]
+    assert [
+        trace_ops.kernel_kind(k)
+        for k in ("input_reduce_fusion.1", "copy.3", "loop_add_fusion", "wrapped_gather")
+    ] == ["reduce", "copy", "other", "gather"]
 
 
 def test_plot_draws_one_series_per_card_and_honours_since(tmp_path, monkeypatch):
     rows = [
-        {"bench": "fleet", "variant": "work_unit", "n": 10**6, "boat_steps_per_s": 2.2e8,
-         "device_kind": "NVIDIA H100 80GB HBM3", "timestamp": "2026-12-23T16:22:47"},
-        {"bench": "fleet", "variant": "work_unit", "n": 10**6, "boat_steps_per_s": 2.5e8,
-         "device_kind": "NVIDIA H200", "timestamp": "2026-12-23T16:16:00"},
-        {"bench": "fleet", "variant": "work_unit", "n": 10**6, "boat_steps_per_s": 1.5e8,
-         "device_kind": "NVIDIA H100 80GB HBM3", "timestamp": "2026-12-14T05:27:07"},
-        {"bench": "fleet", "variant": "work_unit", "n": 10**6, "boat_steps_per_s": 3.5e8,
-         "device_kind": "NVIDIA H200", "timestamp": "2026-12-24T00:24:00", "gpu_kernel": "auto"},
-        {"bench": "fleet", "variant": "work_unit", "n": 10**6, "boat_steps_per_s": 2.6e8,
-         "device_kind": "NVIDIA H200", "timestamp": "2026-12-24T00:26:00", "gpu_kernel": "off"},
+        {
+            "bench": "fleet",
+            "variant": "work_unit",
+            "n": 10**6,
+            "boat_steps_per_s": 2.2e8,
+            "device_kind": "NVIDIA H100 80GB HBM3",
+            "timestamp": "2026-12-23T16:22:47",
+        },
+        {
+            "bench": "fleet",
+            "variant": "work_unit",
+            "n": 10**6,
+            "boat_steps_per_s": 2.5e8,
+            "device_kind": "NVIDIA H200",
+            "timestamp": "2026-12-23T16:16:00",
+        },
+        {
+            "bench": "fleet",
+            "variant": "work_unit",
+            "n": 10**6,
+            "boat_steps_per_s": 1.5e8,
+            "device_kind": "NVIDIA H100 80GB HBM3",
+            "timestamp": "2026-12-14T05:27:07",
+        },
+        {
+            "bench": "fleet",
+            "variant": "work_unit",
+            "n": 10**6,
+            "boat_steps_per_s": 3.5e8,
+            "device_kind": "NVIDIA H200",
+            "timestamp": "2026-12-24T00:24:00",
+            "gpu_kernel": "auto",
+        },
+        {
+            "bench": "fleet",
+            "variant": "work_unit",
+            "n": 10**6,
+            "boat_steps_per_s": 2.6e8,
+            "device_kind": "NVIDIA H200",
+            "timestamp": "2026-12-24T00:26:00",
+            "gpu_kernel": "off",
+        },
     ]
     res = tmp_path / "results"
     res.mkdir()
@@ -87,9 +120,11 @@ def test_plot_draws_one_series_per_card_and_honours_since(tmp_path, monkeypatch)
     paths = bench_run.plot(res, tmp_path / "img", since="2026-12-23")
     assert [p.name for p in paths] == ["boat_steps_gpu.png"]
     # the sampler kernel's rows are their own series; "off" rows join the rows before it
-    assert drawn == {"wavejax work_unit (NVIDIA H100 80GB HBM3)": [2.2e8],
-                     "wavejax work_unit (NVIDIA H200)": [2.6e8],
-                     "wavejax work_unit, sampler kernel (NVIDIA H200)": [3.5e8]}
+    assert drawn == {
+        "wavejax work_unit (NVIDIA H100 80GB HBM3)": [2.2e8],
+        "wavejax work_unit (NVIDIA H200)": [2.6e8],
+        "wavejax work_unit, sampler kernel (NVIDIA H200)": [3.5e8],
+    }
     assert bench_run.plot(res, tmp_path / "img", devices=("cpu",)) == []
     drawn.clear()
     bench_run.plot(res, tmp_path / "img")  # every row: the last per card and N wins
@@ -100,8 +135,10 @@ def test_fixed_cost_line_through_the_two_largest_sizes():
     """cpu_fixed_cost.fit: a call of ``a + b n`` gives back ``b`` a point and ``a`` a call, from
     the two largest sizes (the smallest, off the line, is not used)."""
     rows = []
-    for mode, (a, b) in {"analytic/exact1": (80e-6, 8e-9),
-                         "fd(δ=0.005)/iter5": (3e-6, 44e-9)}.items():
+    for mode, (a, b) in {
+        "analytic/exact1": (80e-6, 8e-9),
+        "fd(δ=0.005)/iter5": (3e-6, 44e-9),
+    }.items():
         for n in (1024, 32768, 262144):
             off = 50e-6 if n == 1024 else 0.0
             rows.append({"mode": mode, "points": n, "call_s": a + b * n + off})

@@ -29,8 +29,12 @@ def ref_eval(keys: np.ndarray, x: float) -> float:
     if math.isinf(m0) or math.isinf(m1):
         return float(v0)
     u = (x - t0) / dt
-    return float((2 * u**3 - 3 * u**2 + 1) * v0 + (u**3 - 2 * u**2 + u) * dt * m0
-                 + (-2 * u**3 + 3 * u**2) * v1 + (u**3 - u**2) * dt * m1)
+    return float(
+        (2 * u**3 - 3 * u**2 + 1) * v0
+        + (u**3 - 2 * u**2 + u) * dt * m0
+        + (-2 * u**3 + 3 * u**2) * v1
+        + (u**3 - u**2) * dt * m1
+    )
 
 
 def random_keys(rng, n: int) -> np.ndarray:
@@ -76,12 +80,14 @@ def test_padding_is_inert(x64, rng):
 
 def test_zero_length_segment_returns_right_key(x64):
     # A jump at t = 1: keys (1, 5) and (1, -3) share a time.
-    keys = np.array([[0.0, 0.0, 5.0, 5.0], [1.0, 5.0, 5.0, 0.0], [1.0, -3.0, 0.0, 1.0],
-                     [2.0, -2.0, 1.0, 1.0]])
+    keys = np.array(
+        [[0.0, 0.0, 5.0, 5.0], [1.0, 5.0, 5.0, 0.0], [1.0, -3.0, 0.0, 1.0], [2.0, -2.0, 1.0, 1.0]]
+    )
     c = curves.Curve(keys=keys)
     got = ev(c, [0.5, 1.0 - 1e-12, 1.0, 1.5])
-    np.testing.assert_allclose(got, [ref_eval(keys, x) for x in (0.5, 1.0 - 1e-12, 1.0, 1.5)],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        got, [ref_eval(keys, x) for x in (0.5, 1.0 - 1e-12, 1.0, 1.5)], atol=1e-12
+    )
     assert got[2] == -3.0  # at the jump: the right key
     # A zero-length first segment: at its time, the right key too.
     keys0 = np.array([[0.0, 7.0, 0.0, 0.0], [0.0, 2.0, 0.0, 0.0], [1.0, 3.0, 0.0, 0.0]])
@@ -109,8 +115,9 @@ def test_vectorised_and_vmapped(x64, rng):
     np.testing.assert_allclose(got, np.vectorize(lambda xi: ref_eval(keys, xi))(x), atol=1e-12)
     # A batch of curves: vmap over the keys (evaluate takes one curve and says so otherwise).
     batch = np.stack([random_keys(rng, 5) for _ in range(6)])
-    out = jax.vmap(lambda k, xx: curves.evaluate(curves.Curve(keys=k), xx))(batch, x[0, 0, :1]
-                                                                             .repeat(6))
+    out = jax.vmap(lambda k, xx: curves.evaluate(curves.Curve(keys=k), xx))(
+        batch, x[0, 0, :1].repeat(6)
+    )
     np.testing.assert_allclose(out, [ref_eval(b, x[0, 0, 0]) for b in batch], atol=1e-12)
     with pytest.raises(ValueError, match="vmap"):
         curves.evaluate(curves.Curve(keys=jnp.asarray(batch)), 0.5)
@@ -152,8 +159,9 @@ def test_gradients_match_central_differences(x64, rng):
 
 
 def test_gradients_finite_at_stepped_and_zero_length_keys(x64):
-    keys = jnp.asarray([[0.0, 1.0, 0.0, np.inf], [1.0, 2.0, 0.0, 0.0], [1.0, 3.0, 0.0, 0.0],
-                        [2.0, 0.0, 1.0, 1.0]])
+    keys = jnp.asarray(
+        [[0.0, 1.0, 0.0, np.inf], [1.0, 2.0, 0.0, 0.0], [1.0, 3.0, 0.0, 0.0], [2.0, 0.0, 1.0, 1.0]]
+    )
 
     def f(k):
         return jnp.sum(curves.evaluate(curves.Curve(keys=k), jnp.asarray([0.5, 1.0, 1.5, 3.0])))
@@ -180,16 +188,20 @@ def test_yaml_pairs_are_exactly_piecewise_linear(x64, rng):
     x = rng.uniform(-1, 3, 1000)
     np.testing.assert_allclose(ev(c, x), np.interp(x, *np.asarray(pts).T), rtol=0, atol=1e-12)
     # The same through padding (what a loader does to fit K keys).
-    np.testing.assert_allclose(ev(curves.pad(c, 8), x), np.interp(x, *np.asarray(pts).T),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        ev(curves.pad(c, 8), x), np.interp(x, *np.asarray(pts).T), atol=1e-12
+    )
     # A jump (two pairs at one time) stays a jump.
     cj = curves.from_spec([[0.0, 0.0], [1.0, 1.0], [1.0, 5.0], [2.0, 5.0]])
     np.testing.assert_allclose(ev(cj, [0.5, 1.0, 1.5]), [0.5, 5.0, 5.0], atol=1e-12)
 
 
 def test_yaml_key_maps(x64):
-    spec = [{"time": 0.0, "value": 0.0, "out": 2.0}, {"time": 1.0, "value": 1.0, "in": 0.0},
-            {"time": 2.0, "value": 3.0, "in": "inf", "out": 0.0}]
+    spec = [
+        {"time": 0.0, "value": 0.0, "out": 2.0},
+        {"time": 1.0, "value": 1.0, "in": 0.0},
+        {"time": 2.0, "value": 3.0, "in": "inf", "out": 0.0},
+    ]
     c = curves.from_spec(spec)
     keys = np.array([[0, 0, 0, 2], [1, 1, 0, 0], [2, 3, np.inf, 0]], dtype=float)
     np.testing.assert_array_equal(np.asarray(c.keys), keys)
@@ -198,18 +210,32 @@ def test_yaml_key_maps(x64):
     assert curves.from_spec(curves.to_spec(c)).keys.tolist() == c.keys.tolist()
 
 
-@pytest.mark.parametrize("bad", [True, "x", [], [[0, 1], [1]], [[1, 0], [0, 1]],
-                                 [{"time": 0}], [{"time": 0, "value": 1, "slope": 2}],
-                                 [{"time": 0, "value": float("nan")}], float("inf"),
-                                 [[0, 1], {"time": 1, "value": 2}]])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        True,
+        "x",
+        [],
+        [[0, 1], [1]],
+        [[1, 0], [0, 1]],
+        [{"time": 0}],
+        [{"time": 0, "value": 1, "slope": 2}],
+        [{"time": 0, "value": float("nan")}],
+        float("inf"),
+        [[0, 1], {"time": 1, "value": 2}],
+    ],
+)
 def test_yaml_refuses_bad_specs(bad):
     with pytest.raises(ValueError):
         curves.from_spec(bad)
 
 
 def test_helpers(x64):
-    np.testing.assert_allclose(ev(curves.linear(1.0, 2.0, 3.0, 6.0), [0.0, 1.0, 2.0, 3.0, 4.0]),
-                               [2.0, 2.0, 4.0, 6.0, 6.0], atol=1e-12)
+    np.testing.assert_allclose(
+        ev(curves.linear(1.0, 2.0, 3.0, 6.0), [0.0, 1.0, 2.0, 3.0, 4.0]),
+        [2.0, 2.0, 4.0, 6.0, 6.0],
+        atol=1e-12,
+    )
     u = np.linspace(0, 1, 11)
     # EaseInOut: flat tangents, the smoothstep 3u² − 2u³ between the two keys.
     np.testing.assert_allclose(ev(curves.ease_in_out(), u), 3 * u**2 - 2 * u**3, atol=1e-12)
@@ -232,5 +258,6 @@ def test_linear_with_reversed_times_is_the_same_line(x64):
     c = curves.linear(2.0, 3.0, 0.0, 1.0)
     np.testing.assert_array_equal(np.asarray(c.keys)[:, 0], [0.0, 2.0])
     np.testing.assert_allclose(ev(c, [-1.0, 0.5, 1.5, 4.0]), [1.0, 1.5, 2.5, 3.0], atol=1e-12)
-    np.testing.assert_allclose(ev(c, [0.5, 1.5]), ev(curves.linear(0.0, 1.0, 2.0, 3.0), [0.5, 1.5]),
-                               atol=1e-15)
+    np.testing.assert_allclose(
+        ev(c, [0.5, 1.5]), ev(curves.linear(0.0, 1.0, 2.0, 3.0), [0.5, 1.5]), atol=1e-15
+    )

@@ -42,10 +42,14 @@ def _np_extrapolated(L, xz, t, steps, off):
             p = p + D
     Y, g = (a * s).sum(-1), (a * k * c) @ d
     HY = -np.einsum("ml,lij->mij", a * k * k * s, dd)
-    TY = -np.einsum("ml,lijk->mijk", a * k ** 3 * c, d3)
-    T4 = np.einsum("nl,lijkm->nijkm", qa * k ** 3 * s, d4)
-    h = (Y + np.einsum("mi,mi->m", g, D) + 0.5 * np.einsum("mij,mi,mj->m", HY, D, D)
-         + np.einsum("mijk,mi,mj,mk->m", TY, D, D, D) / 6)
+    TY = -np.einsum("ml,lijk->mijk", a * k**3 * c, d3)
+    T4 = np.einsum("nl,lijkm->nijkm", qa * k**3 * s, d4)
+    h = (
+        Y
+        + np.einsum("mi,mi->m", g, D)
+        + 0.5 * np.einsum("mij,mi,mj->m", HY, D, D)
+        + np.einsum("mijk,mi,mj,mk->m", TY, D, D, D) / 6
+    )
     g2 = g + np.einsum("mij,mj->mi", HY, D) + 0.5 * np.einsum("mijk,mj,mk->mi", TY, D, D)
     J2 = J + np.einsum("mijk,mk->mij", T, D) + 0.5 * np.einsum("nijkl,nk,nl->nij", T4, D, D)
     vx = (qa * w * s) @ d + np.einsum("mij,mj->mi", np.einsum("ml,lij->mij", qa * w * k * c, dd), D)
@@ -56,8 +60,13 @@ def _np_extrapolated(L, xz, t, steps, off):
 
 
 def _cfg(steps=1, **kw):
-    return waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT, normal_mode=waves.NORMAL_ANALYTIC,
-                                exact_iterations=steps, exact_root="extrapolate", **kw)
+    return waves.SamplingConfig(
+        height_mode=waves.HEIGHT_EXACT,
+        normal_mode=waves.NORMAL_ANALYTIC,
+        exact_iterations=steps,
+        exact_root="extrapolate",
+        **kw,
+    )
 
 
 @pytest.mark.parametrize("mode", ["off", "interpret"])
@@ -98,9 +107,11 @@ def test_one_extrapolated_step_meets_the_accuracy_bar():
             s = jax.jit(lambda ly, p, tt, c=c: waves.sample(ly, p, tt, c, 0.02))(layers, xz, t)
             nn = np.asarray(s.normal, float)
             cos = np.sum(nn * ref[1], -1) / np.linalg.norm(nn, axis=-1)
-            errs[steps, root] = (np.max(np.abs(np.asarray(s.height) - ref[0])),
-                                 np.degrees(np.max(np.arccos(np.clip(cos, -1, 1)))),
-                                 np.max(np.abs(np.asarray(s.vertical_velocity) - ref[2])))
+            errs[steps, root] = (
+                np.max(np.abs(np.asarray(s.height) - ref[0])),
+                np.degrees(np.max(np.arccos(np.clip(cos, -1, 1)))),
+                np.max(np.abs(np.asarray(s.vertical_velocity) - ref[2])),
+            )
     h, n, v = errs[1, "extrapolate"]
     assert h < 2e-3 and n < 0.2 and v < 0.1, errs
     assert errs[2, "extrapolate"][0] < 1e-5 and errs[2, "extrapolate"][1] < 1e-3, errs
@@ -109,7 +120,7 @@ def test_one_extrapolated_step_meets_the_accuracy_bar():
 
 @pytest.fixture(autouse=True)
 def _exact_kernel_on_auto(monkeypatch):
-    """"auto" on a GPU runs the exact kernel here (gerstner_kernel.EXACT_ON_AUTO)."""
+    """ "auto" on a GPU runs the exact kernel here (gerstner_kernel.EXACT_ON_AUTO)."""
     monkeypatch.setattr(gk, "EXACT_ON_AUTO", True)
 
 
@@ -118,14 +129,17 @@ def test_exact_kernel_matches_the_jnp_path_in_float32(mode, rng):
     """float32: the kernel ("interpret": exact sin/cos; "auto" on a GPU: the hardware's) against
     the jnp path, near and far."""
     lay = waves.effective_layers(_profile(DIRECTIONAL))
-    xz = jnp.asarray(np.concatenate([rng.uniform(-300, 300, (2000, 2)),
-                                     rng.uniform(3e3, 1e4, (500, 2))]), jnp.float32)
+    xz = jnp.asarray(
+        np.concatenate([rng.uniform(-300, 300, (2000, 2)), rng.uniform(3e3, 1e4, (500, 2))]),
+        jnp.float32,
+    )
     run = jax.jit(lambda x, c: waves.sample(lay, x, 57.3, c, 0.02), static_argnums=1)
     ker, ref = run(xz, _cfg(gpu_kernel=mode)), run(xz, _cfg(gpu_kernel="off"))
     np.testing.assert_allclose(np.asarray(ker.height), np.asarray(ref.height), atol=2e-5)
     np.testing.assert_allclose(np.asarray(ker.normal), np.asarray(ref.normal), atol=2e-5)
-    np.testing.assert_allclose(np.asarray(ker.vertical_velocity),
-                               np.asarray(ref.vertical_velocity), atol=1e-4)
+    np.testing.assert_allclose(
+        np.asarray(ker.vertical_velocity), np.asarray(ref.vertical_velocity), atol=1e-4
+    )
 
 
 @pytest.mark.parametrize("mode", MODES)
@@ -167,21 +181,34 @@ def test_packed_term_coefficients_are_the_kernels_own_products(monkeypatch, rng)
     out = {}
     for packed in (True, False):
         monkeypatch.setattr(gk, "EXACT_PACKED_TERMS", packed)
-        s = jax.jit(lambda x: waves.sample(lay, x, 31.7, _cfg(gpu_kernel="interpret"), 0.02,
-                                           mw))(xz)
+        s = jax.jit(lambda x: waves.sample(lay, x, 31.7, _cfg(gpu_kernel="interpret"), 0.02, mw))(
+            xz
+        )
         out[packed] = [np.asarray(v) for v in (s.height, s.normal, s.vertical_velocity)]
     for a, b in zip(out[True], out[False], strict=True):
         np.testing.assert_array_equal(a, b)
     # one layer's row against the closed forms: ∂³Y/∂p³'s xxx term −A k³ dx³ and ∂X/∂t's
     # x term Q A ω dx (on the sine)
     qa, amp, k, om, dx, dz = 0.3, 0.7, 0.25, 1.9, 0.6, -0.8
-    coefs = dict(zip([t[0] for t in gk.TERMS],
-                     gk.term_coefficients(qa, amp, k, om, dx, dz), strict=True))
-    assert coefs["tyxxx"] == pytest.approx(-amp * k ** 3 * dx ** 3)
+    coefs = dict(
+        zip([t[0] for t in gk.TERMS], gk.term_coefficients(qa, amp, k, om, dx, dz), strict=True)
+    )
+    assert coefs["tyxxx"] == pytest.approx(-amp * k**3 * dx**3)
     assert coefs["vx"] == pytest.approx(qa * om * dx)
     assert dict((t[0], t[1]) for t in gk.TERMS)["vx"] is True
-    assert [t[0] for t in gk.TERMS if t[2]] == ["dx", "dz", "jxx", "jxz", "jzz", "gx", "gz",
-                                                "txxx", "txxz", "txzz", "tzzz"]
+    assert [t[0] for t in gk.TERMS if t[2]] == [
+        "dx",
+        "dz",
+        "jxx",
+        "jxz",
+        "jzz",
+        "gx",
+        "gz",
+        "txxx",
+        "txxz",
+        "txzz",
+        "tzzz",
+    ]
 
 
 def test_exact_kernel_derivatives_are_the_jnp_paths(rng):
@@ -213,8 +240,11 @@ def test_a_radial_sea_evaluates_the_root(rng):
     lay = waves.effective_layers(_profile(RADIAL))
     xz = jnp.asarray(rng.uniform(-100, 100, (128, 2)), jnp.float32)
     run = jax.jit(lambda p, c: waves.sample(lay, p, 2.0, c, 0.02).height, static_argnums=1)
-    out = {(root, m): run(xz, _cfg(2, gpu_kernel=m).replace(exact_root=root))
-           for root in ("extrapolate", "evaluate") for m in ("interpret", "off")}
+    out = {
+        (root, m): run(xz, _cfg(2, gpu_kernel=m).replace(exact_root=root))
+        for root in ("extrapolate", "evaluate")
+        for m in ("interpret", "off")
+    }
     for v in out.values():
         np.testing.assert_array_equal(np.asarray(v), np.asarray(out["evaluate", "off"]))
 

@@ -67,8 +67,11 @@ def test_mixed_fleet_step_traced_once(small_scenario):
     inp = fleet.no_inputs(13)
     s1, out1 = jf(params, state, inp)
     s2, _ = jf(params, s1, inp)
-    heavier = params.replace(stats=params.stats.replace(
-        hull=params.stats.hull.replace(mass=params.stats.hull.mass * 1.1)))
+    heavier = params.replace(
+        stats=params.stats.replace(
+            hull=params.stats.hull.replace(mass=params.stats.hull.mass * 1.1)
+        )
+    )
     s3, out3 = jf(heavier, s2, inp)
     jax.block_until_ready(s3)
     assert traces["n"] == 1
@@ -78,6 +81,7 @@ def test_mixed_fleet_step_traced_once(small_scenario):
         assert a.shape == b.shape and a.dtype == b.dtype
     assert int(s3.step) == 3
     assert np.all(np.isfinite(np.asarray(out3["position"])))
+
 
 # `--boats` rescaling is checked through the command line in test_fleet_long.py (the 13-boat
 # rescale of the NPC fleet), which needs no extra compile of its own.
@@ -99,11 +103,17 @@ def test_compacted_lod_equals_masked_lod(small_scenario):
     steps = 60
     # Distances [20, 45] over a 60 m spawn disk: all three tiers at once.
     runs = {}
-    for name, caps in {"masked": {}, "compact": {"capacity": 8, "triangle_capacity": 8},
-                       "tiny": {"capacity": 1, "triangle_capacity": 1}}.items():
+    for name, caps in {
+        "masked": {},
+        "compact": {"capacity": 8, "triangle_capacity": 8},
+        "tiny": {"capacity": 1, "triangle_capacity": 1},
+    }.items():
         config, params, state = _with_lod(small_scenario, distances=[20, 45], **caps)
-        run = jax.jit(lambda p, s, c=config: fleet.rollout(
-            c, p, s, steps, outputs=("lod_tier", "lod_overflow", "position")))
+        run = jax.jit(
+            lambda p, s, c=config: fleet.rollout(
+                c, p, s, steps, outputs=("lod_tier", "lod_overflow", "position")
+            )
+        )
         runs[name] = jax.device_get(run(params, state))
     (fm, om), (fc, oc), (ft, ot) = runs["masked"], runs["compact"], runs["tiny"]
     tiers = np.asarray(om["lod_tier"])
@@ -258,13 +268,19 @@ def test_props_read_the_steps_resulting_speed(tmp_path, x64):
     for _ in range(30):
         new, _ = step(config, params, state, inputs)
         used = (np.asarray(new.props.angle) - np.asarray(state.props.angle) * (1 - a)) / (
-            a * max_angle)  # [N, 2]: the speed inputs the props moved toward
+            a * max_angle
+        )  # [N, 2]: the speed inputs the props moved toward
         v_new, v_old = np.asarray(new.body.velocity), np.asarray(state.body.velocity)
-        want = np.stack([np.linalg.norm(v_new, axis=-1),
-                         np.linalg.norm(v_new[:, [0, 2]], axis=-1)], -1) / vmax[:, None]
+        want = (
+            np.stack(
+                [np.linalg.norm(v_new, axis=-1), np.linalg.norm(v_new[:, [0, 2]], axis=-1)], -1
+            )
+            / vmax[:, None]
+        )
         np.testing.assert_allclose(used, want, atol=1e-9)
-        gap_before = max(gap_before, float(np.max(np.abs(
-            used[0, 0] - np.linalg.norm(v_old[0]) / vmax[0]))))
+        gap_before = max(
+            gap_before, float(np.max(np.abs(used[0, 0] - np.linalg.norm(v_old[0]) / vmax[0])))
+        )
         state = new
     assert np.asarray(state.tier).tolist() == [0, 1]
     assert gap_before > 1e-4  # the test tells the step's result from the velocity before it

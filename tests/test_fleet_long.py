@@ -32,16 +32,23 @@ def test_rollout_1000_boats_1000_steps_no_nan():
     config, params, state, info = scenario.load(NPC_FLEET, boats_override=1000)
     assert state.tier.shape == (1000,)
     assert state.chase is not None and config.navigation and config.collisions and config.lod
-    run = jax.jit(lambda p, s: fleet.rollout(config, p, s, 1000,
-                                             outputs=("position", "rotation", "velocity",
-                                                      "lod_tier", "npc_state")))
+    run = jax.jit(
+        lambda p, s: fleet.rollout(
+            config,
+            p,
+            s,
+            1000,
+            outputs=("position", "rotation", "velocity", "lod_tier", "npc_state"),
+        )
+    )
     final, out = run(params, state)
     pos = np.asarray(out["position"], np.float64)
     assert pos.shape == (1000, 1000, 3)
     for k in ("position", "rotation", "velocity"):
         assert np.all(np.isfinite(np.asarray(out[k]))), k
-    np.testing.assert_allclose(np.linalg.norm(np.asarray(out["rotation"], np.float64), axis=-1),
-                               1.0, atol=1e-5)
+    np.testing.assert_allclose(
+        np.linalg.norm(np.asarray(out["rotation"], np.float64), axis=-1), 1.0, atol=1e-5
+    )
     # Every floating leaf of the final state: no NaN; finite except the chase fields.
     chase_fields = final.chase.fields
     for path, leaf in jax.tree_util.tree_leaves_with_path(final):
@@ -59,8 +66,10 @@ def test_rollout_1000_boats_1000_steps_no_nan():
     cell = float(grid.cell)
     goal = np.asarray(final.chase.goal[0], np.float64)
     rel = (goal - np.asarray(grid.origin, np.float64)) / cell
-    gij = (int(np.clip(np.floor(rel[1]), 0, blocked.shape[0] - 1)),
-           int(np.clip(np.floor(rel[0]), 0, blocked.shape[1] - 1)))
+    gij = (
+        int(np.clip(np.floor(rel[1]), 0, blocked.shape[0] - 1)),
+        int(np.clip(np.floor(rel[0]), 0, blocked.shape[1] - 1)),
+    )
     ref = dijkstra(blocked, gij, cell)
     got = np.asarray(chase_fields[0], np.float64)
     assert np.array_equal(np.isinf(got), np.isinf(ref))
@@ -92,15 +101,46 @@ def runs(tmp_path_factory):
     """A straight 1,000-step run and a 500 + 500 saved-and-resumed run of the 13-boat rescale,
     all through ``wavejax run`` (``cli.main``) in one process."""
     d = tmp_path_factory.mktemp("runs")
-    f = {k: str(d / k) for k in ("full.npz", "full_state.npz", "half.npz", "half_state.npz",
-                                 "res.npz", "res_state.npz")}
+    f = {
+        k: str(d / k)
+        for k in (
+            "full.npz",
+            "full_state.npz",
+            "half.npz",
+            "half_state.npz",
+            "res.npz",
+            "res_state.npz",
+        )
+    }
     base = ["run", NPC_FLEET, "--boats", "13", "--chunk", "100", "--no-progress"]
-    assert cli.main(base + ["--steps", "1000", "--out", f["full.npz"],
-                            "--save-state", f["full_state.npz"]]) == 0
-    assert cli.main(base + ["--steps", "500", "--out", f["half.npz"],
-                            "--save-state", f["half_state.npz"]]) == 0
-    assert cli.main(base + ["--steps", "500", "--resume", f["half_state.npz"],
-                            "--out", f["res.npz"], "--save-state", f["res_state.npz"]]) == 0
+    assert (
+        cli.main(
+            base + ["--steps", "1000", "--out", f["full.npz"], "--save-state", f["full_state.npz"]]
+        )
+        == 0
+    )
+    assert (
+        cli.main(
+            base + ["--steps", "500", "--out", f["half.npz"], "--save-state", f["half_state.npz"]]
+        )
+        == 0
+    )
+    assert (
+        cli.main(
+            base
+            + [
+                "--steps",
+                "500",
+                "--resume",
+                f["half_state.npz"],
+                "--out",
+                f["res.npz"],
+                "--save-state",
+                f["res_state.npz"],
+            ]
+        )
+        == 0
+    )
     return f
 
 
@@ -127,10 +167,20 @@ def test_save_at_500_and_resume_is_bit_exact(runs):
 def test_trajectory_has_every_spec_array(runs):
     arrays, cfg = trajectory.load_trajectory(runs["full.npz"])
     t, n = 1000, 13
-    shapes = {"time": (t,), "position": (t, n, 3), "rotation": (t, n, 4), "velocity": (t, n, 3),
-              "angular_velocity": (t, n, 3), "submerged_ratio": (t, n), "force": (t, n, 3),
-              "torque": (t, n, 3), "throttle": (t, n), "turning": (t, n), "npc_state": (t, n),
-              "lod_tier": (t, n)}
+    shapes = {
+        "time": (t,),
+        "position": (t, n, 3),
+        "rotation": (t, n, 4),
+        "velocity": (t, n, 3),
+        "angular_velocity": (t, n, 3),
+        "submerged_ratio": (t, n),
+        "force": (t, n, 3),
+        "torque": (t, n, 3),
+        "throttle": (t, n),
+        "turning": (t, n),
+        "npc_state": (t, n),
+        "lod_tier": (t, n),
+    }
     for k, shp in shapes.items():
         assert arrays[k].shape == shp, k
         assert np.all(np.isfinite(arrays[k])), k
@@ -143,24 +193,37 @@ def test_trajectory_has_every_spec_array(runs):
     assert [e["kind"] for e in res["boat_entries"]] == [0, 1, 1, 1]
     assert [e["route"] for e in res["boat_entries"]] == [None, "loop", "west", "east"]
     import yaml
+
     for kind, name in ((0, "player"), (1, "npc")):
         with open(os.path.join(ROOT, "configs", "boats", f"{name}.yaml")) as fh:
             filed = yaml.safe_load(fh)
-        scalars = {k: v for k, v in filed.items() if isinstance(v, (int, float))
-                   and not isinstance(v, bool) and k not in SPECIAL_KEYS}
+        scalars = {
+            k: v
+            for k, v in filed.items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and k not in SPECIAL_KEYS
+        }
         assert len(scalars) > 5
         for k, v in scalars.items():
             assert res["boat_kinds"][kind][k] == pytest.approx(v, rel=1e-6), (name, k)
-    assert res["routes"]["west"] == {"waypoints": [[-260.0, -200.0], [-260.0, 200.0]],
-                                     "ping_pong": True}
-    assert res["lod_capacity"] == 350 and res["collisions"] and res["sampling"][
-        "height_iterations"] == 3 and res["sea"]["ocean_influence_radius"] == 60.0
+    assert res["routes"]["west"] == {
+        "waypoints": [[-260.0, -200.0], [-260.0, 200.0]],
+        "ping_pong": True,
+    }
+    assert (
+        res["lod_capacity"] == 350
+        and res["collisions"]
+        and res["sampling"]["height_iterations"] == 3
+        and res["sea"]["ocean_influence_radius"] == 60.0
+    )
     dt = 0.02
     # `--boats 13` keeps the explicit player and rescales the counts 400 / 300 / 299 to 12 boats
     # in proportion (5, 4, 3): after one step each boat is still in its entry's spawn disk.
     p0 = arrays["position"][0].astype(np.float64)[:, [0, 2]]
-    disks = [((0.0, 40.0), 260.0, range(1, 6)), ((-260.0, 0.0), 120.0, range(6, 10)),
-             ((240.0, 0.0), 140.0, range(10, 13))]
+    disks = [
+        ((0.0, 40.0), 260.0, range(1, 6)),
+        ((-260.0, 0.0), 120.0, range(6, 10)),
+        ((240.0, 0.0), 140.0, range(10, 13)),
+    ]
     for centre, radius, boats in disks:
         r = np.linalg.norm(p0[list(boats)] - np.asarray(centre), axis=-1)
         assert np.all(r <= radius + 1.0), (centre, r)
@@ -171,8 +234,12 @@ def test_trajectory_has_every_spec_array(runs):
     q = arrays["rotation"].astype(np.float64)
     np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
     assert np.all(np.abs(arrays["throttle"]) <= 1.0) and np.all(np.abs(arrays["turning"]) <= 1.0)
-    assert set(np.unique(arrays["npc_state"]).tolist()) <= {drivers.IDLE, drivers.FOLLOW_PATH,
-                                                             drivers.CHASE, drivers.ANCHOR}
+    assert set(np.unique(arrays["npc_state"]).tolist()) <= {
+        drivers.IDLE,
+        drivers.FOLLOW_PATH,
+        drivers.CHASE,
+        drivers.ANCHOR,
+    }
     assert np.all(arrays["npc_state"][:, 1:] != drivers.IDLE)  # every NPC has a route
 
     # LOD tiers follow SPEC §11 from the distances to boat 0 the step read (the previous row;
@@ -226,8 +293,9 @@ def test_run_summary_counts_lod_overflow(tmp_path, capsys):
     data["boat_types"] = {k: os.path.join(configs, v) for k, v in data["boat_types"].items()}
     path = tmp_path / "npc_fleet_small_buffer.yaml"
     path.write_text(yaml.safe_dump(data))
-    summary = cli.run_scenario(str(path), steps=30, boats=60, out=str(tmp_path / "t.npz"),
-                               progress=False, quiet=False)
+    summary = cli.run_scenario(
+        str(path), steps=30, boats=60, out=str(tmp_path / "t.npz"), progress=False, quiet=False
+    )
     arrays, _ = trajectory.load_trajectory(str(tmp_path / "t.npz"))
     tier0 = np.sum(arrays["lod_tier"] == 0, axis=1)
     want = int(np.sum(np.maximum(tier0 - 2, 0)))

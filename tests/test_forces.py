@@ -991,10 +991,19 @@ def test_a_push_along_the_heading_is_in_a_band_with_edge_one(x64, dtype):
     §5.4c), although normalising it can give 1 + an ulp (audit, session 18: 31 % of random
     yaws in float64, 25 % in float32 got the fallback)."""
     bands = F.angle_bands([(0.5, 1.0, 2.0), (-1.0, -0.5, 3.0)])
-    fp = struct.to_arrays(_pipe_params(wave_push_angle_enabled=True,
-                                       wave_push_angle_fallback_multiplier=0.25, **bands), dtype)
-    run = jax.jit(jax.vmap(lambda push, hdg: _pipeline(fp, F.init_force_state(2), push,
-                                                      jnp.zeros(3, dtype), hdg, DT)[0]))
+    fp = struct.to_arrays(
+        _pipe_params(
+            wave_push_angle_enabled=True, wave_push_angle_fallback_multiplier=0.25, **bands
+        ),
+        dtype,
+    )
+    run = jax.jit(
+        jax.vmap(
+            lambda push, hdg: _pipeline(
+                fp, F.init_force_state(2), push, jnp.zeros(3, dtype), hdg, DT
+            )[0]
+        )
+    )
     yaw = np.random.default_rng(5).uniform(-np.pi, np.pi, 400)
     hdg = np.stack([np.sin(yaw), np.zeros_like(yaw), np.cos(yaw)], -1)
     for sign, want in ((1.0, 2.0), (-1.0, 3.0)):

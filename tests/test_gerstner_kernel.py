@@ -17,15 +17,28 @@ DIRECTIONAL = [
     {"wavelength": 8.0, "amplitude": 0.25, "steepness": 0.5, "direction": 90.0},
     {"wavelength": 3.0, "amplitude": 0.05, "steepness": 0.4, "direction": 200.0},
 ]
-RADIAL = DIRECTIONAL + [{"wavelength": 25.0, "amplitude": 0.4, "steepness": 0.6,
-                         "direction": 0.0, "mode": 1, "origin": (300.0, -200.0)}]
+RADIAL = DIRECTIONAL + [
+    {
+        "wavelength": 25.0,
+        "amplitude": 0.4,
+        "steepness": 0.6,
+        "direction": 0.0,
+        "mode": 1,
+        "origin": (300.0, -200.0),
+    }
+]
 MODES = ["interpret"] + (["auto"] if jax.default_backend() == "gpu" else [])
 
 
 def _profile(layers):
-    return waves.make_profile(layers, amplitude_multiplier=1.3, wavelength_multiplier=0.9,
-                              steepness_multiplier=1.2, position_offset=(3.0, -2.0),
-                              offset_velocity=(0.5, 0.25))
+    return waves.make_profile(
+        layers,
+        amplitude_multiplier=1.3,
+        wavelength_multiplier=0.9,
+        steepness_multiplier=1.2,
+        position_offset=(3.0, -2.0),
+        offset_velocity=(0.5, 0.25),
+    )
 
 
 def _fd_reference(L, xz, t, dt, d, iters, off_at):
@@ -52,8 +65,9 @@ def test_kernel_matches_the_float64_reference_in_float64(x64, rng, shared, monke
     xz = np.concatenate([rng.uniform(-150, 150, (300, 2)), rng.uniform(5e3, 2e4, (100, 2))])
     t, dt, d = 123.7, 0.02, 0.5
     for iters in (0, 1, 3):
-        cfg = waves.SamplingConfig(height_iterations=iters, normal_sample_offset=d,
-                                   gpu_kernel="interpret")
+        cfg = waves.SamplingConfig(
+            height_iterations=iters, normal_sample_offset=d, gpu_kernel="interpret"
+        )
         s = jax.jit(lambda x, cfg=cfg: waves.sample(lay, x, t, cfg, dt))(jnp.asarray(xz))
         h0, n, vv = _fd_reference(L, xz, t, dt, d, iters, _off_at)
         np.testing.assert_allclose(np.asarray(s.height), h0, atol=1e-9)
@@ -87,8 +101,9 @@ def test_kernel_matches_the_jnp_path_in_float32(mode, rng, shared, monkeypatch):
     np.testing.assert_allclose(np.asarray(ker.height), np.asarray(ref.height), atol=1e-5)
     np.testing.assert_allclose(np.asarray(ker.normal)[:2000], n[:2000], atol=1e-4)
     np.testing.assert_allclose(np.asarray(ker.normal), np.asarray(ref.normal), atol=1e-4)
-    np.testing.assert_allclose(np.asarray(ker.vertical_velocity),
-                               np.asarray(ref.vertical_velocity), atol=1e-3)
+    np.testing.assert_allclose(
+        np.asarray(ker.vertical_velocity), np.asarray(ref.vertical_velocity), atol=1e-3
+    )
 
 
 @pytest.mark.parametrize("mode", MODES)
@@ -116,8 +131,13 @@ def test_kernel_under_vmap_batched_layers_and_min_wavelength(mode, rng):
         assert ker.shape == (6, 9)
         np.testing.assert_allclose(np.asarray(ker), np.asarray(ref), atol=1e-5)
     # the filter acts: without it boat 3's height differs
-    plain = jax.jit(lambda: waves.sample(waves.effective_layers(prof), xz[3], t,
-                                         cfg.replace(gpu_kernel=mode), 0.02).height)()
+    plain = jax.jit(
+        lambda: (
+            waves.sample(
+                waves.effective_layers(prof), xz[3], t, cfg.replace(gpu_kernel=mode), 0.02
+            ).height
+        )
+    )()
     assert np.max(np.abs(np.asarray(plain) - np.asarray(ker)[3])) > 1e-2
 
 
@@ -129,12 +149,15 @@ def test_kernel_derivatives_are_the_jnp_paths(rng):
 
     def loss(p, a, mode):
         lay = waves.effective_layers(prof.replace(amplitude_multiplier=a))
-        s = waves.sample(lay, p, 3.3, waves.SamplingConfig(height_iterations=3, gpu_kernel=mode),
-                         0.02)
-        return jnp.sum(s.height ** 2) + jnp.sum(s.normal[..., 0]) + jnp.sum(s.vertical_velocity)
+        s = waves.sample(
+            lay, p, 3.3, waves.SamplingConfig(height_iterations=3, gpu_kernel=mode), 0.02
+        )
+        return jnp.sum(s.height**2) + jnp.sum(s.normal[..., 0]) + jnp.sum(s.vertical_velocity)
 
-    grads = {m: jax.jit(jax.grad(loss, argnums=(0, 1)), static_argnums=2)(xz, 1.1, m)
-             for m in ("interpret", "off")}
+    grads = {
+        m: jax.jit(jax.grad(loss, argnums=(0, 1)), static_argnums=2)(xz, 1.1, m)
+        for m in ("interpret", "off")
+    }
     for a, b in zip(grads["interpret"], grads["off"], strict=True):
         assert np.all(np.isfinite(np.asarray(a)))
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6)
@@ -147,14 +170,26 @@ def test_radial_seas_and_other_modes_take_the_jnp_path(rng):
     lay_r = waves.effective_layers(_profile(RADIAL))
     lay_d = waves.effective_layers(_profile(DIRECTIONAL))
     for lay, kw in ((lay_r, {}), (lay_d, dict(height_mode=waves.HEIGHT_EXACT))):
-        out = {m: jax.jit(lambda p, m=m, lay=lay, kw=kw: waves.sample(
-            lay, p, 2.0, waves.SamplingConfig(gpu_kernel=m, **kw), 0.02).height)(xz)
-            for m in ("interpret", "off")}
+        out = {
+            m: jax.jit(
+                lambda p, m=m, lay=lay, kw=kw: (
+                    waves.sample(lay, p, 2.0, waves.SamplingConfig(gpu_kernel=m, **kw), 0.02).height
+                )
+            )(xz)
+            for m in ("interpret", "off")
+        }
         np.testing.assert_array_equal(np.asarray(out["interpret"]), np.asarray(out["off"]))
     if jax.default_backend() != "gpu":
-        texts = {m: jax.jit(lambda p, m=m: waves.sample(
-            lay_d, p, 2.0, waves.SamplingConfig(gpu_kernel=m), 0.02).height).lower(xz).as_text()
-            for m in ("auto", "off")}
+        texts = {
+            m: jax.jit(
+                lambda p, m=m: (
+                    waves.sample(lay_d, p, 2.0, waves.SamplingConfig(gpu_kernel=m), 0.02).height
+                )
+            )
+            .lower(xz)
+            .as_text()
+            for m in ("auto", "off")
+        }
         assert texts["auto"] == texts["off"]
 
 

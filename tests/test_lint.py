@@ -1,6 +1,7 @@
 """The repository reads as ``STYLE.md`` asks, by ruff's rules in ``pyproject.toml`` (pycodestyle,
-pyflakes, import order, bugbear; lines of 100): the package, the tests, the benchmarks and the
-notebooks. ruff is pinned in the ``test`` extra, so a new release cannot add findings here."""
+pyflakes, import order, bugbear; lines of 100) and as ``ruff format`` writes it: the package, the
+tests, the benchmarks, the notebooks and the docs' code blocks. ruff is pinned in the ``test``
+extra, so a new release cannot add findings here."""
 
 from __future__ import annotations
 
@@ -14,6 +15,21 @@ ROOT = Path(__file__).resolve().parent.parent
 def test_ruff_finds_nothing():
     proc = subprocess.run(
         [sys.executable, "-m", "ruff", "check", "--no-cache", "--output-format", "concise", "."],
-        cwd=ROOT, capture_output=True, text=True, timeout=300)
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "All checks passed" in proc.stdout, proc.stdout
+
+
+def test_ruff_format_changes_nothing():
+    proc = subprocess.run(
+        [sys.executable, "-m", "ruff", "format", "--no-cache", "--check", "."],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr

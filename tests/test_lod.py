@@ -332,7 +332,7 @@ def test_compaction_takes_the_first_boats_of_the_mask(capacity):
     x = jnp.asarray(rng.normal(size=(n, 3)), jnp.float32)
     buf = gather(x)
     assert buf.shape == (capacity, 3)
-    np.testing.assert_array_equal(np.asarray(buf)[:len(want)], np.asarray(x)[want])
+    np.testing.assert_array_equal(np.asarray(buf)[: len(want)], np.asarray(x)[want])
     back = np.asarray(scatter(jnp.zeros_like(x), buf + 1.0))
     expect = np.zeros((n, 3), np.float32)
     expect[want] = np.asarray(x)[want] + 1.0

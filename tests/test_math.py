@@ -17,10 +17,11 @@ def test_safe_norm_vmap_zero_row_finite_gradients():
     assert np.all(np.isfinite(g))
     np.testing.assert_allclose(g[0], [0.6, 0.8, 0.0], rtol=1e-6)
     np.testing.assert_array_equal(g[1], [0.0, 0.0, 0.0])
-    gn = jax.grad(lambda v: jnp.sum(wm.safe_normalize(v, fallback=jnp.asarray([0., 0, 1]))))(x)
+    gn = jax.grad(lambda v: jnp.sum(wm.safe_normalize(v, fallback=jnp.asarray([0.0, 0, 1]))))(x)
     assert np.all(np.isfinite(gn))
-    np.testing.assert_allclose(wm.safe_normalize(x[1:2], fallback=jnp.asarray([0., 0, 1])),
-                               [[0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(
+        wm.safe_normalize(x[1:2], fallback=jnp.asarray([0.0, 0, 1])), [[0.0, 0.0, 1.0]]
+    )
 
 
 def test_safe_div_pow_acos_edges():
@@ -31,8 +32,11 @@ def test_safe_div_pow_acos_edges():
     np.testing.assert_allclose(float(wm.safe_pow(4.0, 1.5)), 8.0, rtol=1e-6)
     assert np.all(np.isfinite(jax.vmap(jax.grad(wm.safe_acos))(jnp.asarray([-1.0, 1.0, 0.3]))))
     # smoothstep: 0 below, 1 above, 3u²-2u³ between; a zero-width step is a Heaviside.
-    np.testing.assert_allclose(wm.smoothstep(1.0, 3.0, jnp.asarray([0.0, 2.0, 4.0, 1.5])),
-                               [0.0, 0.5, 1.0, 3 * 0.25**2 - 2 * 0.25**3], rtol=1e-6)
+    np.testing.assert_allclose(
+        wm.smoothstep(1.0, 3.0, jnp.asarray([0.0, 2.0, 4.0, 1.5])),
+        [0.0, 0.5, 1.0, 3 * 0.25**2 - 2 * 0.25**3],
+        rtol=1e-6,
+    )
     assert float(wm.smoothstep(1.0, 1.0, 1.0)) == 1.0 and float(wm.smoothstep(1.0, 1.0, 0.5)) == 0.0
 
 
@@ -49,8 +53,9 @@ def test_quaternions_against_numpy(x64, rng):
         b = rng.normal(size=4)
         b /= np.linalg.norm(b)
         v = rng.normal(size=3)
-        np.testing.assert_allclose(wm.quat_mul(jnp.asarray(a), jnp.asarray(b)), _np_qmul(a, b),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            wm.quat_mul(jnp.asarray(a), jnp.asarray(b)), _np_qmul(a, b), atol=1e-12
+        )
         qv = _np_qmul(_np_qmul(a, np.concatenate([[0.0], v])), a * [1, -1, -1, -1])[1:]
         np.testing.assert_allclose(wm.rotate(jnp.asarray(a), jnp.asarray(v)), qv, atol=1e-12)
         m = np.asarray(wm.quat_to_matrix(jnp.asarray(a)))
@@ -62,8 +67,9 @@ def test_quaternions_against_numpy(x64, rng):
         assert abs(float(tw[1])) < 1e-12 and abs(float(tw[3])) < 1e-12
     # Yaw ψ maps +Z to (sin ψ, 0, cos ψ); exp of a rotation vector at and near 0.
     psi = 0.7
-    np.testing.assert_allclose(wm.forward(wm.quat_from_yaw(psi)), [np.sin(psi), 0, np.cos(psi)],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        wm.forward(wm.quat_from_yaw(psi)), [np.sin(psi), 0, np.cos(psi)], atol=1e-12
+    )
     np.testing.assert_allclose(wm.quat_from_rotvec(jnp.zeros(3)), [1, 0, 0, 0])
     r = jnp.asarray([0.3, -0.2, 0.5])
     th = float(np.linalg.norm(r))
@@ -88,10 +94,15 @@ def test_fast_atan2_wrap_and_slerp_in_float32(rng):
     """The vectorisable float32 atan2 (and the acos and slerp built on it) against float64
     NumPy: random points over 12 decades, the axes, the origin, and finite gradients at 0."""
     n = 50_000
-    y = np.concatenate([rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6, n),
-                        [0, 0, 0, 1, -1, 1, -1, 0, 1e-30, -1e-30, 3]]).astype(np.float32)
-    x = np.concatenate([rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6, n),
-                        [0, 1, -1, 0, 0, 1, -1, -1, 1, -1, 3]]).astype(np.float32)
+    y = np.concatenate(
+        [
+            rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6, n),
+            [0, 0, 0, 1, -1, 1, -1, 0, 1e-30, -1e-30, 3],
+        ]
+    ).astype(np.float32)
+    x = np.concatenate(
+        [rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6, n), [0, 1, -1, 0, 0, 1, -1, -1, 1, -1, 3]]
+    ).astype(np.float32)
     got = np.asarray(jax.jit(wm.atan2)(y, x))
     assert got.dtype == np.float32
     ref = np.arctan2(y.astype(np.float64), x.astype(np.float64))
@@ -143,14 +154,19 @@ def test_twist_yaw_rebuilds_the_rotation(x64):
     back = np.asarray(wm.quat_mul(wm.swing_about_up(jnp.asarray(q)), wm.quat_from_yaw(psi)))
     sign = np.sign(np.sum(back * q, axis=1, keepdims=True))
     np.testing.assert_allclose(back * sign, q, atol=1e-12)
-    np.testing.assert_allclose(psi, 2 * np.arctan2(q[:, 2], q[:, 0]) - 2 * np.pi * np.round(
-        np.arctan2(q[:, 2], q[:, 0]) / np.pi), atol=1e-12)
+    np.testing.assert_allclose(
+        psi,
+        2 * np.arctan2(q[:, 2], q[:, 0])
+        - 2 * np.pi * np.round(np.arctan2(q[:, 2], q[:, 0]) / np.pi),
+        atol=1e-12,
+    )
     yaws = rng.uniform(-3.1, 3.1, 50)
-    np.testing.assert_allclose(np.asarray(wm.twist_yaw(wm.quat_from_yaw(yaws))), yaws,
-                               atol=1e-12)
+    np.testing.assert_allclose(np.asarray(wm.twist_yaw(wm.quat_from_yaw(yaws))), yaws, atol=1e-12)
     np.testing.assert_allclose(np.asarray(wm.yaw_of(wm.quat_from_yaw(yaws))), yaws, atol=1e-12)
-    tilted = wm.quat_mul(wm.quat_from_axis_angle(jnp.asarray([1.0, 0, 1.0]) / np.sqrt(2),
-                                                 np.radians(20.0)), wm.quat_from_yaw(0.0))
+    tilted = wm.quat_mul(
+        wm.quat_from_axis_angle(jnp.asarray([1.0, 0, 1.0]) / np.sqrt(2), np.radians(20.0)),
+        wm.quat_from_yaw(0.0),
+    )
     assert abs(float(wm.twist_yaw(tilted))) < 1e-12 < abs(float(wm.yaw_of(tilted)))
 
 
@@ -161,8 +177,9 @@ def test_heading_of_a_vertical_boat_is_forward_in_float32(yaw):
     assert q.dtype == jnp.float32
     np.testing.assert_array_equal(np.asarray(wm.heading(q)), [0.0, 0.0, 1.0])
     # 1e-3 rad short of vertical the heading is the boat's own
-    q = wm.quat_from_euler_deg(jnp.float32(-90.0 + np.degrees(1e-3)), jnp.float32(yaw),
-                               jnp.float32(0.0))
+    q = wm.quat_from_euler_deg(
+        jnp.float32(-90.0 + np.degrees(1e-3)), jnp.float32(yaw), jnp.float32(0.0)
+    )
     want = [np.sin(np.radians(yaw)), 0.0, np.cos(np.radians(yaw))]
     # the ~1e-7 residue against a 1e-3 horizontal part: ~1e-4 of the direction
     np.testing.assert_allclose(np.asarray(wm.heading(q)), want, atol=3e-4)

@@ -22,12 +22,15 @@ QUICKSTART = os.path.join(CONFIGS, "scenarios", "quickstart.yaml")
 
 
 def _data(**top):
-    d = {"dt": 0.02, "steps": 10, "seed": 0,
-         "sea": {"profile": os.path.join(CONFIGS, "waves", "reference.yaml")},
-         "boat_types": {"npc": os.path.join(CONFIGS, "boats", "npc.yaml")},
-         "routes": {"loop": {"waypoints": [[0, 0], [50, 0]], "ping_pong": False}},
-         "boats": [{"type": "npc", "position": [0, 0, 0]},
-                   {"type": "npc", "position": [20, 0, 0]}]}
+    d = {
+        "dt": 0.02,
+        "steps": 10,
+        "seed": 0,
+        "sea": {"profile": os.path.join(CONFIGS, "waves", "reference.yaml")},
+        "boat_types": {"npc": os.path.join(CONFIGS, "boats", "npc.yaml")},
+        "routes": {"loop": {"waypoints": [[0, 0], [50, 0]], "ping_pong": False}},
+        "boats": [{"type": "npc", "position": [0, 0, 0]}, {"type": "npc", "position": [20, 0, 0]}],
+    }
     d.update(top)
     return d
 
@@ -62,39 +65,68 @@ def _rule_of(faults, key):
 
 # ---- 2. wrong types: a fault under the key, not a TypeError / AttributeError / ValueError
 
-@pytest.mark.parametrize("data,key,rule", [
-    (_sea(height_mode=[1]), "sea.height_mode", "iterate or exact"),
-    (_sea(normal_mode={"a": 1}), "sea.normal_mode", "finite_difference or analytic"),
-    (_boat0(type=["npc"]), "boats[0].type", "must name one of boat_types"),
-    (_boat0(route=["loop"]), "boats[0].route", "must name one of routes"),
-    (_boat0(driver="input", inputs=[[0, 1]]), "boats[0].inputs", "must be a map"),
-    (_boat0(overrides=[1]), "boats[0].overrides", "must be a map"),
-    (_boat0(count=2, spawn=[0, 0, 0]), "boats[0].spawn", "must be a map"),
-    (_data(sea_point="here"), "sea_point", "list of 3 numbers"),
-    (_data(environment=[0, 0, 0]), "environment", "must be a map"),
-    (_data(collision=[1]), "collision", "must be a map"),
-    (_sea(gpu_kernel="on"), "sea.gpu_kernel", "must be one of auto, off, interpret"),
-    (_sea(exact_root="taylor"), "sea.exact_root", "must be one of evaluate, extrapolate"),
-    (_data(mjx={"iterations": 4}), "mjx", "read only with applier: dynamic"),
-], ids=["height_mode_list", "normal_mode_map", "type_list", "route_list", "inputs_list",
-        "overrides_list", "spawn_list", "sea_point_str", "environment_list", "collision_list",
-        "gpu_kernel_on", "exact_root_taylor", "mjx_under_manual"])
+
+@pytest.mark.parametrize(
+    "data,key,rule",
+    [
+        (_sea(height_mode=[1]), "sea.height_mode", "iterate or exact"),
+        (_sea(normal_mode={"a": 1}), "sea.normal_mode", "finite_difference or analytic"),
+        (_boat0(type=["npc"]), "boats[0].type", "must name one of boat_types"),
+        (_boat0(route=["loop"]), "boats[0].route", "must name one of routes"),
+        (_boat0(driver="input", inputs=[[0, 1]]), "boats[0].inputs", "must be a map"),
+        (_boat0(overrides=[1]), "boats[0].overrides", "must be a map"),
+        (_boat0(count=2, spawn=[0, 0, 0]), "boats[0].spawn", "must be a map"),
+        (_data(sea_point="here"), "sea_point", "list of 3 numbers"),
+        (_data(environment=[0, 0, 0]), "environment", "must be a map"),
+        (_data(collision=[1]), "collision", "must be a map"),
+        (_sea(gpu_kernel="on"), "sea.gpu_kernel", "must be one of auto, off, interpret"),
+        (_sea(exact_root="taylor"), "sea.exact_root", "must be one of evaluate, extrapolate"),
+        (_data(mjx={"iterations": 4}), "mjx", "read only with applier: dynamic"),
+    ],
+    ids=[
+        "height_mode_list",
+        "normal_mode_map",
+        "type_list",
+        "route_list",
+        "inputs_list",
+        "overrides_list",
+        "spawn_list",
+        "sea_point_str",
+        "environment_list",
+        "collision_list",
+        "gpu_kernel_on",
+        "exact_root_taylor",
+        "mjx_under_manual",
+    ],
+)
 def test_wrong_types_are_faults_naming_the_key(tmp_path, data, key, rule):
     assert rule in _rule_of(_faults(data, tmp_path), key)
 
 
 # ---- 3. bools and floats are not enum codes or indices; sea_point must be finite
 
-@pytest.mark.parametrize("data,key", [
-    (_sea(height_mode=True), "sea.height_mode"),
-    (_sea(normal_mode=1.0), "sea.normal_mode"),
-    (_data(player=True), "player"),
-    (_data(player=1.0), "player"),
-    (_data(sea_point=[float("nan"), 0, 0]), "sea_point[0]"),
-    (_data(collision={"cell_capacity": 2.5}), "collision.cell_capacity"),
-    (_data(navigation={"enabled": 0}), "navigation.enabled"),
-], ids=["height_mode_true", "normal_mode_1.0", "player_true", "player_1.0", "sea_point_nan",
-        "cell_capacity_2.5", "navigation_enabled_0"])
+
+@pytest.mark.parametrize(
+    "data,key",
+    [
+        (_sea(height_mode=True), "sea.height_mode"),
+        (_sea(normal_mode=1.0), "sea.normal_mode"),
+        (_data(player=True), "player"),
+        (_data(player=1.0), "player"),
+        (_data(sea_point=[float("nan"), 0, 0]), "sea_point[0]"),
+        (_data(collision={"cell_capacity": 2.5}), "collision.cell_capacity"),
+        (_data(navigation={"enabled": 0}), "navigation.enabled"),
+    ],
+    ids=[
+        "height_mode_true",
+        "normal_mode_1.0",
+        "player_true",
+        "player_1.0",
+        "sea_point_nan",
+        "cell_capacity_2.5",
+        "navigation_enabled_0",
+    ],
+)
 def test_bools_and_floats_are_refused_where_a_code_or_index_is_read(tmp_path, data, key):
     rule = _rule_of(_faults(data, tmp_path), key)
     assert "must be" in rule, rule
@@ -104,10 +136,15 @@ def test_one_enum_rule_for_the_scenario_the_profile_and_the_boat_files(tmp_path)
     """``read_enum`` is the boat files' rule: ``true`` and ``1.0`` are refused everywhere, names
     and whole-number codes are read."""
     for raw in (True, 1.0):
-        for read in (lambda f, raw=raw: cfgio.read_enum(("iterate", "exact"), raw, "k", f),
-                     lambda f, raw=raw: cfgio.read_value(
-                         {"kind": "enum", "unit": "", "rule": "",
-                          "enum": ("off", "center_of_mass")}, raw, "k", f)):
+        for read in (
+            lambda f, raw=raw: cfgio.read_enum(("iterate", "exact"), raw, "k", f),
+            lambda f, raw=raw: cfgio.read_value(
+                {"kind": "enum", "unit": "", "rule": "", "enum": ("off", "center_of_mass")},
+                raw,
+                "k",
+                f,
+            ),
+        ):
             f = cfgio.Faults("x.yaml")
             assert read(f) is None and f.items and "not true/false or a float" in f.items[0][2]
     f = cfgio.Faults("x.yaml")
@@ -124,6 +161,7 @@ def test_one_enum_rule_for_the_scenario_the_profile_and_the_boat_files(tmp_path)
 
 # ---- 4. a missing profile or boat file is reported under the key that names it
 
+
 def test_missing_files_are_named_by_their_key(tmp_path):
     d = _data()
     d["sea"]["profile"] = "nowhere.yaml"
@@ -136,6 +174,7 @@ def test_missing_files_are_named_by_their_key(tmp_path):
 
 
 # ---- 5. LOD distances and hysteresis are per boat: an entry's overrides are honoured
+
 
 def test_lod_overrides_are_honoured_per_boat(tmp_path, monkeypatch):
     monkeypatch.setattr(scenario.fleet, "init_state", lambda *a, **k: None)  # params only
@@ -171,6 +210,7 @@ def test_the_wave_managers_reference_is_the_player_boat(tmp_path, monkeypatch):
 
 # ---- 1. and --steps 0: the command line
 
+
 def test_cli_state_path_resume_and_steps(tmp_path, capsys):
     """``--save-state F`` writes exactly F and ``--resume F`` reads it; a missing F is a clean
     error naming it (exit 2), F.npz is read when only it exists; ``--steps 0`` is refused."""
@@ -188,8 +228,9 @@ def test_cli_state_path_resume_and_steps(tmp_path, capsys):
     assert not os.path.exists(state + ".npz") and not os.path.exists(traj + ".npz")
     assert cli.main(base + ["--resume", state, "--out", str(tmp_path / "r1.npz")]) == 0
     os.rename(state, str(tmp_path / "old.npz"))  # a state saved before the fix got ".npz"
-    assert cli.main(base + ["--resume", str(tmp_path / "old"),
-                            "--out", str(tmp_path / "r2.npz")]) == 0
+    assert (
+        cli.main(base + ["--resume", str(tmp_path / "old"), "--out", str(tmp_path / "r2.npz")]) == 0
+    )
     r1, r2 = np.load(str(tmp_path / "r1.npz")), np.load(str(tmp_path / "r2.npz"))
     np.testing.assert_array_equal(r1["position"], r2["position"])
     np.testing.assert_allclose(r1["time"], [0.08, 0.1, 0.12], rtol=1e-6)  # steps 4..6
@@ -204,10 +245,15 @@ def test_nested_wave_push_angle_map_reads_as_the_flat_keys():
     with open(os.path.join(CONFIGS, "boats", "npc.yaml")) as fh:
         base = yaml.safe_load(fh)
     bands = [{"dot_min": 0.5, "dot_max": 1.0, "multiplier": 2.0}]
-    flat = dict(base, wave_push_angle_enabled=True, wave_push_angle_bands=bands,
-                wave_push_angle_fallback_multiplier=0.25)
-    nested = dict(base, wave_push_angle={"enabled": True, "bands": bands,
-                                         "fallback_multiplier": 0.25})
+    flat = dict(
+        base,
+        wave_push_angle_enabled=True,
+        wave_push_angle_bands=bands,
+        wave_push_angle_fallback_multiplier=0.25,
+    )
+    nested = dict(
+        base, wave_push_angle={"enabled": True, "bands": bands, "fallback_multiplier": 0.25}
+    )
     got = []
     for d in (flat, nested):
         f = cfgio.Faults("npc.yaml")
@@ -217,9 +263,11 @@ def test_nested_wave_push_angle_map_reads_as_the_flat_keys():
     assert got[0] == got[1]
     assert got[1].wave_push_angle_enabled and got[1].wave_push_angle_fallback_multiplier == 0.25
     assert got[1].wave_push_angle_count == 1
-    for bad, key in ((dict(nested, wave_push_angle_enabled=False), "wave_push_angle.enabled"),
-                     (dict(base, wave_push_angle={"enable": True}), "wave_push_angle.enable"),
-                     (dict(base, wave_push_angle=[1]), "wave_push_angle")):
+    for bad, key in (
+        (dict(nested, wave_push_angle_enabled=False), "wave_push_angle.enabled"),
+        (dict(base, wave_push_angle={"enable": True}), "wave_push_angle.enable"),
+        (dict(base, wave_push_angle=[1]), "wave_push_angle"),
+    ):
         f = cfgio.Faults("npc.yaml")
         assert boats.stats_from_dict(bad, f) is None
         assert any(k == key for _, k, _ in f.items), f.items
@@ -229,18 +277,30 @@ def test_the_sampling_extension_keys_are_read(tmp_path, monkeypatch):
     """sea.exact_iterations, sea.gpu_kernel and sea.exact_root (extensions of SPEC §13's sea
     keys, docs/waves.md) reach the fleet's SamplingConfig."""
     monkeypatch.setattr(scenario.fleet, "init_state", lambda *a, **k: None)  # config only
-    d = _sea(height_mode="exact", normal_mode="analytic", exact_iterations=1, gpu_kernel="off",
-             exact_root="extrapolate")
+    d = _sea(
+        height_mode="exact",
+        normal_mode="analytic",
+        exact_iterations=1,
+        gpu_kernel="off",
+        exact_root="extrapolate",
+    )
     config = scenario.load_data(d, str(tmp_path / "scn.yaml"))[0]
     s = config.sampling
     assert (s.height_mode, s.normal_mode, s.exact_iterations, s.gpu_kernel, s.exact_root) == (
-        1, 1, 1, "off", "extrapolate")
+        1,
+        1,
+        1,
+        "off",
+        "extrapolate",
+    )
 
 
 # ---- 6. cross-key rules: crossfade windows, drivers, chase targets, the chase refresh interval
 
-@pytest.mark.parametrize("start,end", [("fade_out_start", "fade_out_end"),
-                                       ("fade_in_start", "fade_in_end")])
+
+@pytest.mark.parametrize(
+    "start,end", [("fade_out_start", "fade_out_end"), ("fade_in_start", "fade_in_end")]
+)
 def test_a_reversed_crossfade_window_is_refused(tmp_path, monkeypatch, start, end):
     """SPEC §13: out-of-range values are refused at load. A window with start > end used to load
     and be read as an empty window (a step at its end); start == end is that step on purpose."""
@@ -277,7 +337,8 @@ def test_a_bad_chase_target_is_reported_once_per_entry(tmp_path):
     hits = [(f, k, r) for f, k, r in faults if "chase_target" in k or "chase_target" in r]
     assert len(hits) == 1, faults  # not once per boat of the count
     assert _rule_of(faults, "boats[0].chase_target") == (
-        "must be a boat index < 4 (the fleet has 4 boats), got 9")
+        "must be a boat index < 4 (the fleet has 4 boats), got 9"
+    )
 
 
 def test_chase_refresh_interval_must_be_one_for_the_fleet(tmp_path, monkeypatch):
@@ -287,11 +348,13 @@ def test_chase_refresh_interval_must_be_one_for_the_fleet(tmp_path, monkeypatch)
     d["boats"][1]["overrides"] = {"chase_refresh_interval": 2.5}
     faults = _faults(d, tmp_path)
     rule = _rule_of(faults, "chase_refresh_interval")
-    assert rule.startswith("must be the same for every boat (the chase field is refreshed "
-                           "fleet-wide)"), rule
+    assert rule.startswith(
+        "must be the same for every boat (the chase field is refreshed fleet-wide)"
+    ), rule
     assert "1 s for boats[0]" in rule and "2.5 s for boats[1]" in rule, rule
     assert "scn.yaml: chase_refresh_interval: must be the same for every boat" in str(
-        cfgio.ConfigError(faults))
+        cfgio.ConfigError(faults)
+    )
     # The same value for every boat (here both entries override it) loads.
     monkeypatch.setattr(scenario.fleet, "init_state", lambda *a, **k: None)  # params only
     d["boats"][0]["overrides"] = {"chase_refresh_interval": 2.5}
@@ -309,8 +372,9 @@ def test_a_boat_that_fails_adds_no_index_faults(tmp_path):
     faults = _faults(d, tmp_path)
     keys = [k for _, k, _ in faults]
     assert keys == ["mass"], faults
-    assert faults[0][0].endswith("(boats[1].overrides on " + os.path.join(
-        CONFIGS, "boats", "npc.yaml") + ")"), faults
+    assert faults[0][0].endswith(
+        "(boats[1].overrides on " + os.path.join(CONFIGS, "boats", "npc.yaml") + ")"
+    ), faults
     assert faults[0][2].startswith("must be > 0"), faults
 
 
@@ -324,8 +388,9 @@ def test_a_boat_cannot_chase_itself(tmp_path):
     """chase_target naming one of the entry's own boats is refused (distance 0: it would chase
     at once and never escape); another entry's boat loads."""
     rule = _rule_of(_faults(_boat0(chase_target=0), tmp_path), "boats[0].chase_target")
-    assert rule == ("must be another entry's boat (a boat cannot chase itself; this entry is "
-                    "boat 0), got 0"), rule
+    assert rule == (
+        "must be another entry's boat (a boat cannot chase itself; this entry is boat 0), got 0"
+    ), rule
     d = _data()
     d["boats"][1].update(count=3, chase_target=2)  # boats 1-3
     rule = _rule_of(_faults(d, tmp_path), "boats[1].chase_target")
@@ -337,8 +402,9 @@ def test_a_boats_angular_velocity_is_read_in_degrees_per_second(tmp_path):
     once at load), for a single boat and for a spawned entry."""
     d = _data()
     d["boats"][0].update(yaw=90, angular_velocity=[0, 90, -45])
-    d["boats"][1].update(count=3, spawn={"center": [20, 0, 0], "radius": 5},
-                         angular_velocity=[180, 0, 0])
+    d["boats"][1].update(
+        count=3, spawn={"center": [20, 0, 0], "radius": 5}, angular_velocity=[180, 0, 0]
+    )
     _, _, state, _ = scenario.load_data(d, str(tmp_path / "scn.yaml"))
     w = np.asarray(state.body.angular_velocity, np.float64)
     np.testing.assert_allclose(w[0], [0, np.pi / 2, -np.pi / 4], rtol=1e-6)

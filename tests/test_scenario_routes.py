@@ -20,11 +20,15 @@ OWN = [[10.0, 0.0], [10.0, 50.0]]
 
 
 def _data(boats, types=None):
-    return {"dt": 0.02, "steps": 10, "seed": 0,
-            "sea": {"profile": os.path.join(CONFIGS, "waves", "reference.yaml")},
-            "boat_types": types or {"npc": os.path.join(CONFIGS, "boats", "npc.yaml")},
-            "routes": {"loop": {"waypoints": LOOP, "ping_pong": False}},
-            "boats": boats}
+    return {
+        "dt": 0.02,
+        "steps": 10,
+        "seed": 0,
+        "sea": {"profile": os.path.join(CONFIGS, "waves", "reference.yaml")},
+        "boat_types": types or {"npc": os.path.join(CONFIGS, "boats", "npc.yaml")},
+        "routes": {"loop": {"waypoints": LOOP, "ping_pong": False}},
+        "boats": boats,
+    }
 
 
 def _route_of(params, i):
@@ -35,8 +39,11 @@ def _route_of(params, i):
 
 def test_overrides_give_a_boat_its_own_route(tmp_path):
     boats = [
-        {"type": "npc", "position": [0, 0, 0], "overrides": {"route_waypoints": OWN,
-                                                             "ping_pong": True}},
+        {
+            "type": "npc",
+            "position": [0, 0, 0],
+            "overrides": {"route_waypoints": OWN, "ping_pong": True},
+        },
         {"type": "npc", "position": [5, 0, 0], "route": "loop", "overrides": {"ping_pong": True}},
         {"type": "npc", "position": [9, 0, 0], "route": "loop"},
         {"type": "npc", "position": [9, 0, 9], "overrides": {"route_waypoints": OWN}},
@@ -57,18 +64,22 @@ def test_a_boat_file_route_is_the_default_of_its_type(tmp_path):
     npc.update(route_waypoints=OWN, ping_pong=True)
     f = tmp_path / "patrol.yaml"
     f.write_text(yaml.safe_dump(npc))
-    boats = [{"type": "patrol", "position": [0, 0, 0]},
-             {"type": "patrol", "position": [3, 0, 0], "route": "loop"}]
-    _, params, _, _ = scenario.load_data(_data(boats, {"patrol": str(f)}),
-                                         str(tmp_path / "s.yaml"))
+    boats = [
+        {"type": "patrol", "position": [0, 0, 0]},
+        {"type": "patrol", "position": [3, 0, 0], "route": "loop"},
+    ]
+    _, params, _, _ = scenario.load_data(_data(boats, {"patrol": str(f)}), str(tmp_path / "s.yaml"))
     assert _route_of(params, 0) == (OWN, True)
     assert _route_of(params, 1) == (LOOP, False)  # the entry's named route wins
 
 
 @pytest.mark.parametrize("case", ["both", "bad_points", "bad_flag"])
 def test_bad_route_keys_are_refused(tmp_path, case):
-    ov = {"both": {"route_waypoints": OWN}, "bad_points": {"route_waypoints": [[1.0]]},
-          "bad_flag": {"route_waypoints": OWN, "ping_pong": "yes"}}[case]
+    ov = {
+        "both": {"route_waypoints": OWN},
+        "bad_points": {"route_waypoints": [[1.0]]},
+        "bad_flag": {"route_waypoints": OWN, "ping_pong": "yes"},
+    }[case]
     boat = {"type": "npc", "position": [0, 0, 0], "overrides": ov}
     if case == "both":
         boat["route"] = "loop"
@@ -113,10 +124,14 @@ def test_dt_under_sea_or_at_the_top(tmp_path):
 def test_overrides_replace_the_probe_layout(tmp_path):
     """A boat's ``overrides: {probes: ...}`` replaces its file's ``probe_preset`` (npc.yaml has
     square8) instead of being refused as "both"; the weights are normalised (SPEC §4)."""
-    probes = [{"position": [0.0, 0.0, 1.0], "weight": 1.0},
-              {"position": [0.5, 0.0, -1.0], "weight": 3.0}]
-    boats = [{"type": "npc", "position": [0, 0, 0], "overrides": {"probes": probes}},
-             {"type": "npc", "position": [9, 0, 0]}]
+    probes = [
+        {"position": [0.0, 0.0, 1.0], "weight": 1.0},
+        {"position": [0.5, 0.0, -1.0], "weight": 3.0},
+    ]
+    boats = [
+        {"type": "npc", "position": [0, 0, 0], "overrides": {"probes": probes}},
+        {"type": "npc", "position": [9, 0, 0]},
+    ]
     _, params, _, _ = scenario.load_data(_data(boats), str(tmp_path / "s.yaml"))
     w = np.asarray(params.stats.hull.probe_weight)
     pos = np.asarray(params.stats.hull.probe_position)
@@ -131,9 +146,10 @@ def test_ring_buffer_holds_the_fleets_longest_smoothing(tmp_path):
     largest ``wave_push_smoothing_frames``: npc.yaml smooths over 4 frames, the override 7."""
     with open(os.path.join(CONFIGS, "boats", "npc.yaml")) as fh:
         assert yaml.safe_load(fh)["wave_push_smoothing_frames"] == 4
-    boats = [{"type": "npc", "position": [0, 0, 0]},
-             {"type": "npc", "position": [9, 0, 0],
-              "overrides": {"wave_push_smoothing_frames": 7}}]
+    boats = [
+        {"type": "npc", "position": [0, 0, 0]},
+        {"type": "npc", "position": [9, 0, 0], "overrides": {"wave_push_smoothing_frames": 7}},
+    ]
     _, params, state, _ = scenario.load_data(_data(boats), str(tmp_path / "s.yaml"))
     assert np.asarray(params.stats.forces.wave_push_smoothing_frames).tolist() == [4, 7]
     assert state.forces.push_buffer_force.shape == (2, 7, 3)

@@ -180,6 +180,7 @@ def test_idw_without_areas_is_the_ocean(x64):
 def test_idw_gradient_is_finite_with_padding_and_inside(x64):
     areas = shapes.make_shapes(_areas()[:1], min_counts=(2, 2, 2))  # padding of every kind
     p = _params()
+
     def amplitude(x):
         return sea.idw_amplitude(p, areas, x)
 
@@ -498,20 +499,28 @@ def test_an_empty_window_steps_on_the_step_that_reaches_it(x64, dtype):
     after the request, as SPEC §10's u = k·dt/duration has it, although the running sum of ten
     0.02 s steps is a hair under 0.2 s (audit, session 18: it stepped one step late)."""
     ref = waves.reference_profile()
-    p = struct.to_arrays(_params(fade_out_start=0.5, fade_out_end=0.5, fade_in_start=0.5,
-                                 fade_in_end=0.5), dtype)
+    p = struct.to_arrays(
+        _params(fade_out_start=0.5, fade_out_end=0.5, fade_in_start=0.5, fade_in_end=0.5), dtype
+    )
     shp = shapes.empty_shapes()
     s = sea.init_sea(struct.to_arrays(ref, dtype), p)
     machine = RefTweener(np.asarray(ref.amplitude), fo=(0.5, 0.5), fi=(0.5, 0.5))
     tgt = np.asarray([lay["amplitude"] for lay in MANUAL] + [0.0])
     amp0 = []
     for n in range(25):
-        c = sea.make_commands(request="manual", duration=0.4, manual=MANUAL, dtype=dtype) \
-            if n == 0 else sea.no_commands()
+        c = (
+            sea.make_commands(request="manual", duration=0.4, manual=MANUAL, dtype=dtype)
+            if n == 0
+            else sea.no_commands()
+        )
         s = _STEP(p, s, c, jnp.zeros(3, dtype), shp, DT)
         machine.step((tgt, 0.4) if n == 0 else None)
-        np.testing.assert_allclose(np.asarray(s.active.amplitude), machine.amp,
-                                   atol=TOL if dtype == jnp.float64 else 2e-6, err_msg=f"step {n}")
+        np.testing.assert_allclose(
+            np.asarray(s.active.amplitude),
+            machine.amp,
+            atol=TOL if dtype == jnp.float64 else 2e-6,
+            err_msg=f"step {n}",
+        )
         amp0.append(float(s.active.amplitude[0]))
     # the step really is at the 10th step: layer 0 at its start before, at MIN_AMPLITUDE from it
     assert amp0[9] == pytest.approx(float(ref.amplitude[0]), rel=1e-5)
@@ -575,8 +584,9 @@ def test_check_fade_windows_refuses_a_reversed_window():
     bad = sea.SeaParams(fade_out_start=0.9, fade_out_end=0.1, fade_in_start=0.8, fade_in_end=0.3)
     got = sea.check_fade_windows(bad)
     assert [k for k, _ in got] == ["fade_out_start", "fade_in_start"], got
-    assert got[0][1].startswith("must be <= fade_out_end (got 0.9 > 0.1; rule: fade_out_start "
-                                "<= fade_out_end"), got
+    assert got[0][1].startswith(
+        "must be <= fade_out_end (got 0.9 > 0.1; rule: fade_out_start <= fade_out_end"
+    ), got
     assert "must be <= fade_in_end (got 0.8 > 0.3" in got[1][1], got
     # a key whose own value was refused is not compared (its default stands in)
     assert [k for k, _ in sea.check_fade_windows(bad, skip={"fade_out_end"})] == ["fade_in_start"]

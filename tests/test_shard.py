@@ -294,13 +294,32 @@ def test_wavejax_run_shards_over_every_device(tmp_path):
 
     scn = tmp_path / "five.yaml"
     scn.write_text(RUN_SCENARIO.format(configs=os.path.join(ROOT, "configs")))
-    env = dict(os.environ, XLA_FLAGS=os.environ.get("XLA_FLAGS", "")
-               + " --xla_force_host_platform_device_count=2",
-               JAX_PLATFORMS="cpu", PYTHONPATH=ROOT)
+    env = dict(
+        os.environ,
+        XLA_FLAGS=os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2",
+        JAX_PLATFORMS="cpu",
+        PYTHONPATH=ROOT,
+    )
     two, state2 = str(tmp_path / "two.npz"), str(tmp_path / "two_state.npz")
-    proc = subprocess.run([sys.executable, "-m", "wavejax", "run", str(scn), "--out", two,
-                           "--save-state", state2, "--no-progress"], env=env, cwd=str(tmp_path),
-                          capture_output=True, text=True, timeout=900)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "wavejax",
+            "run",
+            str(scn),
+            "--out",
+            two,
+            "--save-state",
+            state2,
+            "--no-progress",
+        ],
+        env=env,
+        cwd=str(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["devices"] == 2 and summary["boats"] == 5

@@ -37,8 +37,18 @@ WRONG = [
     {"thrust_force": 7800.0, "forward_drag": 0.38, "rudder_torque": 1.7, "buoyancy_force": 25.0},
     {"thrust_force": 5000.0, "forward_drag": 0.42, "rudder_torque": 3.1, "buoyancy_force": 23.5},
 ]
-KINDS = ["top_speed", "time_to_90", "planing_pitch", "turning_radius", "heel_angle",
-         "resting_draft", "settling_time", "heave_rms", "pitch_rms", "trajectory"]
+KINDS = [
+    "top_speed",
+    "time_to_90",
+    "planing_pitch",
+    "turning_radius",
+    "heel_angle",
+    "resting_draft",
+    "settling_time",
+    "heave_rms",
+    "pitch_rms",
+    "trajectory",
+]
 T_REC = 150  # recorded rows (3 s)
 # |AD − FD| / max |FD| per target and point. The rollout is piecewise smooth (a probe crossing
 # the surface switches its vertical drag on; slamming and ramps switch too), so a difference
@@ -50,8 +60,9 @@ FD_RTOL = 1e-6  # calm-water lanes (measured ~1e-9)
 FD_RTOL_SEA = 1e-2  # sea lanes (measured ~1e-3 at h = 1e-5)
 
 
-def _tune_yaml(npz: str, values: list[float] | None = None, steps: int = 20,
-               out: str = "out") -> dict:
+def _tune_yaml(
+    npz: str, values: list[float] | None = None, steps: int = 20, out: str = "out"
+) -> dict:
     v = values or [1.0] * 9
     lane = {"duration": 3.0}
     return {
@@ -60,12 +71,14 @@ def _tune_yaml(npz: str, values: list[float] | None = None, steps: int = 20,
         "dt": 0.02,
         "sampling": {"height_iterations": 1, "normal_mode": "analytic"},
         "candidates": [{}] + WRONG,
-        "free": {"thrust_force": {"min": 2000, "max": 12000},
-                 "forward_drag": {"min": 0.1, "max": 1.5},
-                 "rudder_torque": {"min": 0.5, "max": 6.0},
-                 "buoyancy_force": {"min": 10.0, "max": 40.0},
-                 "mass": {"min": 500, "max": 2000},
-                 "throttle_curve": {"min": 0.0, "max": 1.5}},
+        "free": {
+            "thrust_force": {"min": 2000, "max": 12000},
+            "forward_drag": {"min": 0.1, "max": 1.5},
+            "rudder_torque": {"min": 0.5, "max": 6.0},
+            "buoyancy_force": {"min": 10.0, "max": 40.0},
+            "mass": {"min": 500, "max": 2000},
+            "throttle_curve": {"min": 0.0, "max": 1.5},
+        },
         "bounds": "project",
         "targets": [
             dict(lane, kind="top_speed", value=v[0], window=0.5),
@@ -97,8 +110,12 @@ def _write_npz(path: str, position=None, rotation=None) -> None:
     th, tu = _inputs(T_REC)
     pos = np.zeros((T_REC, 1, 3)) if position is None else position[:, None]
     rot = np.tile([1.0, 0, 0, 0], (T_REC, 1, 1)) if rotation is None else rotation[:, None]
-    init = {"position": np.zeros((1, 3)), "rotation": np.array([[1.0, 0, 0, 0]]),
-            "velocity": np.zeros((1, 3)), "angular_velocity": np.zeros((1, 3))}
+    init = {
+        "position": np.zeros((1, 3)),
+        "rotation": np.array([[1.0, 0, 0, 0]]),
+        "velocity": np.zeros((1, 3)),
+        "angular_velocity": np.zeros((1, 3)),
+    }
     tune.save_recorded(path, pos, rot, th[:, None], tu[:, None], initial=init)
 
 
@@ -148,11 +165,13 @@ def test_scan_checkpointed_matches_plain_scan(x64):
                 vel = vel + 0.05 * acc
                 pos = pos + 0.05 * vel
                 return (pos, vel), pos * pos
+
             if chunk == "plain":
                 (p, _), ys = jax.lax.scan(f, (x0, 0.0 * x0), xs, length=37)
             else:
                 (p, _), ys = tune.scan_checkpointed(f, (x0, 0.0 * x0), xs, 37, chunk)
             return p + jnp.sum(ys)
+
         return run
 
     xs = jnp.sin(jnp.arange(37.0))
@@ -175,11 +194,13 @@ def test_checkpointing_a_1000_step_rollout(x64):
             def f(c, _):
                 c = c + 0.01 * jnp.tanh(k * c[::-1]) - 0.001 * c**3
                 return c, jnp.sum(c * c)
+
             if chunk == "plain":
                 c, ys = jax.lax.scan(f, x0, None, length=1000)
             else:
                 c, ys = tune.scan_checkpointed(f, x0, None, 1000, chunk)
             return jnp.sum(ys) + jnp.sum(c)
+
         return jax.jit(jax.value_and_grad(loss, argnums=(0, 1))).lower(1.3, X0_1000).compile()
 
     plain = make("plain")
@@ -210,15 +231,24 @@ def test_tune_step_equals_fleet_step(x64):
     st2 = tune.set_value(st, "mass", 1400.0)
     st2 = tune.set_value(st2, "rudder_torque", 3.5)
     fs = boats.stack_types([st, st2], jnp.float64)
-    config, params = tune.make_world(fs, 2, 0.02, waves.SamplingConfig(height_iterations=2),
-                                     jnp.float64)
+    config, params = tune.make_world(
+        fs, 2, 0.02, waves.SamplingConfig(height_iterations=2), jnp.float64
+    )
     z = jnp.zeros((2, 3))
-    bodies = BodyState(position=jnp.asarray([[0.0, 0.3, 0.0], [5.0, -0.1, 2.0]]),
-                       rotation=jnp.tile(jnp.asarray([1.0, 0, 0, 0]), (2, 1)), velocity=z,
-                       angular_velocity=z)
+    bodies = BodyState(
+        position=jnp.asarray([[0.0, 0.3, 0.0], [5.0, -0.1, 2.0]]),
+        rotation=jnp.tile(jnp.asarray([1.0, 0, 0, 0]), (2, 1)),
+        velocity=z,
+        angular_velocity=z,
+    )
     prof = jax.tree_util.tree_map(
-        lambda a: jnp.asarray(a, jnp.float64) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating)
-        else jnp.asarray(a), waves.reference_profile())
+        lambda a: (
+            jnp.asarray(a, jnp.float64)
+            if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating)
+            else jnp.asarray(a)
+        ),
+        waves.reference_profile(),
+    )
     s0 = fleet.init_state(config, params, bodies, prof)
     t = np.arange(40) * 0.02
     th = jnp.asarray(np.stack([np.clip(t * 2, 0, 1), 0.5 * np.ones(40)], 1))
@@ -229,21 +259,26 @@ def test_tune_step_equals_fleet_step(x64):
         def a(s, x):
             s, out = tune.tune_step(config, params, s, x[0], x[1])
             return s, out
+
         base = fleet.no_inputs(2, jnp.float64).replace(override=jnp.ones((2,), bool))
 
         def b(s, x):
             s, out = fleet.step(config, params, s, base.replace(throttle=x[0], turning=x[1]))
             return s, {k: out[k] for k in tune.OUT_KEYS}
+
         return jax.lax.scan(a, s0, (th, tu)), jax.lax.scan(b, s0, (th, tu))
 
     (sa, ya), (sb, yb) = both(s0)
     for k in tune.OUT_KEYS:
         np.testing.assert_allclose(ya[k], yb[k], rtol=1e-12, atol=1e-12, err_msg=k)
-    for x, y in zip(jax.tree_util.tree_leaves((sa.body, sa.forces, sa.last, sa.dynamics, sa.sea)),
-                    jax.tree_util.tree_leaves((sb.body, sb.forces, sb.last, sb.dynamics, sb.sea)),
-                    strict=True):
-        np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), rtol=1e-12,
-                                   atol=1e-12)
+    for x, y in zip(
+        jax.tree_util.tree_leaves((sa.body, sa.forces, sa.last, sa.dynamics, sa.sea)),
+        jax.tree_util.tree_leaves((sb.body, sb.forces, sb.last, sb.dynamics, sb.sea)),
+        strict=True,
+    ):
+        np.testing.assert_allclose(
+            np.asarray(x, float), np.asarray(y, float), rtol=1e-12, atol=1e-12
+        )
     assert float(jnp.max(jnp.abs(ya["velocity"]))) > 0.1  # the boats did move
 
 
@@ -258,7 +293,7 @@ def test_soft_stay_time_tends_to_the_crossing(x64):
 
     @jax.jit
     def all_four(s):
-        reach = lambda s: tune.soft_stay_time(rise ** s, 0.9, 0.002, dt, above=True)  # noqa: E731
+        reach = lambda s: tune.soft_stay_time(rise**s, 0.9, 0.002, dt, above=True)  # noqa: E731
         settle = lambda s: tune.soft_stay_time(osc * s, 0.05, 0.0005, dt, above=False)  # noqa
         return reach(s), settle(s), jax.grad(reach)(s), jax.grad(settle)(s)
 
@@ -276,8 +311,12 @@ def test_param_space_bounds_units_curves(x64):
     are converted; a piecewise-linear curve's tangents follow its values; bad keys are refused."""
     st = boats.load_boat(NPC)
     tg = [tune.Target("resting_draft", 0.5, options={"duration": 1.0})]
-    free = {"thrust_force": {"max": 9000}, "capsizing_min_angle": {"min": 10, "max": 40},
-            "throttle_curve": {"min": 0.0, "max": 1.2}, "size": {}}
+    free = {
+        "thrust_force": {"max": 9000},
+        "capsizing_min_angle": {"min": 10, "max": 40},
+        "throttle_curve": {"min": 0.0, "max": 1.2},
+        "size": {},
+    }
     pb = tune.build_problem(st, free, tg, num_candidates=2, dtype=jnp.float64)
     fp = {p.key: p for p in pb.structure.free}
     assert fp["thrust_force"].lower == 0.0 and fp["thrust_force"].upper == 9000.0  # rule >= 0
@@ -301,8 +340,9 @@ def test_param_space_bounds_units_curves(x64):
     np.testing.assert_allclose(keys[:, 1], [0.0, 0.5, 0.5])
     np.testing.assert_allclose(keys[:, 2:], 0.5)
     # sigmoid bounds: any u maps strictly inside the range
-    pbs = tune.build_problem(st, {"thrust_force": {"min": 1000, "max": 9000}}, tg,
-                             bounds="sigmoid", dtype=jnp.float64)
+    pbs = tune.build_problem(
+        st, {"thrust_force": {"min": 1000, "max": 9000}}, tg, bounds="sigmoid", dtype=jnp.float64
+    )
     assert pbs.structure.free[0].transform == "sigmoid"
     for big in (-40.0, 0.0, 40.0):
         xv = float(pbs.file_values({"thrust_force": jnp.asarray([big])})["thrust_force"][0])
@@ -347,8 +387,12 @@ def test_recorded_trajectories(tmp_path):
     pos = np.arange(t * 2 * 3, dtype=float).reshape(t, 2, 3)
     rot = np.tile([1.0, 0, 0, 0], (t, 2, 1))
     th, tu = np.linspace(0, 1, t)[:, None].repeat(2, 1), np.zeros((t, 2))
-    init = {"position": np.ones((2, 3)), "rotation": np.tile([1.0, 0, 0, 0], (2, 1)),
-            "velocity": np.zeros((2, 3)), "angular_velocity": np.zeros((2, 3))}
+    init = {
+        "position": np.ones((2, 3)),
+        "rotation": np.tile([1.0, 0, 0, 0], (2, 1)),
+        "velocity": np.zeros((2, 3)),
+        "angular_velocity": np.zeros((2, 3)),
+    }
     a = str(tmp_path / "a.npz")
     tune.save_recorded(a, pos, rot, th, tu, initial=init)
     rec = tune.load_recorded(a, boat=1)
@@ -363,19 +407,32 @@ def test_recorded_trajectories(tmp_path):
 
 
 def test_tune_file_faults_are_collected(tmp_path):
-    bad = {"boat": NPC, "free": {"thrust_force": {"min": 9, "max": 1}, "drag": {}},
-           "targets": [{"kind": "top_speed"}, {"kind": "warp_speed", "value": 1},
-                       {"kind": "turning_radius", "value": 10, "colour": "red"}],
-           "optimizer": {"name": "newton", "learning_rate": -1}, "stepz": 3}
+    bad = {
+        "boat": NPC,
+        "free": {"thrust_force": {"min": 9, "max": 1}, "drag": {}},
+        "targets": [
+            {"kind": "top_speed"},
+            {"kind": "warp_speed", "value": 1},
+            {"kind": "turning_radius", "value": 10, "colour": "red"},
+        ],
+        "optimizer": {"name": "newton", "learning_rate": -1},
+        "stepz": 3,
+    }
     p = tmp_path / "bad.yaml"
     p.write_text(yaml.safe_dump(bad))
     with pytest.raises(cfgio.ConfigError) as ei:
         tune.load_tune_file(str(p))
     msg = str(ei.value)
-    for part in ("stepz: unknown key", "free.thrust_force: min must not exceed max",
-                 "free.drag", "targets[0].value: a match target needs a value",
-                 "targets[1].kind", "targets[2].colour: unknown key", "optimizer.name",
-                 "optimizer.learning_rate"):
+    for part in (
+        "stepz: unknown key",
+        "free.thrust_force: min must not exceed max",
+        "free.drag",
+        "targets[0].value: a match target needs a value",
+        "targets[1].kind",
+        "targets[2].colour: unknown key",
+        "optimizer.name",
+        "optimizer.learning_rate",
+    ):
         assert part in msg, part
     assert str(p) in msg
 
@@ -388,8 +445,9 @@ def _call(job, u, j=None):
     data = job.problem.data
     m = data.value.shape[0]
     if j is not None:
-        data = data.replace(linear=jnp.zeros(m).at[j].set(1.0), quadratic=jnp.zeros(m),
-                            scale=jnp.ones(m))
+        data = data.replace(
+            linear=jnp.zeros(m).at[j].set(1.0), quadratic=jnp.zeros(m), scale=jnp.ones(m)
+        )
     (_, aux), g = job.problem.value_and_grad(u, data)
     return np.asarray(aux["metrics"]), {k: np.asarray(v) for k, v in g.items()}, aux
 
@@ -410,7 +468,7 @@ def test_gradients_match_central_differences(problem):
     fd = {}  # (h, point, (key, index)) -> d metrics [M]
     for h in (1e-5, 1e-4):
         for c in range(0, len(pairs), 2):
-            chunk = pairs[c:c + 2]
+            chunk = pairs[c : c + 2]
             u = {k: v.copy() for k, v in u0.items()}
             for s, (pt, (k, i)) in enumerate(chunk):
                 for lane, sign in ((2 * s, 1.0), (2 * s + 1, -1.0)):
@@ -442,8 +500,10 @@ def test_gradients_match_central_differences(problem):
                 # larger (measured up to 1.6e-5 on heel_angle), so it only has to agree to 1e-2
                 if err > (tol if h == 1e-5 else FD_RTOL_SEA):
                     fails.append((kind, pt, h, err, a.tolist(), f.tolist()))
-    print("max |AD - FD| / max|FD| per target over 3 points, h = 1e-5 | 1e-4:", json.dumps(
-        {k: f"{worst[(k, 1e-5)]:.1e} | {worst[(k, 1e-4)]:.1e}" for k in KINDS}))
+    print(
+        "max |AD - FD| / max|FD| per target over 3 points, h = 1e-5 | 1e-4:",
+        json.dumps({k: f"{worst[(k, 1e-5)]:.1e} | {worst[(k, 1e-4)]:.1e}" for k in KINDS}),
+    )
     assert not fails, fails
 
 
@@ -500,19 +560,23 @@ def test_tuning_recovers_known_stats(problem):
     def cb(i, loss, u):
         x = pb.file_values(u)
         for p in pb.structure.free:
-            bounds_seen.append(bool(np.all(x[p.key] >= p.lower - 1e-9)
-                                    and np.all(x[p.key] <= p.upper + 1e-9)))
+            bounds_seen.append(
+                bool(np.all(x[p.key] >= p.lower - 1e-9) and np.all(x[p.key] <= p.upper + 1e-9))
+            )
 
-    res = tune.tune(pb, job.optimizer, job.steps, frozen=("mass", "throttle_curve"),
-                    progress=False, callback=cb)
+    res = tune.tune(
+        pb, job.optimizer, job.steps, frozen=("mass", "throttle_curve"), progress=False, callback=cb
+    )
     assert all(bounds_seen)
     before, after = res.values_before, res.values_after
     lines = []
     for k, truth in TRUTH.items():
         e0 = np.abs(before[k] / truth - 1.0)
         e1 = np.abs(after[k] / truth - 1.0)
-        lines.append(f"{k}: error {np.array2string(100 * e0, precision=1)} % -> "
-                     f"{np.array2string(100 * e1, precision=3)} %")
+        lines.append(
+            f"{k}: error {np.array2string(100 * e0, precision=1)} % -> "
+            f"{np.array2string(100 * e1, precision=3)} %"
+        )
         assert np.all(e1[1:] <= 1e-3), (k, after[k])
         assert e1[0] <= 1e-6
     np.testing.assert_allclose(after["mass"], 1000.0)
@@ -521,12 +585,15 @@ def test_tuning_recovers_known_stats(problem):
     rel0 = np.abs(m0[:9] / truth_m[:, None] - 1.0)
     rel1 = np.abs(m1[:9] / truth_m[:, None] - 1.0)
     for j in range(9):
-        lines.append(f"{KINDS[j]}: error {np.array2string(100 * rel0[j], precision=1)} % -> "
-                     f"{np.array2string(100 * rel1[j], precision=3)} %")
+        lines.append(
+            f"{KINDS[j]}: error {np.array2string(100 * rel0[j], precision=1)} % -> "
+            f"{np.array2string(100 * rel1[j], precision=3)} %"
+        )
     traj = res.extra_after[KINDS.index("trajectory")]
     pos_rms = np.asarray(traj["position_rms"])
-    lines.append(f"trajectory position RMS: "
-                 f"{np.asarray(res.extra_before[9]['position_rms'])} -> {pos_rms} m")
+    lines.append(
+        f"trajectory position RMS: {np.asarray(res.extra_before[9]['position_rms'])} -> {pos_rms} m"
+    )
     print("\n".join(lines))
     assert np.all(rel1 <= 1e-3)
     assert np.all(pos_rms <= 1e-3)

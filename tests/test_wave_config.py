@@ -28,8 +28,13 @@ def test_reference_file_loads_to_the_reference_layers():
     prof = load_profile(REFERENCE)
     ref = waves.reference_profile()
     for name in ("wavelength", "amplitude", "steepness", "direction"):
-        np.testing.assert_allclose(np.asarray(getattr(prof, name)), np.asarray(getattr(ref, name)),
-                                   rtol=0, atol=1e-6, err_msg=name)
+        np.testing.assert_allclose(
+            np.asarray(getattr(prof, name)),
+            np.asarray(getattr(ref, name)),
+            rtol=0,
+            atol=1e-6,
+            err_msg=name,
+        )
 
 
 def _layer(data, i, **kv):
@@ -41,30 +46,62 @@ def _layer(data, i, **kv):
 BAD = {
     "negative amplitude": (lambda d: _layer(d, 1, amplitude=-0.5), "layers[1].amplitude", ">= 0"),
     "negative steepness": (lambda d: _layer(d, 3, steepness=-0.1), "layers[3].steepness", ">= 0"),
-    "nine layers": (lambda d: {**d, "layers": d["layers"] + [d["layers"][0]]}, "layers",
-                    "at most 8 layers"),
-    "radial without origin": (lambda d: _layer(d, 0, mode="radial"), "layers[0].origin",
-                              "needs an origin"),
-    "unknown layer key": (lambda d: _layer(d, 0, wavelenght=60.0), "layers[0].wavelenght",
-                          "unknown key"),
-    "unknown top key": (lambda d: {**d, "amplitude_multiplyer": 1.0}, "amplitude_multiplyer",
-                        "unknown key"),
-    "wrong type": (lambda d: _layer(d, 0, amplitude="big"), "layers[0].amplitude",
-                   "must be a finite number"),
-    "non-finite": (lambda d: _layer(d, 0, wavelength=float("nan")), "layers[0].wavelength",
-                   "must be a finite number"),
-    "infinite multiplier": (lambda d: {**d, "amplitude_multiplier": float("inf")},
-                            "amplitude_multiplier", "must be a finite number"),
-    "negative multiplier": (lambda d: {**d, "steepness_multiplier": -1.0}, "steepness_multiplier",
-                            ">= 0"),
-    "bad mode": (lambda d: _layer(d, 0, mode="spiral"), "layers[0].mode",
-                 "directional or radial"),
-    "bad offset": (lambda d: {**d, "position_offset": [1.0]}, "position_offset",
-                   "list of 2 finite numbers"),
-    "bad clamping": (lambda d: {**d, "steepness_clamping": "yes"}, "steepness_clamping",
-                     "true or false"),
-    "missing wavelength": (lambda d: {**d, "layers": [{"amplitude": 1.0}]},
-                           "layers[0].wavelength", "is required"),
+    "nine layers": (
+        lambda d: {**d, "layers": d["layers"] + [d["layers"][0]]},
+        "layers",
+        "at most 8 layers",
+    ),
+    "radial without origin": (
+        lambda d: _layer(d, 0, mode="radial"),
+        "layers[0].origin",
+        "needs an origin",
+    ),
+    "unknown layer key": (
+        lambda d: _layer(d, 0, wavelenght=60.0),
+        "layers[0].wavelenght",
+        "unknown key",
+    ),
+    "unknown top key": (
+        lambda d: {**d, "amplitude_multiplyer": 1.0},
+        "amplitude_multiplyer",
+        "unknown key",
+    ),
+    "wrong type": (
+        lambda d: _layer(d, 0, amplitude="big"),
+        "layers[0].amplitude",
+        "must be a finite number",
+    ),
+    "non-finite": (
+        lambda d: _layer(d, 0, wavelength=float("nan")),
+        "layers[0].wavelength",
+        "must be a finite number",
+    ),
+    "infinite multiplier": (
+        lambda d: {**d, "amplitude_multiplier": float("inf")},
+        "amplitude_multiplier",
+        "must be a finite number",
+    ),
+    "negative multiplier": (
+        lambda d: {**d, "steepness_multiplier": -1.0},
+        "steepness_multiplier",
+        ">= 0",
+    ),
+    "bad mode": (lambda d: _layer(d, 0, mode="spiral"), "layers[0].mode", "directional or radial"),
+    "bad offset": (
+        lambda d: {**d, "position_offset": [1.0]},
+        "position_offset",
+        "list of 2 finite numbers",
+    ),
+    "bad clamping": (
+        lambda d: {**d, "steepness_clamping": "yes"},
+        "steepness_clamping",
+        "true or false",
+    ),
+    "missing wavelength": (
+        lambda d: {**d, "layers": [{"amplitude": 1.0}]},
+        "layers[0].wavelength",
+        "is required",
+    ),
 }
 
 

@@ -31,14 +31,32 @@ def np_curve(spec, x):
     return np.interp(x, t, v)
 
 
-def np_layers(layers, wavelength_multiplier=1.0, amplitude_multiplier=1.0,
-              steepness_multiplier=1.0, wavelength_curve=1.0, amplitude_curve=1.0,
-              steepness_curve=1.0, steepness_clamping=True, position_offset=(0.0, 0.0),
-              offset_velocity=(0.0, 0.0), min_wavelength=0.0):
+def np_layers(
+    layers,
+    wavelength_multiplier=1.0,
+    amplitude_multiplier=1.0,
+    steepness_multiplier=1.0,
+    wavelength_curve=1.0,
+    amplitude_curve=1.0,
+    steepness_curve=1.0,
+    steepness_clamping=True,
+    position_offset=(0.0, 0.0),
+    offset_velocity=(0.0, 0.0),
+    min_wavelength=0.0,
+):
     """SPEC §3.1: effective L, A, Q per layer; disabled (or L ≤ 0) layers have A = 0; the clamp."""
     full = [dict({"enabled": True, "mode": 0, "origin": (0.0, 0.0)}, **lay) for lay in layers]
-    full += [{"wavelength": 1.0, "amplitude": 0.0, "steepness": 0.0, "direction": 0.0,
-              "enabled": False, "mode": 0, "origin": (0.0, 0.0)}] * (8 - len(full))
+    full += [
+        {
+            "wavelength": 1.0,
+            "amplitude": 0.0,
+            "steepness": 0.0,
+            "direction": 0.0,
+            "enabled": False,
+            "mode": 0,
+            "origin": (0.0, 0.0),
+        }
+    ] * (8 - len(full))
     idx = np.arange(8) / 7.0
     col = lambda name: np.array([float(lay[name]) for lay in full])  # noqa: E731
     wl = col("wavelength") * wavelength_multiplier * np_curve(wavelength_curve, idx)
@@ -51,18 +69,35 @@ def np_layers(layers, wavelength_multiplier=1.0, amplitude_multiplier=1.0,
     if steepness_clamping and s > 0.95:
         q = q * 0.95 / s
     th = np.radians(col("direction"))
-    return dict(k=k, w=np.sqrt(G * k), a=a, qa=q * a, d=np.stack([np.sin(th), np.cos(th)], -1),
-                radial=np.array([lay["mode"] == 1 for lay in full]),
-                o=np.array([lay["origin"] for lay in full], float), wl=np.where(active, wl, 0.0),
-                off=np.asarray(position_offset, float), vel=np.asarray(offset_velocity, float))
+    return dict(
+        k=k,
+        w=np.sqrt(G * k),
+        a=a,
+        qa=q * a,
+        d=np.stack([np.sin(th), np.cos(th)], -1),
+        radial=np.array([lay["mode"] == 1 for lay in full]),
+        o=np.array([lay["origin"] for lay in full], float),
+        wl=np.where(active, wl, 0.0),
+        off=np.asarray(position_offset, float),
+        vel=np.asarray(offset_velocity, float),
+    )
 
 
 def np_from(lay: waves.Layers):
     """The same dict from a Layers' own (possibly float32) numbers, evaluated in float64."""
     f = lambda v: np.asarray(v, np.float64)  # noqa: E731
-    return dict(k=f(lay.k), w=f(lay.omega), a=f(lay.amplitude), qa=f(lay.qa), d=f(lay.direction),
-                radial=np.asarray(lay.radial), o=f(lay.origin), wl=f(lay.wavelength),
-                off=f(lay.offset), vel=f(lay.offset_velocity))
+    return dict(
+        k=f(lay.k),
+        w=f(lay.omega),
+        a=f(lay.amplitude),
+        qa=f(lay.qa),
+        d=f(lay.direction),
+        radial=np.asarray(lay.radial),
+        o=f(lay.origin),
+        wl=f(lay.wavelength),
+        off=f(lay.offset),
+        vel=f(lay.offset_velocity),
+    )
 
 
 def np_terms(L, p, t):
@@ -86,8 +121,9 @@ def np_terms(L, p, t):
         c, s = np.cos(ph), np.sin(ph)
         x += (qa * c)[:, None] * d
         y += a * s
-        jac += qa * (-(s * k)[:, None, None] * d[:, :, None] * d[:, None, :]
-                     + c[:, None, None] * dd)
+        jac += qa * (
+            -(s * k)[:, None, None] * d[:, :, None] * d[:, None, :] + c[:, None, None] * dd
+        )
         gy += (a * c * k)[:, None] * d
         vx += (qa * w * s)[:, None] * d
         vy += -a * w * c
@@ -132,10 +168,11 @@ def np_normal_at(L, p, t):
 
 def np_sample(L, xz, t, mode, iters, normal_mode, delta=0.5, dt=0.02):
     """SPEC §3.3: (height, normal, vertical velocity) in every mode."""
+
     def h(p, tt):
         return np_root(L, p, tt)[1] if mode == 1 else np_iterate(L, p, tt, iters)[1]
 
-    part, h0, hdot = (np_root(L, xz, t)[:3] if mode == 1 else np_iterate(L, xz, t, iters))
+    part, h0, hdot = np_root(L, xz, t)[:3] if mode == 1 else np_iterate(L, xz, t, iters)
     if normal_mode == 1:
         return h0, np_normal_at(L, part, t), hdot
     hx, hz = h(xz + [delta, 0.0], t), h(xz + [0.0, delta], t)
@@ -149,18 +186,35 @@ MIXED = [  # directional and radial layers, steep enough that the clamp acts
     {"wavelength": 45.0, "amplitude": 1.5, "steepness": 0.9, "direction": 10.0},
     {"wavelength": 23.0, "amplitude": 0.8, "steepness": 1.2, "direction": 75.0},
     {"wavelength": 11.0, "amplitude": 0.3, "steepness": 0.8, "direction": 200.0},
-    {"wavelength": 30.0, "amplitude": 0.6, "steepness": 0.7, "direction": 0.0, "mode": 1,
-     "origin": (60.0, -40.0)},
+    {
+        "wavelength": 30.0,
+        "amplitude": 0.6,
+        "steepness": 0.7,
+        "direction": 0.0,
+        "mode": 1,
+        "origin": (60.0, -40.0),
+    },
     {"wavelength": 7.0, "amplitude": 0.15, "steepness": 0.6, "direction": 300.0},
-    {"wavelength": 17.0, "amplitude": 0.2, "steepness": 0.5, "direction": 0.0, "mode": 1,
-     "origin": (-70.0, 90.0)},
-    {"wavelength": 13.0, "amplitude": 0.4, "steepness": 0.5, "direction": 140.0,
-     "enabled": False},
+    {
+        "wavelength": 17.0,
+        "amplitude": 0.2,
+        "steepness": 0.5,
+        "direction": 0.0,
+        "mode": 1,
+        "origin": (-70.0, 90.0),
+    },
+    {"wavelength": 13.0, "amplitude": 0.4, "steepness": 0.5, "direction": 140.0, "enabled": False},
 ]
-GLOBALS = dict(wavelength_multiplier=1.1, amplitude_multiplier=0.9, steepness_multiplier=1.7,
-               wavelength_curve=[[0.0, 1.0], [1.0, 0.8]], amplitude_curve=[[0.0, 1.2], [1.0, 0.7]],
-               steepness_curve=[[0.0, 0.9], [0.5, 1.1], [1.0, 1.0]],
-               position_offset=(4.0, -3.0), offset_velocity=(0.6, -0.2))
+GLOBALS = dict(
+    wavelength_multiplier=1.1,
+    amplitude_multiplier=0.9,
+    steepness_multiplier=1.7,
+    wavelength_curve=[[0.0, 1.0], [1.0, 0.8]],
+    amplitude_curve=[[0.0, 1.2], [1.0, 0.7]],
+    steepness_curve=[[0.0, 0.9], [0.5, 1.1], [1.0, 1.0]],
+    position_offset=(4.0, -3.0),
+    offset_velocity=(0.6, -0.2),
+)
 
 
 def mixed_sea(**kw):
@@ -188,10 +242,18 @@ def points(rng, n, r=120.0):
 def test_effective_layers_match_reference(x64):
     for kw in ({}, {"steepness_clamping": False}, {"steepness_multiplier": 0.2}):
         lay, L = mixed_sea(**kw)
-        for name, key in (("k", "k"), ("omega", "w"), ("amplitude", "a"), ("qa", "qa"),
-                          ("direction", "d"), ("origin", "o"), ("wavelength", "wl")):
-            np.testing.assert_allclose(np.asarray(getattr(lay, name)), L[key], rtol=1e-13,
-                                       atol=1e-15, err_msg=name)
+        for name, key in (
+            ("k", "k"),
+            ("omega", "w"),
+            ("amplitude", "a"),
+            ("qa", "qa"),
+            ("direction", "d"),
+            ("origin", "o"),
+            ("wavelength", "wl"),
+        ):
+            np.testing.assert_allclose(
+                np.asarray(getattr(lay, name)), L[key], rtol=1e-13, atol=1e-15, err_msg=name
+            )
         np.testing.assert_array_equal(np.asarray(lay.radial), L["radial"])
     # Clamped: Σ Q k A is exactly the limit; unclamped it is above it; a weak sea is untouched.
     s = lambda lay: float(jnp.sum(lay.qa * lay.k))  # noqa: E731
@@ -214,16 +276,19 @@ def test_reference_yaml_is_the_reference_profile():
     path = os.path.join(ROOT, "configs", "waves", "reference.yaml")
     with open(path) as f:
         data = yaml.safe_load(f)
-    got = [{k: lay[k] for k in ("wavelength", "amplitude", "steepness", "direction")}
-           for lay in data["layers"]]
+    got = [
+        {k: lay[k] for k in ("wavelength", "amplitude", "steepness", "direction")}
+        for lay in data["layers"]
+    ]
     assert got == waves.REFERENCE_LAYERS
     assert all(lay["mode"] == "directional" and lay["enabled"] for lay in data["layers"])
     assert data["steepness_clamping"] is True and data["offset_velocity"] == [0.0, 0.0]
     from wavejax.io import config
 
     loaded = config.load_profile(path)
-    for a, b in zip(jax.tree.leaves(loaded), jax.tree.leaves(waves.reference_profile()),
-                    strict=True):
+    for a, b in zip(
+        jax.tree.leaves(loaded), jax.tree.leaves(waves.reference_profile()), strict=True
+    ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
@@ -259,8 +324,12 @@ def test_sample_every_mode_matches_reference(x64, rng, height_mode):
     xz, t = points(rng, 150)
     ok = away_from_radial_origins(L, xz, t, 3.0)
     for normal_mode in (waves.NORMAL_FINITE_DIFFERENCE, waves.NORMAL_ANALYTIC):
-        cfg = waves.SamplingConfig(height_mode=height_mode, height_iterations=3,
-                                   normal_mode=normal_mode, normal_sample_offset=0.3)
+        cfg = waves.SamplingConfig(
+            height_mode=height_mode,
+            height_iterations=3,
+            normal_mode=normal_mode,
+            normal_sample_offset=0.3,
+        )
         s = waves.sample(lay, jnp.asarray(xz), jnp.asarray(t), cfg, 0.05)
         h, n, v = np_sample(L, xz, t, height_mode, 3, normal_mode, delta=0.3, dt=0.05)
         np.testing.assert_allclose(np.asarray(s.height)[ok], h[ok], atol=1e-10)
@@ -268,11 +337,12 @@ def test_sample_every_mode_matches_reference(x64, rng, height_mode):
         np.testing.assert_allclose(np.asarray(s.normal)[ok], n[ok], atol=1e-9)
         np.testing.assert_allclose(np.asarray(s.vertical_velocity)[ok], v[ok], atol=1e-8)
         # The single-purpose queries agree with sample.
-        np.testing.assert_allclose(np.asarray(waves.normal(lay, xz, t, cfg)), s.normal,
-                                   atol=1e-12)
+        np.testing.assert_allclose(np.asarray(waves.normal(lay, xz, t, cfg)), s.normal, atol=1e-12)
         np.testing.assert_allclose(
-            np.asarray(waves.vertical_velocity(lay, xz, t, 0.05, cfg)), s.vertical_velocity,
-            atol=1e-12)
+            np.asarray(waves.vertical_velocity(lay, xz, t, 0.05, cfg)),
+            s.vertical_velocity,
+            atol=1e-12,
+        )
 
 
 def test_gerstner_and_velocity_match_reference(x64, rng):
@@ -284,8 +354,9 @@ def test_gerstner_and_velocity_match_reference(x64, rng):
     for got, want in ((x, xr), (y, yr), (vx, vxr), (vy, vyr)):
         np.testing.assert_allclose(np.asarray(got), want, rtol=0, atol=1e-11)
     # The velocity is the time derivative of the displacement at a fixed rest point.
-    jx, jy = jax.jvp(lambda tt: waves.gerstner(lay, jnp.asarray(p), tt), (jnp.asarray(t),),
-                     (jnp.ones(len(t)),))[1]
+    jx, jy = jax.jvp(
+        lambda tt: waves.gerstner(lay, jnp.asarray(p), tt), (jnp.asarray(t),), (jnp.ones(len(t)),)
+    )[1]
     np.testing.assert_allclose(np.asarray(jx), xr * 0 + vxr, atol=1e-10)
     np.testing.assert_allclose(np.asarray(jy), vyr, atol=1e-10)
 
@@ -295,8 +366,9 @@ def test_min_wavelength_leaves_out_shorter_layers(x64, rng):
     xz, t = points(rng, 200)
     cfg = waves.SamplingConfig(height_iterations=3)
     for mw in (0.0, 12.0, 26.0, 1e6):
-        cut = dict(L, a=np.where(L["wl"] >= mw, L["a"], 0.0), qa=np.where(L["wl"] >= mw,
-                                                                           L["qa"], 0.0))
+        cut = dict(
+            L, a=np.where(L["wl"] >= mw, L["a"], 0.0), qa=np.where(L["wl"] >= mw, L["qa"], 0.0)
+        )
         h = waves.height(lay, jnp.asarray(xz), jnp.asarray(t), cfg, min_wavelength=mw)
         np.testing.assert_allclose(np.asarray(h), np_iterate(cut, xz, t, 3)[1], atol=1e-11)
     # Per point (a small boat, a big one): the same as each threshold alone.
@@ -327,16 +399,18 @@ def test_float32_matches_float64_reference(rng):
         np.testing.assert_allclose(np.asarray(s.height)[ok], h[ok], atol=2e-5)
         # Finite differences divide those errors by δ = 0.5 m or dt = 0.02 s; analytic ones don't.
         np.testing.assert_allclose(np.asarray(s.normal)[ok], n[ok], atol=1e-4 if nm == 0 else 2e-5)
-        np.testing.assert_allclose(np.asarray(s.vertical_velocity)[ok], v[ok],
-                                   atol=2e-3 if nm == 0 else 5e-5)
+        np.testing.assert_allclose(
+            np.asarray(s.vertical_velocity)[ok], v[ok], atol=2e-3 if nm == 0 else 5e-5
+        )
 
 
 def test_far_field_float32_matches_float64_to_1e_4(rng):
     """Points up to 10 km out, t up to 100 s, a drifting offset: float32 heights against the
     float64 evaluation of the same float32 numbers. The naive phase loses ~1e-3 rad out there;
     the tiled phase keeps the error at the float32 rounding of numbers of a tile's size."""
-    prof = waves.make_profile(waves.REFERENCE_LAYERS, position_offset=(123.4, -56.7),
-                              offset_velocity=(0.7, -0.3))
+    prof = waves.make_profile(
+        waves.REFERENCE_LAYERS, position_offset=(123.4, -56.7), offset_velocity=(0.7, -0.3)
+    )
     lay = waves.effective_layers(prof)
     L = np_from(lay)
     n = 5000
@@ -346,8 +420,9 @@ def test_far_field_float32_matches_float64_to_1e_4(rng):
     for iters in (0, 4):
         cfg = waves.SamplingConfig(height_iterations=iters)
         if iters == 4:  # what the fleet runs: jitted
-            h32 = np.asarray(jax.jit(lambda lay, x, t, cfg=cfg: waves.height(lay, x, t, cfg))(
-                lay, xz, t))
+            h32 = np.asarray(
+                jax.jit(lambda lay, x, t, cfg=cfg: waves.height(lay, x, t, cfg))(lay, xz, t)
+            )
         else:
             h32 = np.asarray(waves.height(lay, xz, t, cfg))
         h64 = np_iterate(L, xz.astype(float), t.astype(float), iters)[1]
@@ -373,20 +448,35 @@ def test_tile_phase_is_exact_out_to_the_diamond(rng):
     kx = (k * np.sin(ang).astype(np.float32)).astype(np.float32)
     kz = (k * np.cos(ang).astype(np.float32)).astype(np.float32)
     w = -np.sqrt(9.81 * k).astype(np.float32)
-    sx, sz, st = (jax.jit(waves._tile_step, static_argnums=1)(v, tile)
-                  for v, tile in ((kx, waves.TILE), (kz, waves.TILE), (w, waves.TIME_TILE)))
+    sx, sz, st = (
+        jax.jit(waves._tile_step, static_argnums=1)(v, tile)
+        for v, tile in ((kx, waves.TILE), (kz, waves.TILE), (w, waves.TIME_TILE))
+    )
     m = 4000
-    nx = rng.integers(-2**15, 2**15 + 1, m)
+    nx = rng.integers(-(2**15), 2**15 + 1, m)
     nz = (2**15 - np.abs(nx)) * rng.choice([-1, 1], m)  # on the diamond's edge
     near = np.arange(m) < m // 2  # half of them within 10 km
     nx[near], nz[near] = rng.integers(-625, 626, (2, m // 2))
-    nt = rng.integers(-2**12, 2**12, m)
+    nt = rng.integers(-(2**12), 2**12, m)
     beta = jax.jit(jax.vmap(waves._tile_phase, in_axes=(0,) * 9 + (None,) * 3, out_axes=1))(
-        kx, kz, w, sx[0], sx[1], sz[0], sz[1], st[0], st[1], nx.astype(np.float32),
-        nz.astype(np.float32), nt.astype(np.float32))
-    exact = (kx.astype(float)[None] * (waves.TILE * nx[:, None])
-             + kz.astype(float)[None] * (waves.TILE * nz[:, None])
-             + w.astype(float)[None] * (waves.TIME_TILE * nt[:, None]))
+        kx,
+        kz,
+        w,
+        sx[0],
+        sx[1],
+        sz[0],
+        sz[1],
+        st[0],
+        st[1],
+        nx.astype(np.float32),
+        nz.astype(np.float32),
+        nt.astype(np.float32),
+    )
+    exact = (
+        kx.astype(float)[None] * (waves.TILE * nx[:, None])
+        + kz.astype(float)[None] * (waves.TILE * nz[:, None])
+        + w.astype(float)[None] * (waves.TIME_TILE * nt[:, None])
+    )
     diff = np.asarray(beta, float) - exact
     diff = np.abs(diff - 2 * np.pi * np.round(diff / (2 * np.pi)))
     assert np.max(np.abs(np.asarray(beta))) < 2 * np.pi * 18  # a few cycles, never more
@@ -398,6 +488,7 @@ def test_tile_step_is_exact_to_double_float(rng):
     # The per-layer tile phase steps (cycles mod 1) against float64 from the same float32 rates.
     k = rng.uniform(0.01, 20.0, 64).astype(np.float32)
     d = np.sin(rng.uniform(0, 7, 64)).astype(np.float32)
+
     def steps(a, b):
         hi, lo = waves._two_prod(a, b)  # k d exactly, as the sampler does
         return waves._tile_step(hi, waves.TILE, lo)
@@ -472,10 +563,15 @@ def test_one_fusion_is_the_identity_and_one_cpu_fusion(rng):
     n = 4096
     lay = waves.effective_layers(waves.reference_profile())
     xz = jnp.asarray(rng.uniform(-300, 300, (n, 2)), jnp.float32)
-    cfg = waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT, normal_mode=waves.NORMAL_ANALYTIC,
-                               exact_iterations=1)
-    txt = jax.jit(lambda ly, p, t: waves.sample(ly, p, t, cfg, 0.02)).lower(
-        lay, xz, jnp.float32(3.0)).compile().as_text()
+    cfg = waves.SamplingConfig(
+        height_mode=waves.HEIGHT_EXACT, normal_mode=waves.NORMAL_ANALYTIC, exact_iterations=1
+    )
+    txt = (
+        jax.jit(lambda ly, p, t: waves.sample(ly, p, t, cfg, 0.02))
+        .lower(lay, xz, jnp.float32(3.0))
+        .compile()
+        .as_text()
+    )
     four = rf"= \((?:f32\[{n}\]\{{0\}}, ){{3}}f32\[{n}\]\{{0\}}\) fusion\("
     # one in each branch of the radial/directional dispatch
     assert len(re.findall(four, txt)) == 2, "the root pass is not one fusion"
@@ -534,12 +630,18 @@ def test_analytic_normals_and_velocities_agree_with_fd(x64, rng):
 
 def test_clamping_keeps_the_horizontal_map_one_to_one(x64):
     # Unclamped Σ Q k A ≈ 2.9: every layer alone would loop (Q k A > 1 for layers 0 and 1).
-    steep = [dict(MIXED[0], steepness=5.0), dict(MIXED[1], steepness=4.0),
-             dict(MIXED[2], steepness=2.0), dict(MIXED[4], steepness=3.0)]
+    steep = [
+        dict(MIXED[0], steepness=5.0),
+        dict(MIXED[1], steepness=4.0),
+        dict(MIXED[2], steepness=2.0),
+        dict(MIXED[4], steepness=3.0),
+    ]
     grid = np.stack(np.meshgrid(np.linspace(-60, 60, 241), np.linspace(-60, 60, 241)), -1)
     grid = jnp.asarray(grid.reshape(-1, 2))
-    jac = jax.vmap(jax.jacfwd(lambda lay, p, t: waves.gerstner(lay, p, t)[0], argnums=1),
-                   in_axes=(None, 0, None))
+    jac = jax.vmap(
+        jax.jacfwd(lambda lay, p, t: waves.gerstner(lay, p, t)[0], argnums=1),
+        in_axes=(None, 0, None),
+    )
 
     def min_det(clamping, t):
         lay = waves.effective_layers(waves.make_profile(steep, steepness_clamping=clamping))
@@ -584,11 +686,15 @@ def test_exact_newton_converges_in_both_precisions(rng):
     lay32, _ = mixed_sea()
     cfg = waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT)
     x32, t32 = xz.astype(np.float32), t.astype(np.float32)
-    p32 = np.asarray(jax.jit(lambda lay, x, t: waves.surface_point(lay, x, t, cfg))(
-        lay32, x32, t32), np.float64)
+    p32 = np.asarray(
+        jax.jit(lambda lay, x, t: waves.surface_point(lay, x, t, cfg))(lay32, x32, t32), np.float64
+    )
     L32 = np_from(lay32)
-    res32 = np.linalg.norm(np_terms(L32, p32, t32.astype(float))[0]
-                           - np_query(L32, x32.astype(float), t32.astype(float)), axis=-1)
+    res32 = np.linalg.norm(
+        np_terms(L32, p32, t32.astype(float))[0]
+        - np_query(L32, x32.astype(float), t32.astype(float)),
+        axis=-1,
+    )
     ulp = np.spacing(np.max(np.abs(p32), axis=-1).astype(np.float32)).astype(float)
     assert np.max((res32 / ulp)[ok]) < 8.0, np.max((res32 / ulp)[ok])
     # ... and more rounds of Newton would not move it: compare with a float64 root.
@@ -609,10 +715,13 @@ def test_directional_float32_root_is_at_rounding_after_coarse_search(rng, steps)
     xz, t = points(rng, 1000, r=12.0)
     x32, t32 = xz.astype(np.float32), t.astype(np.float32)
     cfg = waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT, exact_iterations=steps)
-    p32 = np.asarray(jax.jit(lambda ly, x, tt: waves.surface_point(ly, x, tt, cfg))(
-        lay, x32, t32), np.float64)
-    res = np.linalg.norm(np_terms(L, p32, t32.astype(float))[0]
-                         - np_query(L, x32.astype(float), t32.astype(float)), axis=-1)
+    p32 = np.asarray(
+        jax.jit(lambda ly, x, tt: waves.surface_point(ly, x, tt, cfg))(lay, x32, t32), np.float64
+    )
+    res = np.linalg.norm(
+        np_terms(L, p32, t32.astype(float))[0] - np_query(L, x32.astype(float), t32.astype(float)),
+        axis=-1,
+    )
     ulp = np.spacing(np.max(np.abs(p32), axis=-1).astype(np.float32)).astype(float)
     assert np.max(res / ulp) < 8.0, np.max(res / ulp)
     p64 = np_root(L, x32.astype(float), t32.astype(float))[0]
@@ -672,9 +781,18 @@ def test_height_gradients_every_parameter(x64, height_mode):
     xz = jnp.asarray([[3.0, 7.0], [-20.0, 11.0], [41.0, -33.0], [-5.0, -60.0]])
     t = jnp.asarray([0.4, 1.3, 2.9, 7.0])
     cfg = waves.SamplingConfig(height_mode=height_mode, height_iterations=4)
-    names = ["wavelength", "amplitude", "steepness", "direction", "origin",
-             "wavelength_multiplier", "amplitude_multiplier", "steepness_multiplier",
-             "position_offset", "offset_velocity"]
+    names = [
+        "wavelength",
+        "amplitude",
+        "steepness",
+        "direction",
+        "origin",
+        "wavelength_multiplier",
+        "amplitude_multiplier",
+        "steepness_multiplier",
+        "position_offset",
+        "offset_velocity",
+    ]
 
     def f(*vals):
         p = prof.replace(**dict(zip(names, vals, strict=True)))
@@ -734,8 +852,9 @@ def test_million_points_one_trace():
     h = f(lay, xz, jnp.float32(1.5))
     assert h.shape == (n,) and h.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(h)))
     # New times, new sea values (the wave manager's job every step): no new trace.
-    lay2 = waves.effective_layers(waves.make_profile(waves.REFERENCE_LAYERS,
-                                                     amplitude_multiplier=0.5))
+    lay2 = waves.effective_layers(
+        waves.make_profile(waves.REFERENCE_LAYERS, amplitude_multiplier=0.5)
+    )
     h2 = f(lay2, xz, jnp.float32(7.0))
     f(lay, xz, jnp.float32(2.0)).block_until_ready()
     assert len(traces) == 1

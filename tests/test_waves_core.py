@@ -23,8 +23,15 @@ def _np_layers(prof_layers, amp_mult=1.0, wl_mult=1.0, q_mult=1.0, clamp=True):
     s = np.sum(q * k * a)
     if clamp and s > 0.95:
         q = q * 0.95 / s
-    return dict(k=k, w=np.sqrt(G * k), a=a, qa=q * a, d=np.stack([np.sin(th), np.cos(th)], -1),
-                radial=radial, o=org)
+    return dict(
+        k=k,
+        w=np.sqrt(G * k),
+        a=a,
+        qa=q * a,
+        d=np.stack([np.sin(th), np.cos(th)], -1),
+        radial=radial,
+        o=org,
+    )
 
 
 def _np_disp(L, p, t):
@@ -57,15 +64,26 @@ LAYERS = [
     {"wavelength": 60.0, "amplitude": 2.0, "steepness": 0.5, "direction": 0.0},
     {"wavelength": 30.0, "amplitude": 1.0, "steepness": 0.7, "direction": 20.0},
     {"wavelength": 8.0, "amplitude": 0.25, "steepness": 0.5, "direction": 90.0},
-    {"wavelength": 25.0, "amplitude": 0.4, "steepness": 0.6, "direction": 0.0, "mode": 1,
-     "origin": (300.0, -200.0)},
+    {
+        "wavelength": 25.0,
+        "amplitude": 0.4,
+        "steepness": 0.6,
+        "direction": 0.0,
+        "mode": 1,
+        "origin": (300.0, -200.0),
+    },
 ]
 
 
 def test_height_matches_numpy_reference_every_iteration_count(x64, rng):
-    prof = waves.make_profile(LAYERS, amplitude_multiplier=1.3, wavelength_multiplier=0.9,
-                              steepness_multiplier=1.2, position_offset=(3.0, -2.0),
-                              offset_velocity=(0.5, 0.25))
+    prof = waves.make_profile(
+        LAYERS,
+        amplitude_multiplier=1.3,
+        wavelength_multiplier=0.9,
+        steepness_multiplier=1.2,
+        position_offset=(3.0, -2.0),
+        offset_velocity=(0.5, 0.25),
+    )
     lay = waves.effective_layers(prof)
     L = _np_layers(LAYERS, 1.3, 0.9, 1.2)
     xz = rng.uniform(-150, 150, (500, 2))
@@ -111,10 +129,10 @@ def test_iterated_analytic_velocity_is_the_iterates_time_derivative(x64, rng, ro
     s = jax.jit(lambda x: waves.sample(lay, x, t, cfg, 0.02))(jnp.asarray(xz))
     hp = _np_height(L, xz, t + eps, rounds, offset=off0 + vel * (t + eps))
     hm = _np_height(L, xz, t - eps, rounds, offset=off0 + vel * (t - eps))
-    np.testing.assert_allclose(np.asarray(s.height),
-                               _np_height(L, xz, t, rounds, offset=off0 + vel * t), atol=1e-9)
-    np.testing.assert_allclose(np.asarray(s.vertical_velocity), (hp - hm) / (2 * eps),
-                               atol=1e-7)
+    np.testing.assert_allclose(
+        np.asarray(s.height), _np_height(L, xz, t, rounds, offset=off0 + vel * t), atol=1e-9
+    )
+    np.testing.assert_allclose(np.asarray(s.vertical_velocity), (hp - hm) / (2 * eps), atol=1e-7)
 
 
 def test_exact_mode_and_analytic_normal_converge(x64, rng):
@@ -131,12 +149,18 @@ def test_exact_mode_and_analytic_normal_converge(x64, rng):
     # Finite-difference normals of the exact surface approach the analytic normal as δ shrinks.
     errs = []
     for d in (0.5, 0.05, 0.005):
-        fd = waves.sample(lay, xz, t, waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT,
-                                                           normal_sample_offset=d), 1e-4)
+        fd = waves.sample(
+            lay,
+            xz,
+            t,
+            waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT, normal_sample_offset=d),
+            1e-4,
+        )
         errs.append(float(jnp.max(jnp.linalg.norm(fd.normal - s.normal, axis=-1))))
         if d == 0.005:
-            np.testing.assert_allclose(np.asarray(fd.vertical_velocity),
-                                       np.asarray(s.vertical_velocity), atol=2e-3)
+            np.testing.assert_allclose(
+                np.asarray(fd.vertical_velocity), np.asarray(s.vertical_velocity), atol=2e-3
+            )
     assert errs[0] > errs[1] > errs[2] and errs[2] < 2e-3
 
 
@@ -149,8 +173,9 @@ def test_exact_mode_velocity_is_the_implicit_derivative_at_the_root(x64, rng):
     lay = waves.effective_layers(prof)
     xz = jnp.asarray(rng.uniform(-150, 150, (400, 2)))
     t = 2.3
-    ex = waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT, normal_mode=waves.NORMAL_ANALYTIC,
-                              exact_iterations=8)
+    ex = waves.SamplingConfig(
+        height_mode=waves.HEIGHT_EXACT, normal_mode=waves.NORMAL_ANALYTIC, exact_iterations=8
+    )
 
     def h(tt):
         return waves.height(lay, xz, tt, ex)
@@ -158,15 +183,19 @@ def test_exact_mode_velocity_is_the_implicit_derivative_at_the_root(x64, rng):
     ad = np.asarray(jax.jvp(h, (jnp.asarray(t),), (jnp.asarray(1.0),))[1])
     eps = 1e-5
     cd = (np.asarray(h(t + eps)) - np.asarray(h(t - eps))) / (2 * eps)
-    for s in (waves.sample(lay, xz, t, ex, 0.02),
-              jax.jit(lambda ly: waves.sample(ly, xz, t, ex, 0.02))(lay)):
+    for s in (
+        waves.sample(lay, xz, t, ex, 0.02),
+        jax.jit(lambda ly: waves.sample(ly, xz, t, ex, 0.02))(lay),
+    ):
         np.testing.assert_allclose(np.asarray(s.height), np.asarray(h(t)), atol=1e-12)
         np.testing.assert_allclose(np.asarray(s.vertical_velocity), ad, atol=1e-9)
         np.testing.assert_allclose(np.asarray(s.vertical_velocity), cd, atol=1e-7)
-        np.testing.assert_allclose(np.asarray(s.normal), np.asarray(waves.normal(lay, xz, t, ex)),
-                                   atol=1e-12)
-    np.testing.assert_allclose(np.asarray(waves.vertical_velocity(lay, xz, t, 0.02, ex)), ad,
-                               atol=1e-9)
+        np.testing.assert_allclose(
+            np.asarray(s.normal), np.asarray(waves.normal(lay, xz, t, ex)), atol=1e-12
+        )
+    np.testing.assert_allclose(
+        np.asarray(waves.vertical_velocity(lay, xz, t, 0.02, ex)), ad, atol=1e-9
+    )
     assert float(np.max(np.abs(ad))) > 0.5  # the drift and the waves move the surface
 
 
@@ -180,19 +209,23 @@ def test_exact_sample_gradients_match_central_differences(x64):
 
     def f(a, p):
         s = waves.sample(waves.effective_layers(prof.replace(amplitude=a)), p, 1.3, ex, 0.02)
-        return (jnp.sum(s.height) + 3.0 * jnp.sum(s.normal[..., 0])
-                + 0.7 * jnp.sum(s.vertical_velocity))
+        return (
+            jnp.sum(s.height) + 3.0 * jnp.sum(s.normal[..., 0]) + 0.7 * jnp.sum(s.vertical_velocity)
+        )
 
     eps = 1e-6
     a0 = prof.amplitude
-    num_a = [(f(a0.at[i].add(eps), xz) - f(a0.at[i].add(-eps), xz)) / (2 * eps)
-             for i in range(len(LAYERS))]
+    num_a = [
+        (f(a0.at[i].add(eps), xz) - f(a0.at[i].add(-eps), xz)) / (2 * eps)
+        for i in range(len(LAYERS))
+    ]
     num_p = (f(a0, xz.at[1, 0].add(eps)) - f(a0, xz.at[1, 0].add(-eps))) / (2 * eps)
     for fn in (f, jax.jit(f)):
         ga, gp = jax.grad(fn, argnums=(0, 1))(a0, xz)
         assert np.all(np.isfinite(np.asarray(ga))) and np.all(np.isfinite(np.asarray(gp)))
-        np.testing.assert_allclose(np.asarray(ga[:len(LAYERS)]), np.asarray(num_a), rtol=1e-6,
-                                   atol=1e-8)
+        np.testing.assert_allclose(
+            np.asarray(ga[: len(LAYERS)]), np.asarray(num_a), rtol=1e-6, atol=1e-8
+        )
         np.testing.assert_allclose(float(gp[1, 0]), float(num_p), rtol=1e-6, atol=1e-8)
     assert abs(float(num_p)) > 1e-3 and min(abs(float(v)) for v in num_a) > 1e-2
 
@@ -218,8 +251,11 @@ def test_steepness_clamping_keeps_the_map_one_to_one():
 def test_height_gradients_finite_and_match_fd(x64):
     prof = waves.make_profile(LAYERS)
     xz = jnp.asarray([[3.0, 7.0], [-20.0, 11.0]])
-    for cfg in (waves.SamplingConfig(height_iterations=4),
-                waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT)):
+    for cfg in (
+        waves.SamplingConfig(height_iterations=4),
+        waves.SamplingConfig(height_mode=waves.HEIGHT_EXACT),
+    ):
+
         def f(a, wl, q, th, cfg=cfg):
             p = prof.replace(amplitude=a, wavelength=wl, steepness=q, direction=th)
             return jnp.sum(waves.height(waves.effective_layers(p), xz, 1.3, cfg))
@@ -240,9 +276,13 @@ def test_height_gradients_finite_and_match_fd(x64):
 
 
 def test_curves_hermite_clamp_padding_stepped(x64):
-    c = curves.from_spec([{"time": 0.0, "value": 0.0, "in": 0.0, "out": 2.0},
-                          {"time": 1.0, "value": 1.0, "in": -1.0, "out": 0.0},
-                          {"time": 3.0, "value": 0.0, "in": 0.0, "out": 0.0}])
+    c = curves.from_spec(
+        [
+            {"time": 0.0, "value": 0.0, "in": 0.0, "out": 2.0},
+            {"time": 1.0, "value": 1.0, "in": -1.0, "out": 0.0},
+            {"time": 3.0, "value": 0.0, "in": 0.0, "out": 0.0},
+        ]
+    )
     c = curves.Curve(jnp.asarray(curves.pad(c, 6).keys))
     x = np.linspace(-1, 4, 51)
 
@@ -251,15 +291,21 @@ def test_curves_hermite_clamp_padding_stepped(x64):
             return 0.0
         if xx >= 3:
             return 0.0
-        (t0, v0, m0), (t1, v1, m1) = ((0, 0, 2.0), (1, 1, -1.0)) if xx < 1 else ((1, 1, 0.0),
-                                                                               (3, 0, 0.0))
+        (t0, v0, m0), (t1, v1, m1) = (
+            ((0, 0, 2.0), (1, 1, -1.0)) if xx < 1 else ((1, 1, 0.0), (3, 0, 0.0))
+        )
         h = t1 - t0
         u = (xx - t0) / h
-        return ((2 * u**3 - 3 * u**2 + 1) * v0 + (u**3 - 2 * u**2 + u) * h * m0
-                + (-2 * u**3 + 3 * u**2) * v1 + (u**3 - u**2) * h * m1)
+        return (
+            (2 * u**3 - 3 * u**2 + 1) * v0
+            + (u**3 - 2 * u**2 + u) * h * m0
+            + (-2 * u**3 + 3 * u**2) * v1
+            + (u**3 - u**2) * h * m1
+        )
 
-    np.testing.assert_allclose(np.asarray(curves.evaluate(c, jnp.asarray(x))),
-                               [ref(v) for v in x], atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(curves.evaluate(c, jnp.asarray(x))), [ref(v) for v in x], atol=1e-12
+    )
     lin = curves.Curve(jnp.asarray(curves.from_spec([[0, 0], [1, 2], [2, 0]]).keys))
     np.testing.assert_allclose(curves.evaluate(lin, jnp.asarray([0.5, 1.5, 5.0])), [1, 1, 0])
     step = curves.Curve(jnp.asarray([[0.0, 1.0, 0.0, np.inf], [1.0, 5.0, np.inf, 0.0]]))

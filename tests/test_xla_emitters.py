@@ -40,11 +40,20 @@ np.savez(sys.argv[2], **res)
 
 def _run(tmp_path, name: str, flags: str) -> dict:
     out = str(tmp_path / f"{name}.npz")
-    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu",
-               PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(
+        os.environ,
+        XLA_FLAGS=flags,
+        JAX_PLATFORMS="cpu",
+        PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""),
+    )
     env.pop("JAX_ENABLE_X64", None)
-    proc = subprocess.run([sys.executable, "-c", CODE, ROOT, out], env=env, capture_output=True,
-                          text=True, timeout=1200)
+    proc = subprocess.run(
+        [sys.executable, "-c", CODE, ROOT, out],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
     with np.load(out) as f:
         return {k: f[k] for k in f.files}

@@ -61,10 +61,28 @@ GROUPS: tuple[tuple[str, type], ...] = (
 # boat file or a scenario boat's ``overrides`` they give those boats their own route (the scenario
 # loader, ``wavejax.io.scenario``); here they are only checked.
 ROUTE_KEYS = ("route_waypoints", "ping_pong")
-SPECIAL_KEYS = {"probe_preset", "probe_half_size", "probe_height", "probes", "filters",
-                "wave_push_angle_bands", "props", "name", "description", *ROUTE_KEYS}
-PROP_KEYS = {"input", "mode", "spin_speed", "spin_ramp_up", "spin_ramp_down", "idle_turn_spin",
-             "max_angle", "angle_speed"}
+SPECIAL_KEYS = {
+    "probe_preset",
+    "probe_half_size",
+    "probe_height",
+    "probes",
+    "filters",
+    "wave_push_angle_bands",
+    "props",
+    "name",
+    "description",
+    *ROUTE_KEYS,
+}
+PROP_KEYS = {
+    "input",
+    "mode",
+    "spin_speed",
+    "spin_ramp_up",
+    "spin_ramp_down",
+    "idle_turn_spin",
+    "max_angle",
+    "angle_speed",
+}
 
 
 def all_keys() -> set[str]:
@@ -76,10 +94,17 @@ def all_keys() -> set[str]:
 
 def default_stats() -> BoatStats:
     """The defaults of every group (Python values; see :func:`to_arrays`)."""
-    return BoatStats(hull=hull.HullParams(), forces=forces.ForceParams(),
-                     filters=filters.FilterParams(), applier=applier_mod.ApplierParams(),
-                     dynamics=dynamics.DynamicsParams(), player=drivers.PlayerParams(),
-                     npc=drivers.NPCParams(), lod=lod.LODParams(), props=props.PropParams())
+    return BoatStats(
+        hull=hull.HullParams(),
+        forces=forces.ForceParams(),
+        filters=filters.FilterParams(),
+        applier=applier_mod.ApplierParams(),
+        dynamics=dynamics.DynamicsParams(),
+        player=drivers.PlayerParams(),
+        npc=drivers.NPCParams(),
+        lod=lod.LODParams(),
+        props=props.PropParams(),
+    )
 
 
 def _probe_layout(data: dict, hull_p: hull.HullParams, faults: cfgio.Faults):
@@ -95,10 +120,18 @@ def _probe_layout(data: dict, hull_p: hull.HullParams, faults: cfgio.Faults):
             if not isinstance(p, dict) or set(p) - {"position", "weight"} or "position" not in p:
                 faults.add(f"probes[{i}]", "must be a map {position: [x, y, z], weight: w}")
                 continue
-            v = cfgio.read_value({"kind": "vec3", "unit": "m", "rule": "", "enum": None},
-                                 p["position"], f"probes[{i}].position", faults)
-            wt = cfgio.read_value({"kind": "float", "unit": "", "rule": ">=0", "enum": None},
-                                  p.get("weight", 1.0), f"probes[{i}].weight", faults)
+            v = cfgio.read_value(
+                {"kind": "vec3", "unit": "m", "rule": "", "enum": None},
+                p["position"],
+                f"probes[{i}].position",
+                faults,
+            )
+            wt = cfgio.read_value(
+                {"kind": "float", "unit": "", "rule": ">=0", "enum": None},
+                p.get("weight", 1.0),
+                f"probes[{i}].weight",
+                faults,
+            )
             if v is not None and wt is not None:
                 pos.append(v)
                 w.append(wt)
@@ -108,21 +141,27 @@ def _probe_layout(data: dict, hull_p: hull.HullParams, faults: cfgio.Faults):
     else:
         name = data.get("probe_preset", "square8")
         if name not in ("cross", "square", "triangle", "square8"):
-            faults.add("probe_preset", f"must be one of cross, square, triangle, square8, got "
-                                       f"{name!r}")
+            faults.add(
+                "probe_preset", f"must be one of cross, square, triangle, square8, got {name!r}"
+            )
             return None
         hs = data.get("probe_half_size", None)
         if hs is None:
             size = np.asarray(hull_p.size, float)
             hs = (size[0] / 2, size[2] / 2)
         else:
-            hs = cfgio.read_value({"kind": "vec2", "unit": "m", "rule": ">0", "enum": None}, hs,
-                                  "probe_half_size", faults)
+            hs = cfgio.read_value(
+                {"kind": "vec2", "unit": "m", "rule": ">0", "enum": None},
+                hs,
+                "probe_half_size",
+                faults,
+            )
             if hs is None:
                 return None
         y0 = data.get("probe_height", 0.0)
-        y0 = cfgio.read_value({"kind": "float", "unit": "m", "rule": "", "enum": None}, y0,
-                              "probe_height", faults)
+        y0 = cfgio.read_value(
+            {"kind": "float", "unit": "m", "rule": "", "enum": None}, y0, "probe_height", faults
+        )
         if y0 is None:
             return None
         pos, w = probes.preset(name, hs, y0)
@@ -167,13 +206,26 @@ def check_route_keys(data: dict, faults: cfgio.Faults, prefix: str = ""):
     ``route_waypoints`` / ``ping_pong``, each fault added (the key and the rule)."""
     wps, pp = data.get("route_waypoints"), data.get("ping_pong")
     if wps is not None:
-        ok = isinstance(wps, list) and len(wps) > 0 and all(
-            isinstance(w, (list, tuple)) and len(w) == 2
-            and all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                    and math.isfinite(float(x)) for x in w) for w in wps)
+        ok = (
+            isinstance(wps, list)
+            and len(wps) > 0
+            and all(
+                isinstance(w, (list, tuple))
+                and len(w) == 2
+                and all(
+                    isinstance(x, (int, float))
+                    and not isinstance(x, bool)
+                    and math.isfinite(float(x))
+                    for x in w
+                )
+                for w in wps
+            )
+        )
         if not ok:
-            faults.add(prefix + "route_waypoints", f"must be a non-empty list of [x, z] finite "
-                                                   f"numbers, got {wps!r}")
+            faults.add(
+                prefix + "route_waypoints",
+                f"must be a non-empty list of [x, z] finite numbers, got {wps!r}",
+            )
             wps = None
         else:
             wps = [[float(x) for x in w] for w in wps]
@@ -185,8 +237,11 @@ def check_route_keys(data: dict, faults: cfgio.Faults, prefix: str = ""):
 
 # The document's WavePushAngleConfig, as SPEC §5.4c writes it (``wave_push_angle.enabled``,
 # ``fallback_multiplier``): a nested map is read as the flat §14 keys.
-_ANGLE_CONFIG = {"enabled": "wave_push_angle_enabled", "bands": "wave_push_angle_bands",
-                 "fallback_multiplier": "wave_push_angle_fallback_multiplier"}
+_ANGLE_CONFIG = {
+    "enabled": "wave_push_angle_enabled",
+    "bands": "wave_push_angle_bands",
+    "fallback_multiplier": "wave_push_angle_fallback_multiplier",
+}
 
 
 def _flatten_angle_config(data: dict, faults: cfgio.Faults) -> dict:
@@ -197,13 +252,14 @@ def _flatten_angle_config(data: dict, faults: cfgio.Faults) -> dict:
     data = dict(data)
     nested = data.pop("wave_push_angle")
     if not isinstance(nested, dict):
-        faults.add("wave_push_angle", "must be a map {enabled, bands, fallback_multiplier}, "
-                                      f"got {nested!r}")
+        faults.add(
+            "wave_push_angle",
+            f"must be a map {{enabled, bands, fallback_multiplier}}, got {nested!r}",
+        )
         return data
     for k, v in nested.items():
         if k not in _ANGLE_CONFIG:
-            faults.add(f"wave_push_angle.{k}",
-                       f"unknown key (known: {', '.join(_ANGLE_CONFIG)})")
+            faults.add(f"wave_push_angle.{k}", f"unknown key (known: {', '.join(_ANGLE_CONFIG)})")
         elif _ANGLE_CONFIG[k] in data:
             faults.add(f"wave_push_angle.{k}", f"given twice: also as {_ANGLE_CONFIG[k]}")
         else:
@@ -211,8 +267,12 @@ def _flatten_angle_config(data: dict, faults: cfgio.Faults) -> dict:
     return data
 
 
-def stats_from_dict(data: dict, faults: cfgio.Faults, base: BoatStats | None = None,
-                    ring_size: int = forces.DEFAULT_RING_SIZE) -> BoatStats | None:
+def stats_from_dict(
+    data: dict,
+    faults: cfgio.Faults,
+    base: BoatStats | None = None,
+    ring_size: int = forces.DEFAULT_RING_SIZE,
+) -> BoatStats | None:
     """Validate a boat mapping (file units) into BoatStats (Python values), or ``None``."""
     base = base or default_stats()
     data = _flatten_angle_config(data, faults)
@@ -223,18 +283,24 @@ def stats_from_dict(data: dict, faults: cfgio.Faults, base: BoatStats | None = N
     for attr, cls in GROUPS:
         groups[attr], _ = cfgio.fill(cls, data, faults, base=getattr(base, attr))
     h = groups["hull"]
-    if "probes" in data or "probe_preset" in data or "probe_half_size" in data \
-            or "probe_height" in data:
+    if (
+        "probes" in data
+        or "probe_preset" in data
+        or "probe_half_size" in data
+        or "probe_height" in data
+    ):
         layout = _probe_layout(data, h, faults)
         if layout is not None:
-            h = h.replace(probe_position=tuple(map(tuple, layout[0])),
-                          probe_weight=tuple(layout[1]))
+            h = h.replace(
+                probe_position=tuple(map(tuple, layout[0])), probe_weight=tuple(layout[1])
+            )
     elif "size" in data and base is not None:
         # A new hull size moves the default probes (square8 over half the hull) with it.
         layout = _probe_layout({}, h, faults)
         if layout is not None:
-            h = h.replace(probe_position=tuple(map(tuple, layout[0])),
-                          probe_weight=tuple(layout[1]))
+            h = h.replace(
+                probe_position=tuple(map(tuple, layout[0])), probe_weight=tuple(layout[1])
+            )
     groups["hull"] = h
     f = groups["filters"]
     if "filters" in data:
@@ -251,8 +317,9 @@ def stats_from_dict(data: dict, faults: cfgio.Faults, base: BoatStats | None = N
         for k, r in fl:
             faults.add(k, r)
         if bands is not None:
-            fp = fp.replace(**{k: (tuple(v.tolist()) if np.ndim(v) else v.item())
-                               for k, v in bands.items()})
+            fp = fp.replace(
+                **{k: (tuple(v.tolist()) if np.ndim(v) else v.item()) for k, v in bands.items()}
+            )
     groups["forces"] = fp
     d1, d2 = np.asarray(groups["lod"].lod_distances, float).reshape(-1)[:2]
     if "lod_distances" in data and d1 > d2:  # the scenario's lod: block has the same rule
@@ -262,8 +329,7 @@ def stats_from_dict(data: dict, faults: cfgio.Faults, base: BoatStats | None = N
     if faults.items:
         return None
     stats = BoatStats(props=pr, **groups)
-    for msg in forces.validate_force_params(struct.to_arrays(stats.forces, jnp.float32),
-                                            ring_size):
+    for msg in forces.validate_force_params(struct.to_arrays(stats.forces, jnp.float32), ring_size):
         faults.add("", msg)
     for msg in filters.validate_filter_params(struct.to_arrays(stats.filters, jnp.float32)):
         faults.add("", msg)
@@ -280,8 +346,11 @@ def default_boat() -> BoatStats:
     return s
 
 
-def load_boat(path: str | os.PathLike, overrides: dict | None = None,
-              ring_size: int = forces.DEFAULT_RING_SIZE) -> BoatStats:
+def load_boat(
+    path: str | os.PathLike,
+    overrides: dict | None = None,
+    ring_size: int = forces.DEFAULT_RING_SIZE,
+) -> BoatStats:
     """Load and validate a boat file; ``overrides`` (file units) win over the file's keys."""
     data = cfgio.read_yaml(path)
     if overrides:
@@ -298,8 +367,9 @@ def load_boat(path: str | os.PathLike, overrides: dict | None = None,
 
 
 def _curve_fields(obj) -> list[str]:
-    return [f.name for f in dataclasses.fields(obj) if isinstance(getattr(obj, f.name),
-                                                                     curves.Curve)]
+    return [
+        f.name for f in dataclasses.fields(obj) if isinstance(getattr(obj, f.name), curves.Curve)
+    ]
 
 
 def pad_stats(stats: BoatStats, num_probes: int, num_keys: int, num_props: int) -> BoatStats:
@@ -327,10 +397,15 @@ def pad_stats(stats: BoatStats, num_probes: int, num_keys: int, num_props: int) 
         return np.concatenate([a, np.full(pad_n, fill)])
 
     out["props"] = props.PropParams(
-        input=padp("input", 0).astype(np.int32), mode=padp("mode", 0).astype(np.int32),
-        spin_speed=padp("spin_speed", 0.0), spin_ramp_up=padp("spin_ramp_up", 0.0),
-        spin_ramp_down=padp("spin_ramp_down", 0.0), idle_turn_spin=padp("idle_turn_spin", 0.0),
-        max_angle=padp("max_angle", 0.0), angle_speed=padp("angle_speed", 0.0))
+        input=padp("input", 0).astype(np.int32),
+        mode=padp("mode", 0).astype(np.int32),
+        spin_speed=padp("spin_speed", 0.0),
+        spin_ramp_up=padp("spin_ramp_up", 0.0),
+        spin_ramp_down=padp("spin_ramp_down", 0.0),
+        idle_turn_spin=padp("idle_turn_spin", 0.0),
+        max_angle=padp("max_angle", 0.0),
+        angle_speed=padp("angle_speed", 0.0),
+    )
     return BoatStats(**out)
 
 
@@ -355,8 +430,9 @@ def stack_types(types: list[BoatStats], dtype=None) -> BoatStats:
         return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *padded)
     # On the host: a jnp.stack per leaf is a compile per leaf shape (about a hundred, a second
     # or more of every scenario load).
-    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])),
-                                  *padded)
+    return jax.tree_util.tree_map(
+        lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])), *padded
+    )
 
 
 def take(stats: BoatStats, index) -> BoatStats:
@@ -365,8 +441,7 @@ def take(stats: BoatStats, index) -> BoatStats:
         idx = jnp.asarray(index, jnp.int32)
         return jax.tree_util.tree_map(lambda x: jnp.take(x, idx, axis=0), stats)
     idx = np.asarray(index, np.int32)  # on the host, as stack_types
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(np.take(np.asarray(x), idx, axis=0)),
-                                  stats)
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(np.take(np.asarray(x), idx, axis=0)), stats)
 
 
 def _traced(tree) -> bool:
@@ -417,14 +492,21 @@ def to_yaml_dict(stats: BoatStats) -> dict[str, Any]:
     h = stats.hull
     w = np.asarray(h.probe_weight).reshape(-1)
     pos = np.asarray(h.probe_position).reshape(-1, 3)
-    out["probes"] = [{"position": [float(c) for c in p], "weight": float(x)}
-                     for p, x in zip(pos, w, strict=True) if x > 0]
+    out["probes"] = [
+        {"position": [float(c) for c in p], "weight": float(x)}
+        for p, x in zip(pos, w, strict=True)
+        if x > 0
+    ]
     names = {c: n for n, c in filters.registered_filters().items()}
     out["filters"] = [names[int(c)] for c in np.asarray(stats.filters.filter_order) if c >= 0]
     fp = stats.forces
     cnt = int(np.asarray(fp.wave_push_angle_count))
     out["wave_push_angle_bands"] = [
-        {"dot_min": float(np.asarray(fp.wave_push_angle_dot_min)[i]),
-         "dot_max": float(np.asarray(fp.wave_push_angle_dot_max)[i]),
-         "multiplier": float(np.asarray(fp.wave_push_angle_multiplier)[i])} for i in range(cnt)]
+        {
+            "dot_min": float(np.asarray(fp.wave_push_angle_dot_min)[i]),
+            "dot_max": float(np.asarray(fp.wave_push_angle_dot_max)[i]),
+            "multiplier": float(np.asarray(fp.wave_push_angle_multiplier)[i]),
+        }
+        for i in range(cnt)
+    ]
     return out

@@ -32,8 +32,12 @@ def body_at_rest(position, yaw: float = 0.0, dtype=None) -> BodyState:
     dtype = dtype or jnp.zeros(()).dtype
     p = jnp.asarray(position, dtype)
     z = jnp.zeros(p.shape, dtype)
-    return BodyState(position=p, rotation=wm.quat_from_yaw(jnp.asarray(yaw, dtype)),
-                     velocity=z, angular_velocity=z)
+    return BodyState(
+        position=p,
+        rotation=wm.quat_from_yaw(jnp.asarray(yaw, dtype)),
+        velocity=z,
+        angular_velocity=z,
+    )
 
 
 @struct.dataclass

@@ -10,15 +10,36 @@ import json
 import sys
 import time
 
-TRAJECTORY_KEYS = ("position", "rotation", "velocity", "angular_velocity", "submerged_ratio",
-                   "force", "torque", "throttle", "turning", "npc_state", "lod_tier",
-                   "amplitude", "tweener_phase", "prop_angle")
+TRAJECTORY_KEYS = (
+    "position",
+    "rotation",
+    "velocity",
+    "angular_velocity",
+    "submerged_ratio",
+    "force",
+    "torque",
+    "throttle",
+    "turning",
+    "npc_state",
+    "lod_tier",
+    "amplitude",
+    "tweener_phase",
+    "prop_angle",
+)
 
 
-def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
-                 out: str | None = None, save_state: str | None = None,
-                 resume: str | None = None, chunk: int = 100, progress: bool = True,
-                 quiet: bool = False, devices: int | None = None) -> dict:
+def run_scenario(
+    path: str,
+    steps: int | None = None,
+    boats: int | None = None,
+    out: str | None = None,
+    save_state: str | None = None,
+    resume: str | None = None,
+    chunk: int = 100,
+    progress: bool = True,
+    quiet: bool = False,
+    devices: int | None = None,
+) -> dict:
     """Simulate a scenario with a progress bar; write the trajectory (and state). Returns a
     summary dict (steps, boats, seconds, boat-steps per second, compile seconds, files).
 
@@ -66,9 +87,11 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
         @jax.jit
         def run(params, state):
             if mesh is not None:
-                return shard.sharded_rollout(config, params, state, k, outputs=keys + extra,
-                                             mesh=mesh)
+                return shard.sharded_rollout(
+                    config, params, state, k, outputs=keys + extra, mesh=mesh
+                )
             return fleet.rollout(config, params, state, k, outputs=keys + extra)
+
         return run
 
     chunk = max(1, min(chunk, n_steps))
@@ -101,30 +124,46 @@ def run_scenario(path: str, steps: int | None = None, boats: int | None = None,
     jax.block_until_ready(state)
     wall = time.perf_counter() - t0 - compile_s
     arrays = {k: np.concatenate(v, axis=0) for k, v in collected.items()}
-    summary = {"scenario": path, "boats": n_boats, "steps": n_steps,
-               "start_step": start_step, "load_s": round(load_s, 3),
-               "compile_s": round(compile_s, 3), "run_s": round(wall, 3),
-               "boat_steps_per_s": (n_boats * n_steps / wall) if wall > 0 else float("nan"),
-               "device": jax.devices()[0].device_kind, "devices": n_dev}
+    summary = {
+        "scenario": path,
+        "boats": n_boats,
+        "steps": n_steps,
+        "start_step": start_step,
+        "load_s": round(load_s, 3),
+        "compile_s": round(compile_s, 3),
+        "run_s": round(wall, 3),
+        "boat_steps_per_s": (n_boats * n_steps / wall) if wall > 0 else float("nan"),
+        "device": jax.devices()[0].device_kind,
+        "devices": n_dev,
+    }
     if buffered:
         summary["lod_overflow"] = overflow
         if overflow and not quiet:
-            print(f"wavejax: {overflow} boat-steps ran a cheaper path than their LOD tier (the "
-                  f"buffers hold {config.lod_capacity} full-physics and "
-                  f"{config.lod_triangle_capacity} triangle boats): raise lod.capacity / "
-                  "lod.triangle_capacity", file=sys.stderr)
+            print(
+                f"wavejax: {overflow} boat-steps ran a cheaper path than their LOD tier (the "
+                f"buffers hold {config.lod_capacity} full-physics and "
+                f"{config.lod_triangle_capacity} triangle boats): raise lod.capacity / "
+                "lod.triangle_capacity",
+                file=sys.stderr,
+            )
     if out:
-        cfg = dict(info["config"], resolved={"boats": n_boats, "steps": n_steps,
-                                             "start_step": start_step, "dt": info["dt"],
-                                             "scenario_file": info["file"],
-                                             **info.get("resolved", {})})
+        cfg = dict(
+            info["config"],
+            resolved={
+                "boats": n_boats,
+                "steps": n_steps,
+                "start_step": start_step,
+                "dt": info["dt"],
+                "scenario_file": info["file"],
+                **info.get("resolved", {}),
+            },
+        )
         trajectory.save_trajectory(out, arrays, cfg)
         summary["out"] = out
     if save_state:
         if mesh is not None:
             state = jax.device_get(shard.unpad(state, n_boats))
-        trajectory.save_state(save_state, state, {"step": start_step + n_steps,
-                                                  "scenario": path})
+        trajectory.save_state(save_state, state, {"step": start_step + n_steps, "scenario": path})
         summary["state"] = save_state
     if not quiet:
         print(json.dumps(summary))
@@ -142,8 +181,11 @@ def _runner_cache(config, params, state) -> dict:
 
     leaves, treedef = jax.tree_util.tree_flatten((params, state))
     try:
-        key = (config, treedef, tuple((x.shape, str(x.dtype), bool(getattr(x, "weak_type", False)))
-                                      for x in leaves))
+        key = (
+            config,
+            treedef,
+            tuple((x.shape, str(x.dtype), bool(getattr(x, "weak_type", False))) for x in leaves),
+        )
         hash(key)
     except TypeError:  # an unhashable static field: no sharing
         return {}
@@ -176,21 +218,34 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="simulate a scenario and write its trajectory")
     r.add_argument("scenario")
-    r.add_argument("--steps", type=int, default=None, help="steps to run (>= 1; default: the "
-                   "scenario's steps)")
+    r.add_argument(
+        "--steps", type=int, default=None, help="steps to run (>= 1; default: the scenario's steps)"
+    )
     r.add_argument("--boats", type=int, default=None, help="rescale the scenario's fleet")
     r.add_argument("--out", default=None, help="trajectory .npz (written to exactly this path)")
-    r.add_argument("--save-state", default=None, metavar="FILE",
-                   help="write the final state to exactly FILE")
-    r.add_argument("--resume", default=None, metavar="FILE",
-                   help="continue from a state written by --save-state (FILE, else FILE.npz)")
+    r.add_argument(
+        "--save-state", default=None, metavar="FILE", help="write the final state to exactly FILE"
+    )
+    r.add_argument(
+        "--resume",
+        default=None,
+        metavar="FILE",
+        help="continue from a state written by --save-state (FILE, else FILE.npz)",
+    )
     r.add_argument("--chunk", type=int, default=100, help="steps per compiled chunk")
     r.add_argument("--no-progress", action="store_true")
-    r.add_argument("--devices", type=int, default=None,
-                   help="shard the fleet over this many devices (default: every device present)")
-    r.add_argument("--older-cpu-emitters", action="store_true",
-                   help="XLA:CPU's older fusion emitters (faster for the fleets measured, much "
-                        "slower for a standalone finite-difference sampler: docs/benchmarks.md)")
+    r.add_argument(
+        "--devices",
+        type=int,
+        default=None,
+        help="shard the fleet over this many devices (default: every device present)",
+    )
+    r.add_argument(
+        "--older-cpu-emitters",
+        action="store_true",
+        help="XLA:CPU's older fusion emitters (faster for the fleets measured, much "
+        "slower for a standalone finite-difference sampler: docs/benchmarks.md)",
+    )
     _add_tune_parser(sub)
     _add_render_view_parsers(sub)
     _add_train_env_parser(sub)
@@ -200,20 +255,37 @@ def main(argv: list[str] | None = None) -> int:
 
         # before JAX starts (wavejax/xla_setup.py says when it is not applied)
         if not xla_setup.prefer_older_cpu_emitters():
-            print("wavejax: --older-cpu-emitters not applied (see wavejax/xla_setup.py)",
-                  file=sys.stderr)
+            print(
+                "wavejax: --older-cpu-emitters not applied (see wavejax/xla_setup.py)",
+                file=sys.stderr,
+            )
     from wavejax.io.config import ConfigError
 
     try:
         if args.cmd == "run":
-            run_scenario(args.scenario, args.steps, args.boats, args.out or "trajectory.npz",
-                         args.save_state, args.resume, args.chunk, not args.no_progress,
-                         devices=args.devices)
+            run_scenario(
+                args.scenario,
+                args.steps,
+                args.boats,
+                args.out or "trajectory.npz",
+                args.save_state,
+                args.resume,
+                args.chunk,
+                not args.no_progress,
+                devices=args.devices,
+            )
         elif args.cmd == "tune":
             tune_file(args.tune, args.steps, args.out, not args.no_progress)
         elif args.cmd == "train-env":
-            train_env_file(args.env, args.timesteps, args.num_envs, args.seed, args.out,
-                           args.eval_episodes, not args.no_progress)
+            train_env_file(
+                args.env,
+                args.timesteps,
+                args.num_envs,
+                args.seed,
+                args.out,
+                args.eval_episodes,
+                not args.no_progress,
+            )
         elif args.cmd in ("render", "view"):
             return _render_view(args)
     except ConfigError as exc:
@@ -231,8 +303,11 @@ def main(argv: list[str] | None = None) -> int:
 def _add_render_view_parsers(sub) -> None:
     r = sub.add_parser("render", help="render a trajectory to a video (.mp4, .gif) and/or plots")
     r.add_argument("trajectory", help="a trajectory .npz written by `wavejax run`")
-    r.add_argument("--out", default=None,
-                   help="video file, .mp4 or .gif (default: TRAJECTORY.mp4 unless --plots only)")
+    r.add_argument(
+        "--out",
+        default=None,
+        help="video file, .mp4 or .gif (default: TRAJECTORY.mp4 unless --plots only)",
+    )
     r.add_argument("--plots", default=None, metavar="DIR", help="also write the PNG plots here")
     r.add_argument("--view", default="both", choices=("both", "top", "chase"))
     r.add_argument("--boat", type=int, default=None, help="chase-camera boat (default: player)")
@@ -262,8 +337,14 @@ def _render_view(args) -> int:
     if args.cmd == "view":
         from wavejax import viewer
 
-        viewer.serve(args.trajectory, port=args.port, host=args.host, open_browser=args.open,
-                     scenario=args.scenario, profile=args.profile)
+        viewer.serve(
+            args.trajectory,
+            port=args.port,
+            host=args.host,
+            open_browser=args.open,
+            scenario=args.scenario,
+            profile=args.profile,
+        )
         return 0
     from wavejax import render, viz
 
@@ -275,9 +356,20 @@ def _render_view(args) -> int:
     if out is None and not args.plots:
         out = os.path.splitext(args.trajectory)[0] + ".mp4"
     if out:
-        summary.update(render.render_video(
-            run, out, view=args.view, size=args.size, boat=args.boat, stride=args.stride,
-            fps=args.fps, start=args.start, stop=args.stop, progress=not args.no_progress))
+        summary.update(
+            render.render_video(
+                run,
+                out,
+                view=args.view,
+                size=args.size,
+                boat=args.boat,
+                stride=args.stride,
+                fps=args.fps,
+                start=args.start,
+                stop=args.stop,
+                progress=not args.no_progress,
+            )
+        )
     print(json.dumps(summary))
     return 0
 
@@ -293,8 +385,13 @@ def _add_tune_parser(sub) -> None:
     t.add_argument("--no-progress", action="store_true")
 
 
-def tune_file(path: str, steps: int | None = None, out: str | None = None,
-              progress: bool = True, quiet: bool = False) -> dict:
+def tune_file(
+    path: str,
+    steps: int | None = None,
+    out: str | None = None,
+    progress: bool = True,
+    quiet: bool = False,
+) -> dict:
     """``wavejax tune TUNE.yaml``: tune, then write the tuned boat YAML, report.md, report.json
     and loss.png; prints and returns a JSON summary."""
     import jax
@@ -313,22 +410,35 @@ def tune_file(path: str, steps: int | None = None, out: str | None = None,
 
 
 def _add_train_env_parser(sub) -> None:
-    t = sub.add_parser("train-env", help="train a learned driver with Brax PPO (docs/env.md) and "
-                                         "compare it with the PD NPC driver")
+    t = sub.add_parser(
+        "train-env",
+        help="train a learned driver with Brax PPO (docs/env.md) and "
+        "compare it with the PD NPC driver",
+    )
     t.add_argument("env", help="an env file, e.g. configs/env/waypoint.yaml")
     t.add_argument("--timesteps", type=int, default=None, help="env steps (default: the file's)")
     t.add_argument("--num-envs", type=int, default=None)
     t.add_argument("--seed", type=int, default=None)
     t.add_argument("--out", default=None, help="output folder (default: runs/<file name>)")
-    t.add_argument("--eval-episodes", type=int, default=None,
-                   help="evaluation episodes per driver (default: the file's; 0: none)")
+    t.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=None,
+        help="evaluation episodes per driver (default: the file's; 0: none)",
+    )
     t.add_argument("--no-progress", action="store_true")
 
 
-def train_env_file(path: str, timesteps: int | None = None, num_envs: int | None = None,
-                   seed: int | None = None, out: str | None = None,
-                   eval_episodes: int | None = None, progress: bool = True,
-                   quiet: bool = False) -> dict:
+def train_env_file(
+    path: str,
+    timesteps: int | None = None,
+    num_envs: int | None = None,
+    seed: int | None = None,
+    out: str | None = None,
+    eval_episodes: int | None = None,
+    progress: bool = True,
+    quiet: bool = False,
+) -> dict:
     """``wavejax train-env ENV.yaml``: see :func:`wavejax.env.train_file`."""
     from wavejax import env as wenv
 

@@ -121,8 +121,13 @@ def piecewise_linear(points) -> Curve:
 
 def _num(x: Any, what: str) -> float:
     if isinstance(x, bool) or not isinstance(x, (int, float)):
-        if isinstance(x, str) and x.strip().lower() in ("inf", "infinity", "+inf", "-inf",
-                                                        "-infinity"):
+        if isinstance(x, str) and x.strip().lower() in (
+            "inf",
+            "infinity",
+            "+inf",
+            "-inf",
+            "-infinity",
+        ):
             return float(x.strip().lower().replace("infinity", "inf"))
         raise ValueError(f"{what} must be a number, got {x!r}")
     return float(x)

@@ -354,7 +354,11 @@ def npc_update(
 
 
 def npc_inputs(
-    npc: NPCParams, npc_state: Array, body: BodyState, last: ForceResult, steer_to: Array,
+    npc: NPCParams,
+    npc_state: Array,
+    body: BodyState,
+    last: ForceResult,
+    steer_to: Array,
     goal: Array,
 ) -> tuple[Array, Array]:
     """The PD laws of :func:`npc_step` for one boat: ``(throttle, turning)`` toward ``steer_to
@@ -394,7 +398,8 @@ def npc_step(
     the step that enters anchor, raise on the step that leaves it).
     """
     new, anchor_cmd, steer_to, goal = npc_update(
-        npc, state, route, body, target_position, target_valid, command, nav, dt)
+        npc, state, route, body, target_position, target_valid, command, nav, dt
+    )
     throttle, turning = npc_inputs(npc, new.state, body, last, steer_to, goal)
     return new, throttle, turning, anchor_cmd, steer_to
 

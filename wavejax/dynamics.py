@@ -198,8 +198,10 @@ def anchor_command(anchored: Array, anchor_point: Array, cmd: Array, position: A
     keeps. ``anchored``, ``cmd`` ``[...]``; ``anchor_point``, ``position`` ``[..., 3]`` (m).
     Returns the new ``(anchored, anchor_point)``."""
     drop = cmd == ANCHOR_DROP
-    return (jnp.where(drop, True, jnp.where(cmd == ANCHOR_RAISE, False, anchored)),
-            jnp.where(drop[..., None], position, anchor_point))
+    return (
+        jnp.where(drop, True, jnp.where(cmd == ANCHOR_RAISE, False, anchored)),
+        jnp.where(drop[..., None], position, anchor_point),
+    )
 
 
 def boat_dynamics(
@@ -228,8 +230,9 @@ def boat_dynamics(
     q = body.rotation
 
     # 1. Anchor command.
-    anchored, anchor_point = anchor_command(state.anchored, state.anchor_point, inputs.anchor,
-                                            body.position)
+    anchored, anchor_point = anchor_command(
+        state.anchored, state.anchor_point, inputs.anchor, body.position
+    )
 
     # 2. Smoothing.
     th_target = jnp.clip(inputs.throttle, -1.0, 1.0)

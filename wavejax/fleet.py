@@ -77,8 +77,7 @@ class FleetConfig:
     features: forces.ForceFeatures = struct.field(static=True, default=forces.ForceFeatures())
     applier: str = struct.field(static=True, default=APPLIER_MANUAL)
     collisions: bool = struct.field(static=True, default=False)
-    broad_phase: coll.BroadPhaseConfig = struct.field(
-        static=True, default=coll.BroadPhaseConfig())
+    broad_phase: coll.BroadPhaseConfig = struct.field(static=True, default=coll.BroadPhaseConfig())
     max_collision_iterations: int = struct.field(static=True, default=4)
     navigation: bool = struct.field(static=True, default=False)
     lod: bool = struct.field(static=True, default=False)
@@ -185,11 +184,21 @@ def no_inputs(num_boats: int, dtype=None) -> FleetInputs:
     n = num_boats
     z = jnp.zeros((n,), dtype)
     zi = jnp.zeros((n,), jnp.int32)
-    cmd = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape),
-                                 app.Commands.none(dtype))
-    return FleetInputs(override=jnp.zeros((n,), bool), throttle=z, turning=z, boost_thrust=z,
-                       boost_torque_reduction=z, anchor=zi, npc_command=zi, commands=cmd,
-                       external=Pending.zeros((n,), dtype), sea=sea.no_commands(dtype))
+    cmd = jax.tree_util.tree_map(
+        lambda x: jnp.broadcast_to(x, (n,) + x.shape), app.Commands.none(dtype)
+    )
+    return FleetInputs(
+        override=jnp.zeros((n,), bool),
+        throttle=z,
+        turning=z,
+        boost_thrust=z,
+        boost_torque_reduction=z,
+        anchor=zi,
+        npc_command=zi,
+        commands=cmd,
+        external=Pending.zeros((n,), dtype),
+        sea=sea.no_commands(dtype),
+    )
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -229,8 +238,11 @@ def _compaction(mask: Array, capacity: int):
     # atomics serialise on a GPU: 0.7 ms each of the two in the LOD step at 10^6 boats (H100).
     slot = jnp.cumsum(mask.astype(jnp.int32)) - 1
     member = mask & (slot < capacity)
-    idx = jnp.full((capacity,), n, jnp.int32).at[jnp.where(member, slot, capacity)].set(
-        jnp.arange(n, dtype=jnp.int32), mode="drop")
+    idx = (
+        jnp.full((capacity,), n, jnp.int32)
+        .at[jnp.where(member, slot, capacity)]
+        .set(jnp.arange(n, dtype=jnp.int32), mode="drop")
+    )
     gi = jnp.minimum(idx, n - 1)
     sc = idx  # an empty slot holds n, out of range: its write is dropped by mode="drop"
 
@@ -257,8 +269,9 @@ def _materialise(pred: Array, tree):
     backends get ``tree`` as it is, with no conditional to run on the device."""
 
     def keep(v):
-        return jax.lax.cond(pred, lambda v: v,
-                            lambda v: jax.tree_util.tree_map(lambda a: a + 0 * a, v), v)
+        return jax.lax.cond(
+            pred, lambda v: v, lambda v: jax.tree_util.tree_map(lambda a: a + 0 * a, v), v
+        )
 
     return jax.lax.platform_dependent(tree, cpu=keep, default=lambda v: v)
 
@@ -281,37 +294,71 @@ def triangle_points(hull) -> Array:
 def empty_result(num_probes: int, dtype=None) -> ForceResult:
     dtype = dtype or jnp.zeros(()).dtype
     z3 = jnp.zeros((3,), dtype)
-    return ForceResult(force=z3, torque=z3, submerged_ratio=jnp.zeros((), dtype), velocity=z3,
-                       angular_velocity=z3, wave_push_force=z3,
-                       probe_depth=jnp.zeros((num_probes,), dtype),
-                       probe_submerged=jnp.zeros((num_probes,), bool))
+    return ForceResult(
+        force=z3,
+        torque=z3,
+        submerged_ratio=jnp.zeros((), dtype),
+        velocity=z3,
+        angular_velocity=z3,
+        wave_push_force=z3,
+        probe_depth=jnp.zeros((num_probes,), dtype),
+        probe_submerged=jnp.zeros((num_probes,), bool),
+    )
 
 
 # ----------------------------------------------------------------------------- stages
 
 
-def _layers_for(config: FleetConfig, params: FleetParams, sea_state: sea.SeaState,
-                positions: Array):
+def _layers_for(
+    config: FleetConfig, params: FleetParams, sea_state: sea.SeaState, positions: Array
+):
     """The effective layers every boat samples: one shared set, or one per boat (per_boat)."""
     if not config.per_boat_amplitude:
         return waves.effective_layers(sea_state.active), None
     amps = sea.amplitude_at(params.sea, sea_state, params.areas, positions)
-    layers = jax.vmap(lambda a: waves.effective_layers(
-        sea_state.active.replace(amplitude_multiplier=a)))(amps)
+    layers = jax.vmap(
+        lambda a: waves.effective_layers(sea_state.active.replace(amplitude_multiplier=a))
+    )(amps)
     return layers, 0
 
 
-def _physics(config: FleetConfig, stats, s_axis, layers, l_axis, params: FleetParams,
-             body: BodyState, fstate, last, dyn, dyn_inputs, external, t):
+def _physics(
+    config: FleetConfig,
+    stats,
+    s_axis,
+    layers,
+    l_axis,
+    params: FleetParams,
+    body: BodyState,
+    fstate,
+    last,
+    dyn,
+    dyn_inputs,
+    external,
+    t,
+):
     """BoatDynamics -> WaterForces -> the manual integrator, for a batch of boats."""
     dt = config.dt
     env = params.env
 
     def one(st, lay, b, fs, la, ds, di, ext):
-        ds, pending = dynamics.boat_dynamics(st.hull, st.forces, st.dynamics, ds, di, b, la, dt,
-                                             pending=ext)
-        res, fs = forces.compute_forces(st.hull, st.forces, st.filters, b, lay, t, fs, pending,
-                                        dt, config.sampling, env, config.features)
+        ds, pending = dynamics.boat_dynamics(
+            st.hull, st.forces, st.dynamics, ds, di, b, la, dt, pending=ext
+        )
+        res, fs = forces.compute_forces(
+            st.hull,
+            st.forces,
+            st.filters,
+            b,
+            lay,
+            t,
+            fs,
+            pending,
+            dt,
+            config.sampling,
+            env,
+            config.features,
+        )
         if config.applier == APPLIER_MANUAL:
             nb = app.integrate(st.hull, st.applier, b, res.force, res.torque, dt)
         else:
@@ -319,11 +366,13 @@ def _physics(config: FleetConfig, stats, s_axis, layers, l_axis, params: FleetPa
         return nb, fs, res, ds
 
     return jax.vmap(one, in_axes=(s_axis, l_axis, 0, 0, 0, 0, 0, 0))(
-        stats, layers, body, fstate, last, dyn, dyn_inputs, external)
+        stats, layers, body, fstate, last, dyn, dyn_inputs, external
+    )
 
 
-def step(config: FleetConfig, params: FleetParams, state: FleetState,
-         inputs: FleetInputs) -> tuple[FleetState, dict[str, Array]]:
+def step(
+    config: FleetConfig, params: FleetParams, state: FleetState, inputs: FleetInputs
+) -> tuple[FleetState, dict[str, Array]]:
     """Advance the whole fleet by one fixed step. Pure; jit it with ``config`` static."""
     n_boats = state.tier.shape[0]
     dt = config.dt
@@ -334,7 +383,8 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
 
     with jax.named_scope("commands"):
         body = jax.vmap(app.apply_commands, in_axes=(s_axis, 0, 0))(
-            stats.hull, state.body, inputs.commands)
+            stats.hull, state.body, inputs.commands
+        )
 
     with jax.named_scope("sea"):
         ref = params.sea_point if config.player < 0 else body.position[config.player]
@@ -368,8 +418,14 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
         if config.navigation and chase is not None:
             targets = body.position[params.chase_boats][:, jnp.asarray([0, 2])]
             chase = navigation.update_chase_fields(
-                params.nav_grid, chase, targets, stats.npc.chase_refresh_interval
-                if s_axis is None else stats.npc.chase_refresh_interval[0], dt)
+                params.nav_grid,
+                chase,
+                targets,
+                stats.npc.chase_refresh_interval
+                if s_axis is None
+                else stats.npc.chase_refresh_interval[0],
+                dt,
+            )
         slot = params.chase_slot
         has_target = slot >= 0
         tgt_idx = params.chase_boats[jnp.maximum(slot, 0)]
@@ -377,26 +433,39 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
         # body.position[tgt_idx]): on a sharded fleet only T rows cross devices, not N.
         tgt_pos = body.position[params.chase_boats][jnp.maximum(slot, 0)]
         if config.navigation:
-            view = navigation.nav_view(params.nav_grid, params.nav_route_fields, chase,
-                                       params.route_index, jnp.maximum(slot, 0))
+            view = navigation.nav_view(
+                params.nav_grid,
+                params.nav_route_fields,
+                chase,
+                params.route_index,
+                jnp.maximum(slot, 0),
+            )
             nav_axes = navigation.nav_in_axes()
         else:
             view, nav_axes = None, None
         npc_fn = jax.vmap(drivers.npc_update, in_axes=(s_axis, 0, 0, 0, 0, 0, 0, nav_axes, None))
         npc_state, anc_npc, steer_xz, goal_xz = npc_fn(
-            stats.npc, state.npc, params.route, body, tgt_pos, has_target, inputs.npc_command,
-            view, dt)
+            stats.npc,
+            state.npc,
+            params.route,
+            body,
+            tgt_pos,
+            has_target,
+            inputs.npc_command,
+            view,
+            dt,
+        )
         pd_fn = jax.vmap(drivers.npc_inputs, in_axes=(s_axis, 0, 0, 0, 0, 0))
         if compact:
             # The PD laws feed only BoatDynamics, which runs on the buffer: a boat outside it
             # keeps its dynamics state, so its inputs would be thrown away.
-            th_c, tu_c = pd_fn(st_c.npc, *gather(
-                (npc_state.state, body, state.last, steer_xz, goal_xz)))
+            th_c, tu_c = pd_fn(
+                st_c.npc, *gather((npc_state.state, body, state.last, steer_xz, goal_xz))
+            )
             zeros = jnp.zeros((n_boats,), th_c.dtype)
             th_npc, tu_npc = scatter((zeros, zeros), (th_c, tu_c))
         else:
-            th_npc, tu_npc = pd_fn(stats.npc, npc_state.state, body, state.last, steer_xz,
-                                   goal_xz)
+            th_npc, tu_npc = pd_fn(stats.npc, npc_state.state, body, state.last, steer_xz, goal_xz)
         is_input = params.driver == DRIVER_INPUT
         if config.policy is not None:
             # Learned boats run the NPC state machine (waypoints, chase, anchor) and take their
@@ -404,9 +473,21 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
             from wavejax import policy_driver
 
             th_pol, tu_pol = policy_driver.fleet_actions(
-                config.policy, params.policy, body, state.dynamics.throttle,
-                state.dynamics.turning, npc_state, params.route, tgt_pos, body.velocity[tgt_idx],
-                layers, l_axis, t, config.sampling, params.obstacles)
+                config.policy,
+                params.policy,
+                body,
+                state.dynamics.throttle,
+                state.dynamics.turning,
+                npc_state,
+                params.route,
+                tgt_pos,
+                body.velocity[tgt_idx],
+                layers,
+                l_axis,
+                t,
+                config.sampling,
+                params.obstacles,
+            )
             drive = (npc_state.state == drivers.FOLLOW_PATH) | (npc_state.state == drivers.CHASE)
             is_pol = params.driver == DRIVER_POLICY
             th_npc = jnp.where(is_pol, jnp.where(drive, th_pol, 0.0), th_npc)
@@ -424,15 +505,27 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
         anchor = jnp.where(is_npc, anc_npc, inputs.anchor)
         npc_state = _select(is_npc, npc_state, state.npc)
         dyn_inputs = dynamics.DynamicsInputs(
-            throttle=throttle.astype(fdt), turning=turning.astype(fdt),
-            boost_thrust=inputs.boost_thrust, boost_torque_reduction=inputs.boost_torque_reduction,
-            anchor=anchor.astype(jnp.int32))
+            throttle=throttle.astype(fdt),
+            turning=turning.astype(fdt),
+            boost_thrust=inputs.boost_thrust,
+            boost_torque_reduction=inputs.boost_torque_reduction,
+            anchor=anchor.astype(jnp.int32),
+        )
 
     with jax.named_scope("physics"):
         if compact:
-            out = _physics(config, st_c, s_axis, lay_c, l_axis, params,
-                           *gather((body, state.forces, state.last, state.dynamics, dyn_inputs,
-                                    inputs.external)), t)
+            out = _physics(
+                config,
+                st_c,
+                s_axis,
+                lay_c,
+                l_axis,
+                params,
+                *gather(
+                    (body, state.forces, state.last, state.dynamics, dyn_inputs, inputs.external)
+                ),
+                t,
+            )
             # Without MJX and collisions nothing reads the whole fleet's physics body or result
             # before the cheap tiers: scatter the buffer straight into the cheap-tier values
             # there (one pass over the fleet instead of a scatter and a select).
@@ -444,8 +537,20 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
         else:
             direct = False
             phys_body, fstate, result, dyn = _physics(
-                config, stats, s_axis, layers, l_axis, params, body, state.forces, state.last,
-                state.dynamics, dyn_inputs, inputs.external, t)
+                config,
+                stats,
+                s_axis,
+                layers,
+                l_axis,
+                params,
+                body,
+                state.forces,
+                state.last,
+                state.dynamics,
+                dyn_inputs,
+                inputs.external,
+                t,
+            )
             if config.lod:
                 # Masked compute: a cheap-tier boat's wave-push memory and dynamics state stay
                 # as they were, as in the compacted buffer (WaterForces and dynamics run only
@@ -456,8 +561,9 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
             # A cheap-tier boat keeps its dynamics state, but not at the price of an anchor
             # command: dropped (or raised) there, the anchor holds when physics resumes.
             cmd = jnp.where(simulated, dynamics.ANCHOR_KEEP, dyn_inputs.anchor)
-            anchored, anchor_point = dynamics.anchor_command(dyn.anchored, dyn.anchor_point, cmd,
-                                                             body.position)
+            anchored, anchor_point = dynamics.anchor_command(
+                dyn.anchored, dyn.anchor_point, cmd, body.position
+            )
             dyn = dyn.replace(anchored=anchored, anchor_point=anchor_point)
 
     with jax.named_scope("applier"):
@@ -466,18 +572,30 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
             from wavejax import mjx_applier
 
             phys_body, mjx_state = mjx_applier.fleet_step(
-                config.mjx, stats, s_axis, mjx_state, phys_body, result, simulated, dt)
+                config.mjx, stats, s_axis, mjx_state, phys_body, result, simulated, dt
+            )
         coll_stats = None
         if config.collisions and config.applier == APPLIER_MANUAL:
-            half = 0.5 * jnp.broadcast_to(stats.hull.size, (n_boats, 3)) if s_axis is None \
+            half = (
+                0.5 * jnp.broadcast_to(stats.hull.size, (n_boats, 3))
+                if s_axis is None
                 else 0.5 * stats.hull.size
+            )
             mass = jnp.broadcast_to(stats.hull.mass, (n_boats,))
             com = jnp.broadcast_to(stats.hull.center_of_mass, (n_boats, 3))
             cparams = params.collision.replace(
-                max_collision_iterations=config.max_collision_iterations)
-            phys_body, coll_stats = coll.resolve(phys_body, half, mass, com,
-                                                       params.obstacles, cparams,
-                                                       config.broad_phase, active=simulated)
+                max_collision_iterations=config.max_collision_iterations
+            )
+            phys_body, coll_stats = coll.resolve(
+                phys_body,
+                half,
+                mass,
+                com,
+                params.obstacles,
+                cparams,
+                config.broad_phase,
+                active=simulated,
+            )
 
     with jax.named_scope("cheap_tiers"):
         if config.lod:
@@ -487,7 +605,8 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
             # not turn keeps its rotation.
             yaw_now = wm.twist_yaw(body.rotation)
             xz_new, yaw_new = jax.vmap(drivers.fallback_move, in_axes=(s_axis, 0, 0, None, 0))(
-                stats.npc, body, steer_xz, dt, yaw_now)
+                stats.npc, body, steer_xz, dt, yaw_now
+            )
             # Non-NPC boats in a cheap tier coast with their horizontal velocity.
             xz_now = body.position[:, jnp.asarray([0, 2])]
             coast = xz_now + body.velocity[:, jnp.asarray([0, 2])] * dt
@@ -500,16 +619,21 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
             # of the quaternions built from it (a concatenate fusion per output slice).
             xz_new, yaw_new = _materialise(n >= 0, (xz_new, yaw_new))
             pos_new = jnp.stack([xz_new[:, 0], body.position[:, 1], xz_new[:, 1]], -1)
-            tri = jax.vmap(triangle_points, in_axes=(s_axis,))(stats.hull) if s_axis == 0 else \
-                triangle_points(stats.hull)
-            align_prev = _select(state.tier == 0, lod.init_align(body.position, body.rotation),
-                                 state.align)
+            tri = (
+                jax.vmap(triangle_points, in_axes=(s_axis,))(stats.hull)
+                if s_axis == 0
+                else triangle_points(stats.hull)
+            )
+            align_prev = _select(
+                state.tier == 0, lod.init_align(body.position, body.rotation), state.align
+            )
             # Every boat gets the single-point target (one height query); the boats in triangle
             # mode (tier 1, or a tier-0 boat that did not fit the physics buffer) get the
             # triangle's (three more), computed in a buffer of lod_triangle_capacity rows when
             # that is set, so that single-point boats cost one query, not four.
             target_h = jax.vmap(lod.single_target, in_axes=(s_axis, 0, l_axis, None, None))(
-                stats.lod, pos_new, layers, t, config.sampling)
+                stats.lod, pos_new, layers, t, config.sampling
+            )
             is_tri = cheap & (lod.align_mode(tier) == lod.ALIGN_TRIANGLE)
             ident = wm.quat_identity((n_boats,), dtype=fdt)
             tri_cap = config.lod_triangle_capacity
@@ -519,24 +643,37 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
                 # is not counted again when it also misses this one.
                 lod_overflow = lod_overflow + jnp.sum(is_tri & ~in_buf & (tier != 0))
                 tri_h, tri_sw = _triangle_targets(
-                    config, tgather(pos_new), tgather(yaw_new),
-                    layers if l_axis is None else tgather(layers), l_axis,
-                    t, tri if s_axis is None else tgather(tri), s_axis)
+                    config,
+                    tgather(pos_new),
+                    tgather(yaw_new),
+                    layers if l_axis is None else tgather(layers),
+                    l_axis,
+                    t,
+                    tri if s_axis is None else tgather(tri),
+                    s_axis,
+                )
                 target_h, target_sw = tscatter((target_h, ident), (tri_h, tri_sw))
             else:
-                tri_h, tri_sw = _triangle_targets(config, pos_new, yaw_new, layers, l_axis, t, tri,
-                                                  s_axis)
+                tri_h, tri_sw = _triangle_targets(
+                    config, pos_new, yaw_new, layers, l_axis, t, tri, s_axis
+                )
                 target_h = jnp.where(is_tri, tri_h, target_h)
                 target_sw = jnp.where(is_tri[:, None], tri_sw, ident)
             align = jax.vmap(lod.follow_targets, in_axes=(s_axis, 0, 0, 0, 0, None))(
-                stats.lod, align_prev, target_h, target_sw, yaw_new, dt)
+                stats.lod, align_prev, target_h, target_sw, yaw_new, dt
+            )
             pos_cheap = pos_new.at[:, 1].set(align.height)
             vel_cheap = (pos_cheap - body.position) / dt
-            cheap_body = BodyState(position=pos_cheap, rotation=align.rotation,
-                                   velocity=vel_cheap, angular_velocity=jnp.zeros_like(vel_cheap))
+            cheap_body = BodyState(
+                position=pos_cheap,
+                rotation=align.rotation,
+                velocity=vel_cheap,
+                angular_velocity=jnp.zeros_like(vel_cheap),
+            )
             # A cheap boat's "last" result keeps its force memory but reads its fallback motion.
-            last_cheap = state.last.replace(velocity=vel_cheap,
-                                            angular_velocity=jnp.zeros_like(vel_cheap))
+            last_cheap = state.last.replace(
+                velocity=vel_cheap, angular_velocity=jnp.zeros_like(vel_cheap)
+            )
             if direct:
                 body_out = scatter(cheap_body, out[0])
                 result_out = scatter(last_cheap, out[2])
@@ -556,12 +693,29 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
         v_h = wm.safe_norm(wm.flatten_y(body_out.velocity))
         v_all = wm.safe_norm(body_out.velocity)
         prop_state = jax.vmap(props.prop_step, in_axes=(s_axis, 0, 0, 0, 0, 0, None))(
-            stats.props, state.props, dyn.throttle, dyn.turning, wm.safe_div(v_all, ms),
-            wm.safe_div(v_h, ms), dt)
+            stats.props,
+            state.props,
+            dyn.throttle,
+            dyn.turning,
+            wm.safe_div(v_all, ms),
+            wm.safe_div(v_h, ms),
+            dt,
+        )
 
-    new_state = FleetState(step=n + 1, body=body_out, forces=fstate, last=result_out,
-                           dynamics=dyn, npc=npc_state, tier=tier, align=align, props=prop_state,
-                           sea=sea_state, chase=chase, mjx=mjx_state)
+    new_state = FleetState(
+        step=n + 1,
+        body=body_out,
+        forces=fstate,
+        last=result_out,
+        dynamics=dyn,
+        npc=npc_state,
+        tier=tier,
+        align=align,
+        props=prop_state,
+        sea=sea_state,
+        chase=chase,
+        mjx=mjx_state,
+    )
     shown_force = jnp.where(simulated[:, None], result_out.force, 0.0)
     shown_torque = jnp.where(simulated[:, None], result_out.torque, 0.0)
     outputs = {
@@ -581,8 +735,9 @@ def step(config: FleetConfig, params: FleetParams, state: FleetState,
         "amplitude": sea_state.active.amplitude_multiplier,
         "tweener_phase": sea_state.phase,
         "lod_overflow": jnp.asarray(lod_overflow, jnp.int32),
-        "collision_overflow": (coll_stats.overflow if coll_stats is not None
-                               else jnp.zeros((), jnp.int32)),
+        "collision_overflow": (
+            coll_stats.overflow if coll_stats is not None else jnp.zeros((), jnp.int32)
+        ),
     }
     return new_state, outputs
 
@@ -598,7 +753,8 @@ def _triangle_targets(config: FleetConfig, position, yaw, layers, l_axis, t, tri
         h = waves.height(layers, xz, t, config.sampling).T  # [B, 3]
     else:
         h = jax.vmap(waves.height, in_axes=(l_axis, 0, None, None))(
-            layers, pts[..., jnp.asarray([0, 2])], t, config.sampling)
+            layers, pts[..., jnp.asarray([0, 2])], t, config.sampling
+        )
     return jax.vmap(lod.triangle_plane)(position, pts, h)
 
 
@@ -606,14 +762,21 @@ def _max_speed(st: boats.BoatStats) -> Array:
     return dynamics.max_speed(st.hull, st.dynamics, st.forces.forward_drag, st.forces.drag_mode)
 
 
-def rollout(config: FleetConfig, params: FleetParams, state: FleetState, num_steps: int,
-            inputs: FleetInputs | None = None, outputs: tuple[str, ...] | None = None):
+def rollout(
+    config: FleetConfig,
+    params: FleetParams,
+    state: FleetState,
+    num_steps: int,
+    inputs: FleetInputs | None = None,
+    outputs: tuple[str, ...] | None = None,
+):
     """Scan ``step`` for ``num_steps`` steps. ``inputs``: one FleetInputs used every step, or one
     with a leading time axis ``[num_steps]``; default :func:`no_inputs`. ``outputs``: the output
     names to stack (default all). Returns ``(final_state, {name: [T, ...]})``.
 
     SPEC §12's order, ``rollout(config, params, state, inputs, n)``, is accepted too: the two
     are told apart by type (a FleetInputs or an int)."""
+
     def is_count(x):
         return isinstance(x, (int, np.integer)) and not isinstance(x, bool)
 
@@ -638,8 +801,14 @@ def rollout(config: FleetConfig, params: FleetParams, state: FleetState, num_ste
 
 
 @functools.partial(jax.jit, static_argnums=(0, 3), static_argnames=("outputs",))
-def rollout_jit(config: FleetConfig, params: FleetParams, state: FleetState, num_steps: int,
-                inputs: FleetInputs | None = None, outputs: tuple[str, ...] | None = None):
+def rollout_jit(
+    config: FleetConfig,
+    params: FleetParams,
+    state: FleetState,
+    num_steps: int,
+    inputs: FleetInputs | None = None,
+    outputs: tuple[str, ...] | None = None,
+):
     """``rollout`` under jit (``config`` and ``num_steps`` static)."""
     return rollout(config, params, state, num_steps, inputs, outputs)
 
@@ -651,8 +820,9 @@ step_jit = jax.jit(step, static_argnums=(0,))
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
-def _initial_result(dt: float, sampling, features, s_axis, l_axis, stats, layers, env,
-                    bodies: BodyState, fstate) -> ForceResult:
+def _initial_result(
+    dt: float, sampling, features, s_axis, l_axis, stats, layers, env, bodies: BodyState, fstate
+) -> ForceResult:
     """Every boat's ForceResult at its initial pose (water at t = 0, no pending forces).
 
     Jitted at module level and keyed only on what WaterForces reads (``dt``, the sampling
@@ -665,17 +835,35 @@ def _initial_result(dt: float, sampling, features, s_axis, l_axis, stats, layers
     zero_p = Pending.zeros((n,), fdt)
 
     def first(st, lay, b, fs, pend):
-        res, _ = forces.compute_forces(st.hull, st.forces, st.filters, b, lay,
-                                       jnp.zeros((), fdt), fs, pend, dt, sampling, env, features)
+        res, _ = forces.compute_forces(
+            st.hull,
+            st.forces,
+            st.filters,
+            b,
+            lay,
+            jnp.zeros((), fdt),
+            fs,
+            pend,
+            dt,
+            sampling,
+            env,
+            features,
+        )
         return res
 
-    return jax.vmap(first, in_axes=(s_axis, l_axis, 0, 0, 0))(stats, layers, bodies, fstate,
-                                                               zero_p)
+    return jax.vmap(first, in_axes=(s_axis, l_axis, 0, 0, 0))(stats, layers, bodies, fstate, zero_p)
 
 
-def init_state(config: FleetConfig, params: FleetParams, bodies: BodyState, reference,
-               ring_size: int = forces.DEFAULT_RING_SIZE, chase=None, mjx_state=None,
-               tiers=None) -> FleetState:
+def init_state(
+    config: FleetConfig,
+    params: FleetParams,
+    bodies: BodyState,
+    reference,
+    ring_size: int = forces.DEFAULT_RING_SIZE,
+    chase=None,
+    mjx_state=None,
+    tiers=None,
+) -> FleetState:
     """The state before step 0. ``bodies`` [N]; ``reference`` the sea's reference WaveProfile.
 
     The initial ``last`` ForceResult is evaluated at the initial pose (water at t = 0, no pending
@@ -691,22 +879,46 @@ def init_state(config: FleetConfig, params: FleetParams, bodies: BodyState, refe
             raise ValueError(
                 f"fleet.init_state: wave_push_smoothing_frames reaches {need} but ring_size is "
                 f"{int(ring_size)} (rule: ring_size >= every boat's wave_push_smoothing_frames; "
-                "pass ring_size=forces.ring_size_for(params.stats.forces))")
+                "pass ring_size=forces.ring_size_for(params.stats.forces))"
+            )
     tier = jnp.zeros((n,), jnp.int32) if tiers is None else jnp.asarray(tiers, jnp.int32)
     stats, s_axis = _boat_axis(params.stats, n)
     sea_state, fstate, layers, dyn, npc, pst, align = _initial_parts(
-        config, int(ring_size), s_axis, params, bodies, reference)
+        config, int(ring_size), s_axis, params, bodies, reference
+    )
     l_axis = 0 if config.per_boat_amplitude else None  # as _layers_for's
-    last = _initial_result(config.dt, config.sampling, config.features, s_axis, l_axis, stats,
-                           layers, params.env, bodies, fstate)
-    return FleetState(step=jnp.zeros((), jnp.int32), body=bodies, forces=fstate, last=last,
-                      dynamics=dyn, npc=npc, tier=tier, align=align, props=pst, sea=sea_state,
-                      chase=chase, mjx=mjx_state)
+    last = _initial_result(
+        config.dt,
+        config.sampling,
+        config.features,
+        s_axis,
+        l_axis,
+        stats,
+        layers,
+        params.env,
+        bodies,
+        fstate,
+    )
+    return FleetState(
+        step=jnp.zeros((), jnp.int32),
+        body=bodies,
+        forces=fstate,
+        last=last,
+        dynamics=dyn,
+        npc=npc,
+        tier=tier,
+        align=align,
+        props=pst,
+        sea=sea_state,
+        chase=chase,
+        mjx=mjx_state,
+    )
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))
-def _initial_parts(config: FleetConfig, ring_size: int, s_axis, params: FleetParams,
-                   bodies: BodyState, reference):
+def _initial_parts(
+    config: FleetConfig, ring_size: int, s_axis, params: FleetParams, bodies: BodyState, reference
+):
     """The initial state's arrays other than the first ForceResult, as one program: run op by op
     they were about a hundred small compiles a new fleet size, seconds of every load."""
     n = bodies.position.shape[0]
@@ -718,13 +930,32 @@ def _initial_parts(config: FleetConfig, ring_size: int, s_axis, params: FleetPar
     layers, _ = _layers_for(config, params, sea_state, bodies.position)
     dyn = jax.vmap(dynamics.init_dynamics_state)(bodies)
     npc = jax.vmap(drivers.init_npc_state)(params.route)
-    pst = jax.vmap(props.init_props, in_axes=(s_axis,))(stats.props) if s_axis == 0 else \
-        jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape),
-                               props.init_props(stats.props))
+    pst = (
+        jax.vmap(props.init_props, in_axes=(s_axis,))(stats.props)
+        if s_axis == 0
+        else jax.tree_util.tree_map(
+            lambda x: jnp.broadcast_to(x, (n,) + x.shape), props.init_props(stats.props)
+        )
+    )
     align = lod.init_align(bodies.position, bodies.rotation)
     return sea_state, fstate, layers, dyn, npc, pst, align
 
 
-__all__ = ["FleetConfig", "FleetParams", "FleetState", "FleetInputs", "InputTracks", "step",
-           "rollout", "rollout_jit", "step_jit", "init_state", "no_inputs", "triangle_points",
-           "DRIVER_INPUT", "DRIVER_NPC", "DRIVER_NONE", "DRIVER_POLICY"]
+__all__ = [
+    "FleetConfig",
+    "FleetParams",
+    "FleetState",
+    "FleetInputs",
+    "InputTracks",
+    "step",
+    "rollout",
+    "rollout_jit",
+    "step_jit",
+    "init_state",
+    "no_inputs",
+    "triangle_points",
+    "DRIVER_INPUT",
+    "DRIVER_NPC",
+    "DRIVER_NONE",
+    "DRIVER_POLICY",
+]

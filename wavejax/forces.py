@@ -609,9 +609,9 @@ def compute_forces(
         # A fusion barrier (XLA:CPU removes it before fusion): on an H100 the per-probe values
         # otherwise fuse into the physics' largest kernel, and the work unit at 10^6 boats runs
         # 1.25x slower (bench/ab_barriers.py, docs/benchmarks.md, session 10).
-        r, uy, fy, depth, ratio, submerged = jax.lax.optimization_barrier(per_probe(
-            hull, fp, m_scale, dt, com, body, w_all, weight, heights
-        ))
+        r, uy, fy, depth, ratio, submerged = jax.lax.optimization_barrier(
+            per_probe(hull, fp, m_scale, dt, com, body, w_all, weight, heights)
+        )
         f_probe = jnp.stack([jnp.zeros_like(fy), fy, jnp.zeros_like(fy)], axis=-1)
         force = force + jnp.sum(f_probe, axis=0)
         torque = torque + jnp.sum(jnp.cross(r, f_probe), axis=0)

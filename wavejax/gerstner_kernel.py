@@ -56,8 +56,9 @@ SHARE_PHASES = False
 EXACT_ON_AUTO = True
 
 # Rows of the packed constants (columns: the 8 layers); row G holds the per-call scalars.
-(KX, KZ, QDX, QDZ, DB3, AMP, WL, SX_STEP, SX_LO, SZ_STEP, SZ_LO,
- TPH0, WRT0, TPH3, WRT3, G) = range(16)
+(KX, KZ, QDX, QDZ, DB3, AMP, WL, SX_STEP, SX_LO, SZ_STEP, SZ_LO, TPH0, WRT0, TPH3, WRT3, G) = range(
+    16
+)
 # Columns of row G: the offset's tiles and rests for t (0-3) and t − dt (4-7), then δ, then
 # (the shared form) the rest point's shift from t to t − dt. Row DB3: the phases' shift.
 MX0, OX0, MZ0, OZ0, MX3, OX3, MZ3, OZ3, DELTA, DRX3, DRZ3 = range(11)
@@ -96,16 +97,21 @@ def _approx(op: str, x: Array) -> Array:
     from jax.experimental.pallas import triton as plgpu
 
     (y,) = plgpu.elementwise_inline_asm(
-        f"{op}.approx.ftz.f32 $0, $1;", args=[x], constraints="=r,r", pack=1,
-        result_shape_dtypes=[jax.ShapeDtypeStruct(x.shape, x.dtype)])
+        f"{op}.approx.ftz.f32 $0, $1;",
+        args=[x],
+        constraints="=r,r",
+        pack=1,
+        result_shape_dtypes=[jax.ShapeDtypeStruct(x.shape, x.dtype)],
+    )
     return y
 
 
 def _split(const, x, z, tile: float, tset: int):
     """The rest point's remainder in its tile and the 8 layers' phases at the tile (rad), for
     the time set ``tset`` (0: ``t``, 3: ``t − dt``), as :func:`wavejax.waves._prepare` has them."""
-    tph, wrt, mx, ox, mz, oz = ((TPH0, WRT0, MX0, OX0, MZ0, OZ0) if tset == 0 else
-                                (TPH3, WRT3, MX3, OX3, MZ3, OZ3))
+    tph, wrt, mx, ox, mz, oz = (
+        (TPH0, WRT0, MX0, OX0, MZ0, OZ0) if tset == 0 else (TPH3, WRT3, MX3, OX3, MZ3, OZ3)
+    )
     inv_tile = 1.0 / tile  # a power of two: exact
     nx, nz = _round(x * inv_tile), _round(z * inv_tile)
     rx = (x - nx * tile) - const(G, ox)
@@ -113,14 +119,25 @@ def _split(const, x, z, tile: float, tset: int):
     nx, nz = nx - const(G, mx), nz - const(G, mz)
     beta = []
     for i in range(NUM_LAYERS):
-        cyc = ((_frac(nx * const(SX_STEP, i) + nz * const(SZ_STEP, i)) + const(tph, i))
-               + (nx * const(SX_LO, i) + nz * const(SZ_LO, i)))
+        cyc = (_frac(nx * const(SX_STEP, i) + nz * const(SZ_STEP, i)) + const(tph, i)) + (
+            nx * const(SX_LO, i) + nz * const(SZ_LO, i)
+        )
         beta.append((2.0 * jnp.pi) * cyc + const(wrt, i))
     return rx, rz, beta
 
 
-def heights(const: Callable[[int, int], Array], px: Array, pz: Array, mw: Array | None, *,
-            iterations: int, tile: float, shared: bool = False, sin=jnp.sin, cos=jnp.cos):
+def heights(
+    const: Callable[[int, int], Array],
+    px: Array,
+    pz: Array,
+    mw: Array | None,
+    *,
+    iterations: int,
+    tile: float,
+    shared: bool = False,
+    sin=jnp.sin,
+    cos=jnp.cos,
+):
     """The four heights ``(h(xz, t), h(xz + (δ, 0), t), h(xz + (0, δ), t), h(xz, t − dt))`` (m).
 
     ``const(row, layer)`` reads the packed constants (:data:`PACK_SHAPE`); ``px, pz`` world
@@ -162,20 +179,41 @@ def heights(const: Callable[[int, int], Array], px: Array, pz: Array, mw: Array 
 
     d = const(G, DELTA)
     if not shared:
-        return (solve(*split(px, pz, 0)), solve(*split(px + d, pz, 0)),
-                solve(*split(px, pz + d, 0)), solve(*split(px, pz, 3)))
+        return (
+            solve(*split(px, pz, 0)),
+            solve(*split(px + d, pz, 0)),
+            solve(*split(px, pz + d, 0)),
+            solve(*split(px, pz, 3)),
+        )
     rx, rz, beta = split(px, pz, 0)
     beta3 = [b + const(DB3, i) for i, b in zip(layers, beta, strict=True)]
-    return (solve(rx, rz, beta), solve(rx + d, rz, beta), solve(rx, rz + d, beta),
-            solve(rx + const(G, DRX3), rz + const(G, DRZ3), beta3))
+    return (
+        solve(rx, rz, beta),
+        solve(rx + d, rz, beta),
+        solve(rx, rz + d, beta),
+        solve(rx + const(G, DRX3), rz + const(G, DRZ3), beta3),
+    )
 
 
 def _reciprocal(x):
     return 1.0 / x
 
 
-def layer_terms(qa, amp, k, omega, dx, dz, *, disp=False, y=False, deriv=False, vel=False,
-                curv=False, taylor=False) -> dict:
+def layer_terms(
+    qa,
+    amp,
+    k,
+    omega,
+    dx,
+    dz,
+    *,
+    disp=False,
+    y=False,
+    deriv=False,
+    vel=False,
+    curv=False,
+    taylor=False,
+) -> dict:
     """One directional layer's terms of the sums asked for, ``name: (coefficient, on_sin)``: the
     term is ``coefficient · sin φ`` or ``· cos φ``, with the coefficient a per-layer constant, so
     each term costs one multiply-add per point. ``disp``: ``D = Σ Q A d cos φ`` (dx, dz); ``y``:
@@ -190,15 +228,24 @@ def layer_terms(qa, amp, k, omega, dx, dz, *, disp=False, y=False, deriv=False, 
         out["y"] = (amp, True)
     if deriv:
         w, g = -(qa * k), amp * k
-        out.update(jxx=(w * (dx * dx), True), jxz=(w * (dx * dz), True),
-                   jzz=(w * (dz * dz), True), gx=(g * dx, False), gz=(g * dz, False))
+        out.update(
+            jxx=(w * (dx * dx), True),
+            jxz=(w * (dx * dz), True),
+            jzz=(w * (dz * dz), True),
+            gx=(g * dx, False),
+            gz=(g * dz, False),
+        )
     if vel:
         v = qa * omega
         out.update(vx=(v * dx, True), vz=(v * dz, True), vy=(-(amp * omega), False))
     if curv:
         w2 = -(qa * k * k)
-        out.update(txxx=(w2 * (dx * dx * dx), False), txxz=(w2 * (dx * dx * dz), False),
-                   txzz=(w2 * (dx * dz * dz), False), tzzz=(w2 * (dz * dz * dz), False))
+        out.update(
+            txxx=(w2 * (dx * dx * dx), False),
+            txxz=(w2 * (dx * dx * dz), False),
+            txzz=(w2 * (dx * dz * dz), False),
+            tzzz=(w2 * (dz * dz * dz), False),
+        )
     if taylor:
         out.update(taylor_terms(qa, amp, k, omega, dx, dz, vel))
     return out
@@ -207,8 +254,9 @@ def layer_terms(qa, amp, k, omega, dx, dz, *, disp=False, y=False, deriv=False, 
 def term_coefficients(qa, amp, k, omega, dx, dz):
     """Every term's coefficient (:data:`TERMS`' order), each of the layers' shape: the rows
     :data:`TERM_ROW` on of the exact kernel's constants."""
-    terms = layer_terms(qa, amp, k, omega, dx, dz, disp=True, y=True, deriv=True, vel=True,
-                        curv=True, taylor=True)
+    terms = layer_terms(
+        qa, amp, k, omega, dx, dz, disp=True, y=True, deriv=True, vel=True, curv=True, taylor=True
+    )
     return [terms[name][0] for name, _, _ in TERMS]
 
 
@@ -220,18 +268,31 @@ def taylor_terms(qa, amp, k, omega, dx, dz, velocity: bool = True) -> dict:
     ``velocity`` ``∂(∂X/∂t)/∂p = Σ Q A ω k cos φ d⊗d`` (v..) and
     ``∇_p ∂Y/∂t = Σ A ω k sin φ d`` (vy.), each by its independent components."""
     a2, a3, q3 = -(amp * k * k), -(amp * k * k * k), qa * k * k * k
-    out = {"hyxx": (a2 * (dx * dx), True), "hyxz": (a2 * (dx * dz), True),
-           "hyzz": (a2 * (dz * dz), True),
-           "tyxxx": (a3 * (dx * dx * dx), False), "tyxxz": (a3 * (dx * dx * dz), False),
-           "tyxzz": (a3 * (dx * dz * dz), False), "tyzzz": (a3 * (dz * dz * dz), False),
-           "f0": (q3 * (dx * dx * dx * dx), True), "f1": (q3 * (dx * dx * dx * dz), True),
-           "f2": (q3 * (dx * dx * dz * dz), True), "f3": (q3 * (dx * dz * dz * dz), True),
-           "f4": (q3 * (dz * dz * dz * dz), True)}
+    out = {
+        "hyxx": (a2 * (dx * dx), True),
+        "hyxz": (a2 * (dx * dz), True),
+        "hyzz": (a2 * (dz * dz), True),
+        "tyxxx": (a3 * (dx * dx * dx), False),
+        "tyxxz": (a3 * (dx * dx * dz), False),
+        "tyxzz": (a3 * (dx * dz * dz), False),
+        "tyzzz": (a3 * (dz * dz * dz), False),
+        "f0": (q3 * (dx * dx * dx * dx), True),
+        "f1": (q3 * (dx * dx * dx * dz), True),
+        "f2": (q3 * (dx * dx * dz * dz), True),
+        "f3": (q3 * (dx * dz * dz * dz), True),
+        "f4": (q3 * (dz * dz * dz * dz), True),
+    }
     if velocity:
         v1, v2 = qa * omega * k, amp * omega * k
-        out.update({"vxx": (v1 * (dx * dx), False), "vxz": (v1 * (dx * dz), False),
-                    "vzz": (v1 * (dz * dz), False), "vyx": (v2 * dx, True),
-                    "vyz": (v2 * dz, True)})
+        out.update(
+            {
+                "vxx": (v1 * (dx * dx), False),
+                "vxz": (v1 * (dx * dz), False),
+                "vzz": (v1 * (dz * dz), False),
+                "vyx": (v2 * dx, True),
+                "vyz": (v2 * dz, True),
+            }
+        )
     return out
 
 
@@ -241,8 +302,20 @@ def _term_table():
     first and second derivatives), the rest only at the last pass."""
     one = 1.0
     step = layer_terms(one, one, one, one, one, one, disp=True, deriv=True, curv=True)
-    every = layer_terms(one, one, one, one, one, one, disp=True, y=True, deriv=True, vel=True,
-                        curv=True, taylor=True)
+    every = layer_terms(
+        one,
+        one,
+        one,
+        one,
+        one,
+        one,
+        disp=True,
+        y=True,
+        deriv=True,
+        vel=True,
+        curv=True,
+        taylor=True,
+    )
     return tuple((name, on_sin, name in step) for name, (_, on_sin) in every.items())
 
 
@@ -276,21 +349,40 @@ def extrapolate(e, ax, az, velocity: bool = True):
     by their Taylor series: ``Y`` to third order, ``∇_p Y`` and ``J`` to second, ``∂X/∂t`` and
     ``∂Y/∂t`` to first. Returns ``(Y, (gx, gz), (jxx, jxz, jzz), (vx, vy, vz) or None)``."""
     axx, axz, azz = ax * ax, ax * az, az * az
-    y = (e.y + (e.gx * ax + e.gz * az)
-         + 0.5 * (e.hyxx * axx + 2.0 * e.hyxz * axz + e.hyzz * azz)
-         + (e.tyxxx * (axx * ax) + 3.0 * e.tyxxz * (axx * az) + 3.0 * e.tyxzz * (ax * azz)
-            + e.tyzzz * (azz * az)) * (1.0 / 6.0))
-    grad = (e.gx + e.hyxx * ax + e.hyxz * az
-            + 0.5 * (e.tyxxx * axx + 2.0 * e.tyxxz * axz + e.tyxzz * azz),
-            e.gz + e.hyxz * ax + e.hyzz * az
-            + 0.5 * (e.tyxxz * axx + 2.0 * e.tyxzz * axz + e.tyzzz * azz))
-    jac = (e.jxx + e.txxx * ax + e.txxz * az + 0.5 * (e.f0 * axx + 2.0 * e.f1 * axz + e.f2 * azz),
-           e.jxz + e.txxz * ax + e.txzz * az + 0.5 * (e.f1 * axx + 2.0 * e.f2 * axz + e.f3 * azz),
-           e.jzz + e.txzz * ax + e.tzzz * az + 0.5 * (e.f2 * axx + 2.0 * e.f3 * axz + e.f4 * azz))
+    y = (
+        e.y
+        + (e.gx * ax + e.gz * az)
+        + 0.5 * (e.hyxx * axx + 2.0 * e.hyxz * axz + e.hyzz * azz)
+        + (
+            e.tyxxx * (axx * ax)
+            + 3.0 * e.tyxxz * (axx * az)
+            + 3.0 * e.tyxzz * (ax * azz)
+            + e.tyzzz * (azz * az)
+        )
+        * (1.0 / 6.0)
+    )
+    grad = (
+        e.gx
+        + e.hyxx * ax
+        + e.hyxz * az
+        + 0.5 * (e.tyxxx * axx + 2.0 * e.tyxxz * axz + e.tyxzz * azz),
+        e.gz
+        + e.hyxz * ax
+        + e.hyzz * az
+        + 0.5 * (e.tyxxz * axx + 2.0 * e.tyxzz * axz + e.tyzzz * azz),
+    )
+    jac = (
+        e.jxx + e.txxx * ax + e.txxz * az + 0.5 * (e.f0 * axx + 2.0 * e.f1 * axz + e.f2 * azz),
+        e.jxz + e.txxz * ax + e.txzz * az + 0.5 * (e.f1 * axx + 2.0 * e.f2 * axz + e.f3 * azz),
+        e.jzz + e.txzz * ax + e.tzzz * az + 0.5 * (e.f2 * axx + 2.0 * e.f3 * axz + e.f4 * azz),
+    )
     vel = None
     if velocity:
-        vel = (e.vx + e.vxx * ax + e.vxz * az, e.vy + e.vyx * ax + e.vyz * az,
-               e.vz + e.vxz * ax + e.vzz * az)
+        vel = (
+            e.vx + e.vxx * ax + e.vxz * az,
+            e.vy + e.vyx * ax + e.vyz * az,
+            e.vz + e.vxz * ax + e.vzz * az,
+        )
     return y, grad, jac, vel
 
 
@@ -323,8 +415,18 @@ class _Sums(dict):
     __getattr__ = dict.__getitem__
 
 
-def exact_values(const: Callable[[int, int], Array], px: Array, pz: Array, mw: Array | None, *,
-                 steps: int, tile: float, sin=jnp.sin, cos=jnp.cos, rsqrt=jax.lax.rsqrt):
+def exact_values(
+    const: Callable[[int, int], Array],
+    px: Array,
+    pz: Array,
+    mw: Array | None,
+    *,
+    steps: int,
+    tile: float,
+    sin=jnp.sin,
+    cos=jnp.cos,
+    rsqrt=jax.lax.rsqrt,
+):
     """The exact mode's ``(h, hx, hz, ∂h/∂t)`` at world points ``px, pz`` (m) with its root values
     extrapolated (``SamplingConfig.exact_root="extrapolate"``): one fixed-point round,
     ``steps − 1`` Chebyshev steps, then one pass whose sums give the last step and the root's
@@ -342,11 +444,26 @@ def exact_values(const: Callable[[int, int], Array], px: Array, pz: Array, mw: A
     def terms_of(i, final):
         """Layer ``i``'s terms, ``name: (coefficient, on_sin)`` (:func:`layer_terms`)."""
         if packed:
-            return {name: (const(TERM_ROW + j, i), on_sin)
-                    for j, (name, on_sin, in_step) in enumerate(TERMS) if final or in_step}
-        return layer_terms(const(QA, i), const(AMP, i), const(K, i), const(OMEGA, i),
-                           const(DIRX, i), const(DIRZ, i), disp=True, deriv=True, curv=True,
-                           y=final, vel=final, taylor=final)
+            return {
+                name: (const(TERM_ROW + j, i), on_sin)
+                for j, (name, on_sin, in_step) in enumerate(TERMS)
+                if final or in_step
+            }
+        return layer_terms(
+            const(QA, i),
+            const(AMP, i),
+            const(K, i),
+            const(OMEGA, i),
+            const(DIRX, i),
+            const(DIRZ, i),
+            disp=True,
+            deriv=True,
+            curv=True,
+            y=final,
+            vel=final,
+            taylor=final,
+        )
+
     rx, rz, beta = _split(const, px, pz, tile, 0)
 
     def trig(i, sx, sz, want_sin=True):
@@ -395,8 +512,11 @@ def _kernel(c_ref, px_ref, pz_ref, *refs, values, approx, has_mw):
         mw = mw_ref[...]
     else:
         outs, mw = refs, None
-    trig = dict(sin=functools.partial(_approx, "sin"), cos=functools.partial(_approx, "cos")) \
-        if approx else {}
+    trig = (
+        dict(sin=functools.partial(_approx, "sin"), cos=functools.partial(_approx, "cos"))
+        if approx
+        else {}
+    )
     vals = values(lambda r, i: c_ref[r, i], px_ref[...], pz_ref[...], mw, **trig)
     for o, v in zip(outs, vals, strict=True):
         o[...] = v
@@ -429,23 +549,56 @@ def _launch(body, pack_shape, packed, px, pz, mw, interpret, block, warps):
     return tuple(o[:m] for o in out) if pad else tuple(out)
 
 
-def kernel_heights(packed: Array, px: Array, pz: Array, mw: Array | None, *, iterations: int,
-                   tile: float, shared: bool = False, approx: bool = True,
-                   interpret: bool = False):
+def kernel_heights(
+    packed: Array,
+    px: Array,
+    pz: Array,
+    mw: Array | None,
+    *,
+    iterations: int,
+    tile: float,
+    shared: bool = False,
+    approx: bool = True,
+    interpret: bool = False,
+):
     """:func:`heights` on flat ``[M]`` float32 points, by the kernel (``interpret`` on a CPU,
     where ``approx`` must be off: the approximate instructions are the GPU's)."""
     values = functools.partial(heights, iterations=iterations, tile=tile, shared=shared)
-    return _launch(functools.partial(_kernel, values=values, approx=approx,
-                                     has_mw=mw is not None),
-                   PACK_SHAPE, packed, px, pz, mw, interpret, BLOCK, NUM_WARPS)
+    return _launch(
+        functools.partial(_kernel, values=values, approx=approx, has_mw=mw is not None),
+        PACK_SHAPE,
+        packed,
+        px,
+        pz,
+        mw,
+        interpret,
+        BLOCK,
+        NUM_WARPS,
+    )
 
 
-def kernel_exact(packed: Array, px: Array, pz: Array, mw: Array | None, *, steps: int,
-                 tile: float, approx: bool = True, interpret: bool = False):
+def kernel_exact(
+    packed: Array,
+    px: Array,
+    pz: Array,
+    mw: Array | None,
+    *,
+    steps: int,
+    tile: float,
+    approx: bool = True,
+    interpret: bool = False,
+):
     """:func:`exact_values` on flat ``[M]`` float32 points, by the kernel: ``(h, hx, hz, ∂h/∂t)``
     (``interpret`` on a CPU, where ``approx`` must be off)."""
     values = functools.partial(exact_values, steps=steps, tile=tile)
-    return _launch(functools.partial(_kernel, values=values, approx=approx,
-                                     has_mw=mw is not None),
-                   EXACT_PACK_SHAPE, packed, px, pz, mw, interpret, EXACT_BLOCK,
-                   EXACT_NUM_WARPS)
+    return _launch(
+        functools.partial(_kernel, values=values, approx=approx, has_mw=mw is not None),
+        EXACT_PACK_SHAPE,
+        packed,
+        px,
+        pz,
+        mw,
+        interpret,
+        EXACT_BLOCK,
+        EXACT_NUM_WARPS,
+    )

@@ -39,8 +39,17 @@ class HullParams:
     # as wavejax.probes.preset("square8", (1, 2)) gives), so that HullParams() and a boat file
     # without probe keys are the same boat.
     probe_position: Array = struct.field(
-        default=((-1.0, 0.0, -2.0), (1.0, 0.0, -2.0), (-1.0, 0.0, 2.0), (1.0, 0.0, 2.0),
-                 (0.0, 0.0, 2.0), (0.0, 0.0, -2.0), (-1.0, 0.0, 0.0), (1.0, 0.0, 0.0)))
+        default=(
+            (-1.0, 0.0, -2.0),
+            (1.0, 0.0, -2.0),
+            (-1.0, 0.0, 2.0),
+            (1.0, 0.0, 2.0),
+            (0.0, 0.0, 2.0),
+            (0.0, 0.0, -2.0),
+            (-1.0, 0.0, 0.0),
+            (1.0, 0.0, 0.0),
+        )
+    )
     probe_weight: Array = struct.field(default=(0.125,) * 8)
 
     @property

@@ -99,8 +99,9 @@ def init_align(position: Array, rotation: Array) -> AlignState:
     return AlignState(height=position[..., 1], rotation=jnp.asarray(rotation, position.dtype))
 
 
-def single_target(params: LODParams, position: Array, layers: waves.Layers, t: Array,
-                  cfg: waves.SamplingConfig) -> Array:
+def single_target(
+    params: LODParams, position: Array, layers: waves.Layers, t: Array, cfg: waves.SamplingConfig
+) -> Array:
     """The single-point target height (m): the water height at the origin's (x, z) plus
     ``bob_amplitude · sin(2π bob_frequency t + bob_phase)``; its target swing is the identity.
     One height query."""
@@ -136,8 +137,14 @@ def triangle_plane(position: Array, points: Array, heights: Array) -> tuple[Arra
     return plane_h.astype(dtype), wm.rotation_between(up, n).astype(dtype)
 
 
-def triangle_target(position: Array, yaw: Array, layers: waves.Layers, t: Array,
-                    triangle_points: Array, cfg: waves.SamplingConfig) -> tuple[Array, Array]:
+def triangle_target(
+    position: Array,
+    yaw: Array,
+    layers: waves.Layers,
+    t: Array,
+    triangle_points: Array,
+    cfg: waves.SamplingConfig,
+) -> tuple[Array, Array]:
     """The triangle targets ``(height, swing [4])``: the water heights at the
     :func:`triangle_world_points` give a plane (:func:`triangle_plane`): the target height is
     the plane's height above the origin's (x, z) and the target swing the shortest-arc rotation
@@ -171,8 +178,14 @@ def align_targets(
     return target_h.astype(dtype), target_swing.astype(dtype)
 
 
-def follow_targets(params: LODParams, align_state: AlignState, target_h: Array,
-                   target_swing: Array, yaw: Array, dt: Array) -> AlignState:
+def follow_targets(
+    params: LODParams,
+    align_state: AlignState,
+    target_h: Array,
+    target_swing: Array,
+    yaw: Array,
+    dt: Array,
+) -> AlignState:
     """The smoothing of :func:`simple_water_align`: the height follows ``target_h`` by
     ``a = 1 − exp(−align_speed · dt)``, the rotation's swing (split about +Y) slerps toward
     ``target_swing`` by ``a`` and the twist is replaced by ``yaw`` (rad)."""

@@ -63,8 +63,9 @@ def safe_norm(x: Array, axis: int = -1, keepdims: bool = False, eps: float = 0.0
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, s, 1.0)), 0.0)
 
 
-def safe_normalize(x: Array, fallback: Array | None = None, axis: int = -1,
-                   eps: float = 0.0) -> Array:
+def safe_normalize(
+    x: Array, fallback: Array | None = None, axis: int = -1, eps: float = 0.0
+) -> Array:
     """``x / |x|``; a vector with ``|x|² ≤ eps`` (default: only the zero vector) maps to
     ``fallback`` (default: zero), with finite gradients."""
     s = _sumsq(x, axis=axis, keepdims=True)
@@ -113,8 +114,9 @@ def atan2(y: Array, x: Array) -> Array:
     big = a > 0.41421356237309503  # tan(π/8)
     t = jnp.where(big, (a - 1.0) / (a + 1.0), a)
     z = t * t
-    p = (((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z
-         - 3.33329491539e-1) * z * t + t
+    p = (
+        ((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z - 3.33329491539e-1
+    ) * z * t + t
     r = jnp.where(big, 0.7853981633974483 + p, p)  # atan(a), in [0, π/4]
     r = jnp.where(ay > ax, 1.5707963267948966 - r, r)
     r = jnp.where(x < 0, 3.141592653589793 - r, r)
@@ -234,10 +236,8 @@ _ONE_OVER_PI = 0.3183098861837907
 _PI_1, _PI_2, _PI_3 = 3.140625, 9.67502593994140625e-4, 1.509957990978376432e-7
 # Least-squares-minimax fits on [0, π/2] (float64): sin y − y over y³…y⁹ (error 4.6e-9), and
 # cos y − 1 + y²/2 over y⁴…y¹⁰ (error 3.9e-10); float32 rounding dominates both.
-_SIN = (-0.1666665709641063, 0.008333017289503006, -0.00019806615061621356,
-        2.6000544700631773e-06)
-_COS = (0.04166665577299568, -0.0013888569158647438, 2.476930404680481e-05,
-        -2.6193811443396236e-07)
+_SIN = (-0.1666665709641063, 0.008333017289503006, -0.00019806615061621356, 2.6000544700631773e-06)
+_COS = (0.04166665577299568, -0.0013888569158647438, 2.476930404680481e-05, -2.6193811443396236e-07)
 
 
 # Shorter fits for a search (sin 8.8e-7, cos 9.4e-8 on [0, π/2]; same method), with π in two
@@ -357,14 +357,42 @@ def quat_from_matrix(m: Array) -> Array:
     tr = m00 + m11 + m22
     cands = jnp.stack(
         [
-            jnp.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
-                       m[..., 1, 0] - m[..., 0, 1]], -1),
-            jnp.stack([m[..., 2, 1] - m[..., 1, 2], 1 + m00 - m11 - m22,
-                       m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
-            jnp.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0],
-                       1 - m00 + m11 - m22, m[..., 1, 2] + m[..., 2, 1]], -1),
-            jnp.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0],
-                       m[..., 1, 2] + m[..., 2, 1], 1 - m00 - m11 + m22], -1),
+            jnp.stack(
+                [
+                    1 + tr,
+                    m[..., 2, 1] - m[..., 1, 2],
+                    m[..., 0, 2] - m[..., 2, 0],
+                    m[..., 1, 0] - m[..., 0, 1],
+                ],
+                -1,
+            ),
+            jnp.stack(
+                [
+                    m[..., 2, 1] - m[..., 1, 2],
+                    1 + m00 - m11 - m22,
+                    m[..., 0, 1] + m[..., 1, 0],
+                    m[..., 0, 2] + m[..., 2, 0],
+                ],
+                -1,
+            ),
+            jnp.stack(
+                [
+                    m[..., 0, 2] - m[..., 2, 0],
+                    m[..., 0, 1] + m[..., 1, 0],
+                    1 - m00 + m11 - m22,
+                    m[..., 1, 2] + m[..., 2, 1],
+                ],
+                -1,
+            ),
+            jnp.stack(
+                [
+                    m[..., 1, 0] - m[..., 0, 1],
+                    m[..., 0, 2] + m[..., 2, 0],
+                    m[..., 1, 2] + m[..., 2, 1],
+                    1 - m00 - m11 + m22,
+                ],
+                -1,
+            ),
         ],
         axis=-2,
     )
@@ -475,8 +503,11 @@ def rotation_between(a: Array, b: Array) -> Array:
     d = dot(a, b)[..., None]
     q = jnp.concatenate([1.0 + d, c], axis=-1)
     # Opposite vectors: any perpendicular axis (choose one that is not parallel to a).
-    alt_axis = jnp.where(jnp.abs(a[..., :1]) < 0.9, jnp.asarray([1.0, 0, 0], a.dtype),
-                         jnp.asarray([0, 1.0, 0], a.dtype))
+    alt_axis = jnp.where(
+        jnp.abs(a[..., :1]) < 0.9,
+        jnp.asarray([1.0, 0, 0], a.dtype),
+        jnp.asarray([0, 1.0, 0], a.dtype),
+    )
     perp = safe_normalize(jnp.cross(a, alt_axis))
     q_opp = jnp.concatenate([jnp.zeros_like(d), perp], axis=-1)
     q = jnp.where(d < -1.0 + 1e-6, q_opp, q)

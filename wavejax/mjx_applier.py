@@ -72,14 +72,25 @@ try:  # the optional extra
     import mujoco
     from mujoco import mjx
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
-    raise ImportError("the dynamic applier needs MuJoCo MJX: pip install 'wavejax[mjx]' "
-                      "(mujoco, mujoco-mjx)") from exc
+    raise ImportError(
+        "the dynamic applier needs MuJoCo MJX: pip install 'wavejax[mjx]' (mujoco, mujoco-mjx)"
+    ) from exc
 
 Array = jnp.ndarray
 
-__all__ = ["MJXOptions", "MJXStatic", "MJXState", "options_from_dict", "contact_solref",
-           "restitution_damping_ratio", "model_xml", "build", "init_state", "fleet_step",
-           "body_from_qpos"]
+__all__ = [
+    "MJXOptions",
+    "MJXStatic",
+    "MJXState",
+    "options_from_dict",
+    "contact_solref",
+    "restitution_damping_ratio",
+    "model_xml",
+    "build",
+    "init_state",
+    "fleet_step",
+    "body_from_qpos",
+]
 
 BOAT_BODY = 1  # body id of the boat (0 is the world)
 # Relative slack of the contact-free speeds in the depenetration cap: float32 rounding of
@@ -126,10 +137,14 @@ class MJXOptions:
 
 
 _OPTION_RULES: dict[str, tuple[type, str]] = {
-    "substeps": (int, "[1,64]"), "iterations": (int, "[1,100]"), "ls_iterations": (int, "[1,50]"),
-    "tolerance": (float, ">0"), "contact_omega_h": (float, "(0,1]"),
+    "substeps": (int, "[1,64]"),
+    "iterations": (int, "[1,100]"),
+    "ls_iterations": (int, "[1,50]"),
+    "tolerance": (float, ">0"),
+    "contact_omega_h": (float, "(0,1]"),
     "max_depenetration_velocity": (float, ">0"),
-    "max_geom_pairs": (int, ">=-1"), "max_contact_points": (int, ">=-1"),
+    "max_geom_pairs": (int, ">=-1"),
+    "max_contact_points": (int, ">=-1"),
 }
 
 
@@ -158,24 +173,32 @@ def options_from_dict(raw: dict | MJXOptions | None) -> MJXOptions:
             lo_hi = rule.strip("[]()").split(",") if "," in rule else None
             if lo_hi:
                 lo, hi = float(lo_hi[0]), float(lo_hi[1])
-                ok = (x >= lo if rule[0] == "[" else x > lo) and (x <= hi if rule[-1] == "]"
-                                                                  else x < hi)
+                ok = (x >= lo if rule[0] == "[" else x > lo) and (
+                    x <= hi if rule[-1] == "]" else x < hi
+                )
             elif rule.startswith(">="):
                 ok = x >= float(rule[2:])
             elif rule.startswith(">"):
                 ok = x > float(rule[1:])
         if not ok:
-            bad.append(f"mjx.{k}: must be {'a whole number' if typ is int else 'a number'} in "
-                       f"{rule}, got {v!r}")
+            bad.append(
+                f"mjx.{k}: must be {'a whole number' if typ is int else 'a number'} in "
+                f"{rule}, got {v!r}"
+            )
         else:
             out[k] = int(v) if typ is int else float(v)
     if "solimp" in raw:
         v = raw["solimp"]
-        if (not isinstance(v, (list, tuple)) or len(v) != 5
-                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
-                or not (0 < v[0] < 1 and 0 < v[1] < 1 and v[2] > 0)):
-            bad.append(f"mjx.solimp: must be [dmin, dmax, width, midpoint, power] with dmin, dmax "
-                       f"in (0, 1) and width > 0, got {v!r}")
+        if (
+            not isinstance(v, (list, tuple))
+            or len(v) != 5
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+            or not (0 < v[0] < 1 and 0 < v[1] < 1 and v[2] > 0)
+        ):
+            bad.append(
+                f"mjx.solimp: must be [dmin, dmax, width, midpoint, power] with dmin, dmax "
+                f"in (0, 1) and width > 0, got {v!r}"
+            )
         else:
             out["solimp"] = tuple(float(x) for x in v)
     if bad:
@@ -196,7 +219,7 @@ def restitution_damping_ratio(bounciness: float) -> float:
     if e >= 1.0:
         return 0.0
     le = math.log(e)
-    return -le / math.sqrt(math.pi ** 2 + le * le)
+    return -le / math.sqrt(math.pi**2 + le * le)
 
 
 def contact_solref(bounciness: float, substep: float, omega_h: float = 0.5) -> tuple[float, float]:
@@ -224,29 +247,44 @@ def _obstacle_geoms(obstacles: list[dict]) -> list[str]:
     for i, ob in enumerate(obstacles):
         kind = ob["shape"]
         if kind == "sphere":
-            out.append(f'<geom name="obstacle{i}" type="sphere" pos="{_f(ob["center"])}" '
-                       f'size="{_f(ob["radius"])}"/>')
+            out.append(
+                f'<geom name="obstacle{i}" type="sphere" pos="{_f(ob["center"])}" '
+                f'size="{_f(ob["radius"])}"/>'
+            )
         elif kind == "box":
             q = np.asarray(ob.get("rotation", (1.0, 0.0, 0.0, 0.0)), float)
             q = q / np.linalg.norm(q)
-            out.append(f'<geom name="obstacle{i}" type="box" pos="{_f(ob["center"])}" '
-                       f'size="{_f(ob["half_extents"])}" quat="{_f(q)}"/>')
+            out.append(
+                f'<geom name="obstacle{i}" type="box" pos="{_f(ob["center"])}" '
+                f'size="{_f(ob["half_extents"])}" quat="{_f(q)}"/>'
+            )
         elif kind == "capsule":
             a, b = np.asarray(ob["a"], float), np.asarray(ob["b"], float)
             if np.linalg.norm(b - a) < 1e-9:  # a degenerate capsule is a sphere
-                out.append(f'<geom name="obstacle{i}" type="sphere" pos="{_f(a)}" '
-                           f'size="{_f(ob["radius"])}"/>')
+                out.append(
+                    f'<geom name="obstacle{i}" type="sphere" pos="{_f(a)}" '
+                    f'size="{_f(ob["radius"])}"/>'
+                )
             else:
-                out.append(f'<geom name="obstacle{i}" type="capsule" fromto="{_f(a)} {_f(b)}" '
-                           f'size="{_f(ob["radius"])}"/>')
+                out.append(
+                    f'<geom name="obstacle{i}" type="capsule" fromto="{_f(a)} {_f(b)}" '
+                    f'size="{_f(ob["radius"])}"/>'
+                )
         else:
             raise ValueError(f"obstacle {i}: unknown shape {kind!r} (sphere, box or capsule)")
     return out
 
 
-def model_xml(hull, obstacles: list[dict], *, dt: float, friction: float = 0.1,
-              bounciness: float = 0.5, options: MJXOptions = MJXOptions(),
-              name: str = "boat") -> str:
+def model_xml(
+    hull,
+    obstacles: list[dict],
+    *,
+    dt: float,
+    friction: float = 0.1,
+    bounciness: float = 0.5,
+    options: MJXOptions = MJXOptions(),
+    name: str = "boat",
+) -> str:
     """The MJCF of one boat kind plus the static obstacles.
 
     ``hull`` (HullParams, host values): ``mass``, ``size`` (full extents), ``inertia`` (per kg),
@@ -309,9 +347,21 @@ class MJXStatic:
     ``num_boats``; ``xml`` (the MJCF per kind); ``mj_models`` (the host MjModels, for tools).
     """
 
-    def __init__(self, *, model, model_axes, kind_index, template, options: MJXOptions,
-                 dt: float, collisions: bool, num_boats: int, xml: list[str], mj_models: list,
-                 dtype):
+    def __init__(
+        self,
+        *,
+        model,
+        model_axes,
+        kind_index,
+        template,
+        options: MJXOptions,
+        dt: float,
+        collisions: bool,
+        num_boats: int,
+        xml: list[str],
+        mj_models: list,
+        dtype,
+    ):
         self.model = model
         self.model_axes = model_axes
         self.kind_index = kind_index
@@ -330,8 +380,10 @@ class MJXStatic:
         return self is other
 
     def __repr__(self):
-        return (f"MJXStatic(kinds={len(self.xml)}, boats={self.num_boats}, dt={self.dt}, "
-                f"collisions={self.collisions}, options={self.options})")
+        return (
+            f"MJXStatic(kinds={len(self.xml)}, boats={self.num_boats}, dt={self.dt}, "
+            f"collisions={self.collisions}, options={self.options})"
+        )
 
     @property
     def ncon(self) -> int:
@@ -394,11 +446,16 @@ def _stack_models(models: list) -> tuple[Any, Any]:
     for m in models[1:]:
         lv, _ = jax.tree_util.tree_flatten(m)
         where = _static_difference(models[0], m)
-        if where or len(lv) != len(leaves0) or any(
-                np.shape(x) != np.shape(y) for x, y in zip(lv, leaves0, strict=True)):
-            raise ValueError(f"boat kinds give MJX models of different static structure "
-                             f"({where or 'leaf shapes'}); this applier needs one structure for "
-                             f"every kind")
+        if (
+            where
+            or len(lv) != len(leaves0)
+            or any(np.shape(x) != np.shape(y) for x, y in zip(lv, leaves0, strict=True))
+        ):
+            raise ValueError(
+                f"boat kinds give MJX models of different static structure "
+                f"({where or 'leaf shapes'}); this applier needs one structure for "
+                f"every kind"
+            )
         all_leaves.append(lv)
     leaves, axes = [], []
     for i, x0 in enumerate(leaves0):
@@ -422,13 +479,26 @@ def init_state(bodies: BodyState, center_of_mass) -> MJXState:
     q = bodies.rotation
     qpos = jnp.concatenate([bodies.position + wm.rotate(q, com), q], -1)
     qvel = jnp.concatenate([bodies.velocity, wm.rotate_inv(q, bodies.angular_velocity)], -1)
-    return MJXState(qpos=qpos, qvel=qvel, qacc_warmstart=jnp.zeros((n, 6), dtype),
-                    last=bodies, contacts=jnp.zeros((n,), jnp.int32))
+    return MJXState(
+        qpos=qpos,
+        qvel=qvel,
+        qacc_warmstart=jnp.zeros((n, 6), dtype),
+        last=bodies,
+        contacts=jnp.zeros((n,), jnp.int32),
+    )
 
 
-def build(kind_stats: list, type_index, bodies: BodyState, obstacles: list[dict],
-          collision_params, dt: float, *, collisions: bool = True,
-          options: MJXOptions | dict | None = None) -> tuple[MJXStatic, MJXState]:
+def build(
+    kind_stats: list,
+    type_index,
+    bodies: BodyState,
+    obstacles: list[dict],
+    collision_params,
+    dt: float,
+    *,
+    collisions: bool = True,
+    options: MJXOptions | dict | None = None,
+) -> tuple[MJXStatic, MJXState]:
     """Build the MJX applier for a fleet: ``(mjx_static, mjx_state)``.
 
     ``kind_stats``: the BoatStats of each boat kind (host values, as the scenario loader keeps
@@ -451,22 +521,35 @@ def build(kind_stats: list, type_index, bodies: BodyState, obstacles: list[dict]
     def scalar(name):
         v = np.asarray(getattr(collision_params, name), float).reshape(-1)
         if v.size != 1:
-            raise ValueError(f"the MJX applier takes one collision.{name} for the scene, got "
-                             f"{v.size} values")
+            raise ValueError(
+                f"the MJX applier takes one collision.{name} for the scene, got {v.size} values"
+            )
         return float(v[0])
 
     friction, bounciness = scalar("friction"), scalar("bounciness")
     obs = list(obstacles) if collisions else []
-    xmls = [model_xml(st.hull, obs, dt=dt, friction=friction, bounciness=bounciness,
-                      options=opts) for st in kind_stats]
+    xmls = [
+        model_xml(st.hull, obs, dt=dt, friction=friction, bounciness=bounciness, options=opts)
+        for st in kind_stats
+    ]
     mj_models = [mujoco.MjModel.from_xml_string(x) for x in xmls]
     models = [_cast(mjx.put_model(m), dtype) for m in mj_models]
     model, axes = _stack_models(models)
     template = _cast(mjx.make_data(models[0]), dtype)
     kind_index = type_index if len(models) > 1 else None
-    static = MJXStatic(model=model, model_axes=axes, kind_index=kind_index, template=template,
-                       options=opts, dt=dt, collisions=bool(obs), num_boats=n, xml=xmls,
-                       mj_models=mj_models, dtype=jnp.dtype(dtype))
+    static = MJXStatic(
+        model=model,
+        model_axes=axes,
+        kind_index=kind_index,
+        template=template,
+        options=opts,
+        dt=dt,
+        collisions=bool(obs),
+        num_boats=n,
+        xml=xmls,
+        mj_models=mj_models,
+        dtype=jnp.dtype(dtype),
+    )
     coms = np.stack([np.asarray(st.hull.center_of_mass, float).reshape(3) for st in kind_stats])
     state = init_state(bodies, coms[type_index] if n else np.zeros((0, 3)))
     return static, state
@@ -478,17 +561,35 @@ def build(kind_stats: list, type_index, bodies: BodyState, obstacles: list[dict]
 def body_from_qpos(qpos: Array, qvel: Array, center_of_mass: Array) -> BodyState:
     """The BodyState of one boat from its MuJoCo free-joint ``qpos [7]`` / ``qvel [6]``."""
     q = qpos[3:7]
-    return BodyState(position=qpos[:3] - wm.rotate(q, center_of_mass), rotation=q,
-                     velocity=qvel[:3], angular_velocity=wm.rotate(q, qvel[3:6]))
+    return BodyState(
+        position=qpos[:3] - wm.rotate(q, center_of_mass),
+        rotation=q,
+        velocity=qvel[:3],
+        angular_velocity=wm.rotate(q, qvel[3:6]),
+    )
 
 
 def _differs(a: BodyState, b: BodyState) -> Array:
-    return (jnp.any(a.position != b.position) | jnp.any(a.rotation != b.rotation)
-            | jnp.any(a.velocity != b.velocity) | jnp.any(a.angular_velocity != b.angular_velocity))
+    return (
+        jnp.any(a.position != b.position)
+        | jnp.any(a.rotation != b.rotation)
+        | jnp.any(a.velocity != b.velocity)
+        | jnp.any(a.angular_velocity != b.angular_velocity)
+    )
 
 
-def _boat_step(static: MJXStatic, model, hull, ap, st: MJXState, body: BodyState, force: Array,
-               torque: Array, active: Array, dt: float):
+def _boat_step(
+    static: MJXStatic,
+    model,
+    hull,
+    ap,
+    st: MJXState,
+    body: BodyState,
+    force: Array,
+    torque: Array,
+    active: Array,
+    dt: float,
+):
     """One boat (no fleet axis): re-sync, MuJoCo substeps with the cap and masks, damping."""
     dtype = body.position.dtype
     opts = static.options
@@ -557,14 +658,26 @@ def _boat_step(static: MJXStatic, model, hull, ap, st: MJXState, body: BodyState
     out = body_from_qpos(qpos1, qvel1, com_off)
 
     out = jax.tree_util.tree_map(lambda a, b: jnp.where(active, a, b), out, body)
-    new = MJXState(qpos=jnp.where(active, qpos1, qpos), qvel=jnp.where(active, qvel1, qvel),
-                   qacc_warmstart=jnp.where(active, warm1, warm), last=out,
-                   contacts=jnp.where(active, ncon, 0))
+    new = MJXState(
+        qpos=jnp.where(active, qpos1, qpos),
+        qvel=jnp.where(active, qvel1, qvel),
+        qacc_warmstart=jnp.where(active, warm1, warm),
+        last=out,
+        contacts=jnp.where(active, ncon, 0),
+    )
     return out, new
 
 
-def fleet_step(mjx_static: MJXStatic, stats, stats_axis, mjx_state: MJXState, bodies: BodyState,
-               result: ForceResult, active: Array, dt: float) -> tuple[BodyState, MJXState]:
+def fleet_step(
+    mjx_static: MJXStatic,
+    stats,
+    stats_axis,
+    mjx_state: MJXState,
+    bodies: BodyState,
+    result: ForceResult,
+    active: Array,
+    dt: float,
+) -> tuple[BodyState, MJXState]:
     """Integrate one fleet step with MJX: ``(bodies [N], mjx_state)``.
 
     ``stats``: BoatStats with a leading fleet axis (``stats_axis = 0``) or one broadcast boat
@@ -583,8 +696,9 @@ def fleet_step(mjx_static: MJXStatic, stats, stats_axis, mjx_state: MJXState, bo
         idx = jnp.asarray(mjx_static.kind_index)
         leaves, tdef = jax.tree_util.tree_flatten(model)
         ax = jax.tree_util.tree_flatten(axes, is_leaf=lambda x: x is None)[0]
-        model = tdef.unflatten([x if a is None else jnp.take(x, idx, axis=0)
-                                for x, a in zip(leaves, ax, strict=True)])
+        model = tdef.unflatten(
+            [x if a is None else jnp.take(x, idx, axis=0) for x, a in zip(leaves, ax, strict=True)]
+        )
     dtype = bodies.position.dtype
     force = result.force.astype(dtype)
     torque = result.torque.astype(dtype)
@@ -594,4 +708,5 @@ def fleet_step(mjx_static: MJXStatic, stats, stats_axis, mjx_state: MJXState, bo
         return _boat_step(mjx_static, m, hull, ap, st, b, f, tq, act, dt)
 
     return jax.vmap(one, in_axes=(axes, stats_axis, stats_axis, 0, 0, 0, 0, 0))(
-        model, stats.hull, stats.applier, mjx_state, bodies, force, torque, active)
+        model, stats.hull, stats.applier, mjx_state, bodies, force, torque, active
+    )

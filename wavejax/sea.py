@@ -229,8 +229,13 @@ def check_fade_windows(params: SeaParams, skip=()) -> list[tuple[str, str]]:
             continue
         a, b = float(np.asarray(getattr(params, k0))), float(np.asarray(getattr(params, k1)))
         if a > b:
-            out.append((k0, f"must be <= {k1} (got {a:g} > {b:g}; rule: {k0} <= {k1}, a "
-                            "window runs from its start to its end, start == end is a step)"))
+            out.append(
+                (
+                    k0,
+                    f"must be <= {k1} (got {a:g} > {b:g}; rule: {k0} <= {k1}, a "
+                    "window runs from its start to its end, start == end is a step)",
+                )
+            )
     return out
 
 

@@ -41,8 +41,11 @@ class Shapes:
 
     @property
     def counts(self) -> tuple[int, int, int]:
-        return (self.sphere_radius.shape[-1], self.box_mask.shape[-1],
-                self.capsule_radius.shape[-1])
+        return (
+            self.sphere_radius.shape[-1],
+            self.box_mask.shape[-1],
+            self.capsule_radius.shape[-1],
+        )
 
 
 def make_shapes(items: list[dict], min_counts: tuple[int, int, int] = (1, 1, 1)) -> Shapes:
@@ -56,12 +59,19 @@ def make_shapes(items: list[dict], min_counts: tuple[int, int, int] = (1, 1, 1))
     sph = [it for it in items if it["shape"] == "sphere"]
     box = [it for it in items if it["shape"] == "box"]
     cap = [it for it in items if it["shape"] == "capsule"]
-    ns, nb, nc = (max(len(sph), min_counts[0]), max(len(box), min_counts[1]),
-                  max(len(cap), min_counts[2]))
+    ns, nb, nc = (
+        max(len(sph), min_counts[0]),
+        max(len(box), min_counts[1]),
+        max(len(cap), min_counts[2]),
+    )
     f = np.float64
     sc, sr, sm = np.zeros((ns, 3), f), np.ones(ns, f), np.zeros(ns, bool)
-    bc, bh, bq, bm = np.zeros((nb, 3), f), np.ones((nb, 3), f), np.tile([1.0, 0, 0, 0], (nb, 1)), \
-        np.zeros(nb, bool)
+    bc, bh, bq, bm = (
+        np.zeros((nb, 3), f),
+        np.ones((nb, 3), f),
+        np.tile([1.0, 0, 0, 0], (nb, 1)),
+        np.zeros(nb, bool),
+    )
     ca, cb, cr, cm = np.zeros((nc, 3), f), np.zeros((nc, 3), f), np.ones(nc, f), np.zeros(nc, bool)
     val = np.zeros(ns + nb + nc, f)
     for i, it in enumerate(sph):

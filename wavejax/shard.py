@@ -516,6 +516,7 @@ def sharded_rollout(
     state = _constrain(state, state_specs(state), mesh)
     if inputs is not None:
         inputs = _constrain(inputs, inputs_specs(inputs, n), mesh)
-    final, outs = fleet.rollout(partitionable(config, mesh.size), params, state, num_steps, inputs,
-                                outputs)
+    final, outs = fleet.rollout(
+        partitionable(config, mesh.size), params, state, num_steps, inputs, outputs
+    )
     return _constrain(final, state_specs(final), mesh), _constrain(outs, output_specs(outs), mesh)

@@ -102,8 +102,11 @@ def to_arrays(tree: T, dtype=None) -> T:
     def conv(x):
         if isinstance(x, jax.Array):  # already an array (maybe a tracer): fix the dtype only
             if x.dtype == jnp.bool_ or jnp.issubdtype(x.dtype, jnp.integer):
-                return x if x.dtype in (jnp.bool_, jnp.int32) or x.dtype == jnp.uint32 \
+                return (
+                    x
+                    if x.dtype in (jnp.bool_, jnp.int32) or x.dtype == jnp.uint32
                     else x.astype(jnp.int32)
+                )
             return x.astype(fdt)
         a = np.asarray(x)
         if a.dtype == np.bool_:

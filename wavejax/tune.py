@@ -78,12 +78,39 @@ from wavejax.io import config as cfgio
 Array = jnp.ndarray
 
 __all__ = [
-    "TARGET_KINDS", "LANE_KINDS", "FreeParam", "Target", "Lane", "Structure", "ProblemData",
-    "Problem", "TuneResult", "TuneJob", "LBFGS",
-    "tunable_keys", "param_field", "get_value", "set_value", "free_mask", "split", "merge",
-    "make_world", "scan_checkpointed", "checkpointed_rollout", "soft_stay_time",
-    "build_problem", "objective", "value_and_grad", "tune", "make_optimizer", "load_tune_file",
-    "run_job", "write_outputs", "stats_to_yaml_dict", "load_recorded", "save_recorded",
+    "TARGET_KINDS",
+    "LANE_KINDS",
+    "FreeParam",
+    "Target",
+    "Lane",
+    "Structure",
+    "ProblemData",
+    "Problem",
+    "TuneResult",
+    "TuneJob",
+    "LBFGS",
+    "tunable_keys",
+    "param_field",
+    "get_value",
+    "set_value",
+    "free_mask",
+    "split",
+    "merge",
+    "make_world",
+    "scan_checkpointed",
+    "checkpointed_rollout",
+    "soft_stay_time",
+    "build_problem",
+    "objective",
+    "value_and_grad",
+    "tune",
+    "make_optimizer",
+    "load_tune_file",
+    "run_job",
+    "write_outputs",
+    "stats_to_yaml_dict",
+    "load_recorded",
+    "save_recorded",
 ]
 
 # ----------------------------------------------------------------------------- targets and lanes
@@ -107,8 +134,14 @@ LANE_KINDS: dict[str, dict[str, Any]] = {
     "straight": {"duration": 20.0, "throttle": 1.0, "turning": 0.0},
     "turn": {"duration": 30.0, "throttle": 1.0, "turning": 1.0},
     "drop": {"duration": 10.0, "drop_height": 0.5},
-    "sea": {"duration": 20.0, "throttle": 0.0, "sea": "reference", "seas": 4, "seed": 0,
-            "random": True},
+    "sea": {
+        "duration": 20.0,
+        "throttle": 0.0,
+        "sea": "reference",
+        "seas": 4,
+        "seed": 0,
+        "random": True,
+    },
     "trajectory": {"file": None, "boat": 0, "steps": None, "sea": "calm"},
 }
 
@@ -223,9 +256,12 @@ def free_mask(stats: boats.BoatStats, keys: Sequence[str]) -> boats.BoatStats:
     for attr in [f.name for f in dataclasses.fields(stats)]:
         grp = getattr(stats, attr)
         names = {f.name for f in dataclasses.fields(grp)}
-        out[attr] = grp.replace(**{
-            n: jax.tree_util.tree_map(lambda _, on=(n in keys): on, getattr(grp, n))
-            for n in names})
+        out[attr] = grp.replace(
+            **{
+                n: jax.tree_util.tree_map(lambda _, on=(n in keys): on, getattr(grp, n))
+                for n in names
+            }
+        )
     return stats.replace(**out)
 
 
@@ -256,9 +292,13 @@ def _rule_bounds(rule: str) -> tuple[float, float]:
 
     for op in (">=", "<=", ">", "<"):
         if rule.startswith(op):
-            b = float(rule[len(op):])
-            return {">=": (b, math.inf), ">": (nudge(b, True), math.inf),
-                    "<=": (-math.inf, b), "<": (-math.inf, nudge(b, False))}[op]
+            b = float(rule[len(op) :])
+            return {
+                ">=": (b, math.inf),
+                ">": (nudge(b, True), math.inf),
+                "<=": (-math.inf, b),
+                "<": (-math.inf, nudge(b, False)),
+            }[op]
     lo_b, rest = rule[0], rule[1:-1]
     lo, hi = (float(x) for x in rest.split(","))
     return (lo if lo_b == "[" else nudge(lo, True)), (hi if rule[-1] == "]" else nudge(hi, False))
@@ -385,8 +425,9 @@ def _apply(free: tuple[FreeParam, ...], stats: boats.BoatStats, x: dict) -> boat
     for p in free:
         if p.kind == "curve":
             c = get_value(stats, p.key)
-            keys = _set_curve_values(c.keys, x[p.key].astype(c.keys.dtype), p.curve_keys,
-                                     p.curve_linear)
+            keys = _set_curve_values(
+                c.keys, x[p.key].astype(c.keys.dtype), p.curve_keys, p.curve_linear
+            )
             stats = set_value(stats, p.key, c.replace(keys=keys))
         else:
             leaf = get_value(stats, p.key)
@@ -397,10 +438,14 @@ def _apply(free: tuple[FreeParam, ...], stats: boats.BoatStats, x: dict) -> boat
 # ----------------------------------------------------------------------------- the world
 
 
-def make_world(stats: boats.BoatStats, num_boats: int, dt: float = 0.02,
-               sampling: waves.SamplingConfig | None = None, dtype=None,
-               sea_params: sea.SeaParams | None = None) -> tuple[fleet.FleetConfig,
-                                                                 fleet.FleetParams]:
+def make_world(
+    stats: boats.BoatStats,
+    num_boats: int,
+    dt: float = 0.02,
+    sampling: waves.SamplingConfig | None = None,
+    dtype=None,
+    sea_params: sea.SeaParams | None = None,
+) -> tuple[fleet.FleetConfig, fleet.FleetParams]:
     """A fleet of ``num_boats`` independent boats for tests and tuning: per-boat ``stats``
     (leading axis N, or 1 to broadcast), no routes, no navigation, no obstacles or influence
     areas, no collisions, no LOD, drivers ``none`` (feed inputs with ``override``). ``stats``
@@ -411,26 +456,41 @@ def make_world(stats: boats.BoatStats, num_boats: int, dt: float = 0.02,
     route = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), route)
     big = np.iinfo(np.int32).max
     tracks = fleet.InputTracks(
-        throttle_step=jnp.full((n, 1), big, jnp.int32), throttle_value=jnp.zeros((n, 1), fdt),
-        turning_step=jnp.full((n, 1), big, jnp.int32), turning_value=jnp.zeros((n, 1), fdt))
+        throttle_step=jnp.full((n, 1), big, jnp.int32),
+        throttle_value=jnp.zeros((n, 1), fdt),
+        turning_step=jnp.full((n, 1), big, jnp.int32),
+        turning_value=jnp.zeros((n, 1), fdt),
+    )
     params = fleet.FleetParams(
-        stats=stats, driver=jnp.full((n,), fleet.DRIVER_NONE, jnp.int32), route=route,
-        route_index=jnp.zeros((n,), jnp.int32), chase_slot=jnp.full((n,), -1, jnp.int32),
-        chase_boats=jnp.zeros((1,), jnp.int32), tracks=tracks,
+        stats=stats,
+        driver=jnp.full((n,), fleet.DRIVER_NONE, jnp.int32),
+        route=route,
+        route_index=jnp.zeros((n,), jnp.int32),
+        chase_slot=jnp.full((n,), -1, jnp.int32),
+        chase_boats=jnp.zeros((1,), jnp.int32),
+        tracks=tracks,
         sea=struct.to_arrays(sea_params or sea.SeaParams(), fdt),
-        areas=_cast(shapes.empty_shapes(), fdt), obstacles=_cast(shapes.empty_shapes(), fdt),
+        areas=_cast(shapes.empty_shapes(), fdt),
+        obstacles=_cast(shapes.empty_shapes(), fdt),
         collision=struct.to_arrays(coll.CollisionParams(), fdt),
         env=forces.Environment(current=jnp.zeros((3,), fdt), wind=jnp.zeros((3,), fdt)),
-        nav_grid=None, nav_route_fields=None, sea_point=jnp.zeros((3,), fdt))
-    config = fleet.FleetConfig(dt=float(dt), sampling=sampling or waves.SamplingConfig(),
-                               features=forces.features_for(stats.forces))
+        nav_grid=None,
+        nav_route_fields=None,
+        sea_point=jnp.zeros((3,), fdt),
+    )
+    config = fleet.FleetConfig(
+        dt=float(dt),
+        sampling=sampling or waves.SamplingConfig(),
+        features=forces.features_for(stats.forces),
+    )
     return config, params
 
 
 def _cast(tree, fdt):
     return jax.tree_util.tree_map(
-        lambda x: jnp.asarray(x, fdt) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)
-        else x, tree)
+        lambda x: jnp.asarray(x, fdt) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else x,
+        tree,
+    )
 
 
 def scan_checkpointed(f: Callable, init, xs, length: int, chunk: int | None = None):
@@ -451,6 +511,7 @@ def scan_checkpointed(f: Callable, init, xs, length: int, chunk: int | None = No
     def inner(n):
         def run(c, x):
             return jax.lax.scan(f, c, x, length=n)
+
         return jax.checkpoint(run)
 
     def cut(lo, hi, shape):
@@ -472,10 +533,15 @@ def scan_checkpointed(f: Callable, init, xs, length: int, chunk: int | None = No
     return carry, jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), *parts)
 
 
-def checkpointed_rollout(config: fleet.FleetConfig, params: fleet.FleetParams,
-                         state: fleet.FleetState, num_steps: int,
-                         inputs: fleet.FleetInputs | None = None,
-                         outputs: tuple[str, ...] | None = OUT_KEYS, chunk: int | None = None):
+def checkpointed_rollout(
+    config: fleet.FleetConfig,
+    params: fleet.FleetParams,
+    state: fleet.FleetState,
+    num_steps: int,
+    inputs: fleet.FleetInputs | None = None,
+    outputs: tuple[str, ...] | None = OUT_KEYS,
+    chunk: int | None = None,
+):
     """:func:`wavejax.fleet.rollout` through :func:`scan_checkpointed` (same values; memory of
     the gradient O(T/chunk + chunk) steps instead of O(T)). ``inputs``: one FleetInputs for every
     step or one with a leading ``[num_steps]`` axis."""
@@ -510,8 +576,9 @@ def _speed_h(v: Array) -> Array:
     return wm.safe_norm(v[..., jnp.asarray([0, 2])])
 
 
-def soft_stay_time(signal: Array, threshold: Array, width: Array, dt: float,
-                   above: bool = True) -> Array:
+def soft_stay_time(
+    signal: Array, threshold: Array, width: Array, dt: float, above: bool = True
+) -> Array:
     """Smooth "time after which ``signal`` stays above (``above``) or below ``threshold``".
 
     ``signal [T, ...]``; the envelope ``e_t = min_{s≥t} signal_s`` (above) or ``max_{s≥t}``
@@ -531,11 +598,17 @@ def soft_stay_time(signal: Array, threshold: Array, width: Array, dt: float,
 
 def _window(o: Array, steps: int, window_s: float, dt: float) -> Array:
     w = max(1, min(steps, int(round(window_s / dt))))
-    return o[steps - w:steps]
+    return o[steps - w : steps]
 
 
-def _metric(spec: MetricSpec, lanes: tuple[Lane, ...], outs: dict, stats: boats.BoatStats,
-            dt: float, refs: dict) -> tuple[Array, dict]:
+def _metric(
+    spec: MetricSpec,
+    lanes: tuple[Lane, ...],
+    outs: dict,
+    stats: boats.BoatStats,
+    dt: float,
+    refs: dict,
+) -> tuple[Array, dict]:
     """One target's value per candidate ``[N]`` (file units), and extra figures for reports."""
     kind = spec.kind
     lane_i = spec.lanes[0]
@@ -543,7 +616,7 @@ def _metric(spec: MetricSpec, lanes: tuple[Lane, ...], outs: dict, stats: boats.
     T = lane.steps
 
     def lane_out(i, name):
-        return outs[name][i, :lanes[i].steps]
+        return outs[name][i, : lanes[i].steps]
 
     extra: dict[str, Array] = {}
     if kind in ("top_speed", "time_to_90", "planing_pitch"):
@@ -560,13 +633,15 @@ def _metric(spec: MetricSpec, lanes: tuple[Lane, ...], outs: dict, stats: boats.
     if kind == "turning_radius":
         win = spec.opt("window")
         speed = jnp.mean(_window(_speed_h(lane_out(lane_i, "velocity")), T, win, dt), axis=0)
-        yaw_rate = jnp.mean(_window(lane_out(lane_i, "angular_velocity")[..., 1], T, win, dt),
-                            axis=0)
+        yaw_rate = jnp.mean(
+            _window(lane_out(lane_i, "angular_velocity")[..., 1], T, win, dt), axis=0
+        )
         return wm.safe_div(speed, jnp.abs(yaw_rate), 0.0), extra
     if kind == "heel_angle":
         roll = _elevation(wm.right(lane_out(lane_i, "rotation")))
-        return jnp.abs(jnp.degrees(jnp.mean(_window(roll, T, spec.opt("window"), dt),
-                                            axis=0))), extra
+        return jnp.abs(
+            jnp.degrees(jnp.mean(_window(roll, T, spec.opt("window"), dt), axis=0))
+        ), extra
     if kind in ("resting_draft", "settling_time"):
         pos = lane_out(lane_i, "position")  # [T, N, 3]
         q = lane_out(lane_i, "rotation")
@@ -605,8 +680,12 @@ def _metric(spec: MetricSpec, lanes: tuple[Lane, ...], outs: dict, stats: boats.
         mse_r = jnp.mean(ang2, axis=0)
         sp = spec.opt("position_scale")
         sr = math.radians(spec.opt("rotation_scale"))
-        extra = {"position_rms": _safe_sqrt(mse_p), "rotation_rms": jnp.degrees(_safe_sqrt(mse_r)),
-                 "position": p, "rotation": q}
+        extra = {
+            "position_rms": _safe_sqrt(mse_p),
+            "rotation_rms": jnp.degrees(_safe_sqrt(mse_r)),
+            "position": p,
+            "rotation": q,
+        }
         return mse_p / sp**2 + spec.opt("rotation_weight") * mse_r / sr**2, extra
     raise ValueError(f"unknown target kind {kind!r}")
 
@@ -664,8 +743,13 @@ class ProblemData:
 LEAN_STEP = True
 
 
-def tune_step(config: fleet.FleetConfig, params: fleet.FleetParams, state: fleet.FleetState,
-              throttle: Array, turning: Array) -> tuple[fleet.FleetState, dict[str, Array]]:
+def tune_step(
+    config: fleet.FleetConfig,
+    params: fleet.FleetParams,
+    state: fleet.FleetState,
+    throttle: Array,
+    turning: Array,
+) -> tuple[fleet.FleetState, dict[str, Array]]:
     """:func:`wavejax.fleet.step` for a tuning world (:func:`make_world`: drivers ``none``, inputs
     by override ``throttle``/``turning [N]``, no commands, no external forces, no LOD, no
     collisions, manual applier): the sea step and the physics stage (BoatDynamics, water forces,
@@ -685,15 +769,36 @@ def tune_step(config: fleet.FleetConfig, params: fleet.FleetParams, state: fleet
     layers, l_axis = fleet._layers_for(config, params, sea_state, state.body.position)
     zero = jnp.zeros((n_boats,), fdt)
     dyn_inputs = dynamics.DynamicsInputs(
-        throttle=throttle.astype(fdt), turning=turning.astype(fdt), boost_thrust=zero,
-        boost_torque_reduction=zero, anchor=jnp.zeros((n_boats,), jnp.int32))
+        throttle=throttle.astype(fdt),
+        turning=turning.astype(fdt),
+        boost_thrust=zero,
+        boost_torque_reduction=zero,
+        anchor=jnp.zeros((n_boats,), jnp.int32),
+    )
     body, fstate, result, dyn = fleet._physics(
-        config, stats, s_axis, layers, l_axis, params, state.body, state.forces, state.last,
-        state.dynamics, dyn_inputs, Pending.zeros((n_boats,), fdt), t)
-    new = state.replace(step=n + 1, body=body, forces=fstate, last=result, dynamics=dyn,
-                        sea=sea_state)
-    return new, {"position": body.position, "rotation": body.rotation,
-                 "velocity": body.velocity, "angular_velocity": body.angular_velocity}
+        config,
+        stats,
+        s_axis,
+        layers,
+        l_axis,
+        params,
+        state.body,
+        state.forces,
+        state.last,
+        state.dynamics,
+        dyn_inputs,
+        Pending.zeros((n_boats,), fdt),
+        t,
+    )
+    new = state.replace(
+        step=n + 1, body=body, forces=fstate, last=result, dynamics=dyn, sea=sea_state
+    )
+    return new, {
+        "position": body.position,
+        "rotation": body.rotation,
+        "velocity": body.velocity,
+        "angular_velocity": body.angular_velocity,
+    }
 
 
 def _run_lanes(structure: Structure, params: fleet.FleetParams, ld: LaneData) -> dict:
@@ -705,26 +810,33 @@ def _run_lanes(structure: Structure, params: fleet.FleetParams, ld: LaneData) ->
         def rep(x):
             return jnp.broadcast_to(x, (n,) + x.shape)
 
-        bodies = BodyState(position=rep(lane.position), rotation=rep(lane.rotation),
-                           velocity=rep(lane.velocity),
-                           angular_velocity=rep(lane.angular_velocity))
+        bodies = BodyState(
+            position=rep(lane.position),
+            rotation=rep(lane.rotation),
+            velocity=rep(lane.velocity),
+            angular_velocity=rep(lane.angular_velocity),
+        )
         s0 = fleet.init_state(config, params, bodies, lane.profile)
-        s0 = s0.replace(dynamics=s0.dynamics.replace(throttle=rep(lane.throttle0),
-                                                     turning=rep(lane.turning0)))
+        s0 = s0.replace(
+            dynamics=s0.dynamics.replace(throttle=rep(lane.throttle0), turning=rep(lane.turning0))
+        )
         base = fleet.no_inputs(n, fdt).replace(override=jnp.ones((n,), bool))
 
         def f(s, x):
             th, tu = x
             if LEAN_STEP:
-                return tune_step(config, params, s, jnp.broadcast_to(th, (n,)),
-                                 jnp.broadcast_to(tu, (n,)))
-            inp = base.replace(throttle=jnp.broadcast_to(th, (n,)),
-                               turning=jnp.broadcast_to(tu, (n,)))
+                return tune_step(
+                    config, params, s, jnp.broadcast_to(th, (n,)), jnp.broadcast_to(tu, (n,))
+                )
+            inp = base.replace(
+                throttle=jnp.broadcast_to(th, (n,)), turning=jnp.broadcast_to(tu, (n,))
+            )
             s, out = fleet.step(config, params, s, inp)
             return s, {k: out[k] for k in OUT_KEYS}
 
-        _, ys = scan_checkpointed(f, s0, (lane.throttle, lane.turning), structure.num_steps,
-                                  structure.chunk)
+        _, ys = scan_checkpointed(
+            f, s0, (lane.throttle, lane.turning), structure.num_steps, structure.chunk
+        )
         return None, ys
 
     # A scan over lanes, not a vmap: each lane has its own sea, and under a vmap the wave
@@ -788,8 +900,10 @@ class Problem:
     def file_values(self, u: dict) -> dict[str, np.ndarray]:
         """Free values in file units (degrees), ``[N, ...]`` each."""
         x = self.decode(u)
-        return {p.key: np.asarray(p.to_file(np.asarray(x[p.key], np.float64)))
-                for p in self.structure.free}
+        return {
+            p.key: np.asarray(p.to_file(np.asarray(x[p.key], np.float64)))
+            for p in self.structure.free
+        }
 
     def value_and_grad(self, u: dict | None = None, data: ProblemData | None = None):
         return value_and_grad(self.structure, self.u0 if u is None else u, data or self.data)
@@ -820,8 +934,11 @@ def _target_arrays(targets: Sequence[Target], fdt):
     val, scale, lin, quad = [], [], [], []
     for t in targets:
         mode = t.mode or TARGET_KINDS[t.kind][2]
-        s = t.scale if t.scale is not None else (1.0 if t.kind == "trajectory"
-                                                 else max(abs(float(t.value)), 1e-6))
+        s = (
+            t.scale
+            if t.scale is not None
+            else (1.0 if t.kind == "trajectory" else max(abs(float(t.value)), 1e-6))
+        )
         val.append(float(t.value))
         scale.append(float(s))
         lin.append({"match": 0.0, "minimize": 1.0, "maximize": -1.0}[mode] * t.weight)
@@ -842,16 +959,19 @@ def _lane_for(target: Target, dt: float) -> tuple[list[Lane], dict[str, Any]]:
         elif k in mopt:
             mopt[k] = v
         else:
-            raise ValueError(f"target {target.label()}: unknown option {k!r} (known: "
-                             f"{', '.join(sorted(set(lopt) | set(mopt)))})")
+            raise ValueError(
+                f"target {target.label()}: unknown option {k!r} (known: "
+                f"{', '.join(sorted(set(lopt) | set(mopt)))})"
+            )
     if lane_kind == "trajectory":
         steps = int(rec_steps)
     else:
         steps = max(2, int(round(float(lopt.pop("duration")) / dt)))
     if lane_kind == "sea":
         count = int(lopt["seas"]) if lopt.get("random", True) else 1
-        lanes = [Lane("sea", steps, tuple(sorted(dict(lopt, index=i).items())))
-                 for i in range(count)]
+        lanes = [
+            Lane("sea", steps, tuple(sorted(dict(lopt, index=i).items()))) for i in range(count)
+        ]
     else:
         lanes = [Lane(lane_kind, steps, tuple(sorted(lopt.items(), key=lambda kv: kv[0])))]
     return lanes, mopt
@@ -860,7 +980,8 @@ def _lane_for(target: Target, dt: float) -> tuple[list[Lane], dict[str, Any]]:
 def _calm(lane: Lane) -> bool:
     """Whether a lane runs on flat water (no sea lanes; trajectories with ``sea: calm``)."""
     return lane.kind in ("straight", "turn", "drop") or (
-        lane.kind == "trajectory" and lane.opt("sea", "calm") in (None, "calm"))
+        lane.kind == "trajectory" and lane.opt("sea", "calm") in (None, "calm")
+    )
 
 
 def _profile_for(spec: Any, base_file: str | None) -> waves.WaveProfile:
@@ -878,11 +999,20 @@ def _profile_for(spec: Any, base_file: str | None) -> waves.WaveProfile:
     return cfgio.load_profile(path)
 
 
-def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict | Sequence[str],
-                  targets: Sequence[Target], *, num_candidates: int | None = None,
-                  dt: float = 0.02, sampling: waves.SamplingConfig | None = None,
-                  bounds: str = "project", chunk: int | None = None, dtype=None,
-                  base_file: str | None = None, recorded: dict | None = None) -> Problem:
+def build_problem(
+    stats: boats.BoatStats | Sequence[boats.BoatStats],
+    free: dict | Sequence[str],
+    targets: Sequence[Target],
+    *,
+    num_candidates: int | None = None,
+    dt: float = 0.02,
+    sampling: waves.SamplingConfig | None = None,
+    bounds: str = "project",
+    chunk: int | None = None,
+    dtype=None,
+    base_file: str | None = None,
+    recorded: dict | None = None,
+) -> Problem:
     """Build a problem (host side; everything is validated here, nothing inside the trace).
 
     ``stats``: one BoatStats (replicated over ``num_candidates``, default 1) or a list (one per
@@ -920,8 +1050,10 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
         group, md = param_field(key)
         kind = md["kind"]
         if kind not in ("float", "vec2", "vec3", "curve"):
-            raise ValueError(f"free.{key}: a {kind} key cannot be tuned by gradient (only "
-                             "floats, vectors and curves)")
+            raise ValueError(
+                f"free.{key}: a {kind} key cannot be tuned by gradient (only "
+                "floats, vectors and curves)"
+            )
         rlo, rhi = _rule_bounds(md["rule"]) if kind != "curve" else (-math.inf, math.inf)
         if _deg(md["unit"]):
             rlo, rhi = math.degrees(rlo), math.degrees(rhi)
@@ -929,8 +1061,9 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
         uhi = float(spec.get("max", math.inf))
         lo, hi = max(rlo, ulo), min(rhi, uhi)
         if not lo <= hi:
-            raise ValueError(f"free.{key}: empty bounds [{lo}, {hi}] (the key's rule is "
-                             f"{md['rule'] or 'none'})")
+            raise ValueError(
+                f"free.{key}: empty bounds [{lo}, {hi}] (the key's rule is {md['rule'] or 'none'})"
+            )
         ck, lin = 0, False
         leaf = get_value(fs, key)
         if kind == "curve":
@@ -943,10 +1076,22 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
             val0 = _curve_values(leaf.keys, ck)
         else:
             val0 = leaf
-        transform = "sigmoid" if (bounds == "sigmoid" and math.isfinite(lo)
-                                  and math.isfinite(hi) and hi > lo) else "linear"
-        p = FreeParam(key=key, group=group, kind=kind, unit=md["unit"], lower=lo, upper=hi,
-                      transform=transform, curve_keys=ck, curve_linear=lin)
+        transform = (
+            "sigmoid"
+            if (bounds == "sigmoid" and math.isfinite(lo) and math.isfinite(hi) and hi > lo)
+            else "linear"
+        )
+        p = FreeParam(
+            key=key,
+            group=group,
+            kind=kind,
+            unit=md["unit"],
+            lower=lo,
+            upper=hi,
+            transform=transform,
+            curve_keys=ck,
+            curve_linear=lin,
+        )
         fps.append(p)
         lo_i, hi_i = p.to_internal(lo), p.to_internal(hi)
         v0 = np.asarray(val0, np.float64)
@@ -970,8 +1115,9 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
     recorded = dict(recorded or {})
     for j, t in enumerate(targets):
         if t.kind not in TARGET_KINDS:
-            raise ValueError(f"target {j}: unknown kind {t.kind!r} (known: "
-                             f"{', '.join(TARGET_KINDS)})")
+            raise ValueError(
+                f"target {j}: unknown kind {t.kind!r} (known: {', '.join(TARGET_KINDS)})"
+            )
         if t.mode is not None and t.mode not in MODES:
             raise ValueError(f"target {j} ({t.kind}): mode must be one of {MODES}")
         t_opts = dict(t.options)
@@ -980,15 +1126,18 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
             rec = recorded.get(j)
             if rec is None:
                 if not t_opts.get("file"):
-                    raise ValueError(f"target {j} (trajectory): needs a file (an npz of the "
-                                     "wavejax trajectory format)")
+                    raise ValueError(
+                        f"target {j} (trajectory): needs a file (an npz of the "
+                        "wavejax trajectory format)"
+                    )
                 path = t_opts["file"]
                 if base_file is not None:
                     from wavejax.io import scenario
 
                     path = scenario.resolve_path(base_file, path)
-                rec = load_recorded(path, boat=int(t_opts.get("boat", 0)),
-                                    steps=t_opts.get("steps"))
+                rec = load_recorded(
+                    path, boat=int(t_opts.get("boat", 0)), steps=t_opts.get("steps")
+                )
             t_opts["_steps"] = int(rec["position"].shape[0])
             t_opts.setdefault("file", rec.get("file", "<memory>"))
             extra = rec
@@ -1004,8 +1153,12 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
                 idx.append(len(lanes) - 1)
         metrics.append(MetricSpec(t.kind, tuple(idx), tuple(sorted(mopt.items()))))
         if extra is not None:
-            refs.append({"position": jnp.asarray(extra["position"], fdt),
-                         "rotation": jnp.asarray(extra["rotation"], fdt)})
+            refs.append(
+                {
+                    "position": jnp.asarray(extra["position"], fdt),
+                    "rotation": jnp.asarray(extra["rotation"], fdt),
+                }
+            )
         else:
             refs.append({})
     num_steps = max(ln.steps for ln in lanes)
@@ -1023,8 +1176,9 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
         elif ln.kind == "sea":
             ref = _profile_for(ln.opt("sea"), base_file)
             if ln.opt("random", True):
-                key = jax.random.fold_in(jax.random.PRNGKey(int(ln.opt("seed", 0))),
-                                         int(ln.opt("index", 0)))
+                key = jax.random.fold_in(
+                    jax.random.PRNGKey(int(ln.opt("seed", 0))), int(ln.opt("index", 0))
+                )
                 prof = sea.random_profile(key, ref, struct.to_arrays(sea.SeaParams()))
             else:
                 prof = ref
@@ -1034,18 +1188,32 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
             vel, avel = np.asarray(b0["velocity"]), np.asarray(b0["angular_velocity"])
             th0, tu0 = float(b0.get("throttle", 0.0)), float(b0.get("turning", 0.0))
             t_rec = extra["throttle"].shape[0]
-            th = np.concatenate([extra["throttle"], np.full(num_steps - t_rec,
-                                                            extra["throttle"][-1])])
-            tu = np.concatenate([extra["turning"], np.full(num_steps - t_rec,
-                                                           extra["turning"][-1])])
+            th = np.concatenate(
+                [extra["throttle"], np.full(num_steps - t_rec, extra["throttle"][-1])]
+            )
+            tu = np.concatenate(
+                [extra["turning"], np.full(num_steps - t_rec, extra["turning"][-1])]
+            )
             prof = _profile_for(ln.opt("sea"), base_file)
-        prof = jax.tree_util.tree_map(lambda a: jnp.asarray(a, fdt) if jnp.issubdtype(
-            jnp.asarray(a).dtype, jnp.floating) else jnp.asarray(a), prof)
-        return LaneData(position=jnp.asarray(pos, fdt), rotation=jnp.asarray(rot, fdt),
-                        velocity=jnp.asarray(vel, fdt), angular_velocity=jnp.asarray(avel, fdt),
-                        throttle0=jnp.asarray(th0, fdt), turning0=jnp.asarray(tu0, fdt),
-                        throttle=jnp.asarray(th, fdt), turning=jnp.asarray(tu, fdt),
-                        profile=prof)
+        prof = jax.tree_util.tree_map(
+            lambda a: (
+                jnp.asarray(a, fdt)
+                if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating)
+                else jnp.asarray(a)
+            ),
+            prof,
+        )
+        return LaneData(
+            position=jnp.asarray(pos, fdt),
+            rotation=jnp.asarray(rot, fdt),
+            velocity=jnp.asarray(vel, fdt),
+            angular_velocity=jnp.asarray(avel, fdt),
+            throttle0=jnp.asarray(th0, fdt),
+            turning0=jnp.asarray(tu0, fdt),
+            throttle=jnp.asarray(th, fdt),
+            turning=jnp.asarray(tu, fdt),
+            profile=prof,
+        )
 
     per_lane = [lane_data(ln, ex) for ln, ex in zip(lanes, lane_extra, strict=True)]
     ld = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *per_lane)
@@ -1055,18 +1223,34 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
         # Flat water: every sampling mode gives height 0, normal +Y and vertical velocity 0, so
         # the wave push and the water-velocity drag are exactly 0: leave their samples out (the
         # same dynamics, a much smaller program) and sample the height naively.
-        config = config.replace(features=forces.ForceFeatures(False, False, False),
-                                sampling=waves.SamplingConfig(height_iterations=0,
-                                                              normal_mode=waves.NORMAL_ANALYTIC))
+        config = config.replace(
+            features=forces.ForceFeatures(False, False, False),
+            sampling=waves.SamplingConfig(height_iterations=0, normal_mode=waves.NORMAL_ANALYTIC),
+        )
     if chunk is not None and int(chunk) < 0:
         k = -1
     else:
         k = int(chunk) if chunk else max(1, int(math.ceil(math.sqrt(num_steps))))
-    structure = Structure(config=config, free=free_t, lanes=tuple(lanes), metrics=tuple(metrics),
-                          num_steps=int(num_steps), chunk=k, num_candidates=n)
+    structure = Structure(
+        config=config,
+        free=free_t,
+        lanes=tuple(lanes),
+        metrics=tuple(metrics),
+        num_steps=int(num_steps),
+        chunk=k,
+        num_candidates=n,
+    )
     val, sc, lin, quad = _target_arrays(targets, fdt)
-    data = ProblemData(params=params, lanes=ld, coords=coords, value=val, scale=sc, linear=lin,
-                       quadratic=quad, refs=tuple(refs))
+    data = ProblemData(
+        params=params,
+        lanes=ld,
+        coords=coords,
+        value=val,
+        scale=sc,
+        linear=lin,
+        quadratic=quad,
+        refs=tuple(refs),
+    )
     u0 = _project(free_t, coords, _encode(free_t, coords, x0))
     return Problem(structure=structure, data=data, u0=u0, targets=tuple(targets))
 
@@ -1074,8 +1258,9 @@ def build_problem(stats: boats.BoatStats | Sequence[boats.BoatStats], free: dict
 # ----------------------------------------------------------------------------- recordings
 
 
-def load_recorded(path: str, boat: int = 0, steps: int | None = None,
-                  initial: dict | None = None) -> dict:
+def load_recorded(
+    path: str, boat: int = 0, steps: int | None = None, initial: dict | None = None
+) -> dict:
     """One boat of a trajectory ``.npz`` (SPEC §13 format) as a trajectory target's data.
 
     The start: ``initial`` (``{position, rotation, velocity, angular_velocity}``), else the
@@ -1094,32 +1279,57 @@ def load_recorded(path: str, boat: int = 0, steps: int | None = None,
     rot = np.asarray(arrays["rotation"], np.float64)[:, boat]
     th = np.asarray(arrays["throttle"], np.float64)[:, boat]
     tu = np.asarray(arrays["turning"], np.float64)[:, boat]
-    vel = np.asarray(arrays.get("velocity", np.zeros_like(arrays["position"])),
-                     np.float64)[:, boat]
-    avel = np.asarray(arrays.get("angular_velocity", np.zeros_like(arrays["position"])),
-                      np.float64)[:, boat]
+    vel = np.asarray(arrays.get("velocity", np.zeros_like(arrays["position"])), np.float64)[:, boat]
+    avel = np.asarray(
+        arrays.get("angular_velocity", np.zeros_like(arrays["position"])), np.float64
+    )[:, boat]
     if initial is not None:
-        init = {"position": np.asarray(initial.get("position", (0, 0, 0)), float),
-                "rotation": np.asarray(initial.get("rotation", (1, 0, 0, 0)), float),
-                "velocity": np.asarray(initial.get("velocity", (0, 0, 0)), float),
-                "angular_velocity": np.asarray(initial.get("angular_velocity", (0, 0, 0)), float)}
+        init = {
+            "position": np.asarray(initial.get("position", (0, 0, 0)), float),
+            "rotation": np.asarray(initial.get("rotation", (1, 0, 0, 0)), float),
+            "velocity": np.asarray(initial.get("velocity", (0, 0, 0)), float),
+            "angular_velocity": np.asarray(initial.get("angular_velocity", (0, 0, 0)), float),
+        }
     elif "initial_position" in arrays:
-        init = {k: np.asarray(arrays[f"initial_{k}"], np.float64)[boat]
-                for k in ("position", "rotation", "velocity", "angular_velocity")}
+        init = {
+            k: np.asarray(arrays[f"initial_{k}"], np.float64)[boat]
+            for k in ("position", "rotation", "velocity", "angular_velocity")
+        }
     else:
-        init = {"position": pos[0], "rotation": rot[0], "velocity": vel[0],
-                "angular_velocity": avel[0], "throttle": th[0], "turning": tu[0]}
+        init = {
+            "position": pos[0],
+            "rotation": rot[0],
+            "velocity": vel[0],
+            "angular_velocity": avel[0],
+            "throttle": th[0],
+            "turning": tu[0],
+        }
         pos, rot, th, tu = pos[1:], rot[1:], th[1:], tu[1:]
     if steps is not None:
-        pos, rot, th, tu = pos[:int(steps)], rot[:int(steps)], th[:int(steps)], tu[:int(steps)]
+        pos, rot, th, tu = pos[: int(steps)], rot[: int(steps)], th[: int(steps)], tu[: int(steps)]
     if pos.shape[0] < 2:
         raise ValueError(f"{path}: a trajectory target needs at least 2 rows")
-    return {"position": pos, "rotation": rot, "throttle": th, "turning": tu, "initial": init,
-            "file": str(path)}
+    return {
+        "position": pos,
+        "rotation": rot,
+        "throttle": th,
+        "turning": tu,
+        "initial": init,
+        "file": str(path),
+    }
 
 
-def save_recorded(path: str, position, rotation, throttle, turning, velocity=None,
-                  angular_velocity=None, initial: dict | None = None, dt: float = 0.02) -> None:
+def save_recorded(
+    path: str,
+    position,
+    rotation,
+    throttle,
+    turning,
+    velocity=None,
+    angular_velocity=None,
+    initial: dict | None = None,
+    dt: float = 0.02,
+) -> None:
     """Write a trajectory ``.npz`` (SPEC §13 arrays, ``[T, N, ...]``; missing ones zero) plus the
     ``initial_*`` arrays of the state before the first row (``initial``: ``{position [N, 3],
     rotation [N, 4], velocity, angular_velocity}``)."""
@@ -1128,13 +1338,20 @@ def save_recorded(path: str, position, rotation, throttle, turning, velocity=Non
     pos = np.asarray(position)
     t_n = pos.shape[:2]
     z3 = np.zeros(t_n + (3,), pos.dtype)
-    arrays = {"time": (np.arange(t_n[0]) + 1) * dt, "position": pos,
-              "rotation": np.asarray(rotation),
-              "velocity": z3 if velocity is None else np.asarray(velocity),
-              "angular_velocity": z3 if angular_velocity is None else np.asarray(angular_velocity),
-              "submerged_ratio": np.zeros(t_n), "force": z3, "torque": z3,
-              "throttle": np.asarray(throttle), "turning": np.asarray(turning),
-              "npc_state": np.zeros(t_n, np.int32), "lod_tier": np.zeros(t_n, np.int32)}
+    arrays = {
+        "time": (np.arange(t_n[0]) + 1) * dt,
+        "position": pos,
+        "rotation": np.asarray(rotation),
+        "velocity": z3 if velocity is None else np.asarray(velocity),
+        "angular_velocity": z3 if angular_velocity is None else np.asarray(angular_velocity),
+        "submerged_ratio": np.zeros(t_n),
+        "force": z3,
+        "torque": z3,
+        "throttle": np.asarray(throttle),
+        "turning": np.asarray(turning),
+        "npc_state": np.zeros(t_n, np.int32),
+        "lod_tier": np.zeros(t_n, np.int32),
+    }
     if initial is not None:
         for k, v in initial.items():
             arrays[f"initial_{k}"] = np.asarray(v)
@@ -1144,9 +1361,16 @@ def save_recorded(path: str, position, rotation, throttle, turning, velocity=Non
 # ----------------------------------------------------------------------------- optimisation
 
 
-def make_optimizer(name: str = "adam", learning_rate: float = 0.05, *,
-                   schedule: str = "constant", final_fraction: float = 0.1,
-                   steps: int | None = None, clip: float | None = None, **kw):
+def make_optimizer(
+    name: str = "adam",
+    learning_rate: float = 0.05,
+    *,
+    schedule: str = "constant",
+    final_fraction: float = 0.1,
+    steps: int | None = None,
+    clip: float | None = None,
+    **kw,
+):
     """An optimizer by name: optax's ``adam`` (``b1``, ``b2``, ``eps``) or ``sgd``
     (``momentum``, ``nesterov``), with ``schedule`` ``constant``, ``cosine`` or ``exponential``
     (the learning rate decays to ``final_fraction`` of it over ``steps``) and ``clip`` (clip the
@@ -1328,13 +1552,16 @@ class _LBFGSStepper:
                 if not np.any(step):
                     self._start_step(i)
                     continue
-                ok = (np.isfinite(f[i]) and np.all(np.isfinite(gx[i]))
-                      and f[i] <= self.acc_f[i] + self.cfg.c1 * (self.acc_g[i] @ step))
+                ok = (
+                    np.isfinite(f[i])
+                    and np.all(np.isfinite(gx[i]))
+                    and f[i] <= self.acc_f[i] + self.cfg.c1 * (self.acc_g[i] @ step)
+                )
                 if ok:
                     y = (gx[i] - self.acc_g[i]) * self.mask
                     if step @ y > 1e-12 * np.linalg.norm(step) * np.linalg.norm(y):
                         self.hist[i].append((step, y))
-                        self.hist[i] = self.hist[i][-self.cfg.memory:]
+                        self.hist[i] = self.hist[i][-self.cfg.memory :]
                     self.acc_u[i], self.acc_f[i], self.acc_g[i] = x[i], f[i], gx[i]
                     self._start_step(i)
                 else:
@@ -1373,9 +1600,16 @@ class _OptaxStepper:
         return self.u, self.f
 
 
-def tune(problem: Problem, optimizer=None, steps: int = 100, *, u0: dict | None = None,
-         frozen: Sequence[str] = (), progress: bool = True,
-         callback: Callable[[int, float, dict], None] | None = None) -> TuneResult:
+def tune(
+    problem: Problem,
+    optimizer=None,
+    steps: int = 100,
+    *,
+    u0: dict | None = None,
+    frozen: Sequence[str] = (),
+    progress: bool = True,
+    callback: Callable[[int, float, dict], None] | None = None,
+) -> TuneResult:
     """Tune ``problem`` from ``u0`` (default ``problem.u0``) with ``steps`` gradient calls.
 
     ``optimizer``: an optax GradientTransformation (default Adam 0.05; the coordinates are
@@ -1407,8 +1641,9 @@ def tune(problem: Problem, optimizer=None, steps: int = 100, *, u0: dict | None 
         per = np.asarray(aux["loss"])
         if not isinstance(optimizer, LBFGS):
             _check_finite(loss, g, i + 1)
-        current = per if not isinstance(optimizer, LBFGS) else np.minimum(
-            per, stepper.accepted()[1])
+        current = (
+            per if not isinstance(optimizer, LBFGS) else np.minimum(per, stepper.accepted()[1])
+        )
         history.append(current)
         bar.set_postfix(loss=f"{float(np.sum(current)):.4g}")
         bar.update(1)
@@ -1424,13 +1659,21 @@ def tune(problem: Problem, optimizer=None, steps: int = 100, *, u0: dict | None 
         history[-1] = np.asarray(aux["loss"])
     last = jax.device_get(aux)
     loss_after = np.asarray(last["loss"])
-    return TuneResult(problem=problem, u0=start, u=u, history=np.stack(history),
-                      metrics_before=np.asarray(first["metrics"]),
-                      metrics_after=np.asarray(last["metrics"]),
-                      loss_before=np.asarray(first["loss"]), loss_after=loss_after,
-                      extra_before=first["extra"], extra_after=last["extra"],
-                      best=int(np.argmin(loss_after)), seconds=time.perf_counter() - t0,
-                      steps=int(steps))
+    return TuneResult(
+        problem=problem,
+        u0=start,
+        u=u,
+        history=np.stack(history),
+        metrics_before=np.asarray(first["metrics"]),
+        metrics_after=np.asarray(last["metrics"]),
+        loss_before=np.asarray(first["loss"]),
+        loss_after=loss_after,
+        extra_before=first["extra"],
+        extra_after=last["extra"],
+        best=int(np.argmin(loss_after)),
+        seconds=time.perf_counter() - t0,
+        steps=int(steps),
+    )
 
 
 # ----------------------------------------------------------------------------- files
@@ -1479,9 +1722,16 @@ def report_dict(result: TuneResult) -> dict[str, Any]:
         mode = t.mode or TARGET_KINDS[t.kind][2]
         before = float(result.metrics_before[j, b])
         after = float(result.metrics_after[j, b])
-        row = {"target": t.label(), "kind": t.kind, "unit": unit, "mode": mode,
-               "value": float(t.value), "weight": float(t.weight), "before": before,
-               "after": after}
+        row = {
+            "target": t.label(),
+            "kind": t.kind,
+            "unit": unit,
+            "mode": mode,
+            "value": float(t.value),
+            "weight": float(t.weight),
+            "before": before,
+            "after": after,
+        }
         if mode == "match":
             denom = abs(float(t.value)) if t.value else 1.0
             row["error_before"] = (before - t.value) / denom
@@ -1498,19 +1748,34 @@ def report_dict(result: TuneResult) -> dict[str, Any]:
     for p in pr.structure.free:
         a = np.asarray(va[p.key][b], float)
         lo, hi = p.lower, p.upper
-        tol = 1e-6 * max(1.0, abs(lo) if math.isfinite(lo) else 1.0,
-                         abs(hi) if math.isfinite(hi) else 1.0)
-        ps.append({"key": p.key, "unit": p.unit, "lower": lo if math.isfinite(lo) else None,
-                   "upper": hi if math.isfinite(hi) else None, "transform": p.transform,
-                   "before": np.asarray(vb[p.key][b], float).tolist(), "after": a.tolist(),
-                   "within_bounds": bool(np.all(a >= lo - tol) and np.all(a <= hi + tol)),
-                   "at_bound": bool(np.any(np.abs(a - lo) <= tol)
-                                    or np.any(np.abs(a - hi) <= tol))})
-    return {"best_candidate": b, "candidates": pr.structure.num_candidates,
-            "steps": result.steps, "seconds": round(result.seconds, 3),
-            "loss_before": float(result.loss_before[b]), "loss_after": float(result.loss_after[b]),
-            "loss_after_all": result.loss_after.tolist(), "targets": tg, "params": ps,
-            "history": result.history[:, b].tolist()}
+        tol = 1e-6 * max(
+            1.0, abs(lo) if math.isfinite(lo) else 1.0, abs(hi) if math.isfinite(hi) else 1.0
+        )
+        ps.append(
+            {
+                "key": p.key,
+                "unit": p.unit,
+                "lower": lo if math.isfinite(lo) else None,
+                "upper": hi if math.isfinite(hi) else None,
+                "transform": p.transform,
+                "before": np.asarray(vb[p.key][b], float).tolist(),
+                "after": a.tolist(),
+                "within_bounds": bool(np.all(a >= lo - tol) and np.all(a <= hi + tol)),
+                "at_bound": bool(np.any(np.abs(a - lo) <= tol) or np.any(np.abs(a - hi) <= tol)),
+            }
+        )
+    return {
+        "best_candidate": b,
+        "candidates": pr.structure.num_candidates,
+        "steps": result.steps,
+        "seconds": round(result.seconds, 3),
+        "loss_before": float(result.loss_before[b]),
+        "loss_after": float(result.loss_after[b]),
+        "loss_after_all": result.loss_after.tolist(),
+        "targets": tg,
+        "params": ps,
+        "history": result.history[:, b].tolist(),
+    }
 
 
 def _fmt(x) -> str:
@@ -1522,38 +1787,59 @@ def _fmt(x) -> str:
 
 
 def report_markdown(rep: dict) -> str:
-    lines = ["# Tuning report", "",
-             f"{rep['candidates']} candidate(s), {rep['steps']} steps in {rep['seconds']:.1f} s; "
-             f"best candidate {rep['best_candidate']}: loss {rep['loss_before']:.4g} → "
-             f"{rep['loss_after']:.4g}.", ""]
+    lines = [
+        "# Tuning report",
+        "",
+        f"{rep['candidates']} candidate(s), {rep['steps']} steps in {rep['seconds']:.1f} s; "
+        f"best candidate {rep['best_candidate']}: loss {rep['loss_before']:.4g} → "
+        f"{rep['loss_after']:.4g}.",
+        "",
+    ]
     if rep["candidates"] > 1:
         la = rep["loss_after_all"]
-        lines += ["Final loss per candidate: " + ", ".join(f"{x:.3g}" for x in la[:32])
-                  + (f", … ({len(la)} in all)" if len(la) > 32 else "") + ".", ""]
-    lines += ["| target | unit | value | before | after | error before | error after | met |",
-             "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "Final loss per candidate: "
+            + ", ".join(f"{x:.3g}" for x in la[:32])
+            + (f", … ({len(la)} in all)" if len(la) > 32 else "")
+            + ".",
+            "",
+        ]
+    lines += [
+        "| target | unit | value | before | after | error before | error after | met |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for t in rep["targets"]:
         if "error_after" in t:
-            lines.append(f"| {t['target']} | {t['unit']} | {_fmt(t['value'])} | "
-                         f"{_fmt(t['before'])} | {_fmt(t['after'])} | "
-                         f"{100 * t['error_before']:+.2f} % | {100 * t['error_after']:+.2f} % | "
-                         f"{'yes' if t['met'] else 'NO'} (±{100 * t['tolerance']:.3g} %) |")
+            lines.append(
+                f"| {t['target']} | {t['unit']} | {_fmt(t['value'])} | "
+                f"{_fmt(t['before'])} | {_fmt(t['after'])} | "
+                f"{100 * t['error_before']:+.2f} % | {100 * t['error_after']:+.2f} % | "
+                f"{'yes' if t['met'] else 'NO'} (±{100 * t['tolerance']:.3g} %) |"
+            )
         else:
             extra = ""
             if "position_rms_after" in t:
-                extra = (f" (position RMS {t['position_rms_before']:.4g} → "
-                         f"{t['position_rms_after']:.4g} m, rotation RMS "
-                         f"{t['rotation_rms_before']:.4g} → {t['rotation_rms_after']:.4g} deg)")
-            lines.append(f"| {t['target']} ({t['mode']}){extra} | {t['unit']} | — | "
-                         f"{_fmt(t['before'])} | {_fmt(t['after'])} | — | — | — |")
-    lines += ["", "| parameter | unit | lower | upper | before | after | within bounds "
-                  "| at bound |",
-              "|---|---|---|---|---|---|---|---|"]
+                extra = (
+                    f" (position RMS {t['position_rms_before']:.4g} → "
+                    f"{t['position_rms_after']:.4g} m, rotation RMS "
+                    f"{t['rotation_rms_before']:.4g} → {t['rotation_rms_after']:.4g} deg)"
+                )
+            lines.append(
+                f"| {t['target']} ({t['mode']}){extra} | {t['unit']} | — | "
+                f"{_fmt(t['before'])} | {_fmt(t['after'])} | — | — | — |"
+            )
+    lines += [
+        "",
+        "| parameter | unit | lower | upper | before | after | within bounds | at bound |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for p in rep["params"]:
-        lines.append(f"| {p['key']} | {p['unit']} | {_fmt(p['lower'])} | {_fmt(p['upper'])} | "
-                     f"{_fmt(p['before'])} | {_fmt(p['after'])} | "
-                     f"{'yes' if p['within_bounds'] else 'NO'} | "
-                     f"{'yes' if p['at_bound'] else 'no'} |")
+        lines.append(
+            f"| {p['key']} | {p['unit']} | {_fmt(p['lower'])} | {_fmt(p['upper'])} | "
+            f"{_fmt(p['before'])} | {_fmt(p['after'])} | "
+            f"{'yes' if p['within_bounds'] else 'NO'} | "
+            f"{'yes' if p['at_bound'] else 'no'} |"
+        )
     lines += ["", "![loss](loss.png)", ""]
     return "\n".join(lines)
 
@@ -1582,20 +1868,25 @@ def plot_history(result: TuneResult, path: str) -> None:
     plt.close(fig)
 
 
-def write_outputs(result: TuneResult, out_dir: str, boat_file: str = "tuned_boat.yaml",
-                  source: str = "") -> dict[str, str]:
+def write_outputs(
+    result: TuneResult, out_dir: str, boat_file: str = "tuned_boat.yaml", source: str = ""
+) -> dict[str, str]:
     """Write the best candidate's BoatStats YAML, ``report.md``, ``report.json`` and ``loss.png``
     into ``out_dir``; returns their paths."""
     os.makedirs(out_dir, exist_ok=True)
     rep = report_dict(result)
-    paths = {"boat": os.path.join(out_dir, boat_file),
-             "report": os.path.join(out_dir, "report.md"),
-             "json": os.path.join(out_dir, "report.json"),
-             "plot": os.path.join(out_dir, "loss.png")}
+    paths = {
+        "boat": os.path.join(out_dir, boat_file),
+        "report": os.path.join(out_dir, "report.md"),
+        "json": os.path.join(out_dir, "report.json"),
+        "plot": os.path.join(out_dir, "loss.png"),
+    }
     stats = result.best_stats()
-    header = (f"Tuned by `wavejax tune {source}` (candidate {result.best}, loss "
-              f"{rep['loss_before']:.4g} -> {rep['loss_after']:.4g}).\n"
-              f"Free keys: {', '.join(p.key for p in result.problem.structure.free)}.")
+    header = (
+        f"Tuned by `wavejax tune {source}` (candidate {result.best}, loss "
+        f"{rep['loss_before']:.4g} -> {rep['loss_after']:.4g}).\n"
+        f"Free keys: {', '.join(p.key for p in result.problem.structure.free)}."
+    )
     _write_yaml(paths["boat"], stats_to_yaml_dict(stats), header)
     with open(paths["json"], "w") as fh:
         json.dump(rep, fh, indent=1)
@@ -1607,8 +1898,23 @@ def write_outputs(result: TuneResult, out_dir: str, boat_file: str = "tuned_boat
 
 # ----------------------------------------------------------------------------- tune files
 
-TUNE_KEYS = {"boat", "overrides", "candidates", "dt", "dtype", "sampling", "bounds", "free",
-             "targets", "optimizer", "steps", "chunk", "output", "name", "description"}
+TUNE_KEYS = {
+    "boat",
+    "overrides",
+    "candidates",
+    "dt",
+    "dtype",
+    "sampling",
+    "bounds",
+    "free",
+    "targets",
+    "optimizer",
+    "steps",
+    "chunk",
+    "output",
+    "name",
+    "description",
+}
 
 
 @dataclasses.dataclass
@@ -1639,8 +1945,9 @@ def _candidate_starts(base: dict, cand: Any, faults: cfgio.Faults):
             out.append(dict(base, **c))
         return out or [dict(base)]
     if not isinstance(cand, dict):
-        faults.add("candidates", "must be a count, a list of override maps or {count, spread, "
-                                 "seed, init}")
+        faults.add(
+            "candidates", "must be a count, a list of override maps or {count, spread, seed, init}"
+        )
         return [dict(base)]
     for k in sorted(set(cand) - {"count", "spread", "seed", "init"}):
         faults.add(f"candidates.{k}", "unknown key (known: count, init, seed, spread)")
@@ -1654,12 +1961,15 @@ def _candidate_starts(base: dict, cand: Any, faults: cfgio.Faults):
         init = "jitter"
     spread = float(cand.get("spread", 0.2))
     rng = np.random.default_rng(int(cand.get("seed", 0)))
-    return [dict(base, _jitter=(init, spread, int(rng.integers(2**31)))) if i else dict(base)
-            for i in range(count)]
+    return [
+        dict(base, _jitter=(init, spread, int(rng.integers(2**31)))) if i else dict(base)
+        for i in range(count)
+    ]
 
 
-def load_tune_file(path: str, steps: int | None = None, out_dir: str | None = None,
-                   dtype=None) -> TuneJob:
+def load_tune_file(
+    path: str, steps: int | None = None, out_dir: str | None = None, dtype=None
+) -> TuneJob:
     """Read and validate a tune file (see ``docs/tune.md``); every fault is reported at once."""
     from wavejax.io import scenario
 
@@ -1695,8 +2005,13 @@ def load_tune_file(path: str, steps: int | None = None, out_dir: str | None = No
             for b in ("min", "max"):
                 if b in v and (isinstance(v[b], bool) or not isinstance(v[b], (int, float))):
                     faults.add(f"free.{k}.{b}", f"must be a number, got {v[b]!r}")
-            if "min" in v and "max" in v and isinstance(v["min"], (int, float)) and isinstance(
-                    v["max"], (int, float)) and v["min"] > v["max"]:
+            if (
+                "min" in v
+                and "max" in v
+                and isinstance(v["min"], (int, float))
+                and isinstance(v["max"], (int, float))
+                and v["min"] > v["max"]
+            ):
                 faults.add(f"free.{k}", "min must not exceed max")
     dt = data.get("dt", 0.02)
     if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not dt > 0:
@@ -1710,24 +2025,36 @@ def load_tune_file(path: str, steps: int | None = None, out_dir: str | None = No
     if bounds not in ("project", "sigmoid"):
         faults.add("bounds", f"must be project or sigmoid, got {bounds!r}")
     samp = data.get("sampling", {}) or {}
-    skeys = {"height_mode", "height_iterations", "normal_mode", "normal_sample_offset",
-             "exact_iterations", "exact_root"}
+    skeys = {
+        "height_mode",
+        "height_iterations",
+        "normal_mode",
+        "normal_sample_offset",
+        "exact_iterations",
+        "exact_root",
+    }
     if not isinstance(samp, dict):
         faults.add("sampling", "must be a map")
         samp = {}
     for k in sorted(set(samp) - skeys):
         faults.add(f"sampling.{k}", f"unknown key (known: {', '.join(sorted(skeys))})")
     hm = {"iterate": 0, "exact": 1}.get(samp.get("height_mode", 0), samp.get("height_mode", 0))
-    nm = {"finite_difference": 0, "analytic": 1}.get(samp.get("normal_mode", 0),
-                                                     samp.get("normal_mode", 0))
-    sampling = waves.SamplingConfig(height_mode=int(hm), height_iterations=int(
-        samp.get("height_iterations", 4)), normal_mode=int(nm), normal_sample_offset=float(
-        samp.get("normal_sample_offset", 0.5)), exact_iterations=int(samp.get("exact_iterations",
-                                                                              6)),
-        exact_root=samp.get("exact_root", "evaluate"))
+    nm = {"finite_difference": 0, "analytic": 1}.get(
+        samp.get("normal_mode", 0), samp.get("normal_mode", 0)
+    )
+    sampling = waves.SamplingConfig(
+        height_mode=int(hm),
+        height_iterations=int(samp.get("height_iterations", 4)),
+        normal_mode=int(nm),
+        normal_sample_offset=float(samp.get("normal_sample_offset", 0.5)),
+        exact_iterations=int(samp.get("exact_iterations", 6)),
+        exact_root=samp.get("exact_root", "evaluate"),
+    )
     if sampling.exact_root not in waves.EXACT_ROOT_MODES:
-        faults.add("sampling.exact_root", f"must be one of {', '.join(waves.EXACT_ROOT_MODES)}, "
-                                          f"got {sampling.exact_root!r}")
+        faults.add(
+            "sampling.exact_root",
+            f"must be one of {', '.join(waves.EXACT_ROOT_MODES)}, got {sampling.exact_root!r}",
+        )
     targets = []
     raw_t = data.get("targets")
     if not isinstance(raw_t, list) or not raw_t:
@@ -1741,8 +2068,11 @@ def load_tune_file(path: str, steps: int | None = None, out_dir: str | None = No
         kind = t["kind"]
         allowed = set(LANE_KINDS[TARGET_KINDS[kind][0]]) | set(METRIC_OPTIONS[kind])
         for k in sorted(set(t) - COMMON_TARGET_KEYS - allowed):
-            faults.add(f"{key}.{k}", f"unknown key for {kind} (known: "
-                                     f"{', '.join(sorted(COMMON_TARGET_KEYS | allowed))})")
+            faults.add(
+                f"{key}.{k}",
+                f"unknown key for {kind} (known: "
+                f"{', '.join(sorted(COMMON_TARGET_KEYS | allowed))})",
+            )
         mode = t.get("mode", TARGET_KINDS[kind][2])
         if mode not in MODES:
             faults.add(f"{key}.mode", f"must be one of {', '.join(MODES)}")
@@ -1754,11 +2084,18 @@ def load_tune_file(path: str, steps: int | None = None, out_dir: str | None = No
         if "weight" in t and isinstance(t["weight"], (int, float)) and t["weight"] < 0:
             faults.add(f"{key}.weight", "must be >= 0")
         opts = {k: v for k, v in t.items() if k not in COMMON_TARGET_KEYS}
-        targets.append(Target(kind=kind, value=float(t.get("value", 0.0)),
-                              weight=float(t.get("weight", 1.0)),
-                              scale=None if t.get("scale") is None else float(t["scale"]),
-                              mode=mode, tolerance=float(t.get("tolerance", 0.02)),
-                              options=opts, name=t.get("name")))
+        targets.append(
+            Target(
+                kind=kind,
+                value=float(t.get("value", 0.0)),
+                weight=float(t.get("weight", 1.0)),
+                scale=None if t.get("scale") is None else float(t["scale"]),
+                mode=mode,
+                tolerance=float(t.get("tolerance", 0.02)),
+                options=opts,
+                name=t.get("name"),
+            )
+        )
     opt_raw = data.get("optimizer", {}) or {}
     if not isinstance(opt_raw, dict):
         faults.add("optimizer", "must be a map {name: adam|sgd, learning_rate, ...}")
@@ -1771,15 +2108,21 @@ def load_tune_file(path: str, steps: int | None = None, out_dir: str | None = No
     if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not lr > 0:
         faults.add("optimizer.learning_rate", f"must be a number > 0, got {lr!r}")
         lr = 0.05
-    okeys = {"adam": {"b1", "b2", "eps", "clip", "schedule", "final_fraction"},
-             "sgd": {"momentum", "nesterov", "clip", "schedule", "final_fraction"},
-             "lbfgs": {"memory", "c1"}}.get(oname, set())
+    okeys = {
+        "adam": {"b1", "b2", "eps", "clip", "schedule", "final_fraction"},
+        "sgd": {"momentum", "nesterov", "clip", "schedule", "final_fraction"},
+        "lbfgs": {"memory", "c1"},
+    }.get(oname, set())
     if opt_kw.get("schedule", "constant") not in ("constant", "cosine", "exponential"):
-        faults.add("optimizer.schedule", "must be constant, cosine or exponential, got "
-                                         f"{opt_kw.get('schedule')!r}")
+        faults.add(
+            "optimizer.schedule",
+            f"must be constant, cosine or exponential, got {opt_kw.get('schedule')!r}",
+        )
     for k in sorted(set(opt_kw) - okeys):
-        faults.add(f"optimizer.{k}", f"unknown key for {oname} (known: learning_rate, name, "
-                                     f"{', '.join(sorted(okeys))})")
+        faults.add(
+            f"optimizer.{k}",
+            f"unknown key for {oname} (known: learning_rate, name, {', '.join(sorted(okeys))})",
+        )
     n_steps = data.get("steps", 100) if steps is None else steps
     if not isinstance(n_steps, int) or isinstance(n_steps, bool) or n_steps < 0:
         faults.add("steps", f"must be a whole number >= 0, got {n_steps!r}")
@@ -1804,19 +2147,32 @@ def load_tune_file(path: str, steps: int | None = None, out_dir: str | None = No
         stats_list.append(st)
     fdt = dtype or (jnp.float64 if dname == "float64" else jnp.float32)
     try:
-        problem = build_problem(stats_list, free, targets, dt=float(dt), sampling=sampling,
-                                bounds=bounds, chunk=data.get("chunk"), dtype=fdt,
-                                base_file=path)
+        problem = build_problem(
+            stats_list,
+            free,
+            targets,
+            dt=float(dt),
+            sampling=sampling,
+            bounds=bounds,
+            chunk=data.get("chunk"),
+            dtype=fdt,
+            base_file=path,
+        )
     except (ValueError, KeyError) as exc:
         faults.add("", str(exc))
         faults.raise_if_any()
     base_dir = os.path.dirname(os.path.abspath(path))
-    od = out_dir or os.path.join(base_dir, out.get("dir", os.path.splitext(
-        os.path.basename(path))[0] + "_out"))
-    return TuneJob(problem=problem, optimizer=make_optimizer(oname, float(lr),
-                                                             steps=int(n_steps), **opt_kw),
-                   steps=int(n_steps), out_dir=od, boat_file=out.get("boat", "tuned_boat.yaml"),
-                   path=path)
+    od = out_dir or os.path.join(
+        base_dir, out.get("dir", os.path.splitext(os.path.basename(path))[0] + "_out")
+    )
+    return TuneJob(
+        problem=problem,
+        optimizer=make_optimizer(oname, float(lr), steps=int(n_steps), **opt_kw),
+        steps=int(n_steps),
+        out_dir=od,
+        boat_file=out.get("boat", "tuned_boat.yaml"),
+        path=path,
+    )
 
 
 def _jitter(st: boats.BoatStats, free: dict, spec) -> boats.BoatStats:
@@ -1828,7 +2184,7 @@ def _jitter(st: boats.BoatStats, free: dict, spec) -> boats.BoatStats:
         b = b or {}
         _, md = param_field(key)
         v = get_value(st, key)
-        lo, hi = (_rule_bounds(md["rule"]) if md["kind"] != "curve" else (-math.inf, math.inf))
+        lo, hi = _rule_bounds(md["rule"]) if md["kind"] != "curve" else (-math.inf, math.inf)
         if _deg(md["unit"]):
             lo, hi = math.radians(lo), math.radians(hi)
         conv = math.radians if _deg(md["unit"]) else float
@@ -1861,14 +2217,25 @@ def run_job(job: TuneJob, progress: bool = True, quiet: bool = False) -> dict:
     result = tune(job.problem, job.optimizer, job.steps, frozen=job.frozen, progress=progress)
     paths = write_outputs(result, job.out_dir, job.boat_file, source=os.path.basename(job.path))
     rep = report_dict(result)
-    summary = {"tune": job.path, "steps": job.steps, "candidates":
-               job.problem.structure.num_candidates, "best": result.best,
-               "loss_before": rep["loss_before"], "loss_after": rep["loss_after"],
-               "targets": {t["target"]: {"value": t["value"], "before": t["before"],
-                                         "after": t["after"], **({"met": t["met"]}
-                                                                 if "met" in t else {})}
-                           for t in rep["targets"]},
-               "seconds": round(result.seconds, 2), **paths}
+    summary = {
+        "tune": job.path,
+        "steps": job.steps,
+        "candidates": job.problem.structure.num_candidates,
+        "best": result.best,
+        "loss_before": rep["loss_before"],
+        "loss_after": rep["loss_after"],
+        "targets": {
+            t["target"]: {
+                "value": t["value"],
+                "before": t["before"],
+                "after": t["after"],
+                **({"met": t["met"]} if "met" in t else {}),
+            }
+            for t in rep["targets"]
+        },
+        "seconds": round(result.seconds, 2),
+        **paths,
+    }
     if not quiet:
         print(json.dumps(summary))
     return summary

@@ -172,8 +172,15 @@ def make_profile(layers: list[dict] | None = None, **globals_) -> WaveProfile:
     layers = list(layers or [])
     if len(layers) > NUM_LAYERS:
         raise ValueError(f"a profile has at most {NUM_LAYERS} layers, got {len(layers)}")
-    pad = {"wavelength": 1.0, "amplitude": 0.0, "steepness": 0.0, "direction": 0.0, "mode": 0,
-           "origin": (0.0, 0.0), "enabled": False}
+    pad = {
+        "wavelength": 1.0,
+        "amplitude": 0.0,
+        "steepness": 0.0,
+        "direction": 0.0,
+        "mode": 0,
+        "origin": (0.0, 0.0),
+        "enabled": False,
+    }
     full = [{**pad, "enabled": True, **lay} for lay in layers]
     full += [dict(pad) for _ in range(NUM_LAYERS - len(full))]
 
@@ -239,12 +246,21 @@ def effective_layers(profile: WaveProfile, min_wavelength: Array = 0.0) -> Layer
     layers than are sampled, which only makes it more conservative.)
     """
     idx = jnp.arange(NUM_LAYERS, dtype=profile.wavelength.dtype) / (NUM_LAYERS - 1)
-    wl = profile.wavelength * profile.wavelength_multiplier * curves.evaluate(
-        profile.wavelength_curve, idx)
-    amp = profile.amplitude * profile.amplitude_multiplier * curves.evaluate(
-        profile.amplitude_curve, idx)
-    q = profile.steepness * profile.steepness_multiplier * curves.evaluate(
-        profile.steepness_curve, idx)
+    wl = (
+        profile.wavelength
+        * profile.wavelength_multiplier
+        * curves.evaluate(profile.wavelength_curve, idx)
+    )
+    amp = (
+        profile.amplitude
+        * profile.amplitude_multiplier
+        * curves.evaluate(profile.amplitude_curve, idx)
+    )
+    q = (
+        profile.steepness
+        * profile.steepness_multiplier
+        * curves.evaluate(profile.steepness_curve, idx)
+    )
     active = profile.enabled & (wl > 0) & (wl >= min_wavelength)
     wl_safe = jnp.where(active, wl, 1.0)
     k = jnp.where(active, 2.0 * jnp.pi / wl_safe, 0.0)
@@ -376,8 +392,9 @@ def _recip(x: Array) -> Array:
     y = jax.lax.bitcast_convert_type(jnp.int32(0x7EF311C3) - (bits ^ sign), jnp.float32)
     for _ in range(3):
         y = y * (2.0 - a * y)
-    return jax.lax.bitcast_convert_type(jax.lax.bitcast_convert_type(y, jnp.int32) ^ sign,
-                                        jnp.float32)
+    return jax.lax.bitcast_convert_type(
+        jax.lax.bitcast_convert_type(y, jnp.int32) ^ sign, jnp.float32
+    )
 
 
 def _one_fusion(*xs: Array) -> tuple[Array, ...]:
@@ -396,8 +413,11 @@ def _one_fusion_p(*xs):
     axis = xs[0].ndim
     ops = [jnp.stack([x, jnp.zeros_like(x)], axis=-1) for x in xs]
     inits = [jnp.zeros((), x.dtype) for x in xs]
-    return tuple(jax.lax.reduce(
-        ops, inits, lambda a, b: tuple(u + v for u, v in zip(a, b, strict=True)), (axis,)))
+    return tuple(
+        jax.lax.reduce(
+            ops, inits, lambda a, b: tuple(u + v for u, v in zip(a, b, strict=True)), (axis,)
+        )
+    )
 
 
 @_one_fusion_p.defjvp
@@ -452,15 +472,51 @@ def _consts(layers: Layers) -> _Consts:
     sx = _tile_step(kx, TILE, kx_lo)
     sz = _tile_step(kz, TILE, kz_lo)
     st = _tile_step(-layers.omega, TIME_TILE)
-    made = (dx, dz, kx, kz, o_t[..., 0], o_t[..., 1], o_r[..., 0], o_r[..., 1], sx[0], sx[1],
-            sz[0], sz[1], st[0], st[1])
+    made = (
+        dx,
+        dz,
+        kx,
+        kz,
+        o_t[..., 0],
+        o_t[..., 1],
+        o_r[..., 0],
+        o_r[..., 1],
+        sx[0],
+        sx[1],
+        sz[0],
+        sz[1],
+        st[0],
+        st[1],
+    )
     # On the CPU the 14 [8] arrays come from one fusion, not 14 thunks, each a fixed cost of
     # every call (session 16, one CPU thread, 1,024 points: exact1 52-53 -> 41-43 us a call)
     made = _on_cpu(layers.k, _one_fusion, *made)
     (dx, dz, kx, kz, otx, otz, orx, orz, sx0, sx1, sz0, sz1, st0, st1) = made
-    return _Consts(layers.k, layers.omega, layers.amplitude, layers.qa, layers.wavelength, dx, dz,
-                   kx, kz, radial, otx, otz, orx, orz, sx0, sx1, sz0, sz1, st0, st1,
-                   layers.offset, layers.offset_velocity, jnp.sum(jnp.abs(layers.qa)))
+    return _Consts(
+        layers.k,
+        layers.omega,
+        layers.amplitude,
+        layers.qa,
+        layers.wavelength,
+        dx,
+        dz,
+        kx,
+        kz,
+        radial,
+        otx,
+        otz,
+        orx,
+        orz,
+        sx0,
+        sx1,
+        sz0,
+        sz1,
+        st0,
+        st1,
+        layers.offset,
+        layers.offset_velocity,
+        jnp.sum(jnp.abs(layers.qa)),
+    )
 
 
 def _unstack(c: _Consts) -> _Consts:
@@ -475,8 +531,7 @@ def _unstack(c: _Consts) -> _Consts:
 
 
 def _layer_view(c: _Consts, i: int) -> _Consts:
-    return _Consts(**{name: (v if name in _SHARED else v[i])
-                      for name, v in c._asdict().items()})
+    return _Consts(**{name: (v if name in _SHARED else v[i]) for name, v in c._asdict().items()})
 
 
 def _concrete(x: Array) -> bool:
@@ -524,8 +579,9 @@ def _keep_tree(c: _Consts, tree):
     fl = [i for i, x in enumerate(leaves) if jnp.issubdtype(jnp.result_type(x), jnp.floating)]
     if not fl or pred is None:
         return tree
-    vals = jax.lax.cond(pred, lambda v: v, lambda v: [x + 0.0 * x for x in v],
-                        [leaves[i] for i in fl])
+    vals = jax.lax.cond(
+        pred, lambda v: v, lambda v: [x + 0.0 * x for x in v], [leaves[i] for i in fl]
+    )
     for i, v in zip(fl, vals, strict=True):
         leaves[i] = v
     return jax.tree_util.tree_unflatten(treedef, leaves)
@@ -564,8 +620,11 @@ def _tile_phase(kx, kz, w, sx_step, sx_lo, sz_step, sz_lo, st_step, st_lo, nx, n
     # nx·sx_step + nz·sz_step is a multiple of 2^-10 below 2^14 in magnitude where
     # |nx| + |nz| ≤ 2^15: exact, so one reduction serves both; the rest is a few cycles at most
     # and the sine and cosine reduce it (session 15: 5 ops a layer and pass fewer)
-    cyc = (_frac(nx * sx_step + nz * sz_step) + (_frac(nt * st_step) + nt * st_lo)
-           + (nx * sx_lo + nz * sz_lo))
+    cyc = (
+        _frac(nx * sx_step + nz * sz_step)
+        + (_frac(nt * st_step) + nt * st_lo)
+        + (nx * sx_lo + nz * sz_lo)
+    )
     return (2.0 * jnp.pi) * cyc
 
 
@@ -616,8 +675,23 @@ def _prepare(c: _Consts, p: Array, t: Array, world: bool, min_wavelength, radial
 
     def layer(i):
         w = -c.omega[i]
-        beta = _tile_phase(c.kx[i], c.kz[i], w, c.sx_step[i], c.sx_lo[i], c.sz_step[i], c.sz_lo[i],
-                           c.st_step[i], c.st_lo[i], nx, nz, nt) + w * rt
+        beta = (
+            _tile_phase(
+                c.kx[i],
+                c.kz[i],
+                w,
+                c.sx_step[i],
+                c.sx_lo[i],
+                c.sz_step[i],
+                c.sz_lo[i],
+                c.st_step[i],
+                c.st_lo[i],
+                nx,
+                nz,
+                nt,
+            )
+            + w * rt
+        )
         amp, qa, keep = c.amp[i], c.qa[i], None
         if mw is not None:
             keep = c.wl[i] >= mw
@@ -654,8 +728,9 @@ def _query(c: _Consts, q, radial: bool) -> _Query:
     return q
 
 
-def _terms(c: _Consts, beta, amp, qa, keep, rad_x, rad_z, sx, sz, flags, radial,
-           coarse=False) -> dict:
+def _terms(
+    c: _Consts, beta, amp, qa, keep, rad_x, rad_z, sx, sz, flags, radial, coarse=False
+) -> dict:
     """One layer's contribution to the sums. Directional: :func:`gerstner_kernel.layer_terms`'
     one multiply-add per term, the layer's sine and cosine zeroed where ``keep`` leaves it out;
     ``coarse`` takes them from :func:`wavejax.math.sincos`'s coarse form (a search's passes)."""
@@ -665,8 +740,20 @@ def _terms(c: _Consts, beta, amp, qa, keep, rad_x, rad_z, sx, sz, flags, radial,
         sn, cs = _sincos(phi, coarse)  # an unused one is dead code
         if keep is not None:
             sn, cs = jnp.where(keep, sn, 0.0), jnp.where(keep, cs, 0.0)
-        terms = gk.layer_terms(c.qa, c.amp, c.k, c.omega, c.dx, c.dz, disp=disp, y=y,
-                               deriv=deriv, vel=vel, curv=curv, taylor=taylor)
+        terms = gk.layer_terms(
+            c.qa,
+            c.amp,
+            c.k,
+            c.omega,
+            c.dx,
+            c.dz,
+            disp=disp,
+            y=y,
+            deriv=deriv,
+            vel=vel,
+            curv=curv,
+            taylor=taylor,
+        )
         return {name: coef * (sn if on_sin else cs) for name, (coef, on_sin) in terms.items()}
     # The general path: a radial layer's phase and direction depend on the point.
     relx = (sx - c.ox_r) + rad_x
@@ -737,8 +824,21 @@ class _Eval(NamedTuple):
     vyz: Any = None
 
 
-def _eval(c: _Consts, q: _Query, sx: Array, sz: Array, *, disp=False, y=False, deriv=False,
-          vel=False, curv=False, taylor=False, radial=False, coarse=False) -> _Eval:
+def _eval(
+    c: _Consts,
+    q: _Query,
+    sx: Array,
+    sz: Array,
+    *,
+    disp=False,
+    y=False,
+    deriv=False,
+    vel=False,
+    curv=False,
+    taylor=False,
+    radial=False,
+    coarse=False,
+) -> _Eval:
     """Sums over the layers at the local rest point ``s``, only those asked for (``coarse``: with
     the search's sine and cosine, :func:`_terms`)."""
     if taylor and radial:
@@ -746,8 +846,20 @@ def _eval(c: _Consts, q: _Query, sx: Array, sz: Array, *, disp=False, y=False, d
     flags = (disp, y, deriv, vel, curv, taylor)
     acc = {}
     for i in range(NUM_LAYERS):
-        terms = _terms(_layer_view(c, i), q.beta[i], q.amp[i], q.qa[i], q.keep[i], q.rad_x[i],
-                       q.rad_z[i], sx, sz, flags, radial, coarse)
+        terms = _terms(
+            _layer_view(c, i),
+            q.beta[i],
+            q.amp[i],
+            q.qa[i],
+            q.keep[i],
+            q.rad_x[i],
+            q.rad_z[i],
+            sx,
+            sz,
+            flags,
+            radial,
+            coarse,
+        )
         for k, v in terms.items():
             acc[k] = v if k not in acc else acc[k] + v
     if deriv:
@@ -809,9 +921,12 @@ def _keep_made(c: _Consts, fn, *args):
     # each scalar operand of a cond is stored by a thunk of its own (~100 per step: more time
     # than the copy this saves), and XLA folds the stack of an array's slices back into it.
     packed = tuple(isinstance(a, _Consts) and isinstance(a.k, tuple) for a in args)
-    args = tuple(_Consts(**{n: (v if n in _SHARED else jnp.stack(v))
-                            for n, v in a._asdict().items()}) if p else a
-                 for a, p in zip(args, packed, strict=True))
+    args = tuple(
+        _Consts(**{n: (v if n in _SHARED else jnp.stack(v)) for n, v in a._asdict().items()})
+        if p
+        else a
+        for a, p in zip(args, packed, strict=True)
+    )
 
     def made(a):
         out = fn(*(_unstack(x) if p else x for x, p in zip(a, packed, strict=True)))
@@ -858,13 +973,11 @@ def _newton_raw(c, q, iterations, radial, chebyshev=None):
         def made(c, q, *s_):
             q = _query(c, q, radial)
             sx, sz = s_ if s_ else _fixed_point(c, q, rounds, radial, coarse=True)
-            e = _eval(c, q, sx, sz, disp=True, deriv=True, curv=cheb, radial=radial,
-                      coarse=coarse)
+            e = _eval(c, q, sx, sz, disp=True, deriv=True, curv=cheb, radial=radial, coarse=coarse)
             if cheb:
                 ax, az = gk.chebyshev_step(e, sx, sz, q.rx, q.rz, _recip)
             else:
-                ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, sx + e.dx - q.rx,
-                                 sz + e.dz - q.rz)
+                ux, uz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, sx + e.dx - q.rx, sz + e.dz - q.rz)
                 ax, az = -ux, -uz
             return gk.clamp_root(ax, az, sx, sz, q.rx, q.rz, c.qa_sum, _rsqrt)
 
@@ -884,8 +997,9 @@ def _newton_raw(c, q, iterations, radial, chebyshev=None):
         # stored apart)
         for i in range(iterations):
             s = step(s, coarse(i))
-        return s if iterations else _fixed_point(c, _query(c, q, radial), rounds, radial,
-                                                 coarse=True)
+        return (
+            s if iterations else _fixed_point(c, _query(c, q, radial), rounds, radial, coarse=True)
+        )
     s = step(None, True)
     s = jax.lax.fori_loop(0, iterations - 2, lambda _, s: step(s, True), s)
     return step(s, False)
@@ -956,8 +1070,9 @@ def gerstner(layers: Layers, p: Array, t: Array) -> tuple[Array, Array]:
     return _dispatch(layers, fn)
 
 
-def gerstner_velocity(layers: Layers, p: Array, t: Array,
-                      min_wavelength: Array = 0.0) -> tuple[Array, Array]:
+def gerstner_velocity(
+    layers: Layers, p: Array, t: Array, min_wavelength: Array = 0.0
+) -> tuple[Array, Array]:
     """Particle velocity ``(dX/dt [..., 2], dY/dt [...])`` at rest point ``p`` (profile frame),
     leaving out the layers shorter than ``min_wavelength`` (m)."""
 
@@ -969,8 +1084,9 @@ def gerstner_velocity(layers: Layers, p: Array, t: Array,
     return _dispatch(layers, fn)
 
 
-def surface_point(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig,
-                  min_wavelength: Array = 0.0) -> Array:
+def surface_point(
+    layers: Layers, xz: Array, t: Array, cfg: SamplingConfig, min_wavelength: Array = 0.0
+) -> Array:
     """The rest point (profile frame) of the particle above ``xz`` under ``cfg``'s height mode,
     leaving out the layers shorter than ``min_wavelength`` (m)."""
 
@@ -982,8 +1098,13 @@ def surface_point(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig,
     return _dispatch(layers, fn)
 
 
-def height(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig = SamplingConfig(),
-           min_wavelength: Array = 0.0) -> Array:
+def height(
+    layers: Layers,
+    xz: Array,
+    t: Array,
+    cfg: SamplingConfig = SamplingConfig(),
+    min_wavelength: Array = 0.0,
+) -> Array:
     """Surface height (m) at world points ``xz[..., 2]`` and time ``t`` (s).
 
     ``min_wavelength`` (m, broadcasting against the points) leaves out the layers shorter than it.
@@ -995,8 +1116,10 @@ def _extrapolates(cfg: SamplingConfig, radial: bool) -> bool:
     """Whether the exact mode's root values are extrapolated (``cfg.exact_root``; directional
     seas only: where a radial layer is active they are evaluated)."""
     if cfg.exact_root not in EXACT_ROOT_MODES:
-        raise ValueError(f"waves: SamplingConfig.exact_root must be one of {EXACT_ROOT_MODES}, "
-                         f"got {cfg.exact_root!r}")
+        raise ValueError(
+            f"waves: SamplingConfig.exact_root must be one of {EXACT_ROOT_MODES}, "
+            f"got {cfg.exact_root!r}"
+        )
     return cfg.height_mode == HEIGHT_EXACT and cfg.exact_root == "extrapolate" and not radial
 
 
@@ -1023,13 +1146,14 @@ def _analytic_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
     sx, sz = q.rx, q.rz
     ux, uz = jnp.broadcast_to(-ovx, sx.shape), jnp.broadcast_to(-ovz, sz.shape)  # ṡ
     for _ in range(cfg.height_iterations):
-        e = _eval(c, q, sx, sz, disp=True, deriv=need_velocity, vel=need_velocity,
-                  radial=radial)
+        e = _eval(c, q, sx, sz, disp=True, deriv=need_velocity, vel=need_velocity, radial=radial)
         if need_velocity:
             # each round stored: chained in one fusion, 4 rounds ran 6× and 6 rounds 2·10^4×
             # slower on the CPU (past some size XLA:CPU's loop is no longer vectorised)
-            ux, uz = (-ovx - ((e.jxx - 1.0) * ux + e.jxz * uz + e.vx),
-                      -ovz - (e.jxz * ux + (e.jzz - 1.0) * uz + e.vz))
+            ux, uz = (
+                -ovx - ((e.jxx - 1.0) * ux + e.jxz * uz + e.vx),
+                -ovz - (e.jxz * ux + (e.jzz - 1.0) * uz + e.vz),
+            )
             sx, sz, ux, uz = _stored(c, q.rx - e.dx, q.rz - e.dz, ux, uz)
         else:  # cosines and two sums a round: the rounds fuse, as the height's do
             sx, sz = q.rx - e.dx, q.rz - e.dz
@@ -1051,8 +1175,9 @@ def _on_cpu(k: Array, fn, *xs) -> tuple:
     layers (their wavenumbers ``k``, any part of them) are concrete (eager)."""
     if _concrete(k):
         return tuple(xs)
-    return tuple(jax.lax.platform_dependent(*xs, cpu=lambda *v: tuple(fn(*v)),
-                                            default=lambda *v: tuple(v)))
+    return tuple(
+        jax.lax.platform_dependent(*xs, cpu=lambda *v: tuple(fn(*v)), default=lambda *v: tuple(v))
+    )
 
 
 def _together(c: _Consts, *xs) -> tuple:
@@ -1078,11 +1203,18 @@ def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
     from the last step's sums (:func:`_extrapolated_ref`, or the GPU kernel)."""
     if _extrapolates(cfg, radial):
         if _exact_kernel_ok(xz, t, cfg, need_velocity):
-            h, hx, hz, vv = _exact_gpu(cfg.exact_iterations, cfg.gpu_kernel, c, xz,
-                                       jnp.asarray(t, xz.dtype), _kernel_mw(min_wavelength, xz))
+            h, hx, hz, vv = _exact_gpu(
+                cfg.exact_iterations,
+                cfg.gpu_kernel,
+                c,
+                xz,
+                jnp.asarray(t, xz.dtype),
+                _kernel_mw(min_wavelength, xz),
+            )
         else:
-            h, hx, hz, vv = _extrapolated_ref(cfg.exact_iterations, c, xz, t, min_wavelength,
-                                              need_velocity)
+            h, hx, hz, vv = _extrapolated_ref(
+                cfg.exact_iterations, c, xz, t, min_wavelength, need_velocity
+            )
         return h, _unit_normal(hx, hz), vv
     q = _prepare(c, xz, t, True, min_wavelength, radial)
     # stored by its last step, which splits the points itself (_Source)
@@ -1095,8 +1227,17 @@ def _exact_sample(c, xz, t, cfg, min_wavelength, radial, need_velocity=True):
     # After one step the root's own error (~5e-4 m on the reference sea) dwarfs the coarse sine
     # and cosine's (~1e-6 relative), so that pass takes them too; after more steps the root is
     # float32's, and so is the pass.
-    e = _eval(c, q, sx, sz, y=True, deriv=True, vel=need_velocity, radial=radial,
-              coarse=COARSE_ROOT_PASS and cfg.exact_iterations == 1)
+    e = _eval(
+        c,
+        q,
+        sx,
+        sz,
+        y=True,
+        deriv=True,
+        vel=need_velocity,
+        radial=radial,
+        coarse=COARSE_ROOT_PASS and cfg.exact_iterations == 1,
+    )
     hx, hz = _solve2(e.jxx, e.jxz, e.jxz, e.jzz, e.gx, e.gz)
     out = [e.y, hx, hz]
     if need_velocity:
@@ -1114,10 +1255,12 @@ def _extrapolated_parts(c, q, iterations, need_velocity, s=None):
     ``(Y, (gx, gz), (jxx, jxz, jzz), (vx, vy, vz) or None)``. The errors at the root are of the
     order of the step's own (``docs/waves.md``); derivatives are this function's (plain AD)."""
     sx, sz = _newton_raw(c, q, iterations - 1, False) if s is None else s
-    e = _eval(c, q, sx, sz, disp=True, y=True, deriv=True, vel=need_velocity, curv=True,
-              taylor=True)
-    nx, nz = gk.clamp_root(*gk.chebyshev_step(e, sx, sz, q.rx, q.rz, _recip), sx, sz, q.rx, q.rz,
-                           c.qa_sum, _rsqrt)
+    e = _eval(
+        c, q, sx, sz, disp=True, y=True, deriv=True, vel=need_velocity, curv=True, taylor=True
+    )
+    nx, nz = gk.clamp_root(
+        *gk.chebyshev_step(e, sx, sz, q.rx, q.rz, _recip), sx, sz, q.rx, q.rz, c.qa_sum, _rsqrt
+    )
     return gk.extrapolate(e, nx - sx, nz - sz, need_velocity)
 
 
@@ -1145,8 +1288,9 @@ def _extrapolated_ref(iterations, c, xz, t, mw, need_velocity=True, need_normal=
 
     def fused(q):
         # XLA:GPU computes every output of the pass in one multi-output fusion.
-        return gk.root_values(*_extrapolated_parts(c, q, iterations, need_velocity), ovx, ovz,
-                              _recip)
+        return gk.root_values(
+            *_extrapolated_parts(c, q, iterations, need_velocity), ovx, ovz, _recip
+        )
 
     if _concrete(c.k[0]):
         return fused(q)
@@ -1178,9 +1322,17 @@ def _fd_sample(c, xz, t, cfg, dt, min_wavelength, radial, need_velocity=True, ne
     exact_offsets = False
     if _fd_kernel_ok(c, xz, t, cfg, radial, need_velocity, need_normal):
         exact_offsets = bool(gk.SHARE_PHASES)
-        hs = _fd_heights_gpu(cfg.height_iterations, float(dt), float(delta), cfg.gpu_kernel,
-                             exact_offsets, c, xz, jnp.asarray(t, xz.dtype),
-                             _kernel_mw(min_wavelength, xz))
+        hs = _fd_heights_gpu(
+            cfg.height_iterations,
+            float(dt),
+            float(delta),
+            cfg.gpu_kernel,
+            exact_offsets,
+            c,
+            xz,
+            jnp.asarray(t, xz.dtype),
+            _kernel_mw(min_wavelength, xz),
+        )
     else:
         hs = _keep(c, _height(c, jnp.stack(pts), jnp.stack(ts), cfg, min_wavelength, radial))
     h0, n, vv = hs[0], None, None
@@ -1202,10 +1354,13 @@ def _kernel_mode_on(cfg: SamplingConfig) -> bool:
     """``cfg.gpu_kernel`` asks for a kernel here: "interpret" anywhere, "auto" where the default
     backend is a GPU (on a CPU-only install the program is the jnp one, unchanged)."""
     if cfg.gpu_kernel not in GPU_KERNEL_MODES:
-        raise ValueError(f"waves: SamplingConfig.gpu_kernel must be one of {GPU_KERNEL_MODES}, "
-                         f"got {cfg.gpu_kernel!r}")
-    return cfg.gpu_kernel == "interpret" or (cfg.gpu_kernel == "auto"
-                                             and jax.default_backend() == "gpu")
+        raise ValueError(
+            f"waves: SamplingConfig.gpu_kernel must be one of {GPU_KERNEL_MODES}, "
+            f"got {cfg.gpu_kernel!r}"
+        )
+    return cfg.gpu_kernel == "interpret" or (
+        cfg.gpu_kernel == "auto" and jax.default_backend() == "gpu"
+    )
 
 
 def _kernel_dtype_ok(cfg: SamplingConfig, xz: Array, t: Array) -> bool:
@@ -1224,8 +1379,14 @@ def _kernel_mw(min_wavelength, xz):
 def _fd_kernel_ok(c, xz, t, cfg, radial, need_velocity, need_normal) -> bool:
     """Whether :func:`_fd_sample`'s four queries go to :mod:`wavejax.gerstner_kernel` (a static
     choice; "auto" further picks the kernel only where the program is lowered for CUDA)."""
-    return (_kernel_mode_on(cfg) and not radial and cfg.height_mode == HEIGHT_ITERATE
-            and need_velocity and need_normal and _kernel_dtype_ok(cfg, xz, t))
+    return (
+        _kernel_mode_on(cfg)
+        and not radial
+        and cfg.height_mode == HEIGHT_ITERATE
+        and need_velocity
+        and need_normal
+        and _kernel_dtype_ok(cfg, xz, t)
+    )
 
 
 def _exact_kernel_ok(xz, t, cfg, need_velocity) -> bool:
@@ -1250,25 +1411,34 @@ def _pack_fd(c: _Consts, t: Array, dt: float, delta: float) -> Array:
         mx, ox = _split_offset(c.offset[0], c.offset_velocity[0], nt, rt)
         mz, oz = _split_offset(c.offset[1], c.offset_velocity[1], nt, rt)
         base = gk.MX0 if tset == 0 else gk.MX3
-        g[base:base + 4] = [mx, ox, mz, oz]
+        g[base : base + 4] = [mx, ox, mz, oz]
         tph, wrt = (gk.TPH0, gk.WRT0) if tset == 0 else (gk.TPH3, gk.WRT3)
         for i in range(NUM_LAYERS):
             rows[tph][i] = _frac(nt * c.st_step[i]) + nt * c.st_lo[i]
             rows[wrt][i] = -c.omega[i] * rt
     g[gk.DELTA] = jnp.asarray(delta, dtype)
     for i in range(NUM_LAYERS):
-        for r, v in ((gk.KX, c.kx[i]), (gk.KZ, c.kz[i]), (gk.QDX, c.qa[i] * c.dx[i]),
-                     (gk.QDZ, c.qa[i] * c.dz[i]), (gk.AMP, c.amp[i]),
-                     (gk.WL, c.wl[i]), (gk.SX_STEP, c.sx_step[i]), (gk.SX_LO, c.sx_lo[i]),
-                     (gk.SZ_STEP, c.sz_step[i]), (gk.SZ_LO, c.sz_lo[i])):
+        for r, v in (
+            (gk.KX, c.kx[i]),
+            (gk.KZ, c.kz[i]),
+            (gk.QDX, c.qa[i] * c.dx[i]),
+            (gk.QDZ, c.qa[i] * c.dz[i]),
+            (gk.AMP, c.amp[i]),
+            (gk.WL, c.wl[i]),
+            (gk.SX_STEP, c.sx_step[i]),
+            (gk.SX_LO, c.sx_lo[i]),
+            (gk.SZ_STEP, c.sz_step[i]),
+            (gk.SZ_LO, c.sz_lo[i]),
+        ):
             rows[r][i] = v
     # the shared form (gerstner_kernel.SHARE_PHASES): t − dt's rest point and phases as shifts
     # of t's, at t's tiles
     g[gk.DRX3] = (g[gk.OX0] - g[gk.OX3]) + (g[gk.MX0] - g[gk.MX3]) * TILE
     g[gk.DRZ3] = (g[gk.OZ0] - g[gk.OZ3]) + (g[gk.MZ0] - g[gk.MZ3]) * TILE
     for i in range(NUM_LAYERS):
-        rows[gk.DB3][i] = ((2.0 * jnp.pi) * _frac(rows[gk.TPH3][i] - rows[gk.TPH0][i])
-                           + (rows[gk.WRT3][i] - rows[gk.WRT0][i]))
+        rows[gk.DB3][i] = (2.0 * jnp.pi) * _frac(rows[gk.TPH3][i] - rows[gk.TPH0][i]) + (
+            rows[gk.WRT3][i] - rows[gk.WRT0][i]
+        )
     rows[gk.G] = g
     return jnp.stack([jnp.stack([jnp.asarray(v, dtype) for v in rows[r]]) for r in range(16)])
 
@@ -1328,8 +1498,9 @@ def _kernel_batched(kernel, ref, c, packed, xz, t, mw):
         cb, pb, xb, tb, mb = in_batched
         if pb or tb or any(jax.tree_util.tree_leaves(cb)):
             axes = jax.tree_util.tree_map(lambda b: 0 if b else None, tuple(in_batched))
-            out = jax.vmap(lambda c, packed, xz, t, mw: _keep(c, ref(c, xz, t, mw)),
-                           in_axes=axes)(c, packed, xz, t, mw)
+            out = jax.vmap(lambda c, packed, xz, t, mw: _keep(c, ref(c, xz, t, mw)), in_axes=axes)(
+                c, packed, xz, t, mw
+            )
             return out, True
         bcast = lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)  # noqa: E731
         xz = bcast(xz, xb)
@@ -1346,8 +1517,9 @@ def _kernel_or_ref(kernel, ref, mode, c, packed, xz, t, mw):
     run = functools.partial(_kernel_batched, kernel, ref, c)
     if mode == "interpret":
         return run(packed, xz, t, mw)
-    return jax.lax.platform_dependent(packed, xz, t, mw, cuda=run,
-                                      default=lambda k, x, tt, m: _keep(c, ref(c, x, tt, m)))
+    return jax.lax.platform_dependent(
+        packed, xz, t, mw, cuda=run, default=lambda k, x, tt, m: _keep(c, ref(c, x, tt, m))
+    )
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3, 4))
@@ -1355,9 +1527,14 @@ def _fd_heights_gpu(iterations, dt, delta, mode, shared, c, xz, t, mw):
     """The four heights ``[4, ...]`` of :func:`_fd_sample` by the kernel where the program is
     lowered for CUDA ("auto") or interpreted ("interpret"), else by the ``jnp`` path
     (:func:`_fd_heights_ref`), whose derivatives these are."""
-    kernel = functools.partial(gk.kernel_heights, iterations=iterations, tile=TILE,
-                               shared=shared, approx=mode != "interpret",
-                               interpret=mode == "interpret")
+    kernel = functools.partial(
+        gk.kernel_heights,
+        iterations=iterations,
+        tile=TILE,
+        shared=shared,
+        approx=mode != "interpret",
+        interpret=mode == "interpret",
+    )
     ref = functools.partial(_fd_heights_ref, iterations, dt, delta)
     return _kernel_or_ref(kernel, ref, mode, c, _pack_fd(c, t, dt, delta), xz, t, mw)
 
@@ -1377,8 +1554,13 @@ def _exact_gpu(iterations, mode, c, xz, t, mw):
     """``(h, hx, hz, ∂h/∂t)`` of the extrapolated exact sample by
     :func:`gerstner_kernel.kernel_exact` where the program is lowered for CUDA ("auto") or
     interpreted, else by the ``jnp`` path, whose derivatives these are."""
-    kernel = functools.partial(gk.kernel_exact, steps=iterations, tile=TILE,
-                               approx=mode != "interpret", interpret=mode == "interpret")
+    kernel = functools.partial(
+        gk.kernel_exact,
+        steps=iterations,
+        tile=TILE,
+        approx=mode != "interpret",
+        interpret=mode == "interpret",
+    )
     ref = functools.partial(_exact_ref_stacked, iterations)
     return tuple(_kernel_or_ref(kernel, ref, mode, c, _pack_exact(c, t), xz, t, mw))
 
@@ -1389,8 +1571,13 @@ def _exact_gpu_jvp(iterations, mode, primals, tangents):
     return tuple(out), tuple(tan)
 
 
-def normal(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig = SamplingConfig(),
-           min_wavelength: Array = 0.0) -> Array:
+def normal(
+    layers: Layers,
+    xz: Array,
+    t: Array,
+    cfg: SamplingConfig = SamplingConfig(),
+    min_wavelength: Array = 0.0,
+) -> Array:
     """Unit surface normal ``[..., 3]`` at ``xz`` in ``cfg.normal_mode``."""
     xz = jnp.asarray(xz, layers.k.dtype)
 
@@ -1402,8 +1589,14 @@ def normal(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig = SamplingCo
     return _dispatch(layers, fn)
 
 
-def vertical_velocity(layers: Layers, xz: Array, t: Array, dt: float,
-                      cfg: SamplingConfig = SamplingConfig(), min_wavelength: Array = 0.0) -> Array:
+def vertical_velocity(
+    layers: Layers,
+    xz: Array,
+    t: Array,
+    dt: float,
+    cfg: SamplingConfig = SamplingConfig(),
+    min_wavelength: Array = 0.0,
+) -> Array:
     """Rate of change (m/s) of the height at the fixed world point ``xz`` in ``cfg.normal_mode``:
     ``(h(t) − h(t − dt)) / dt`` (finite difference) or ``∂h/∂t`` (analytic)."""
     xz = jnp.asarray(xz, layers.k.dtype)
@@ -1417,8 +1610,9 @@ def vertical_velocity(layers: Layers, xz: Array, t: Array, dt: float,
     return _dispatch(layers, fn)
 
 
-def sample(layers: Layers, xz: Array, t: Array, cfg: SamplingConfig, dt: float,
-           min_wavelength: Array = 0.0) -> WaterSample:
+def sample(
+    layers: Layers, xz: Array, t: Array, cfg: SamplingConfig, dt: float, min_wavelength: Array = 0.0
+) -> WaterSample:
     """Height, normal and vertical velocity at ``xz``, sharing the height sample between them.
 
     Finite-difference mode: 4 height queries per point (``xz`` now, ``xz + (δ, 0)``,

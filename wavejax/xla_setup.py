@@ -49,8 +49,12 @@ def flag_known(flag: str = OLDER_CPU_EMITTERS) -> bool:
         return False
     env = dict(os.environ, XLA_FLAGS=flag, JAX_PLATFORMS="cpu")
     try:
-        proc = subprocess.run([sys.executable, "-c", "import jax; jax.devices()"], env=env,
-                              capture_output=True, timeout=300)
+        proc = subprocess.run(
+            [sys.executable, "-c", "import jax; jax.devices()"],
+            env=env,
+            capture_output=True,
+            timeout=300,
+        )
         ok = proc.returncode == 0
     except (OSError, subprocess.SubprocessError):
         ok = False
@@ -64,8 +68,12 @@ def prefer_older_cpu_emitters() -> bool:
     flags = os.environ.get("XLA_FLAGS", "")
     if OLDER_CPU_EMITTERS in flags.split():
         return not _backends_started()
-    if (os.environ.get("WAVEJAX_XLA_DEFAULTS") == "1" or "xla_cpu_use_fusion_emitters" in flags
-            or _backends_started() or not flag_known()):
+    if (
+        os.environ.get("WAVEJAX_XLA_DEFAULTS") == "1"
+        or "xla_cpu_use_fusion_emitters" in flags
+        or _backends_started()
+        or not flag_known()
+    ):
         return False
     os.environ["XLA_FLAGS"] = (flags + " " + OLDER_CPU_EMITTERS).strip()
     return True

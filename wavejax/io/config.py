@@ -22,8 +22,16 @@ import yaml
 
 from wavejax import curves, struct
 
-__all__ = ["ConfigError", "Faults", "read_yaml", "read_value", "read_enum", "fill", "load_profile",
-           "param_keys"]
+__all__ = [
+    "ConfigError",
+    "Faults",
+    "read_yaml",
+    "read_value",
+    "read_enum",
+    "fill",
+    "load_profile",
+    "param_keys",
+]
 
 
 class ConfigError(ValueError):
@@ -90,8 +98,9 @@ def read_yaml(path: str | os.PathLike) -> dict:
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError([(path, "", "the top level must be a mapping, got "
-                                      f"{type(data).__name__}")])
+        raise ConfigError(
+            [(path, "", f"the top level must be a mapping, got {type(data).__name__}")]
+        )
     return data
 
 
@@ -112,9 +121,9 @@ def check_rule(value: float, rule: str) -> str | None:
     rule = rule.strip()
     for op in (">=", "<=", ">", "<"):
         if rule.startswith(op):
-            b = float(rule[len(op):])
+            b = float(rule[len(op) :])
             ok = {">=": value >= b, "<=": value <= b, ">": value > b, "<": value < b}[op]
-            return None if ok else f"must be {op} {rule[len(op):].strip()}"
+            return None if ok else f"must be {op} {rule[len(op) :].strip()}"
     m = _RANGE_RE.match(rule)
     if m:
         lo_b, lo, hi, hi_b = m.group(1), float(m.group(2)), float(m.group(3)), m.group(4)
@@ -139,11 +148,17 @@ def read_enum(names, raw: Any, key: str, faults: Faults) -> int | None:
     names = tuple(names)
     if isinstance(raw, str) and raw in names:
         return names.index(raw)
-    if (isinstance(raw, (int, np.integer)) and not isinstance(raw, bool)
-            and 0 <= int(raw) < len(names)):
+    if (
+        isinstance(raw, (int, np.integer))
+        and not isinstance(raw, bool)
+        and 0 <= int(raw) < len(names)
+    ):
         return int(raw)
-    faults.add(key, f"must be one of {alternatives(names)}, or a whole-number code "
-                    f"0..{len(names) - 1} (not true/false or a float), got {raw!r}")
+    faults.add(
+        key,
+        f"must be one of {alternatives(names)}, or a whole-number code "
+        f"0..{len(names) - 1} (not true/false or a float), got {raw!r}",
+    )
     return None
 
 
@@ -204,8 +219,11 @@ def read_value(meta: dict, raw: Any, key: str, faults: Faults) -> Any:
     if kind == "mask3":
         if isinstance(raw, bool):
             return (raw, raw, raw)
-        if (not isinstance(raw, (list, tuple)) or len(raw) != 3
-                or not all(isinstance(x, bool) for x in raw)):
+        if (
+            not isinstance(raw, (list, tuple))
+            or len(raw) != 3
+            or not all(isinstance(x, bool) for x in raw)
+        ):
             faults.add(key, f"must be true/false or a list of 3 of them (x, y, z), got {raw!r}")
             return None
         return tuple(raw)
@@ -248,12 +266,30 @@ def unit_of(cls, name: str) -> str:
 
 # ----------------------------------------------------------------------------- wave profiles
 
-_PROFILE_KEYS = {"wavelength_multiplier", "amplitude_multiplier", "steepness_multiplier",
-                 "wavelength_curve", "amplitude_curve", "steepness_curve", "steepness_clamping",
-                 "position_offset", "offset_velocity", "layers", "name"}
+_PROFILE_KEYS = {
+    "wavelength_multiplier",
+    "amplitude_multiplier",
+    "steepness_multiplier",
+    "wavelength_curve",
+    "amplitude_curve",
+    "steepness_curve",
+    "steepness_clamping",
+    "position_offset",
+    "offset_velocity",
+    "layers",
+    "name",
+}
 _LAYER_MODES = ("directional", "radial")  # codes waves.DIRECTIONAL, waves.RADIAL
-_LAYER_KEYS = {"name", "wavelength", "amplitude", "steepness", "direction", "mode", "origin",
-               "enabled"}
+_LAYER_KEYS = {
+    "name",
+    "wavelength",
+    "amplitude",
+    "steepness",
+    "direction",
+    "mode",
+    "origin",
+    "enabled",
+}
 
 
 def check_profile_dict(data: dict, faults: Faults, prefix: str = ""):
@@ -286,8 +322,11 @@ def check_profile_dict(data: dict, faults: Faults, prefix: str = ""):
     for k in ("position_offset", "offset_velocity"):
         if k in data:
             v = data[k]
-            if (not isinstance(v, (list, tuple)) or len(v) != 2
-                    or not all(_is_number(x) and math.isfinite(float(x)) for x in v)):
+            if (
+                not isinstance(v, (list, tuple))
+                or len(v) != 2
+                or not all(_is_number(x) and math.isfinite(float(x)) for x in v)
+            ):
                 faults.add(prefix + k, f"must be a list of 2 finite numbers [x, z], got {v!r}")
             else:
                 glob[k] = tuple(float(x) for x in v)
@@ -328,8 +367,11 @@ def check_profile_dict(data: dict, faults: Faults, prefix: str = ""):
             out["mode"] = (waves.DIRECTIONAL, waves.RADIAL)[mode]
         if "origin" in lay:
             v = lay["origin"]
-            if (not isinstance(v, (list, tuple)) or len(v) != 2
-                    or not all(_is_number(x) and math.isfinite(float(x)) for x in v)):
+            if (
+                not isinstance(v, (list, tuple))
+                or len(v) != 2
+                or not all(_is_number(x) and math.isfinite(float(x)) for x in v)
+            ):
                 faults.add(lp + "origin", f"must be a list of 2 finite numbers [x, z], got {v!r}")
             else:
                 out["origin"] = tuple(float(x) for x in v)

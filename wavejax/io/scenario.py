@@ -50,16 +50,57 @@ from wavejax import math as wm
 from wavejax.body import BodyState
 from wavejax.io import config as cfgio
 
-TOP_KEYS = {"dt", "steps", "seed", "sea", "boat_types", "routes", "obstacles", "applier",
-            "collisions", "collision", "lod", "boats", "navigation", "environment", "name",
-            "description", "sea_point", "player", "mjx"}
-SEA_SAMPLING_KEYS = {"profile", "height_mode", "height_iterations", "normal_mode",
-                     "normal_sample_offset", "influence_areas", "exact_iterations", "gpu_kernel",
-                     "exact_root", "dt"}
-HEIGHT_MODES = ("iterate", "exact")                 # SPEC §3.3 codes 0, 1
-NORMAL_MODES = ("finite_difference", "analytic")    # SPEC §3.3 codes 0, 1
-BOAT_KEYS = {"type", "position", "yaw", "rotation", "velocity", "angular_velocity", "driver",
-             "inputs", "overrides", "count", "spawn", "route", "chase_target", "name"}
+TOP_KEYS = {
+    "dt",
+    "steps",
+    "seed",
+    "sea",
+    "boat_types",
+    "routes",
+    "obstacles",
+    "applier",
+    "collisions",
+    "collision",
+    "lod",
+    "boats",
+    "navigation",
+    "environment",
+    "name",
+    "description",
+    "sea_point",
+    "player",
+    "mjx",
+}
+SEA_SAMPLING_KEYS = {
+    "profile",
+    "height_mode",
+    "height_iterations",
+    "normal_mode",
+    "normal_sample_offset",
+    "influence_areas",
+    "exact_iterations",
+    "gpu_kernel",
+    "exact_root",
+    "dt",
+}
+HEIGHT_MODES = ("iterate", "exact")  # SPEC §3.3 codes 0, 1
+NORMAL_MODES = ("finite_difference", "analytic")  # SPEC §3.3 codes 0, 1
+BOAT_KEYS = {
+    "type",
+    "position",
+    "yaw",
+    "rotation",
+    "velocity",
+    "angular_velocity",
+    "driver",
+    "inputs",
+    "overrides",
+    "count",
+    "spawn",
+    "route",
+    "chase_target",
+    "name",
+}
 
 
 def _configs_root(path: str) -> str | None:
@@ -96,8 +137,11 @@ def _existing(faults, key: str, base_file: str, rel: str) -> str | None:
     names the file) when the file is not there."""
     p = resolve_path(base_file, rel)
     if not os.path.exists(p):
-        faults.add(key, f"file not found: {p} (a path is relative to the scenario file, else to "
-                        "the configs/ folder that holds it)")
+        faults.add(
+            key,
+            f"file not found: {p} (a path is relative to the scenario file, else to "
+            "the configs/ folder that holds it)",
+        )
         return None
     return p
 
@@ -175,8 +219,9 @@ def _shapes(faults, key, raw, with_value=False):
             faults.add(f"{k}.shape", f"must be sphere, box or capsule, got {shape!r}")
             continue
         for x in sorted(set(it) - allowed):
-            faults.add(f"{k}.{x}",
-                       f"unknown key for a {shape} (known: {', '.join(sorted(allowed))})")
+            faults.add(
+                f"{k}.{x}", f"unknown key for a {shape} (known: {', '.join(sorted(allowed))})"
+            )
         d: dict[str, Any] = {"shape": shape}
         if with_value:
             if "target_amplitude" not in it:
@@ -222,8 +267,11 @@ def _track(faults, key, raw, dt):
         last_t = t
         step = int(math.ceil(float(t) / dt - 1e-9))
         if step >= _TRACK_STEP_LIMIT:  # the step counter and the track steps are int32
-            faults.add(f"{key}[{i}][0]", f"must be < {_TRACK_STEP_LIMIT * dt:g} s "
-                       f"({_TRACK_STEP_LIMIT} steps of dt = {dt:g} s: steps are int32), got {t:g}")
+            faults.add(
+                f"{key}[{i}][0]",
+                f"must be < {_TRACK_STEP_LIMIT * dt:g} s "
+                f"({_TRACK_STEP_LIMIT} steps of dt = {dt:g} s: steps are int32), got {t:g}",
+            )
             continue
         steps.append(step)
         vals.append(float(v))
@@ -246,20 +294,34 @@ def _resolved(entries, kinds, kind_stats, routes, config, sea_params) -> dict:
     driver; every kind's BoatStats in file units (the boat file with its defaults and overrides);
     the routes; the sampling and the static switches."""
     return {
-        "boat_entries": [{"entry": i, "type": b["type"], "count": int(c),
-                          "kind": kinds.get(_kind_key(b)),
-                          "route": b.get("route"), "driver": d} for i, b, c, d in entries],
+        "boat_entries": [
+            {
+                "entry": i,
+                "type": b["type"],
+                "count": int(c),
+                "kind": kinds.get(_kind_key(b)),
+                "route": b.get("route"),
+                "driver": d,
+            }
+            for i, b, c, d in entries
+        ],
         "boat_kinds": [boats.to_yaml_dict(st) for st in kind_stats],
-        "routes": {r: {"waypoints": [[float(x) for x in w] for w in wps], "ping_pong": bool(pp)}
-                   for r, (wps, pp) in sorted(routes.items())},
-        "sampling": {f.name: getattr(config.sampling, f.name)
-                     for f in dataclasses.fields(config.sampling)},
+        "routes": {
+            r: {"waypoints": [[float(x) for x in w] for w in wps], "ping_pong": bool(pp)}
+            for r, (wps, pp) in sorted(routes.items())
+        },
+        "sampling": {
+            f.name: getattr(config.sampling, f.name) for f in dataclasses.fields(config.sampling)
+        },
         "sea": boats.params_to_file_dict(sea_params, sea.SeaParams),
-        "applier": config.applier, "collisions": bool(config.collisions),
-        "navigation": bool(config.navigation), "lod": bool(config.lod),
+        "applier": config.applier,
+        "collisions": bool(config.collisions),
+        "navigation": bool(config.navigation),
+        "lod": bool(config.lod),
         "lod_capacity": int(config.lod_capacity),
         "lod_triangle_capacity": int(config.lod_triangle_capacity),
-        "player": int(config.player), "lod_reference": int(config.lod_reference),
+        "player": int(config.player),
+        "lod_reference": int(config.lod_reference),
     }
 
 
@@ -280,8 +342,10 @@ def _own_route(faults, k: str, b: dict, tdata: dict, routes: dict) -> dict:
         return b
     b = dict(b, overrides={x: v for x, v in ov.items() if x not in boats.ROUTE_KEYS})
     if ov_w is not None and "route" in b:
-        faults.add(f"{k}.overrides.route_waypoints", "give either route or "
-                   "overrides.route_waypoints, not both")
+        faults.add(
+            f"{k}.overrides.route_waypoints",
+            "give either route or overrides.route_waypoints, not both",
+        )
         return b
     if ov_w is not None:
         wps, pp = ov_w, False
@@ -318,8 +382,10 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     # puts dt at the top: either is read; both must agree.
     sea_in = data.get("sea") if isinstance(data.get("sea"), dict) else {}
     if "dt" in sea_in and "dt" in data and sea_in["dt"] != data["dt"]:
-        faults.add("sea.dt", f"differs from the top-level dt ({sea_in['dt']!r} against "
-                             f"{data['dt']!r}): give one")
+        faults.add(
+            "sea.dt",
+            f"differs from the top-level dt ({sea_in['dt']!r} against {data['dt']!r}): give one",
+        )
     dt_key = "sea.dt" if "dt" in sea_in and "dt" not in data else "dt"
     dt = _num(faults, dt_key, data.get("dt", sea_in.get("dt", 0.02)), ">0") or 0.02
     steps = _num(faults, "steps", data.get("steps", 1000), ">=1", allow_int_only=True) or 1
@@ -339,8 +405,9 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     if prof_path in (None, "calm"):
         prof = waves.calm_profile()
     elif not isinstance(prof_path, str):
-        faults.add("sea.profile", f"must be a wave profile file (a path) or calm, got "
-                                  f"{prof_path!r}")
+        faults.add(
+            "sea.profile", f"must be a wave profile file (a path) or calm, got {prof_path!r}"
+        )
     else:
         ppath = _existing(faults, "sea.profile", path, prof_path)
         if ppath is not None:
@@ -359,28 +426,45 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     hm = cfgio.read_enum(HEIGHT_MODES, sea_raw.get("height_mode", 0), "sea.height_mode", faults)
     nm = cfgio.read_enum(NORMAL_MODES, sea_raw.get("normal_mode", 0), "sea.normal_mode", faults)
     hm, nm = hm or 0, nm or 0
-    hi = _num(faults, "sea.height_iterations", sea_raw.get("height_iterations", 4), "[0,32]",
-              allow_int_only=True)
+    hi = _num(
+        faults,
+        "sea.height_iterations",
+        sea_raw.get("height_iterations", 4),
+        "[0,32]",
+        allow_int_only=True,
+    )
     nso = _num(faults, "sea.normal_sample_offset", sea_raw.get("normal_sample_offset", 0.5), ">0")
     # The exact mode's Newton steps: SamplingConfig's default (6 reach 1e-9 m in float64).
     ei_default = waves.SamplingConfig().exact_iterations
-    ei = _num(faults, "sea.exact_iterations", sea_raw.get("exact_iterations", ei_default), "[1,64]",
-              allow_int_only=True)
+    ei = _num(
+        faults,
+        "sea.exact_iterations",
+        sea_raw.get("exact_iterations", ei_default),
+        "[1,64]",
+        allow_int_only=True,
+    )
     gk = sea_raw.get("gpu_kernel", waves.SamplingConfig().gpu_kernel)
     if gk not in waves.GPU_KERNEL_MODES:
-        faults.add("sea.gpu_kernel", f"must be one of {', '.join(waves.GPU_KERNEL_MODES)}, "
-                                     f"got {gk!r}")
+        faults.add(
+            "sea.gpu_kernel", f"must be one of {', '.join(waves.GPU_KERNEL_MODES)}, got {gk!r}"
+        )
         gk = "auto"
     # The exact mode's root values: evaluated, or extrapolated from the last step's sums.
     er = sea_raw.get("exact_root", waves.SamplingConfig().exact_root)
     if er not in waves.EXACT_ROOT_MODES:
-        faults.add("sea.exact_root", f"must be one of {', '.join(waves.EXACT_ROOT_MODES)}, "
-                                     f"got {er!r}")
+        faults.add(
+            "sea.exact_root", f"must be one of {', '.join(waves.EXACT_ROOT_MODES)}, got {er!r}"
+        )
         er = "evaluate"
-    sampling = waves.SamplingConfig(height_mode=int(hm), height_iterations=int(hi or 0),
-                                    normal_mode=int(nm), normal_sample_offset=float(nso or 0.5),
-                                    exact_iterations=int(ei or ei_default), gpu_kernel=gk,
-                                    exact_root=er)
+    sampling = waves.SamplingConfig(
+        height_mode=int(hm),
+        height_iterations=int(hi or 0),
+        normal_mode=int(nm),
+        normal_sample_offset=float(nso or 0.5),
+        exact_iterations=int(ei or ei_default),
+        gpu_kernel=gk,
+        exact_root=er,
+    )
     areas = _shapes(faults, "sea.influence_areas", sea_raw.get("influence_areas"), True)
 
     # ---- boat types
@@ -436,8 +520,11 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         applier_kind = "manual"
     elif applier_kind != fleet.APPLIER_DYNAMIC and data.get("mjx") is not None:
         # the MJX options would otherwise be ignored without a word
-        faults.add("mjx", f"is read only with applier: dynamic (this file's applier is "
-                          f"{applier_kind}): remove it or set applier: dynamic")
+        faults.add(
+            "mjx",
+            f"is read only with applier: dynamic (this file's applier is "
+            f"{applier_kind}): remove it or set applier: dynamic",
+        )
     coll_on = data.get("collisions", False)
     if not isinstance(coll_on, bool):
         faults.add("collisions", "must be true or false")
@@ -448,19 +535,50 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         coll_raw = {}
     coll_raw = dict(coll_raw)
     cp_keys = set(cfgio.param_keys(collisions.CollisionParams)) | {
-        "max_collision_iterations", "cell_size", "cell_capacity", "max_neighbors"}
+        "max_collision_iterations",
+        "cell_size",
+        "cell_capacity",
+        "max_neighbors",
+    }
     for k in sorted(set(coll_raw) - cp_keys):
         faults.add(f"collision.{k}", f"unknown key (known: {', '.join(sorted(cp_keys))})")
     cparams, _ = cfgio.fill(collisions.CollisionParams, coll_raw, faults, prefix="collision.")
-    mci = _num(faults, "collision.max_collision_iterations",
-               coll_raw.get("max_collision_iterations", 4), "[1,64]", allow_int_only=True) or 4
+    mci = (
+        _num(
+            faults,
+            "collision.max_collision_iterations",
+            coll_raw.get("max_collision_iterations", 4),
+            "[1,64]",
+            allow_int_only=True,
+        )
+        or 4
+    )
     # The broad phase (its cell_size default needs the hulls: filled in below).
-    bp_cell = (_num(faults, "collision.cell_size", coll_raw["cell_size"], ">0")
-               if "cell_size" in coll_raw else None)
-    bp_cap = _num(faults, "collision.cell_capacity", coll_raw.get("cell_capacity", 8), ">=1",
-                  allow_int_only=True) or 8
-    bp_nb = _num(faults, "collision.max_neighbors", coll_raw.get("max_neighbors", 8), ">=1",
-                 allow_int_only=True) or 8
+    bp_cell = (
+        _num(faults, "collision.cell_size", coll_raw["cell_size"], ">0")
+        if "cell_size" in coll_raw
+        else None
+    )
+    bp_cap = (
+        _num(
+            faults,
+            "collision.cell_capacity",
+            coll_raw.get("cell_capacity", 8),
+            ">=1",
+            allow_int_only=True,
+        )
+        or 8
+    )
+    bp_nb = (
+        _num(
+            faults,
+            "collision.max_neighbors",
+            coll_raw.get("max_neighbors", 8),
+            ">=1",
+            allow_int_only=True,
+        )
+        or 8
+    )
 
     lod_raw = data.get("lod", None)
     lod_on = lod_raw is not None
@@ -469,16 +587,32 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         if not isinstance(lod_raw, dict):
             faults.add("lod", "must be a map {reference, distances, hysteresis}")
             lod_raw = {}
-        for k in sorted(set(lod_raw) - {"reference", "distances", "hysteresis", "capacity",
-                                         "triangle_capacity"}):
-            faults.add(f"lod.{k}", "unknown key (known: capacity, distances, hysteresis, "
-                                   "reference, triangle_capacity)")
-        lod_ref = _num(faults, "lod.reference", lod_raw.get("reference", 0), ">=0",
-                       allow_int_only=True) or 0
-        lod_cap = _num(faults, "lod.capacity", lod_raw.get("capacity", 0), ">=0",
-                       allow_int_only=True) or 0
-        lod_tri_cap = _num(faults, "lod.triangle_capacity", lod_raw.get("triangle_capacity", 0),
-                           ">=0", allow_int_only=True) or 0
+        for k in sorted(
+            set(lod_raw) - {"reference", "distances", "hysteresis", "capacity", "triangle_capacity"}
+        ):
+            faults.add(
+                f"lod.{k}",
+                "unknown key (known: capacity, distances, hysteresis, "
+                "reference, triangle_capacity)",
+            )
+        lod_ref = (
+            _num(faults, "lod.reference", lod_raw.get("reference", 0), ">=0", allow_int_only=True)
+            or 0
+        )
+        lod_cap = (
+            _num(faults, "lod.capacity", lod_raw.get("capacity", 0), ">=0", allow_int_only=True)
+            or 0
+        )
+        lod_tri_cap = (
+            _num(
+                faults,
+                "lod.triangle_capacity",
+                lod_raw.get("triangle_capacity", 0),
+                ">=0",
+                allow_int_only=True,
+            )
+            or 0
+        )
         if "distances" in lod_raw:
             lod_d = _vec(faults, "lod.distances", lod_raw["distances"], 2, ">=0")
             if lod_d is not None and lod_d[0] > lod_d[1]:
@@ -511,17 +645,18 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
             faults.add(f"{k}.{x}", f"unknown key (known: {', '.join(sorted(BOAT_KEYS))})")
         if not isinstance(b.get("type"), str) or b["type"] not in types_raw:
             names = ", ".join(map(str, types_raw))
-            faults.add(f"{k}.type", f"must name one of boat_types ({names}), got "
-                                    f"{b.get('type')!r}")
+            faults.add(f"{k}.type", f"must name one of boat_types ({names}), got {b.get('type')!r}")
             continue
         if "route" in b and not isinstance(b["route"], str):
             names = ", ".join(map(str, routes_raw))
             faults.add(f"{k}.route", f"must name one of routes ({names}), got {b['route']!r}")
             continue
         bad_map = False
-        for x, what in (("overrides", "a map of boat keys (SPEC §14)"),
-                        ("inputs", "a map {throttle: [[time, value], ...], turning: ...}"),
-                        ("spawn", "a map {center, radius}")):
+        for x, what in (
+            ("overrides", "a map of boat keys (SPEC §14)"),
+            ("inputs", "a map {throttle: [[time, value], ...], turning: ...}"),
+            ("spawn", "a map {center, radius}"),
+        ):
             if b.get(x) is not None and not isinstance(b[x], dict):
                 faults.add(f"{k}.{x}", f"must be {what}, got {b[x]!r}")
                 bad_map = True
@@ -530,15 +665,21 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         count = _num(faults, f"{k}.count", b.get("count", 1), ">=1", allow_int_only=True) or 1
         b = _own_route(faults, k, b, type_data.get(b["type"], {}), routes)
         if "route" in b and b["route"] not in routes and b["route"] not in routes_raw:
-            faults.add(f"{k}.route", f"must name one of routes ({', '.join(map(str, routes_raw))}),"
-                                     f" got {b['route']!r}")
+            faults.add(
+                f"{k}.route",
+                f"must name one of routes ({', '.join(map(str, routes_raw))}), got {b['route']!r}",
+            )
         driver = b.get("driver")
         if driver is None:
-            driver = "npc" if ("route" in b or "chase_target" in b) else (
-                "input" if "inputs" in b else "none")
+            driver = (
+                "npc"
+                if ("route" in b or "chase_target" in b)
+                else ("input" if "inputs" in b else "none")
+            )
         if driver not in fleet.DRIVER_NAMES:
-            faults.add(f"{k}.driver",
-                       f"must be {cfgio.alternatives(fleet.DRIVER_NAMES)}, got {driver!r}")
+            faults.add(
+                f"{k}.driver", f"must be {cfgio.alternatives(fleet.DRIVER_NAMES)}, got {driver!r}"
+            )
             driver = "none"
         entries.append((i, b, int(count), driver))
 
@@ -549,8 +690,11 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         scal = [e for e in entries if "count" in e[1]]
         want = int(boats_override) - fixed
         if want < len(scal) or (not scal and want != 0):
-            faults.add("boats", f"--boats {boats_override} cannot be met: {fixed} explicit "
-                                f"boats and {len(scal)} count entries")
+            faults.add(
+                "boats",
+                f"--boats {boats_override} cannot be met: {fixed} explicit "
+                f"boats and {len(scal)} count entries",
+            )
         elif scal:
             tot = sum(e[2] for e in scal)
             new = [max(1, int(round(e[2] * want / tot))) for e in scal]
@@ -568,7 +712,7 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     kind_stats: list[boats.BoatStats] = []
     pos, rot, vel, avel, type_idx, drv, route_names, chase_t = [], [], [], [], [], [], [], []
     tracks = []
-    entry_kind: dict[int, int] = {}   # entry -> its kind, for the fleet-wide rules below
+    entry_kind: dict[int, int] = {}  # entry -> its kind, for the fleet-wide rules below
     entry_chase: dict[int, int] = {}  # entry -> its chase_target, checked once per entry
     entry_span: dict[int, range] = {}  # entry -> the fleet indices of its boats
     dropped = False  # an entry whose boat type failed to load
@@ -594,8 +738,11 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
                 tdata["lod_distances"] = lod_d
             if lod_h is not None and "lod_hysteresis" not in ov:
                 tdata["lod_hysteresis"] = lod_h
-            tf = cfgio.Faults(type_files.get(b["type"], path) if not ov else
-                              f"{path} ({k}.overrides on {type_files.get(b['type'])})")
+            tf = cfgio.Faults(
+                type_files.get(b["type"], path)
+                if not ov
+                else f"{path} ({k}.overrides on {type_files.get(b['type'])})"
+            )
             st = boats.stats_from_dict(tdata, tf)
             faults.extend(tf)
             if st is None:
@@ -613,8 +760,10 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         inputs = b.get("inputs", {}) or {}
         for x in sorted(set(inputs) - {"throttle", "turning"}):
             faults.add(f"{k}.inputs.{x}", "unknown track (known: throttle, turning)")
-        trk = (_track(faults, f"{k}.inputs.throttle", inputs.get("throttle"), dt),
-               _track(faults, f"{k}.inputs.turning", inputs.get("turning"), dt))
+        trk = (
+            _track(faults, f"{k}.inputs.throttle", inputs.get("throttle"), dt),
+            _track(faults, f"{k}.inputs.turning", inputs.get("turning"), dt),
+        )
         ct = b.get("chase_target", None)
         if ct is not None and (not isinstance(ct, int) or isinstance(ct, bool) or ct < 0):
             faults.add(f"{k}.chase_target", f"must be a boat index, got {ct!r}")
@@ -630,12 +779,18 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
                 continue
             rr = float(r) * np.sqrt(rng.uniform(0, 1, count))
             th = rng.uniform(0, 2 * np.pi, count)
-            yaws = (np.full(count, math.radians(float(b["yaw"]))) if "yaw" in b
-                    else rng.uniform(-np.pi, np.pi, count))
+            yaws = (
+                np.full(count, math.radians(float(b["yaw"])))
+                if "yaw" in b
+                else rng.uniform(-np.pi, np.pi, count)
+            )
             for j in range(count):
                 pos.append([c[0] + rr[j] * np.cos(th[j]), c[1], c[2] + rr[j] * np.sin(th[j])])
-                rot.append(q0 if "rotation" in b else
-                           [math.cos(yaws[j] / 2), 0.0, math.sin(yaws[j] / 2), 0.0])
+                rot.append(
+                    q0
+                    if "rotation" in b
+                    else [math.cos(yaws[j] / 2), 0.0, math.sin(yaws[j] / 2), 0.0]
+                )
                 vel.append(v0 or [0, 0, 0])
                 avel.append(w0 or [0, 0, 0])
         else:
@@ -662,14 +817,19 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     for i, ct in entry_chase.items():
         own = entry_span[i]
         if ct >= n:
-            faults.add(f"boats[{i}].chase_target", f"must be a boat index < {n} (the fleet has "
-                                                   f"{n} boats), got {ct}")
+            faults.add(
+                f"boats[{i}].chase_target",
+                f"must be a boat index < {n} (the fleet has {n} boats), got {ct}",
+            )
         elif ct in own:
             # The target would be the boat itself: distance 0, chase at once, never escaped.
             span = f"boat {own[0]}" if len(own) == 1 else f"boats {own[0]}-{own[-1]}"
-            faults.add(f"boats[{i}].chase_target", f"must be another entry's boat (a boat "
-                                                   f"cannot chase itself; this entry is {span}), "
-                                                   f"got {ct}")
+            faults.add(
+                f"boats[{i}].chase_target",
+                f"must be another entry's boat (a boat "
+                f"cannot chase itself; this entry is {span}), "
+                f"got {ct}",
+            )
     # The fleet step refreshes the chase fields with one interval for the whole fleet (the first
     # boat's), so a boat's own chase_refresh_interval would be ignored: refuse a fleet that mixes
     # them (the values as resolved: the entry's overrides, else its boat file, else the default).
@@ -678,11 +838,15 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         v = float(np.asarray(kind_stats[ti].npc.chase_refresh_interval).reshape(-1)[0])
         cri.setdefault(v, []).append(i)
     if len(cri) > 1:
-        got = "; ".join(f"{v:g} s for {', '.join(f'boats[{i}]' for i in ix)}"
-                        for v, ix in cri.items())
-        faults.add("chase_refresh_interval", "must be the same for every boat (the chase field "
-                   f"is refreshed fleet-wide); got {got} (from each boat's type file and "
-                   "overrides)")
+        got = "; ".join(
+            f"{v:g} s for {', '.join(f'boats[{i}]' for i in ix)}" for v, ix in cri.items()
+        )
+        faults.add(
+            "chase_refresh_interval",
+            "must be the same for every boat (the chase field "
+            f"is refreshed fleet-wide); got {got} (from each boat's type file and "
+            "overrides)",
+        )
     if lod_on and lod_ref >= n:
         faults.add("lod.reference", f"must be a boat index < {n}, got {lod_ref}")
     # SPEC 10: the manager's reference is "the player boat, or a given point". Without a
@@ -711,11 +875,13 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     uniq = [route_objs[r] for r in route_list] + [empty_route]
     which = np.asarray([route_list.index(r) if r else len(route_list) for r in route_names])
     route = jax.tree_util.tree_map(
-        lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])[which]), *uniq)
+        lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])[which]), *uniq
+    )
     route_index = jnp.asarray([route_list.index(r) if r else 0 for r in route_names], jnp.int32)
     chase_boats_list = sorted({c for c in chase_t if c is not None})
-    chase_slot = jnp.asarray([chase_boats_list.index(c) if c is not None else -1 for c in chase_t],
-                             jnp.int32)
+    chase_slot = jnp.asarray(
+        [chase_boats_list.index(c) if c is not None else -1 for c in chase_t], jnp.int32
+    )
     chase_boats = jnp.asarray(chase_boats_list or [0], jnp.int32)
 
     kk = max([len(t[0][0]) for t in tracks] + [len(t[1][0]) for t in tracks] + [1])
@@ -730,19 +896,21 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         throttle_step=jnp.asarray([a for a, _ in th], jnp.int32),
         throttle_value=jnp.asarray([b for _, b in th], fdt),
         turning_step=jnp.asarray([a for a, _ in tu], jnp.int32),
-        turning_value=jnp.asarray([b for _, b in tu], fdt))
+        turning_value=jnp.asarray([b for _, b in tu], fdt),
+    )
 
     stats = boats.fleet_stats(kind_stats, type_idx, fdt)
     ring = forces.ring_size_for(stats.forces)
     features = forces.features_for(stats.forces)
     obstacle_shapes = shapes.make_shapes(obstacles)
     area_shapes = shapes.make_shapes(areas)
-    obstacle_shapes = jax.tree_util.tree_map(lambda x: jnp.asarray(x, fdt)
-                                             if jnp.issubdtype(x.dtype, jnp.floating) else x,
-                                             obstacle_shapes)
-    area_shapes = jax.tree_util.tree_map(lambda x: jnp.asarray(x, fdt)
-                                         if jnp.issubdtype(x.dtype, jnp.floating) else x,
-                                         area_shapes)
+    obstacle_shapes = jax.tree_util.tree_map(
+        lambda x: jnp.asarray(x, fdt) if jnp.issubdtype(x.dtype, jnp.floating) else x,
+        obstacle_shapes,
+    )
+    area_shapes = jax.tree_util.tree_map(
+        lambda x: jnp.asarray(x, fdt) if jnp.issubdtype(x.dtype, jnp.floating) else x, area_shapes
+    )
 
     # ---- navigation
     nav_raw = data.get("navigation", None)
@@ -769,8 +937,9 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
     faults.raise_if_any()
     grid = rfields = chase = None
     if nav_on:
-        half_diag = max(float(np.linalg.norm(0.5 * np.asarray(s.hull.size, float)))
-                        for s in kind_stats)
+        half_diag = max(
+            float(np.linalg.norm(0.5 * np.asarray(s.hull.size, float))) for s in kind_stats
+        )
         if inflate is None:
             inflate = half_diag + 1.0
         margin = float(margin)
@@ -784,41 +953,70 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         pts = np.asarray(pts)
         lo = pts.min(0) - margin
         hi = pts.max(0) + margin
-        grid = navigation.build_grid(obstacle_shapes, (lo[0], lo[1], hi[0], hi[1]), cell,
-                                     inflate, dtype=fdt)
-        wp = jnp.stack([route_objs[r].waypoints for r in route_list]) if route_list else \
-            jnp.zeros((1, 1, 2), fdt)
+        grid = navigation.build_grid(
+            obstacle_shapes, (lo[0], lo[1], hi[0], hi[1]), cell, inflate, dtype=fdt
+        )
+        wp = (
+            jnp.stack([route_objs[r].waypoints for r in route_list])
+            if route_list
+            else jnp.zeros((1, 1, 2), fdt)
+        )
         rfields = jax.jit(navigation.route_fields)(grid, wp)
     params = fleet.FleetParams(
-        stats=stats, driver=jnp.asarray(drv, jnp.int32), route=route, route_index=route_index,
-        chase_slot=chase_slot, chase_boats=chase_boats, tracks=input_tracks,
-        sea=struct.to_arrays(sea_params, fdt), areas=area_shapes, obstacles=obstacle_shapes,
+        stats=stats,
+        driver=jnp.asarray(drv, jnp.int32),
+        route=route,
+        route_index=route_index,
+        chase_slot=chase_slot,
+        chase_boats=chase_boats,
+        tracks=input_tracks,
+        sea=struct.to_arrays(sea_params, fdt),
+        areas=area_shapes,
+        obstacles=obstacle_shapes,
         collision=struct.to_arrays(cparams, fdt),
         env=forces.Environment(current=jnp.asarray(current, fdt), wind=jnp.asarray(wind, fdt)),
-        nav_grid=grid, nav_route_fields=rfields,
-        sea_point=jnp.asarray(sea_point, fdt))
+        nav_grid=grid,
+        nav_route_fields=rfields,
+        sea_point=jnp.asarray(sea_point, fdt),
+    )
     per_boat_amp = int(np.asarray(sea_params.amplitude_mode)) == sea.PER_BOAT
     max_half = max(float(np.linalg.norm(0.5 * np.asarray(s.hull.size, float))) for s in kind_stats)
     bp = collisions.BroadPhaseConfig(
         cell_size=float(bp_cell if bp_cell is not None else max(10.0, 2.0 * max_half + 0.5)),
-        cell_capacity=int(bp_cap), max_neighbors=int(bp_nb))
+        cell_capacity=int(bp_cap),
+        max_neighbors=int(bp_nb),
+    )
     if boats_override is not None and n_file > 0:
         # A buffer sized for the file's fleet overflows in a larger one: it grows with the fleet
         # (its share, rounded up). It never shrinks below the file's size: in a small fleet,
         # random spawns can fill the near tier far above its average share.
         n_now = len(pos)
-        lod_cap, lod_tri_cap = (max(int(c), math.ceil(int(c) * n_now / n_file)) if c else 0
-                                for c in (lod_cap, lod_tri_cap))
+        lod_cap, lod_tri_cap = (
+            max(int(c), math.ceil(int(c) * n_now / n_file)) if c else 0
+            for c in (lod_cap, lod_tri_cap)
+        )
     config = fleet.FleetConfig(
-        dt=float(dt), sampling=sampling, features=features, applier=applier_kind,
-        collisions=coll_on, broad_phase=bp, max_collision_iterations=int(mci),
-        navigation=grid is not None, lod=lod_on, lod_capacity=int(lod_cap),
+        dt=float(dt),
+        sampling=sampling,
+        features=features,
+        applier=applier_kind,
+        collisions=coll_on,
+        broad_phase=bp,
+        max_collision_iterations=int(mci),
+        navigation=grid is not None,
+        lod=lod_on,
+        lod_capacity=int(lod_cap),
         lod_triangle_capacity=int(lod_tri_cap),
         per_boat_amplitude=per_boat_amp,
-        player=-1 if player is None else int(player), lod_reference=int(lod_ref))
-    bodies = BodyState(position=jnp.asarray(pos, fdt), rotation=wm.quat_normalize(
-        jnp.asarray(rot, fdt)), velocity=jnp.asarray(vel, fdt), angular_velocity=jnp.asarray(
-        avel, fdt))
+        player=-1 if player is None else int(player),
+        lod_reference=int(lod_ref),
+    )
+    bodies = BodyState(
+        position=jnp.asarray(pos, fdt),
+        rotation=wm.quat_normalize(jnp.asarray(rot, fdt)),
+        velocity=jnp.asarray(vel, fdt),
+        angular_velocity=jnp.asarray(avel, fdt),
+    )
     if grid is not None and chase_boats_list:
         tx = bodies.position[jnp.asarray(chase_boats_list)][:, jnp.asarray([0, 2])]
         interval = jnp.asarray(stats.npc.chase_refresh_interval).reshape(-1)[0]
@@ -828,20 +1026,40 @@ def load_data(data: dict, path: str, boats_override: int | None = None, dtype=No
         from wavejax import mjx_applier
 
         try:
-            mjx_cfg, mjx_state = mjx_applier.build(kind_stats, type_idx, bodies, obstacles,
-                                                   cparams, float(dt), collisions=coll_on,
-                                                   options=data.get("mjx"))
+            mjx_cfg, mjx_state = mjx_applier.build(
+                kind_stats,
+                type_idx,
+                bodies,
+                obstacles,
+                cparams,
+                float(dt),
+                collisions=coll_on,
+                options=data.get("mjx"),
+            )
         except ValueError as exc:
             faults.add("mjx", str(exc))
             faults.raise_if_any()
         config = config.replace(mjx=mjx_cfg)
-    state = fleet.init_state(config, params, bodies, prof.replace() if prof is not None else
-                             waves.reference_profile(), ring_size=ring, chase=chase,
-                             mjx_state=mjx_state)
-    info = {"steps": int(steps), "seed": int(seed), "dt": float(dt), "num_boats": n,
-            "config": data, "file": os.path.abspath(path), "types": list(type_data),
-            "type_index": type_idx,
-            "resolved": _resolved(entries, kinds, kind_stats, routes, config, sea_params)}
+    state = fleet.init_state(
+        config,
+        params,
+        bodies,
+        prof.replace() if prof is not None else waves.reference_profile(),
+        ring_size=ring,
+        chase=chase,
+        mjx_state=mjx_state,
+    )
+    info = {
+        "steps": int(steps),
+        "seed": int(seed),
+        "dt": float(dt),
+        "num_boats": n,
+        "config": data,
+        "file": os.path.abspath(path),
+        "types": list(type_data),
+        "type_index": type_idx,
+        "resolved": _resolved(entries, kinds, kind_stats, routes, config, sea_params),
+    }
 
     return config, params, state, info
 

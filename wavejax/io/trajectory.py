@@ -24,8 +24,20 @@ import numpy as np
 
 from wavejax.io.config import ConfigError
 
-REQUIRED = ("time", "position", "rotation", "velocity", "angular_velocity", "submerged_ratio",
-            "force", "torque", "throttle", "turning", "npc_state", "lod_tier")
+REQUIRED = (
+    "time",
+    "position",
+    "rotation",
+    "velocity",
+    "angular_velocity",
+    "submerged_ratio",
+    "force",
+    "torque",
+    "throttle",
+    "turning",
+    "npc_state",
+    "lod_tier",
+)
 
 
 def save_trajectory(path: str, arrays: dict[str, np.ndarray], config: dict[str, Any]) -> None:
@@ -74,8 +86,9 @@ def state_path(path: str) -> str:
         return path
     if not path.endswith(".npz") and os.path.isfile(path + ".npz"):
         return path + ".npz"
-    raise ConfigError([(path, "", "state file not found (--resume needs a file written by "
-                                  "--save-state)")])
+    raise ConfigError(
+        [(path, "", "state file not found (--resume needs a file written by --save-state)")]
+    )
 
 
 def load_state(path: str, like):
@@ -93,8 +106,10 @@ def load_state(path: str, like):
                 raise bad(f"not a state file written by --save-state (no {', '.join(missing)})")
             saved_def = str(f["treedef"])
             if saved_def != str(treedef):
-                raise bad("the saved state does not match this scenario's state structure "
-                          "(different scenario, boat count or configuration)")
+                raise bad(
+                    "the saved state does not match this scenario's state structure "
+                    "(different scenario, boat count or configuration)"
+                )
             leaves = [f[f"leaf_{i:04d}"] for i in range(len(leaves_like))]
             meta = json.loads(str(f["meta"]))
     except ConfigError:
@@ -103,6 +118,8 @@ def load_state(path: str, like):
         raise bad(f"not a readable state file ({type(exc).__name__}: {exc})") from None
     for i, (a, b) in enumerate(zip(leaves, leaves_like, strict=True)):
         if a.shape != np.shape(b) or a.dtype != np.asarray(b).dtype:
-            raise bad(f"leaf {i} has shape {a.shape} {a.dtype}, expected {np.shape(b)} "
-                      f"{np.asarray(b).dtype}")
+            raise bad(
+                f"leaf {i} has shape {a.shape} {a.dtype}, expected {np.shape(b)} "
+                f"{np.asarray(b).dtype}"
+            )
     return jax.tree_util.tree_unflatten(treedef, [jax.numpy.asarray(x) for x in leaves]), meta
