@@ -31,6 +31,8 @@
 #   bash bench/gpu_suite.sh 21   # the shortest of 20: the work unit at 1e6, the A/B, the tests,
 #                                # LOD at 1e6
 #   bash bench/gpu_suite.sh 22   # the kernels' tests on the card, the work unit and LOD at 1e6
+#   bash bench/gpu_suite.sh 23   # 22 without the tests, then LOD at 1e6 with a triangle buffer
+#                                # of 1 % of N
 #
 # BUDGET_S (default 560) is the wall time the groups may use in all.
 set -u
@@ -178,12 +180,19 @@ elif [ "$PART" = 20 ] || [ "$PART" = 21 ]; then
     group wu_1e7_kernel $RUN --variants work_unit --sizes 10000000 --gpu-kernel auto
     group wu_1e6_xla $RUN --variants work_unit --sizes 1000000 --gpu-kernel off
   fi
-elif [ "$PART" = 22 ]; then
+elif [ "$PART" = 22 ] || [ "$PART" = 23 ]; then
   # After session 17: the kernels' tests on the card, then the work unit and LOD at 1e6 again
   # (session 17's figures came from a working tree with every physics stack by selects).
-  group kernel_tests $KTESTS
+  if [ "$PART" = 22 ]; then
+    group kernel_tests $KTESTS
+  fi
   group wu_1e6_kernel $RUN --variants work_unit --sizes 1000000 --gpu-kernel auto
   group lod_1e6_kernel $RUN --variants lod --sizes 1000000 --gpu-kernel auto
+  if [ "$PART" = 23 ]; then
+    # the spawn puts no boat in tier 1: what the triangle buffer's capacity alone costs
+    group lod_1e6_tri1 env WAVEJAX_BENCH_TRIANGLE_FRACTION=0.01 $RUN --variants lod \
+      --sizes 1000000 --gpu-kernel auto
+  fi
 elif [ "$PART" = 2 ]; then
   group trace_wu_1e6 $PY bench/trace_ops.py --device gpu --variant work_unit --boats 1000000 --top 30
   group trace_lod_1e6 $PY bench/trace_ops.py --device gpu --variant lod --boats 1000000 --top 30

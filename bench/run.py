@@ -23,7 +23,9 @@ Variants (all derived from ``bench/work_unit.yaml``, the work unit):
   origin), 90 % in a disk 2 km away (radius 1 km, all beyond the second LOD distance), LOD
   distances [100, 250] m, hysteresis 10 m, ``lod.capacity`` and ``lod.triangle_capacity`` =
   12 % of N (the full-physics boats and the triangle-sampling boats are compacted into those
-  buffers, so the cheap tiers are actually cheap);
+  buffers, so the cheap tiers are actually cheap); ``WAVEJAX_BENCH_TRIANGLE_FRACTION`` sets the
+  triangle buffer's fraction instead (an A/B knob: this spawn puts no boat in tier 1, so the
+  buffer's cost is that of its capacity; rows record ``lod_triangle_capacity``);
 - ``collisions``: ``collisions: true`` (box–box depenetration between boats, grid broad phase),
   with the spawn radius scaled as ``300 m · sqrt(N / 4096)`` so the density stays that of the
   4,096-boat work unit (at a fixed 300 m disk, 10^5 boats would overlap everywhere);
@@ -111,6 +113,10 @@ def mjx_available() -> bool:
     return importlib.util.find_spec("wavejax.mjx_applier") is not None
 
 
+def _triangle_fraction() -> float:
+    return float(os.environ.get("WAVEJAX_BENCH_TRIANGLE_FRACTION", LOD_CAPACITY_FRACTION))
+
+
 def variant_data(variant: str, n: int) -> dict:
     """The scenario mapping of a variant (the work unit file, edited)."""
     from wavejax.io import config as cfgio
@@ -129,7 +135,7 @@ def variant_data(variant: str, n: int) -> dict:
             "distances": [100, 250],
             "hysteresis": 10,
             "capacity": max(1, int(math.ceil(LOD_CAPACITY_FRACTION * n))),
-            "triangle_capacity": max(1, int(math.ceil(LOD_CAPACITY_FRACTION * n))),
+            "triangle_capacity": max(1, int(math.ceil(_triangle_fraction() * n))),
         }
     elif variant == "collisions":
         data["collisions"] = True
