@@ -164,7 +164,9 @@ def make_grid(
         max_steer_steps=int(max_steer_steps),
         los_samples=int(los_samples),
     )
-    return grid.replace(escape=jax.jit(escape_field)(grid), corner_ok=_corner_ok(grid.blocked))
+    return grid.replace(
+        escape=jax.jit(escape_field)(grid), corner_ok=jax.jit(_corner_ok)(grid.blocked)
+    )
 
 
 def _corner_ok(blocked: Array) -> Array:
