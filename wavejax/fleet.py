@@ -312,14 +312,20 @@ def empty_result(num_probes: int, dtype=None) -> ForceResult:
 def _layers_for(
     config: FleetConfig, params: FleetParams, sea_state: sea.SeaState, positions: Array
 ):
-    """The effective layers every boat samples: one shared set, or one per boat (per_boat)."""
-    if not config.per_boat_amplitude:
+    """The effective layers every boat samples: one shared set, or one per boat (per_boat),
+    with their vmap axis (:func:`_layers_axis`)."""
+    if _layers_axis(config) is None:
         return waves.effective_layers(sea_state.active), None
     amps = sea.amplitude_at(params.sea, sea_state, params.areas, positions)
     layers = jax.vmap(
         lambda a: waves.effective_layers(sea_state.active.replace(amplitude_multiplier=a))
     )(amps)
     return layers, 0
+
+
+def _layers_axis(config: FleetConfig):
+    """The vmap axis of :func:`_layers_for`'s layers: 0 per boat, None for one shared set."""
+    return 0 if config.per_boat_amplitude else None
 
 
 def _physics(
@@ -884,15 +890,14 @@ def init_state(
     tier = jnp.zeros((n,), jnp.int32) if tiers is None else jnp.asarray(tiers, jnp.int32)
     stats, s_axis = _boat_axis(params.stats, n)
     sea_state, fstate, layers, dyn, npc, pst, align = _initial_parts(
-        config, int(ring_size), s_axis, params, bodies, reference
+        config, int(ring_size), s_axis, params, stats.props, bodies, reference
     )
-    l_axis = 0 if config.per_boat_amplitude else None  # as _layers_for's
     last = _initial_result(
         config.dt,
         config.sampling,
         config.features,
         s_axis,
-        l_axis,
+        _layers_axis(config),
         stats,
         layers,
         params.env,
@@ -917,13 +922,19 @@ def init_state(
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))
 def _initial_parts(
-    config: FleetConfig, ring_size: int, s_axis, params: FleetParams, bodies: BodyState, reference
+    config: FleetConfig,
+    ring_size: int,
+    s_axis,
+    params: FleetParams,
+    prop_stats: props.PropParams,
+    bodies: BodyState,
+    reference,
 ):
     """The initial state's arrays other than the first ForceResult, as one program: run op by op
-    they were about a hundred small compiles a new fleet size, seconds of every load."""
+    they were about a hundred small compiles a new fleet size, seconds of every load.
+    ``prop_stats`` are the boats' PropParams along ``s_axis`` (see :func:`_boat_axis`)."""
     n = bodies.position.shape[0]
     fdt = bodies.position.dtype
-    stats, _ = _boat_axis(params.stats, n)
     sea_state = sea.init_sea(reference, params.sea)
     fs0 = forces.init_force_state(ring_size, fdt)
     fstate = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), fs0)
@@ -931,10 +942,10 @@ def _initial_parts(
     dyn = jax.vmap(dynamics.init_dynamics_state)(bodies)
     npc = jax.vmap(drivers.init_npc_state)(params.route)
     pst = (
-        jax.vmap(props.init_props, in_axes=(s_axis,))(stats.props)
+        jax.vmap(props.init_props, in_axes=(s_axis,))(prop_stats)
         if s_axis == 0
         else jax.tree_util.tree_map(
-            lambda x: jnp.broadcast_to(x, (n,) + x.shape), props.init_props(stats.props)
+            lambda x: jnp.broadcast_to(x, (n,) + x.shape), props.init_props(prop_stats)
         )
     )
     align = lod.init_align(bodies.position, bodies.rotation)
