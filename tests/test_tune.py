@@ -154,12 +154,15 @@ def problem(tmp_path_factory, x64_module):
 
 
 def test_scan_checkpointed_matches_plain_scan(x64):
-    """Chunked and checkpointed scans give the plain scan's values and gradients (a remainder
-    chunk, xs given or not), here on a damped oscillator."""
+    """Chunked and checkpointed scans give the plain scan's values and gradients (a padded last
+    chunk, xs given or not), here on a damped oscillator; the step is traced once however the
+    chunks fall (a separate scan for the remainder traced and compiled it twice)."""
+    traces = []
 
     def make(chunk):
         def run(k, x0, xs):
             def f(c, x):
+                traces.append(chunk)
                 pos, vel = c
                 acc = -k * pos - 0.3 * vel + (0.0 if x is None else x)
                 vel = vel + 0.05 * acc
@@ -178,13 +181,17 @@ def test_scan_checkpointed_matches_plain_scan(x64):
     for x in (None, xs):
         ref = jax.value_and_grad(make("plain"), argnums=(0, 1))(2.0, 1.0, x)
         for chunk in (None, 5, 37, 100, -1):
+            traces.clear()
             got = jax.value_and_grad(make(chunk), argnums=(0, 1))(2.0, 1.0, x)
+            assert len(traces) == 1, (chunk, len(traces))
             np.testing.assert_allclose(got[0], ref[0], rtol=1e-13)
             np.testing.assert_allclose(got[1], ref[1], rtol=1e-12)
+    # 37 steps: chunks of 3 (13 chunks, 2 padded steps); 150: chunks of 10, none padded
+    assert [tune.default_chunk(n) for n in (1, 37, 150, 151, 1000)] == [1, 3, 10, 8, 25]
 
 
 def test_checkpointing_a_1000_step_rollout(x64):
-    """A 1,000-step scan's gradient: checkpointed chunks (default ⌈√1000⌉ = 32, and 10) give the
+    """A 1,000-step scan's gradient: checkpointed chunks (default 25, and 10) give the
     plain scan's value and gradient, and XLA's temporary memory of the compiled gradient drops
     from O(T) carries (the plain scan keeps every step's 256-float carry: ≥ 1000 × 256 × 8 B) to
     under a tenth of that. The fleet-step figures are in the benchmark (bench_tune.py --memory)."""

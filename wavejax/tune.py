@@ -50,9 +50,9 @@ key. The bounds are the user's intersected with the key's own rule (``thrust_for
 linear (every tangent the slope of its segment), its tangents follow the values so it stays so.
 
 Gradients are reverse-mode through a checkpointed scan (:func:`scan_checkpointed`): the rollout
-is an outer scan over chunks of ``chunk`` steps (default ≈ √T), each chunk under
-``jax.checkpoint``, so the backward pass stores one fleet state per chunk plus one chunk of
-per-step residuals instead of T steps of them.
+is an outer scan over chunks of ``chunk`` steps (default near √T, :func:`default_chunk`), each
+chunk under ``jax.checkpoint``, so the backward pass stores one fleet state per chunk plus one
+chunk of per-step residuals instead of T steps of them.
 """
 
 from __future__ import annotations
@@ -97,6 +97,7 @@ __all__ = [
     "split",
     "merge",
     "make_world",
+    "default_chunk",
     "scan_checkpointed",
     "checkpointed_rollout",
     "soft_stay_time",
@@ -493,44 +494,75 @@ def _cast(tree, fdt):
     )
 
 
+def default_chunk(length: int) -> int:
+    """The checkpointed chunk for a ``length``-step scan. Reverse-mode memory grows with
+    ``k + ⌈length/k⌉`` (the carries kept, plus one chunk's residuals), least near ``k = √length``;
+    among the ``k`` within 25 % of that least memory, the one with the fewest padded steps
+    (``k·⌈length/k⌉ − length``), then the one nearest ``√length``: 150 steps go in 15 chunks of
+    10 (none padded), a prime 151 in 19 chunks of 8 (one padded step)."""
+    length = int(length)
+    if length <= 0:
+        raise ValueError(f"length must be >= 1, got {length}")
+
+    def mem(k):
+        return k + -(-length // k)
+
+    ks = range(1, min(length, int(2.5 * math.sqrt(length)) + 2) + 1)  # mem(k) >= k
+    least = min(mem(k) for k in ks)
+    return min(
+        (k for k in ks if mem(k) <= 1.25 * least),
+        key=lambda k: (k * -(-length // k) - length, abs(k - math.sqrt(length))),
+    )
+
+
 def scan_checkpointed(f: Callable, init, xs, length: int, chunk: int | None = None):
-    """``lax.scan(f, init, xs, length)`` with gradient checkpointing: an outer scan over chunks of
-    ``chunk`` steps (default ⌈√length⌉; a negative chunk: no checkpointing), each chunk's inner
-    scan under ``jax.checkpoint``. The
-    values are those of the plain scan; reverse-mode memory is one carry per chunk plus one chunk
-    of per-step residuals. ``xs``: a pytree with a leading ``[length]`` axis, or ``None``."""
+    """``lax.scan(f, init, xs, length)`` with gradient checkpointing: an outer scan over
+    ``⌈length/chunk⌉`` chunks of ``chunk`` steps (default :func:`default_chunk`; a negative
+    chunk: no checkpointing), each chunk's inner scan under ``jax.checkpoint``. The values are
+    those of the plain scan; reverse-mode memory is one carry per chunk plus one chunk of
+    per-step residuals. ``xs``: a pytree with a leading ``[length]`` axis, or ``None``.
+
+    When ``chunk`` does not divide ``length`` the last chunk is padded: its extra steps run ``f``
+    on the last ``x`` and are masked (the carry kept, their outputs dropped), so that ``f`` is
+    traced and compiled once. A separate scan for the remainder doubled the program: the tuning
+    tests' 150-step lanes in chunks of 13 compiled in 105 s, in chunks of 10 in 49 s. A masked
+    step gets zero cotangents; its derivatives must be finite there (they are those of a step
+    from the last state), as they are at every other step."""
     length = int(length)
     if length <= 0:
         raise ValueError(f"length must be >= 1, got {length}")
     if chunk is not None and int(chunk) < 0:  # no checkpointing: the plain scan
         return jax.lax.scan(f, init, xs, length=length)
-    k = int(chunk) if chunk else max(1, int(math.ceil(math.sqrt(length))))
-    k = min(k, length)
-    n_full, rem = divmod(length, k)
+    k = min(int(chunk) if chunk else default_chunk(length), length)
+    n_chunks = -(-length // k)
+    pad = n_chunks * k - length
 
-    def inner(n):
-        def run(c, x):
-            return jax.lax.scan(f, c, x, length=n)
+    def chunks(a):
+        if pad:
+            a = jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)])
+        return a.reshape((n_chunks, k) + a.shape[1:])
 
-        return jax.checkpoint(run)
+    if pad:
 
-    def cut(lo, hi, shape):
-        if xs is None:
-            return None
-        return jax.tree_util.tree_map(lambda a: a[lo:hi].reshape(shape + a.shape[1:]), xs)
+        def step(c, x_on):
+            x, on = x_on
+            c_new, y = f(c, x)
+            return jax.tree_util.tree_map(lambda a, b: jnp.where(on, a, b), c_new, c), y
 
-    carry = init
-    parts = []
-    if n_full:
-        body = inner(k)
-        carry, ys = jax.lax.scan(body, carry, cut(0, n_full * k, (n_full, k)), length=n_full)
-        parts.append(jax.tree_util.tree_map(lambda y: y.reshape((n_full * k,) + y.shape[2:]), ys))
-    if rem:
-        carry, ys = inner(rem)(carry, cut(n_full * k, length, (rem,)))
-        parts.append(ys)
-    if len(parts) == 1:
-        return carry, parts[0]
-    return carry, jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), *parts)
+        on = (jnp.arange(n_chunks * k) < length).reshape(n_chunks, k)
+        xs_c = (None if xs is None else jax.tree_util.tree_map(chunks, xs), on)
+    else:
+        step = f
+        xs_c = None if xs is None else jax.tree_util.tree_map(chunks, xs)
+
+    @jax.checkpoint
+    def run(c, x):
+        return jax.lax.scan(step, c, x, length=k)
+
+    carry, ys = jax.lax.scan(run, init, xs_c, length=n_chunks)
+    return carry, jax.tree_util.tree_map(
+        lambda y: y.reshape((n_chunks * k,) + y.shape[2:])[:length], ys
+    )
 
 
 def checkpointed_rollout(
@@ -1230,7 +1262,7 @@ def build_problem(
     if chunk is not None and int(chunk) < 0:
         k = -1
     else:
-        k = int(chunk) if chunk else max(1, int(math.ceil(math.sqrt(num_steps))))
+        k = int(chunk) if chunk else default_chunk(num_steps)
     structure = Structure(
         config=config,
         free=free_t,
