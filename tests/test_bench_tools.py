@@ -15,6 +15,7 @@ if BENCH not in sys.path:
 
 import cpu_fixed_cost  # noqa: E402
 import kernel_ops  # noqa: E402
+import ncu_kernels  # noqa: E402
 import run as bench_run  # noqa: E402
 import trace_ops  # noqa: E402
 
@@ -163,3 +164,12 @@ def test_kernel_operation_counts_follow_the_formulas(capsys):
     assert packed[0] == computed[0]  # the same per-point work either way
     assert sum(packed[1].values()) <= 8 and computed[1]["mul"] == 705
     assert "takes 3.97x analytic/exact1x" in capsys.readouterr().out
+
+
+def test_ncu_runner_calls_each_mode_once_more(capsys):
+    """bench/ncu_kernels.py (the sampler's kernels for a profiler): on a CPU "auto" is XLA's
+    form; each mode is compiled, warmed up and called once more, one line of time each."""
+    ncu_kernels.main(["--points", "512"])
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if "ms (one call" in ln]
+    assert [ln.split(":")[0] for ln in lines] == ["fd(δ=0.005)/iter5", "analytic/exact1x"]
+    assert all(float(ln.split(": ")[1].split()[0]) > 0 for ln in lines)
