@@ -229,6 +229,41 @@ def test_rollout_takes_specs_argument_order(small_scenario):
         fleet.rollout(config, params, state, 5.0)
 
 
+def test_rollout_upto_runs_any_count_through_one_program():
+    """``rollout_upto`` (``wavejax run``'s chunks): one executable for every step count up to
+    its length; 3 steps then 2 from there give the 5-step call's rows and state bit for bit,
+    the rows past the count are zeros, and 5 steps equal ``fleet.rollout``'s (the quickstart's
+    boat on its input track)."""
+    config, params, state, _ = scenario.load(os.path.join(CONFIGS, "scenarios", "quickstart.yaml"))
+    keys = ("position", "throttle")
+    traces = []
+
+    def f(p, s, n):
+        traces.append(1)
+        return fleet.rollout_upto(config, p, s, 5, n, outputs=keys)
+
+    run = jax.jit(f)
+    s5, o5 = jax.device_get(run(params, state, 5))
+    s3, o3 = jax.device_get(run(params, state, 3))
+    s2, o2 = jax.device_get(run(params, s3, 2))
+    assert len(traces) == 1
+    assert o5["position"].shape == (5, 1, 3)
+    assert not np.any(o3["position"][3:]) and not np.any(o2["position"][2:])
+    for k in keys:
+        np.testing.assert_array_equal(np.concatenate([o3[k][:3], o2[k][:2]]), o5[k])
+    for a, b in zip(jax.tree_util.tree_leaves(s2), jax.tree_util.tree_leaves(s5), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert int(s5.step) == 5 and o5["throttle"][-1, 0] > 0
+    ref_state, ref = jax.jit(lambda p, s: fleet.rollout(config, p, s, 5, outputs=keys))(
+        params, state
+    )
+    for k in keys:
+        np.testing.assert_allclose(o5[k], np.asarray(ref[k]), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(
+        s5.body.velocity, np.asarray(ref_state.body.velocity), rtol=0, atol=1e-6
+    )
+
+
 PROPS = """
 dt: 0.02
 steps: 40

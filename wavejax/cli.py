@@ -84,15 +84,20 @@ def run_scenario(
     extra = ("time", "lod_overflow") if buffered else ("time",)
 
     def make_chunk(k):
-        @jax.jit
-        def run(params, state):
-            if mesh is not None:
-                return shard.sharded_rollout(
+        # One executable for every chunk: the steps are a traced count up to k, so the last,
+        # shorter chunk reuses it (a k-step scan for it compiled the whole step again). The
+        # sharded rollout keeps its scan, one program per chunk length.
+        if mesh is not None:
+            return jax.jit(
+                lambda params, state, n: shard.sharded_rollout(
                     config, params, state, k, outputs=keys + extra, mesh=mesh
                 )
-            return fleet.rollout(config, params, state, k, outputs=keys + extra)
-
-        return run
+            )
+        return jax.jit(
+            lambda params, state, n: fleet.rollout_upto(
+                config, params, state, k, n, outputs=keys + extra
+            )
+        )
 
     chunk = max(1, min(chunk, n_steps))
     runners = _runner_cache(config, params, state) if mesh is None else {}
@@ -104,14 +109,15 @@ def run_scenario(
     bar = tqdm(total=n_steps, unit="step", disable=not progress, desc=f"{n_boats} boats")
     while done < n_steps:
         k = min(chunk, n_steps - done)
-        if k not in runners:
+        size = chunk if mesh is None else k  # the executable's chunk length
+        if size not in runners:
             tc = time.perf_counter()
-            runners[k] = make_chunk(k).lower(params, state).compile()
+            runners[size] = make_chunk(size).lower(params, state, np.int32(k)).compile()
             compile_s += time.perf_counter() - tc
-        state, outs = runners[k](params, state)
+        state, outs = runners[size](params, state, np.int32(k))
         outs = jax.device_get(outs)
         for name in collected:
-            a = np.asarray(outs[name])
+            a = np.asarray(outs[name])[:k]  # a shorter chunk's unused rows dropped
             collected[name].append(a[:, :n_boats] if a.ndim > 1 else a)  # padding dropped
         if buffered:
             overflow += int(np.sum(outs["lod_overflow"]))

@@ -806,6 +806,45 @@ def rollout(
     return jax.lax.scan(body_fn, state, xs, length=num_steps)
 
 
+def rollout_upto(
+    config: FleetConfig,
+    params: FleetParams,
+    state: FleetState,
+    max_steps: int,
+    num_steps: Array,
+    inputs: FleetInputs | None = None,
+    outputs: tuple[str, ...] | None = None,
+):
+    """:func:`rollout` for ``num_steps`` steps, a traced count ``0 <= num_steps <= max_steps``:
+    one compiled program serves every count up to ``max_steps`` (``wavejax run``'s last, shorter
+    chunk runs through its other chunks' executable instead of compiling one of its own). A
+    while loop with that trip count writes each step's outputs into ``[max_steps, ...]``
+    buffers; the rows from ``num_steps`` on are zeros. ``inputs`` as in :func:`rollout` (a
+    time axis is ``[max_steps]``). Returns ``(final_state, {name: [max_steps, ...]})``: for
+    ``num_steps = max_steps`` the values of ``rollout(..., max_steps, ...)``."""
+    max_steps = int(max_steps)
+    n_boats = state.tier.shape[0]
+    if inputs is None:
+        inputs = no_inputs(n_boats, state.body.position.dtype)
+    per_step = jax.tree_util.tree_leaves(inputs.override)[0].ndim == 2
+
+    def one(s, i):
+        inp = jax.tree_util.tree_map(lambda x: x[i], inputs) if per_step else inputs
+        s, out = step(config, params, s, inp)
+        return s, out if outputs is None else {k: out[k] for k in outputs}
+
+    shapes = jax.eval_shape(one, state, jnp.zeros((), jnp.int32))[1]
+    bufs = jax.tree_util.tree_map(lambda a: jnp.zeros((max_steps,) + a.shape, a.dtype), shapes)
+
+    def body(i, carry):
+        s, b = carry
+        s, out = one(s, i)
+        return s, jax.tree_util.tree_map(lambda buf, y: buf.at[i].set(y), b, out)
+
+    n = jnp.minimum(jnp.asarray(num_steps, jnp.int32), max_steps)
+    return jax.lax.fori_loop(0, n, body, (state, bufs))
+
+
 @functools.partial(jax.jit, static_argnums=(0, 3), static_argnames=("outputs",))
 def rollout_jit(
     config: FleetConfig,
@@ -961,6 +1000,7 @@ __all__ = [
     "step",
     "rollout",
     "rollout_jit",
+    "rollout_upto",
     "step_jit",
     "init_state",
     "no_inputs",
