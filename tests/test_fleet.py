@@ -233,19 +233,26 @@ def test_rollout_upto_runs_any_count_through_one_program():
     """``rollout_upto`` (``wavejax run``'s chunks): one executable for every step count up to
     its length; 3 steps then 2 from there give the 5-step call's rows and state bit for bit,
     the rows past the count are zeros, and 5 steps equal ``fleet.rollout``'s (the quickstart's
-    boat on its input track)."""
+    boat, with inputs that change every step: a ``[5]`` time axis)."""
     config, params, state, _ = scenario.load(os.path.join(CONFIGS, "scenarios", "quickstart.yaml"))
     keys = ("position", "throttle")
+    inp = fleet.no_inputs(1)
+    inp = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (5,) + x.shape), inp).replace(
+        override=jnp.ones((5, 1), bool),
+        throttle=jnp.linspace(0.2, 1.0, 5)[:, None],
+        turning=jnp.linspace(-0.5, 0.5, 5)[:, None],
+    )
+    later = jax.tree_util.tree_map(lambda x: jnp.roll(x, -3, axis=0), inp)  # steps 3, 4 first
     traces = []
 
-    def f(p, s, n):
+    def f(p, s, n, i):
         traces.append(1)
-        return fleet.rollout_upto(config, p, s, 5, n, outputs=keys)
+        return fleet.rollout_upto(config, p, s, 5, n, inputs=i, outputs=keys)
 
     run = jax.jit(f)
-    s5, o5 = jax.device_get(run(params, state, 5))
-    s3, o3 = jax.device_get(run(params, state, 3))
-    s2, o2 = jax.device_get(run(params, s3, 2))
+    s5, o5 = jax.device_get(run(params, state, 5, inp))
+    s3, o3 = jax.device_get(run(params, state, 3, inp))
+    s2, o2 = jax.device_get(run(params, s3, 2, later))
     assert len(traces) == 1
     assert o5["position"].shape == (5, 1, 3)
     assert not np.any(o3["position"][3:]) and not np.any(o2["position"][2:])
@@ -253,8 +260,8 @@ def test_rollout_upto_runs_any_count_through_one_program():
         np.testing.assert_array_equal(np.concatenate([o3[k][:3], o2[k][:2]]), o5[k])
     for a, b in zip(jax.tree_util.tree_leaves(s2), jax.tree_util.tree_leaves(s5), strict=True):
         np.testing.assert_array_equal(a, b)
-    assert int(s5.step) == 5 and o5["throttle"][-1, 0] > 0
-    ref_state, ref = jax.jit(lambda p, s: fleet.rollout(config, p, s, 5, outputs=keys))(
+    assert int(s5.step) == 5 and np.all(np.diff(o5["throttle"][:, 0]) > 0)
+    ref_state, ref = jax.jit(lambda p, s: fleet.rollout(config, p, s, 5, inp, outputs=keys))(
         params, state
     )
     for k in keys:
