@@ -821,7 +821,9 @@ def rollout_upto(
     while loop with that trip count writes each step's outputs into ``[max_steps, ...]``
     buffers; the rows from ``num_steps`` on are zeros. ``inputs`` as in :func:`rollout` (a
     time axis is ``[max_steps]``). Returns ``(final_state, {name: [max_steps, ...]})``: for
-    ``num_steps = max_steps`` the values of ``rollout(..., max_steps, ...)``."""
+    ``num_steps = max_steps`` the values of ``rollout(..., max_steps, ...)``. Forward only: a
+    while loop has no reverse-mode derivative (for gradients, :func:`rollout` or
+    ``tune.checkpointed_rollout``)."""
     max_steps = int(max_steps)
     n_boats = state.tier.shape[0]
     if inputs is None:
