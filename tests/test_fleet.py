@@ -229,9 +229,10 @@ def test_rollout_takes_specs_argument_order(small_scenario):
         fleet.rollout(config, params, state, 5.0)
 
 
-def test_rollout_upto_runs_any_count_through_one_program():
+def test_rollout_upto_runs_any_count_through_one_program(monkeypatch):
     """``rollout_upto`` (``wavejax run``'s chunks): one executable for every step count up to
-    its length; 3 steps then 2 from there give the 5-step call's rows and state bit for bit,
+    its length, the step traced once; 3 steps then 2 from there give the 5-step call's rows and
+    state bit for bit,
     the rows past the count are zeros, and 5 steps equal ``fleet.rollout``'s (the quickstart's
     boat, with inputs that change every step: a ``[5]`` time axis)."""
     config, params, state, _ = scenario.load(os.path.join(CONFIGS, "scenarios", "quickstart.yaml"))
@@ -243,17 +244,23 @@ def test_rollout_upto_runs_any_count_through_one_program():
         turning=jnp.linspace(-0.5, 0.5, 5)[:, None],
     )
     later = jax.tree_util.tree_map(lambda x: jnp.roll(x, -3, axis=0), inp)  # steps 3, 4 first
-    traces = []
+    traces, step = [], fleet.step
+
+    def counted_step(*args):
+        traces.append("step")
+        return step(*args)
+
+    monkeypatch.setattr(fleet, "step", counted_step)
 
     def f(p, s, n, i):
-        traces.append(1)
+        traces.append("rollout")
         return fleet.rollout_upto(config, p, s, 5, n, inputs=i, outputs=keys)
 
     run = jax.jit(f)
     s5, o5 = jax.device_get(run(params, state, 5, inp))
     s3, o3 = jax.device_get(run(params, state, 3, inp))
     s2, o2 = jax.device_get(run(params, s3, 2, later))
-    assert len(traces) == 1
+    assert traces == ["rollout", "step"]  # the buffers' shapes cost no second trace
     assert o5["position"].shape == (5, 1, 3)
     assert not np.any(o3["position"][3:]) and not np.any(o2["position"][2:])
     for k in keys:

@@ -830,17 +830,21 @@ def rollout_upto(
         inputs = no_inputs(n_boats, state.body.position.dtype)
     per_step = jax.tree_util.tree_leaves(inputs.override)[0].ndim == 2
 
-    def one(s, i):
-        inp = jax.tree_util.tree_map(lambda x: x[i], inputs) if per_step else inputs
-        s, out = step(config, params, s, inp)
+    # Jitted so that the step is traced once: eval_shape (the output buffers' shapes) fills the
+    # trace cache that the loop body's call, with the same argument types, then reuses.
+    @jax.jit
+    def one(p, s, i, inp):
+        inp = jax.tree_util.tree_map(lambda x: x[i], inp) if per_step else inp
+        s, out = step(config, p, s, inp)
         return s, out if outputs is None else {k: out[k] for k in outputs}
 
-    shapes = jax.eval_shape(one, state, jnp.zeros((), jnp.int32))[1]
+    count = jax.ShapeDtypeStruct((), jnp.int32)
+    shapes = jax.eval_shape(one, params, state, count, inputs)[1]
     bufs = jax.tree_util.tree_map(lambda a: jnp.zeros((max_steps,) + a.shape, a.dtype), shapes)
 
     def body(i, carry):
         s, b = carry
-        s, out = one(s, i)
+        s, out = one(params, s, jnp.asarray(i, jnp.int32), inputs)
         return s, jax.tree_util.tree_map(lambda buf, y: buf.at[i].set(y), b, out)
 
     n = jnp.minimum(jnp.asarray(num_steps, jnp.int32), max_steps)
