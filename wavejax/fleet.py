@@ -768,6 +768,19 @@ def _max_speed(st: boats.BoatStats) -> Array:
     return dynamics.max_speed(st.hull, st.dynamics, st.forces.forward_drag, st.forces.drag_mode)
 
 
+def _rollout_inputs(state: FleetState, inputs: FleetInputs | None):
+    """``(inputs, per_step)``: :func:`no_inputs` when none are given, and whether they carry a
+    leading time axis (``override [T, N]``)."""
+    if inputs is None:
+        inputs = no_inputs(state.tier.shape[0], state.body.position.dtype)
+    return inputs, jax.tree_util.tree_leaves(inputs.override)[0].ndim == 2
+
+
+def _pick(out: dict, outputs: tuple[str, ...] | None) -> dict:
+    """The step's outputs named in ``outputs`` (all of them for ``None``)."""
+    return out if outputs is None else {k: out[k] for k in outputs}
+
+
 def rollout(
     config: FleetConfig,
     params: FleetParams,
@@ -790,17 +803,11 @@ def rollout(
         num_steps, inputs = inputs, num_steps
     if not is_count(num_steps):
         raise TypeError(f"fleet.rollout: the step count must be an int, got {num_steps!r}")
-    n_boats = state.tier.shape[0]
-    if inputs is None:
-        inputs = no_inputs(n_boats, state.body.position.dtype)
-    per_step = jax.tree_util.tree_leaves(inputs.override)[0].ndim == 2
+    inputs, per_step = _rollout_inputs(state, inputs)
 
     def body_fn(s, x):
-        inp = x if per_step else inputs
-        s, out = step(config, params, s, inp)
-        if outputs is not None:
-            out = {k: out[k] for k in outputs}
-        return s, out
+        s, out = step(config, params, s, x if per_step else inputs)
+        return s, _pick(out, outputs)
 
     xs = inputs if per_step else None
     return jax.lax.scan(body_fn, state, xs, length=num_steps)
@@ -821,14 +828,11 @@ def rollout_upto(
     while loop with that trip count writes each step's outputs into ``[max_steps, ...]``
     buffers; the rows from ``num_steps`` on are zeros. ``inputs`` as in :func:`rollout` (a
     time axis is ``[max_steps]``). Returns ``(final_state, {name: [max_steps, ...]})``: for
-    ``num_steps = max_steps`` the values of ``rollout(..., max_steps, ...)``. Forward only: a
-    while loop has no reverse-mode derivative (for gradients, :func:`rollout` or
-    ``tune.checkpointed_rollout``)."""
+    ``num_steps = max_steps`` the values of ``rollout(..., max_steps, ...)`` (a larger count runs
+    ``max_steps``: the buffers hold no more). Forward only: a while loop has no reverse-mode
+    derivative (for gradients, :func:`rollout` or ``tune.checkpointed_rollout``)."""
     max_steps = int(max_steps)
-    n_boats = state.tier.shape[0]
-    if inputs is None:
-        inputs = no_inputs(n_boats, state.body.position.dtype)
-    per_step = jax.tree_util.tree_leaves(inputs.override)[0].ndim == 2
+    inputs, per_step = _rollout_inputs(state, inputs)
 
     # Jitted so that the step is traced once: eval_shape (the output buffers' shapes) fills the
     # trace cache that the loop body's call, with the same argument types, then reuses.
@@ -836,7 +840,7 @@ def rollout_upto(
     def one(p, s, i, inp):
         inp = jax.tree_util.tree_map(lambda x: x[i], inp) if per_step else inp
         s, out = step(config, p, s, inp)
-        return s, out if outputs is None else {k: out[k] for k in outputs}
+        return s, _pick(out, outputs)
 
     count = jax.ShapeDtypeStruct((), jnp.int32)
     shapes = jax.eval_shape(one, params, state, count, inputs)[1]

@@ -515,6 +515,14 @@ def default_chunk(length: int) -> int:
     )
 
 
+def _resolved_chunk(chunk: int | None, length: int) -> int:
+    """The chunk a ``chunk`` setting means for ``length`` steps: ``-1`` (no checkpointing) for a
+    negative one, :func:`default_chunk` for ``None`` or 0, else itself."""
+    if chunk is not None and int(chunk) < 0:
+        return -1
+    return int(chunk) if chunk else default_chunk(length)
+
+
 def scan_checkpointed(f: Callable, init, xs, length: int, chunk: int | None = None):
     """``lax.scan(f, init, xs, length)`` with gradient checkpointing: an outer scan over
     ``⌈length/chunk⌉`` chunks of ``chunk`` steps (default :func:`default_chunk`; a negative
@@ -531,9 +539,10 @@ def scan_checkpointed(f: Callable, init, xs, length: int, chunk: int | None = No
     length = int(length)
     if length <= 0:
         raise ValueError(f"length must be >= 1, got {length}")
-    if chunk is not None and int(chunk) < 0:  # no checkpointing: the plain scan
+    k = _resolved_chunk(chunk, length)
+    if k < 0:  # no checkpointing: the plain scan
         return jax.lax.scan(f, init, xs, length=length)
-    k = min(int(chunk) if chunk else default_chunk(length), length)
+    k = min(k, length)
     n_chunks = -(-length // k)
     pad = n_chunks * k - length
 
@@ -542,6 +551,8 @@ def scan_checkpointed(f: Callable, init, xs, length: int, chunk: int | None = No
             a = jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)])
         return a.reshape((n_chunks, k) + a.shape[1:])
 
+    xs_c = None if xs is None else jax.tree_util.tree_map(chunks, xs)
+    step = f
     if pad:
 
         def step(c, x_on):
@@ -549,11 +560,7 @@ def scan_checkpointed(f: Callable, init, xs, length: int, chunk: int | None = No
             c_new, y = f(c, x)
             return jax.tree_util.tree_map(lambda a, b: jnp.where(on, a, b), c_new, c), y
 
-        on = (jnp.arange(n_chunks * k) < length).reshape(n_chunks, k)
-        xs_c = (None if xs is None else jax.tree_util.tree_map(chunks, xs), on)
-    else:
-        step = f
-        xs_c = None if xs is None else jax.tree_util.tree_map(chunks, xs)
+        xs_c = (xs_c, (jnp.arange(n_chunks * k) < length).reshape(n_chunks, k))
 
     @jax.checkpoint
     def run(c, x):
@@ -1259,10 +1266,7 @@ def build_problem(
             features=forces.ForceFeatures(False, False, False),
             sampling=waves.SamplingConfig(height_iterations=0, normal_mode=waves.NORMAL_ANALYTIC),
         )
-    if chunk is not None and int(chunk) < 0:
-        k = -1
-    else:
-        k = int(chunk) if chunk else default_chunk(num_steps)
+    k = _resolved_chunk(chunk, num_steps)
     structure = Structure(
         config=config,
         free=free_t,
