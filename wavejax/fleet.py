@@ -34,6 +34,7 @@ from wavejax import (
     dynamics,
     forces,
     lod,
+    lod_kernel,
     navigation,
     props,
     sea,
@@ -606,76 +607,34 @@ def step(
     with jax.named_scope("cheap_tiers"):
         if config.lod:
             cheap = ~simulated
-            # SimpleWaterAlign keeps the yaw as the rotation's twist about +Y (SPEC §11
-            # "swing-twist"): the twist, not the heading angle, so that a tilted boat that does
-            # not turn keeps its rotation.
-            yaw_now = wm.twist_yaw(body.rotation)
-            xz_new, yaw_new = jax.vmap(drivers.fallback_move, in_axes=(s_axis, 0, 0, None, 0))(
-                stats.npc, body, steer_xz, dt, yaw_now
-            )
-            # Non-NPC boats in a cheap tier coast with their horizontal velocity.
-            xz_now = body.position[:, jnp.asarray([0, 2])]
-            coast = xz_now + body.velocity[:, jnp.asarray([0, 2])] * dt
             # Idle and anchored NPCs feed zero input (SPEC §9): their fallback move stands still.
             still = (npc_state.state == drivers.IDLE) | (npc_state.state == drivers.ANCHOR)
             moving = is_npc & ~still
-            xz_new = jnp.where(moving[:, None], xz_new, jnp.where(is_npc[:, None], xz_now, coast))
-            yaw_new = jnp.where(moving, yaw_new, yaw_now)
-            # Materialise the move: XLA:CPU would otherwise recompute it inside every component
-            # of the quaternions built from it (a concatenate fusion per output slice).
-            xz_new, yaw_new = _materialise(n >= 0, (xz_new, yaw_new))
-            pos_new = jnp.stack([xz_new[:, 0], body.position[:, 1], xz_new[:, 1]], -1)
-            tri = (
-                jax.vmap(triangle_points, in_axes=(s_axis,))(stats.hull)
-                if s_axis == 0
-                else triangle_points(stats.hull)
-            )
-            align_prev = _select(
-                state.tier == 0, lod.init_align(body.position, body.rotation), state.align
-            )
-            # Every boat gets the single-point target (one height query); the boats in triangle
-            # mode (tier 1, or a tier-0 boat that did not fit the physics buffer) get the
-            # triangle's (three more), computed in a buffer of lod_triangle_capacity rows when
-            # that is set, so that single-point boats cost one query, not four.
-            target_h = jax.vmap(lod.single_target, in_axes=(s_axis, 0, l_axis, None, None))(
-                stats.lod, pos_new, layers, t, config.sampling
-            )
             is_tri = cheap & (lod.align_mode(tier) == lod.ALIGN_TRIANGLE)
-            ident = wm.quat_identity((n_boats,), dtype=fdt)
-            tri_cap = config.lod_triangle_capacity
-            if 0 < tri_cap < n_boats:
-                tgather, tscatter, in_buf = _compaction(is_tri, tri_cap)
-                # Counted once per boat: a tier-0 boat already counted for the physics buffer
-                # is not counted again when it also misses this one.
-                lod_overflow = lod_overflow + jnp.sum(is_tri & ~in_buf & (tier != 0))
-                tri_h, tri_sw = _triangle_targets(
-                    config,
-                    tgather(pos_new),
-                    tgather(yaw_new),
-                    layers if l_axis is None else tgather(layers),
-                    l_axis,
-                    t,
-                    tri if s_axis is None else tgather(tri),
-                    s_axis,
-                )
-                target_h, target_sw = tscatter((target_h, ident), (tri_h, tri_sw))
+            cheap_args = (
+                config,
+                stats,
+                s_axis,
+                layers,
+                l_axis,
+                n,
+                t,
+                body,
+                steer_xz,
+                moving,
+                is_npc,
+                state.tier,
+                state.align,
+                is_tri,
+                tier,
+            )
+            kmode = _lod_kernel_mode(config, s_axis, l_axis, fdt)
+            if kmode is None:
+                cheap_body, tri_overflow = _cheap_tiers(*cheap_args)
             else:
-                tri_h, tri_sw = _triangle_targets(
-                    config, pos_new, yaw_new, layers, l_axis, t, tri, s_axis
-                )
-                target_h = jnp.where(is_tri, tri_h, target_h)
-                target_sw = jnp.where(is_tri[:, None], tri_sw, ident)
-            align = jax.vmap(lod.follow_targets, in_axes=(s_axis, 0, 0, 0, 0, None))(
-                stats.lod, align_prev, target_h, target_sw, yaw_new, dt
-            )
-            pos_cheap = pos_new.at[:, 1].set(align.height)
-            vel_cheap = (pos_cheap - body.position) / dt
-            cheap_body = BodyState(
-                position=pos_cheap,
-                rotation=align.rotation,
-                velocity=vel_cheap,
-                angular_velocity=jnp.zeros_like(vel_cheap),
-            )
+                cheap_body, tri_overflow = _cheap_tiers_fast(kmode, *cheap_args)
+            lod_overflow = lod_overflow + tri_overflow
+            vel_cheap = cheap_body.velocity
             # A cheap boat's "last" result keeps its force memory but reads its fallback motion.
             last_cheap = state.last.replace(
                 velocity=vel_cheap, angular_velocity=jnp.zeros_like(vel_cheap)
@@ -686,7 +645,9 @@ def step(
             else:
                 body_out = _select(cheap, cheap_body, phys_body)
                 result_out = _select(cheap, last_cheap, result)
-            align = _select(cheap, align, lod.init_align(body_out.position, body_out.rotation))
+            # A cheap boat's alignment state is its new pose's height and rotation (its body is
+            # built from them), a simulated boat's starts from its pose: one form for both.
+            align = lod.init_align(body_out.position, body_out.rotation)
         else:
             body_out = phys_body
             result_out = result
@@ -746,6 +707,245 @@ def step(
         ),
     }
     return new_state, outputs
+
+
+def _lod_kernel_mode(config: FleetConfig, s_axis, l_axis, dtype) -> str | None:
+    """The form of :mod:`wavejax.lod_kernel` for this fleet ("auto", "interpret") or ``None``
+    for the ``jnp`` path: the sampling asks for kernels, the height mode is iterated, and the
+    stats and the sea are the fleet's (the kernel reads them as one set of scalars)."""
+    cfg = config.sampling
+    mode = waves.kernel_mode(cfg, dtype)
+    if mode == "auto" and not lod_kernel.ON_AUTO:
+        return None
+    if cfg.height_mode != waves.HEIGHT_ITERATE or s_axis is not None or l_axis is not None:
+        return None
+    return mode
+
+
+def _cheap_move(config, stats, s_axis, step, body, steer_xz, moving, is_npc):
+    """``(position [N, 3], yaw [N])`` after the cheap tiers' move: the NPC fallback move for
+    ``moving`` boats, standing still for the other NPCs, a coast with the horizontal velocity
+    for boats without an NPC driver; the height is the old one (SimpleWaterAlign sets it)."""
+    dt = config.dt
+    # SimpleWaterAlign keeps the yaw as the rotation's twist about +Y (SPEC §11 "swing-twist"):
+    # the twist, not the heading angle, so that a tilted boat that does not turn keeps its
+    # rotation.
+    yaw_now = wm.twist_yaw(body.rotation)
+    xz_new, yaw_new = jax.vmap(drivers.fallback_move, in_axes=(s_axis, 0, 0, None, 0))(
+        stats.npc, body, steer_xz, dt, yaw_now
+    )
+    xz_now = body.position[:, jnp.asarray([0, 2])]
+    coast = xz_now + body.velocity[:, jnp.asarray([0, 2])] * dt
+    xz_new = jnp.where(moving[:, None], xz_new, jnp.where(is_npc[:, None], xz_now, coast))
+    yaw_new = jnp.where(moving, yaw_new, yaw_now)
+    # Materialise the move: XLA:CPU would otherwise recompute it inside every component of the
+    # quaternions built from it (a concatenate fusion per output slice).
+    xz_new, yaw_new = _materialise(step >= 0, (xz_new, yaw_new))
+    return jnp.stack([xz_new[:, 0], body.position[:, 1], xz_new[:, 1]], -1), yaw_new
+
+
+def _cheap_tiers(
+    config: FleetConfig,
+    stats,
+    s_axis,
+    layers,
+    l_axis,
+    step: Array,
+    t: Array,
+    body: BodyState,
+    steer_xz: Array,
+    moving: Array,
+    is_npc: Array,
+    prev_tier: Array,
+    prev_align: lod.AlignState,
+    is_tri: Array,
+    tier: Array,
+) -> tuple[BodyState, Array]:
+    """Every boat's cheap-tier body (the fleet step keeps the cheap boats'), and the count of
+    tier-1 boats that did not fit the triangle buffer: the NPC fallback move for ``moving``
+    boats (standing still for the other NPCs, a coast with the horizontal velocity for boats
+    without an NPC driver), then SimpleWaterAlign toward the single-point target, or the
+    triangle's for the boats in ``is_tri``."""
+    n_boats = tier.shape[0]
+    dt = config.dt
+    fdt = body.position.dtype
+    pos_new, yaw_new = _cheap_move(config, stats, s_axis, step, body, steer_xz, moving, is_npc)
+    tri = _triangle_points_of(stats, s_axis)
+    align_prev = _select(prev_tier == 0, lod.init_align(body.position, body.rotation), prev_align)
+    # Every boat gets the single-point target (one height query); the boats in triangle mode
+    # (tier 1, or a tier-0 boat that did not fit the physics buffer) get the triangle's (three
+    # more), computed in a buffer of lod_triangle_capacity rows when that is set, so that
+    # single-point boats cost one query, not four.
+    target_h = jax.vmap(lod.single_target, in_axes=(s_axis, 0, l_axis, None, None))(
+        stats.lod, pos_new, layers, t, config.sampling
+    )
+    ident = wm.quat_identity((n_boats,), dtype=fdt)
+    tri_cap = config.lod_triangle_capacity
+    tri_overflow = jnp.zeros((), jnp.int32)
+    if 0 < tri_cap < n_boats:
+        tgather, tscatter, in_buf = _compaction(is_tri, tri_cap)
+        # Counted once per boat: a tier-0 boat already counted for the physics buffer is not
+        # counted again when it also misses this one.
+        tri_overflow = jnp.sum(is_tri & ~in_buf & (tier != 0))
+        tri_h, tri_sw = _triangle_targets(
+            config,
+            tgather(pos_new),
+            tgather(yaw_new),
+            layers if l_axis is None else tgather(layers),
+            l_axis,
+            t,
+            tri if s_axis is None else tgather(tri),
+            s_axis,
+        )
+        target_h, target_sw = tscatter((target_h, ident), (tri_h, tri_sw))
+    else:
+        tri_h, tri_sw = _triangle_targets(config, pos_new, yaw_new, layers, l_axis, t, tri, s_axis)
+        target_h = jnp.where(is_tri, tri_h, target_h)
+        target_sw = jnp.where(is_tri[:, None], tri_sw, ident)
+    align = jax.vmap(lod.follow_targets, in_axes=(s_axis, 0, 0, 0, 0, None))(
+        stats.lod, align_prev, target_h, target_sw, yaw_new, dt
+    )
+    pos_cheap = pos_new.at[:, 1].set(align.height)
+    vel_cheap = (pos_cheap - body.position) / dt
+    cheap_body = BodyState(
+        position=pos_cheap,
+        rotation=align.rotation,
+        velocity=vel_cheap,
+        angular_velocity=jnp.zeros_like(vel_cheap),
+    )
+    return cheap_body, tri_overflow
+
+
+def _cheap_tiers_kernel(
+    mode: str,
+    config: FleetConfig,
+    stats,
+    s_axis,
+    layers,
+    l_axis,
+    step: Array,
+    t: Array,
+    body: BodyState,
+    steer_xz: Array,
+    moving: Array,
+    is_npc: Array,
+    prev_tier: Array,
+    prev_align: lod.AlignState,
+    is_tri: Array,
+    tier: Array,
+) -> tuple[BodyState, Array]:
+    """:func:`_cheap_tiers` with the single-point work for every boat in one pass of
+    :func:`lod_kernel.cheap_single` (the fleet shares its stats and sea; while a radial layer is
+    active, and wherever the program is not lowered for CUDA under "auto", the same values by
+    :func:`_cheap_tiers`' functions); the triangle boats' rows are then computed as
+    :func:`_cheap_tiers` computes them and written over those."""
+    del s_axis, l_axis  # None: the kernel's fleet shares its stats and sea
+    n_boats = tier.shape[0]
+    dt = config.dt
+    fdt = body.position.dtype
+    dtj = jnp.asarray(dt, fdt)
+    lp = stats.lod
+    scalars = jnp.zeros((lod_kernel.SCALARS,), fdt)
+    scalars = scalars.at[lod_kernel.P_DT].set(dtj)
+    scalars = scalars.at[lod_kernel.P_MOVE].set(stats.npc.fallback_move_speed * dtj)
+    scalars = scalars.at[lod_kernel.P_TURN].set(stats.npc.fallback_turn_speed * dtj)
+    scalars = scalars.at[lod_kernel.P_BLEND].set(wm.exp_blend(dtj, lp.align_speed))
+    bob = lp.bob_amplitude * jnp.sin(2.0 * jnp.pi * lp.bob_frequency * t + lp.bob_phase)
+    scalars = scalars.at[lod_kernel.P_BOB].set(bob)
+    move = jnp.where(
+        moving, lod_kernel.MOVE_NPC, jnp.where(is_npc, lod_kernel.MOVE_STILL, lod_kernel.MOVE_COAST)
+    ).astype(jnp.int32)
+    was_full = (prev_tier == 0).astype(jnp.int32)
+
+    def kernel(packed):
+        return lod_kernel.cheap_single(
+            packed,
+            scalars,
+            body.position,
+            body.rotation,
+            body.velocity,
+            steer_xz.astype(fdt),
+            move,
+            was_full,
+            prev_align.height,
+            prev_align.rotation,
+            iterations=config.sampling.height_iterations,
+            tile=waves.TILE,
+            approx=mode != "interpret",
+            interpret=mode == "interpret",
+        )
+
+    def single_jnp():
+        # what the kernel computes, by _cheap_tiers' own functions (an active radial layer)
+        pos_new, yaw_new = _cheap_move(config, stats, None, step, body, steer_xz, moving, is_npc)
+        prev = _select(was_full != 0, lod.init_align(body.position, body.rotation), prev_align)
+        target_h = jax.vmap(lod.single_target, in_axes=(None, 0, None, None, None))(
+            lp, pos_new, layers, t, config.sampling
+        )
+        ident = wm.quat_identity((n_boats,), dtype=fdt)
+        al = jax.vmap(lod.follow_targets, in_axes=(None, 0, 0, 0, 0, None))(
+            lp, prev, target_h, ident, yaw_new, dt
+        )
+        pos = pos_new.at[:, 1].set(al.height)
+        return pos, (pos - body.position) / dt, al.rotation, yaw_new
+
+    def single(t):
+        return waves.with_directional_pack(layers, t, kernel, single_jnp)
+
+    if mode == "interpret":
+        pos, vel, rot, yaw = single(t)
+    else:
+        pos, vel, rot, yaw = jax.lax.platform_dependent(
+            t, cuda=single, default=lambda t: single_jnp()
+        )
+    overflow = jnp.zeros((), jnp.int32)
+    tri_cap = config.lod_triangle_capacity
+    if 0 < tri_cap < n_boats:
+        rows, put, in_buf = _compaction(is_tri, tri_cap)
+        overflow = jnp.sum(is_tri & ~in_buf & (tier != 0))
+    else:
+        rows, put = (lambda tree: tree), (lambda base, new: _select(is_tri, new, base))
+    # the triangle boats, as _cheap_tiers has them: their targets at the moved pose, the
+    # smoothing from their alignment state
+    b = rows(body)
+    p_new, y_new = rows((pos, yaw))
+    tri_h, tri_sw = _triangle_targets(
+        config, p_new, y_new, layers, None, t, _triangle_points_of(stats, None), None
+    )
+    prev = _select(rows(prev_tier) == 0, lod.init_align(b.position, b.rotation), rows(prev_align))
+    al = jax.vmap(lod.follow_targets, in_axes=(None, 0, 0, 0, 0, None))(
+        lp, prev, tri_h, tri_sw, y_new, dt
+    )
+    p_tri = p_new.at[:, 1].set(al.height)
+    pos, vel, rot = put((pos, vel, rot), (p_tri, (p_tri - b.position) / dt, al.rotation))
+    body_out = BodyState(
+        position=pos, rotation=rot, velocity=vel, angular_velocity=jnp.zeros_like(vel)
+    )
+    return body_out, overflow
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 3, 5))
+def _cheap_tiers_fast(mode, config, stats, s_axis, layers, l_axis, *rest):
+    """:func:`_cheap_tiers_kernel`, differentiated as :func:`_cheap_tiers` (the kernel has no
+    derivatives of its own: the tuner's gradients go through the ``jnp`` path)."""
+    return _cheap_tiers_kernel(mode, config, stats, s_axis, layers, l_axis, *rest)
+
+
+@_cheap_tiers_fast.defjvp
+def _cheap_tiers_fast_jvp(mode, config, s_axis, l_axis, primals, tangents):
+    def ref(stats, layers, *rest):
+        return _cheap_tiers(config, stats, s_axis, layers, l_axis, *rest)
+
+    _, tan = jax.jvp(ref, primals, tangents)
+    stats, layers, *rest = primals
+    return _cheap_tiers_kernel(mode, config, stats, s_axis, layers, l_axis, *rest), tan
+
+
+def _triangle_points_of(stats, s_axis):
+    """The triangle probe preset per boat ``[N, 3, 3]`` (per-boat stats) or shared ``[3, 3]``."""
+    if s_axis == 0:
+        return jax.vmap(triangle_points, in_axes=(s_axis,))(stats.hull)
+    return triangle_points(stats.hull)
 
 
 def _triangle_targets(config: FleetConfig, position, yaw, layers, l_axis, t, tri, s_axis):

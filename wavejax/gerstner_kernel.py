@@ -126,6 +126,59 @@ def _split(const, x, z, tile: float, tset: int):
     return rx, rz, beta
 
 
+def _layer_coefficients(const, mw):
+    """Per layer ``(kx, kz, Q A dx, Q A dz, A)`` from the packed constants, the layers shorter
+    than ``mw`` (m, per point; ``None``: none) left out."""
+    layers = range(NUM_LAYERS)
+    kx = [const(KX, i) for i in layers]
+    kz = [const(KZ, i) for i in layers]
+    qdx = [const(QDX, i) for i in layers]
+    qdz = [const(QDZ, i) for i in layers]
+    amp = [const(AMP, i) for i in layers]
+    if mw is not None:
+        keep = [const(WL, i) >= mw for i in layers]
+        qdx = [jnp.where(k, v, 0.0) for k, v in zip(keep, qdx, strict=True)]
+        qdz = [jnp.where(k, v, 0.0) for k, v in zip(keep, qdz, strict=True)]
+        amp = [jnp.where(k, v, 0.0) for k, v in zip(keep, amp, strict=True)]
+    return kx, kz, qdx, qdz, amp
+
+
+def _solve(coefs, rx, rz, beta, iterations, sin, cos):
+    """SPEC §3.3's rounds from the remainder ``(rx, rz)`` (m) and the tile phases ``beta``, then
+    ``Y = Σ A sin φ(s)`` (m)."""
+    kx, kz, qdx, qdz, amp = coefs
+    layers = range(NUM_LAYERS)
+    sx, sz = rx, rz
+    for _ in range(iterations):
+        dx = dz = None
+        for i in layers:
+            c = cos(beta[i] + kx[i] * sx + kz[i] * sz)
+            dx = qdx[i] * c if dx is None else dx + qdx[i] * c
+            dz = qdz[i] * c if dz is None else dz + qdz[i] * c
+        sx, sz = rx - dx, rz - dz
+    y = None
+    for i in layers:
+        v = amp[i] * sin(beta[i] + kx[i] * sx + kz[i] * sz)
+        y = v if y is None else y + v
+    return y
+
+
+def height_at(
+    const: Callable[[int, int], Array],
+    px: Array,
+    pz: Array,
+    *,
+    iterations: int,
+    tile: float,
+    sin=jnp.sin,
+    cos=jnp.cos,
+) -> Array:
+    """The height ``h(xz, t)`` (m) alone, the first of :func:`heights`' four (the LOD kernel's
+    single-point query, :mod:`wavejax.lod_kernel`)."""
+    coefs = _layer_coefficients(const, None)
+    return _solve(coefs, *_split(const, px, pz, tile, 0), iterations, sin, cos)
+
+
 def heights(
     const: Callable[[int, int], Array],
     px: Array,
@@ -145,37 +198,14 @@ def heights(
     ``shared`` the phases' form (:data:`SHARE_PHASES`). ``sin``/``cos`` are the sine and cosine
     to use.
     """
-    layers = range(NUM_LAYERS)
 
     def split(x, z, tset):
         return _split(const, x, z, tile, tset)
 
-    kx = [const(KX, i) for i in layers]
-    kz = [const(KZ, i) for i in layers]
-    qdx = [const(QDX, i) for i in layers]
-    qdz = [const(QDZ, i) for i in layers]
-    amp = [const(AMP, i) for i in layers]
-    if mw is not None:
-        keep = [const(WL, i) >= mw for i in layers]
-        qdx = [jnp.where(k, v, 0.0) for k, v in zip(keep, qdx, strict=True)]
-        qdz = [jnp.where(k, v, 0.0) for k, v in zip(keep, qdz, strict=True)]
-        amp = [jnp.where(k, v, 0.0) for k, v in zip(keep, amp, strict=True)]
+    coefs = _layer_coefficients(const, mw)
 
     def solve(rx, rz, beta):
-        """SPEC §3.3's rounds from the remainder, then ``Y``."""
-        sx, sz = rx, rz
-        for _ in range(iterations):
-            dx = dz = None
-            for i in layers:
-                c = cos(beta[i] + kx[i] * sx + kz[i] * sz)
-                dx = qdx[i] * c if dx is None else dx + qdx[i] * c
-                dz = qdz[i] * c if dz is None else dz + qdz[i] * c
-            sx, sz = rx - dx, rz - dz
-        y = None
-        for i in layers:
-            v = amp[i] * sin(beta[i] + kx[i] * sx + kz[i] * sz)
-            y = v if y is None else y + v
-        return y
+        return _solve(coefs, rx, rz, beta, iterations, sin, cos)
 
     d = const(G, DELTA)
     if not shared:
@@ -186,7 +216,7 @@ def heights(
             solve(*split(px, pz, 3)),
         )
     rx, rz, beta = split(px, pz, 0)
-    beta3 = [b + const(DB3, i) for i, b in zip(layers, beta, strict=True)]
+    beta3 = [b + const(DB3, i) for i, b in enumerate(beta)]
     return (
         solve(rx, rz, beta),
         solve(rx + d, rz, beta),

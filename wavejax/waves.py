@@ -1475,6 +1475,34 @@ def _fd_heights_ref(iterations, dt, delta, c, xz, t, mw):
     return _height(c, jnp.stack(pts), jnp.stack(ts), cfg, 0.0 if mw is None else mw, False)
 
 
+def kernel_mode(cfg: SamplingConfig, dtype) -> str | None:
+    """The form a caller's own kernel takes under ``cfg.gpu_kernel`` for points of ``dtype``
+    (:mod:`wavejax.lod_kernel`): "interpret" (anywhere), "auto" (a GPU backend, float32: the
+    caller still picks the kernel only where the program is lowered for CUDA), or ``None``."""
+    if not _kernel_mode_on(cfg):
+        return None
+    if cfg.gpu_kernel == "interpret":
+        return "interpret"
+    return "auto" if jnp.dtype(dtype) == jnp.float32 else None
+
+
+def with_directional_pack(layers: Layers, t: Array, directional, general):
+    """``directional(packed)`` while no radial layer is active, ``packed`` the finite-difference
+    kernel's constants at time ``t`` (:data:`gerstner_kernel.PACK_SHAPE`; the rows for ``t``
+    alone are meant), else ``general()``. A ``lax.cond`` on the traced layers, as
+    :func:`_dispatch`'s (SeaCommands can crossfade a radial layer in at run time); a Python
+    choice on concrete ones."""
+    c = _consts(layers)
+    pred = _any_radial(layers)
+
+    def fast(cc):
+        return directional(_pack_fd(_unstack(cc), t, 0.0, 0.0))
+
+    if _concrete(pred):
+        return general() if bool(pred) else fast(c)
+    return jax.lax.cond(pred, lambda cc: general(), fast, c)
+
+
 def _kernel_flat(kernel, packed, px, pz, mw):
     """``kernel(packed, px, pz, mw)`` (a :mod:`gerstner_kernel` launcher on flat points) on
     points of any shape: ``[4, ...]``."""

@@ -1,0 +1,283 @@
+"""The cheap LOD tiers' GPU kernel (Pallas, Triton): one pass over the fleet for the NPC fallback
+move and the single-point SimpleWaterAlign (SPEC §11).
+
+In a LOD fleet most boats are cheap, and XLA splits their step into a dozen passes over the
+whole fleet (the fallback move, the water query, the smoothing, the selects between them), each
+reading and writing every boat's state: at 10^6 boats on an H100 they took 0.42 ms of a 1.2 ms
+step (``docs/benchmarks.md``, session 23). This kernel reads each boat's pose, velocity, steering
+target and alignment state once and writes its new pose once. Per boat it computes what
+:func:`wavejax.fleet.step` computes for a cheap boat without a triangle target:
+
+- the heading kept as the rotation's twist about +Y (:func:`wavejax.math.twist_yaw`);
+- the move (:func:`wavejax.drivers.fallback_move` for a moving NPC, standing still for an idle
+  or anchored one, coasting with the horizontal velocity otherwise);
+- the single-point target (:func:`wavejax.lod.single_target`: the water height at the new
+  ``(x, z)`` by :func:`wavejax.gerstner_kernel.height_at`, plus the bob) and the smoothing of
+  :func:`wavejax.lod.follow_targets` toward it with an upright target swing;
+- the pose ``(x, smoothed height, z)``, its velocity ``(pose − position) / dt`` and rotation.
+
+The triangle targets (tier 1, a few boats) stay in the fleet step, which overwrites those rows.
+The formulas are written on components (one ``[B]`` array per coordinate: Triton has no small
+axes), so :func:`cheap_boat` is plain ``jnp`` on arrays of any shape: the interpreter runs it in
+the tests, and the tests compare it with the fleet step's own path. The fleet step runs this
+kernel where :func:`wavejax.waves.SamplingConfig`'s ``gpu_kernel`` asks for one, the sea is
+directional, the height mode is iterated and the stats and layers are shared by the fleet.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from wavejax import gerstner_kernel as gk
+from wavejax import math as wm
+
+Array = jax.Array
+
+# Boats a program and its warps (a power of two, as Triton's blocks must be).
+BLOCK = 256
+NUM_WARPS = 4
+# Whether "auto" runs this kernel on a GPU (a switch for bench/run.py's A/B).
+ON_AUTO = True
+
+# The per-call scalars, a [16] vector: dt (s), the fallback move's step (m) and turn (rad) in one
+# step, the smoothing factor 1 − exp(−align_speed dt), and the bob (m) at this step.
+P_DT, P_MOVE, P_TURN, P_BLEND, P_BOB = range(5)
+SCALARS = 16
+# The move a boat makes: coast (no NPC driver), stand still (an idle or anchored NPC), move.
+MOVE_COAST, MOVE_STILL, MOVE_NPC = 0, 1, 2
+
+
+def _wrap(x):
+    """:func:`wavejax.math.wrap_angle` with the kernel's rounding (ties differ, nothing else)."""
+    two_pi = 2.0 * jnp.pi
+    return x - two_pi * gk._round(x * (1.0 / two_pi))
+
+
+def _normalize4(w, x, y, z):
+    """:func:`wavejax.math.quat_normalize` on components (the identity for the zero vector)."""
+    s = w * w + x * x + y * y + z * z
+    ok = s > 0
+    inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, s, 1.0)), 0.0)
+    return jnp.where(ok, w * inv, 1.0), x * inv, y * inv, z * inv
+
+
+def _swing_about_up(w, x, y, z):
+    """:func:`wavejax.math.swing_about_up` on components."""
+    n2 = w * w + y * y
+    ok = n2 > 0
+    inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+    c = jnp.where(ok, w * inv, 1.0)
+    s = y * inv
+    return w * c + y * s, x * c + z * s, jnp.where(ok, 0.0, y), z * c - x * s
+
+
+def _slerp_to_upright(w, x, y, z, t, sin, cos):
+    """:func:`wavejax.math.slerp` from ``(w, x, y, z)`` toward the identity by ``t``."""
+    one = jnp.where(w < 0, -1.0, 1.0)  # the identity on the shorter arc
+    d = jnp.abs(w)
+    near = d > 0.9995
+    dc = jnp.where(near, 0.5, d)
+    s = jnp.sqrt((1.0 - dc) * (1.0 + dc))
+    theta = wm.atan2(s, dc)
+    b = sin(t * theta) / s
+    a = cos(t * theta) - dc * b
+    u = 1.0 - t
+    return _normalize4(
+        jnp.where(near, u * w + t * one, a * w + b * one),
+        jnp.where(near, u * x, a * x),
+        jnp.where(near, u * y, a * y),
+        jnp.where(near, u * z, a * z),
+    )
+
+
+def cheap_boat(
+    const,
+    scalar,
+    position,
+    rotation,
+    velocity_xz,
+    target_xz,
+    move,
+    was_full,
+    align_height,
+    align_rotation,
+    *,
+    iterations: int,
+    tile: float,
+    sin=jnp.sin,
+    cos=jnp.cos,
+):
+    """One step of a cheap boat with the single-point target, on components.
+
+    ``const(row, layer)``: the sea's packed constants (:data:`gerstner_kernel.PACK_SHAPE`, time
+    ``t``); ``scalar(i)``: the per-call scalars (``P_*``). Per boat (arrays of one shape):
+    ``position (x, y, z)`` (m), ``rotation (w, x, y, z)``, ``velocity_xz (vx, vz)`` (m/s),
+    ``target_xz`` (m, the driver's steering point), ``move`` (``MOVE_*``), ``was_full`` (the
+    boat was in full physics last step: its alignment starts from its pose), ``align_height``
+    (m) and ``align_rotation`` (the alignment state). Returns ``(position (x, y, z), velocity (x,
+    y, z), rotation (w, x, y, z), yaw)``: the new pose, ``(pose − position) / dt``, and the yaw
+    kept (rad, the twist the triangle target needs).
+    """
+    px, py, pz = position
+    qw, qx, qy, qz = rotation
+    dt = scalar(P_DT)
+    yaw = _wrap(2.0 * wm.atan2(qy, qw))  # the twist about +Y (math.twist_yaw)
+    # drivers.fallback_move: move_towards on (x, z), the yaw turned toward the target
+    tx, tz = target_xz
+    dx, dz = tx - px, tz - pz
+    s = dx * dx + dz * dz
+    dist = jnp.where(s > 0, jnp.sqrt(jnp.where(s > 0, s, 1.0)), 0.0)
+    step = scalar(P_MOVE)
+    frac = jnp.where(dist != 0, step / jnp.where(dist != 0, dist, 1.0), 0.0)
+    arrived = dist <= step
+    mx = jnp.where(arrived, tx, px + dx * frac)
+    mz = jnp.where(arrived, tz, pz + dz * frac)
+    far = dist > 1e-6
+    want = wm.atan2(jnp.where(far, dx, 0.0), jnp.where(far, dz, 1.0))
+    turn = scalar(P_TURN)
+    new_yaw = _wrap(jnp.where(far, yaw + jnp.clip(_wrap(want - yaw), -turn, turn), yaw))
+    moving = move == MOVE_NPC
+    coast = move == MOVE_COAST
+    vx, vz = velocity_xz
+    nx = jnp.where(moving, mx, jnp.where(coast, px + vx * dt, px))
+    nz = jnp.where(moving, mz, jnp.where(coast, pz + vz * dt, pz))
+    yaw = jnp.where(moving, new_yaw, yaw)
+    # lod.follow_targets toward the single-point target, from the pose if the boat just left
+    # full physics (lod.init_align)
+    aw, ax, ay, az = align_rotation
+    h0 = jnp.where(was_full, py, align_height)
+    q0 = [jnp.where(was_full, a, b) for a, b in zip(rotation, (aw, ax, ay, az), strict=True)]
+    target = gk.height_at(const, nx, nz, iterations=iterations, tile=tile, sin=sin, cos=cos)
+    target = target + scalar(P_BOB)
+    blend = scalar(P_BLEND)
+    h = h0 + (target - h0) * blend
+    sw, sx, sy, sz = _slerp_to_upright(*_swing_about_up(*q0), blend, sin, cos)
+    hs, hc = sin(0.5 * yaw), cos(0.5 * yaw)  # quat_from_yaw: (hc, 0, hs, 0)
+    rw, rx, ry, rz = _normalize4(
+        sw * hc - sy * hs, sx * hc - sz * hs, sw * hs + sy * hc, sx * hs + sz * hc
+    )
+    inv_dt = 1.0 / dt
+    vel = ((nx - px) * inv_dt, (h - py) * inv_dt, (nz - pz) * inv_dt)
+    return (nx, h, nz), vel, (rw, rx, ry, rz), yaw
+
+
+def _kernel(
+    c_ref,
+    s_ref,
+    pos_ref,
+    rot_ref,
+    vel_ref,
+    tgt_ref,
+    move_ref,
+    full_ref,
+    ah_ref,
+    arot_ref,
+    opos_ref,
+    ovel_ref,
+    orot_ref,
+    oyaw_ref,
+    *,
+    n,
+    iterations,
+    tile,
+    approx,
+):
+    """One block of boats: the inputs' components loaded (the arrays are row-major ``[N, k]``
+    flattened), :func:`cheap_boat`, the outputs stored; rows past ``n`` masked."""
+    from jax.experimental import pallas as pl
+    from jax.experimental.pallas import triton as plgpu
+
+    i = pl.program_id(0)
+    rows = i * BLOCK + jax.lax.iota(jnp.int32, BLOCK)
+    mask = rows < n
+
+    # Gathered rather than strided: the interpreter has no masked strided load. The offsets
+    # are k, k + width, ... from the block's first row, as a strided slice's would be.
+    def load(ref, width, k):
+        return plgpu.load(ref.at[rows * width + k], mask=mask, other=0)
+
+    def store(ref, width, k, v):
+        plgpu.store(ref.at[rows * width + k], v, mask=mask)
+
+    trig = (
+        dict(sin=functools.partial(gk._approx, "sin"), cos=functools.partial(gk._approx, "cos"))
+        if approx
+        else {}
+    )
+    pos, vel, rot, yaw = cheap_boat(
+        lambda r, j: c_ref[r, j],
+        lambda j: s_ref[j],
+        [load(pos_ref, 3, k) for k in range(3)],
+        [load(rot_ref, 4, k) for k in range(4)],
+        [load(vel_ref, 3, k) for k in (0, 2)],
+        [load(tgt_ref, 2, k) for k in range(2)],
+        load(move_ref, 1, 0),
+        load(full_ref, 1, 0) != 0,
+        load(ah_ref, 1, 0),
+        [load(arot_ref, 4, k) for k in range(4)],
+        iterations=iterations,
+        tile=tile,
+        **trig,
+    )
+    for k in range(3):
+        store(opos_ref, 3, k, pos[k])
+        store(ovel_ref, 3, k, vel[k])
+    for k in range(4):
+        store(orot_ref, 4, k, rot[k])
+    store(oyaw_ref, 1, 0, yaw)
+
+
+def cheap_single(
+    packed: Array,
+    scalars: Array,
+    position: Array,
+    rotation: Array,
+    velocity: Array,
+    target_xz: Array,
+    move: Array,
+    was_full: Array,
+    align_height: Array,
+    align_rotation: Array,
+    *,
+    iterations: int,
+    tile: float,
+    approx: bool = True,
+    interpret: bool = False,
+):
+    """:func:`cheap_boat` for every boat by the kernel: ``position [N, 3]``, ``rotation [N,
+    4]``, ``velocity [N, 3]``, ``target_xz [N, 2]``, ``move [N]`` (int32), ``was_full [N]``
+    (int32), ``align_height [N]``, ``align_rotation [N, 4]``; ``packed`` the sea's constants,
+    ``scalars [16]`` (``P_*``). Returns ``(position [N, 3], velocity [N, 3], rotation [N, 4],
+    yaw [N])``. ``interpret`` on a CPU, where ``approx`` must be off (the approximate sine and
+    cosine are the GPU's)."""
+    from jax.experimental import pallas as pl
+    from jax.experimental.pallas import triton as plgpu
+
+    n = position.shape[0]
+    dtype = position.dtype
+    if n == 0:
+        z = jnp.zeros((0,), dtype)
+        return z.reshape(0, 3), z.reshape(0, 3), z.reshape(0, 4), z
+    # The interpreter reads and writes masked rows too: it gets arrays padded to whole blocks
+    # (on a GPU the masked rows are not touched, and nothing is copied).
+    rows = n + ((-n) % BLOCK if interpret else 0)
+
+    def flat(a):
+        a = a.reshape(n, -1)
+        if rows != n:
+            a = jnp.pad(a, ((0, rows - n), (0, 0)))
+        return a.reshape(-1)
+
+    args = (position, rotation, velocity, target_xz, move, was_full, align_height, align_rotation)
+    out = pl.pallas_call(
+        functools.partial(_kernel, n=n, iterations=iterations, tile=tile, approx=approx),
+        out_shape=[jax.ShapeDtypeStruct((k * rows,), dtype) for k in (3, 3, 4, 1)],
+        grid=(pl.cdiv(n, BLOCK),),
+        compiler_params=plgpu.CompilerParams(num_warps=NUM_WARPS, num_stages=1),
+        interpret=interpret,
+    )(packed, scalars, *[flat(a) for a in args])
+    pos, vel, rot, yaw = (o.reshape(rows, -1)[:n] for o in out)
+    return pos, vel, rot, yaw[:, 0]
