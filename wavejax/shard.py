@@ -462,10 +462,10 @@ def _constrain(tree, specs, mesh: Mesh):
 
 
 def partitionable(config: fleet.FleetConfig, num_devices: int) -> fleet.FleetConfig:
-    """``config`` for a program GSPMD partitions over ``num_devices``: the sampler's GPU kernel
-    (``waves.SamplingConfig.gpu_kernel``, a Pallas custom call) has no partitioning rule, so
-    GSPMD would gather every boat's points onto each device; on more than one device "auto" is
-    "off" (XLA's own fusion of the same formulas, which partitions)."""
+    """``config`` for a program GSPMD partitions over ``num_devices``: the sampler's and the
+    cheap LOD tiers' GPU kernels (``waves.SamplingConfig.gpu_kernel``, Pallas custom calls) have
+    no partitioning rule, so GSPMD would gather every boat's points onto each device; on more
+    than one device "auto" is "off" (XLA's own fusion of the same formulas, which partitions)."""
     if num_devices > 1 and config.sampling.gpu_kernel == "auto":
         return config.replace(sampling=config.sampling.replace(gpu_kernel="off"))
     return config
