@@ -132,14 +132,16 @@ def test_cheap_tiers_kernel_matches_the_jnp_path(fleet_file, rng, tri_cap, radia
         assert bool(waves._any_radial(layers))
     step = jnp.asarray(37, jnp.int32)
     t = step.astype(jnp.float32) * config.dt
-    args = (stats, layers, step, t) + _cheap_inputs(state, rng)
+    x = fleet.CheapInputs(step, t, *_cheap_inputs(state, rng))
     assert fleet._lod_kernel_mode(config, None, None, jnp.float32) == mode
 
-    def both(stats, layers, *rest):
-        full = (config, stats, None, layers, None) + rest
-        return fleet._cheap_tiers_kernel(mode, *full), fleet._cheap_tiers(*full)
+    def both(stats, layers, x):
+        return (
+            fleet._cheap_tiers_kernel(mode, config, stats, layers, x),
+            fleet._cheap_tiers(config, stats, None, layers, None, x),
+        )
 
-    got, want = jax.jit(both)(*args)
+    got, want = jax.jit(both)(stats, layers, x)
     (gb, go), (wb, wo) = jax.device_get((got, want))
     assert int(go) == int(wo)
     if tri_cap == 24:
@@ -198,21 +200,25 @@ def test_gradients_through_the_kernel_are_the_jnp_paths(fleet_file, rng):
     layers, _ = fleet._layers_for(config, params, state.sea, state.body.position)
     step = jnp.asarray(37, jnp.int32)
     t = step.astype(jnp.float32) * config.dt
-    body, *rest = _cheap_inputs(state, rng)
-    w = jnp.asarray(rng.normal(size=body.position.shape), jnp.float32)
+    x = fleet.CheapInputs(step, t, *_cheap_inputs(state, rng))
+    w = jnp.asarray(rng.normal(size=x.body.position.shape), jnp.float32)
 
     def loss(fn, speed, position):
         st = stats.replace(lod=stats.lod.replace(align_speed=speed))
-        b = body.replace(position=position)
-        out, _ = fn(config, st, None, layers, None, step, t, b, *rest)
+        out, _ = fn(st, x.replace(body=x.body.replace(position=position)))
         return jnp.sum(w * out.position) + jnp.sum(out.rotation[:, 1:])
 
-    fast = lambda *a: fleet._cheap_tiers_fast("interpret", *a)  # noqa: E731
-    args = (stats.lod.align_speed, body.position)
+    def fast(st, xx):
+        return fleet._cheap_tiers_fast("interpret", config, st, layers, xx)
+
+    def ref(st, xx):
+        return fleet._cheap_tiers(config, st, None, layers, None, xx)
+
+    args = (stats.lod.align_speed, x.body.position)
     (vk, gk), (vj, gj) = jax.jit(
         lambda *a: (
             jax.value_and_grad(lambda *b: loss(fast, *b), argnums=(0, 1))(*a),
-            jax.value_and_grad(lambda *b: loss(fleet._cheap_tiers, *b), argnums=(0, 1))(*a),
+            jax.value_and_grad(lambda *b: loss(ref, *b), argnums=(0, 1))(*a),
         )
     )(*args)
     np.testing.assert_allclose(float(vk), float(vj), rtol=1e-5)

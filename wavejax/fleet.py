@@ -611,28 +611,14 @@ def step(
             still = (npc_state.state == drivers.IDLE) | (npc_state.state == drivers.ANCHOR)
             moving = is_npc & ~still
             is_tri = cheap & (lod.align_mode(tier) == lod.ALIGN_TRIANGLE)
-            cheap_args = (
-                config,
-                stats,
-                s_axis,
-                layers,
-                l_axis,
-                n,
-                t,
-                body,
-                steer_xz,
-                moving,
-                is_npc,
-                state.tier,
-                state.align,
-                is_tri,
-                tier,
+            x = CheapInputs(
+                n, t, body, steer_xz, moving, is_npc, state.tier, state.align, is_tri, tier
             )
             kmode = _lod_kernel_mode(config, s_axis, l_axis, fdt)
             if kmode is None:
-                cheap_body, tri_overflow = _cheap_tiers(*cheap_args)
+                cheap_body, tri_overflow = _cheap_tiers(config, stats, s_axis, layers, l_axis, x)
             else:
-                cheap_body, tri_overflow = _cheap_tiers_fast(kmode, *cheap_args)
+                cheap_body, tri_overflow = _cheap_tiers_fast(kmode, config, stats, layers, x)
             lod_overflow = lod_overflow + tri_overflow
             vel_cheap = cheap_body.velocity
             # A cheap boat's "last" result keeps its force memory but reads its fallback motion.
@@ -709,6 +695,26 @@ def step(
     return new_state, outputs
 
 
+@struct.dataclass
+class CheapInputs:
+    """What the cheap tiers read in a step, for N boats: the step count and time ``t`` (s),
+    every boat's ``body`` before the step, its steering target ``steer_xz [N, 2]`` (m), whether
+    it makes the NPC fallback move (``moving [N]``) or is an NPC at all (``is_npc [N]``), its
+    tier and alignment state at the last step (``prev_tier [N]``, ``prev_align``), whether it
+    aligns to the triangle targets now (``is_tri [N]``) and its tier now (``tier [N]``)."""
+
+    step: Array
+    t: Array
+    body: BodyState
+    steer_xz: Array
+    moving: Array
+    is_npc: Array
+    prev_tier: Array
+    prev_align: lod.AlignState
+    is_tri: Array
+    tier: Array
+
+
 def _lod_kernel_mode(config: FleetConfig, s_axis, l_axis, dtype) -> str | None:
     """The form of :mod:`wavejax.lod_kernel` for this fleet ("auto", "interpret") or ``None``
     for the ``jnp`` path: the sampling asks for kernels, the height mode is iterated, and the
@@ -722,17 +728,18 @@ def _lod_kernel_mode(config: FleetConfig, s_axis, l_axis, dtype) -> str | None:
     return mode
 
 
-def _cheap_move(config, stats, s_axis, step, body, steer_xz, moving, is_npc):
+def _cheap_move(config, stats, s_axis, x: CheapInputs):
     """``(position [N, 3], yaw [N])`` after the cheap tiers' move: the NPC fallback move for
     ``moving`` boats, standing still for the other NPCs, a coast with the horizontal velocity
     for boats without an NPC driver; the height is the old one (SimpleWaterAlign sets it)."""
     dt = config.dt
+    body, moving, is_npc = x.body, x.moving, x.is_npc
     # SimpleWaterAlign keeps the yaw as the rotation's twist about +Y (SPEC §11 "swing-twist"):
     # the twist, not the heading angle, so that a tilted boat that does not turn keeps its
     # rotation.
     yaw_now = wm.twist_yaw(body.rotation)
     xz_new, yaw_new = jax.vmap(drivers.fallback_move, in_axes=(s_axis, 0, 0, None, 0))(
-        stats.npc, body, steer_xz, dt, yaw_now
+        stats.npc, body, x.steer_xz, dt, yaw_now
     )
     xz_now = body.position[:, jnp.asarray([0, 2])]
     coast = xz_now + body.velocity[:, jnp.asarray([0, 2])] * dt
@@ -740,38 +747,27 @@ def _cheap_move(config, stats, s_axis, step, body, steer_xz, moving, is_npc):
     yaw_new = jnp.where(moving, yaw_new, yaw_now)
     # Materialise the move: XLA:CPU would otherwise recompute it inside every component of the
     # quaternions built from it (a concatenate fusion per output slice).
-    xz_new, yaw_new = _materialise(step >= 0, (xz_new, yaw_new))
+    xz_new, yaw_new = _materialise(x.step >= 0, (xz_new, yaw_new))
     return jnp.stack([xz_new[:, 0], body.position[:, 1], xz_new[:, 1]], -1), yaw_new
 
 
 def _cheap_tiers(
-    config: FleetConfig,
-    stats,
-    s_axis,
-    layers,
-    l_axis,
-    step: Array,
-    t: Array,
-    body: BodyState,
-    steer_xz: Array,
-    moving: Array,
-    is_npc: Array,
-    prev_tier: Array,
-    prev_align: lod.AlignState,
-    is_tri: Array,
-    tier: Array,
+    config: FleetConfig, stats, s_axis, layers, l_axis, x: CheapInputs
 ) -> tuple[BodyState, Array]:
     """Every boat's cheap-tier body (the fleet step keeps the cheap boats'), and the count of
     tier-1 boats that did not fit the triangle buffer: the NPC fallback move for ``moving``
     boats (standing still for the other NPCs, a coast with the horizontal velocity for boats
     without an NPC driver), then SimpleWaterAlign toward the single-point target, or the
     triangle's for the boats in ``is_tri``."""
+    body, t, is_tri, tier = x.body, x.t, x.is_tri, x.tier
     n_boats = tier.shape[0]
     dt = config.dt
     fdt = body.position.dtype
-    pos_new, yaw_new = _cheap_move(config, stats, s_axis, step, body, steer_xz, moving, is_npc)
+    pos_new, yaw_new = _cheap_move(config, stats, s_axis, x)
     tri = _triangle_points_of(stats, s_axis)
-    align_prev = _select(prev_tier == 0, lod.init_align(body.position, body.rotation), prev_align)
+    align_prev = _select(
+        x.prev_tier == 0, lod.init_align(body.position, body.rotation), x.prev_align
+    )
     # Every boat gets the single-point target (one height query); the boats in triangle mode
     # (tier 1, or a tier-0 boat that did not fit the physics buffer) get the triangle's (three
     # more), computed in a buffer of lod_triangle_capacity rows when that is set, so that
@@ -817,29 +813,14 @@ def _cheap_tiers(
 
 
 def _cheap_tiers_kernel(
-    mode: str,
-    config: FleetConfig,
-    stats,
-    s_axis,
-    layers,
-    l_axis,
-    step: Array,
-    t: Array,
-    body: BodyState,
-    steer_xz: Array,
-    moving: Array,
-    is_npc: Array,
-    prev_tier: Array,
-    prev_align: lod.AlignState,
-    is_tri: Array,
-    tier: Array,
+    mode: str, config: FleetConfig, stats, layers, x: CheapInputs
 ) -> tuple[BodyState, Array]:
     """:func:`_cheap_tiers` with the single-point work for every boat in one pass of
     :func:`lod_kernel.cheap_single` (the fleet shares its stats and sea; while a radial layer is
     active, and wherever the program is not lowered for CUDA under "auto", the same values by
     :func:`_cheap_tiers`' functions); the triangle boats' rows are then computed as
     :func:`_cheap_tiers` computes them and written over those."""
-    del s_axis, l_axis  # None: the kernel's fleet shares its stats and sea
+    body, t, is_tri, tier = x.body, x.t, x.is_tri, x.tier
     n_boats = tier.shape[0]
     dt = config.dt
     fdt = body.position.dtype
@@ -853,9 +834,11 @@ def _cheap_tiers_kernel(
     bob = lp.bob_amplitude * jnp.sin(2.0 * jnp.pi * lp.bob_frequency * t + lp.bob_phase)
     scalars = scalars.at[lod_kernel.P_BOB].set(bob)
     move = jnp.where(
-        moving, lod_kernel.MOVE_NPC, jnp.where(is_npc, lod_kernel.MOVE_STILL, lod_kernel.MOVE_COAST)
+        x.moving,
+        lod_kernel.MOVE_NPC,
+        jnp.where(x.is_npc, lod_kernel.MOVE_STILL, lod_kernel.MOVE_COAST),
     ).astype(jnp.int32)
-    was_full = (prev_tier == 0).astype(jnp.int32)
+    was_full = (x.prev_tier == 0).astype(jnp.int32)
 
     def kernel(packed):
         return lod_kernel.cheap_single(
@@ -864,11 +847,11 @@ def _cheap_tiers_kernel(
             body.position,
             body.rotation,
             body.velocity,
-            steer_xz.astype(fdt),
+            x.steer_xz.astype(fdt),
             move,
             was_full,
-            prev_align.height,
-            prev_align.rotation,
+            x.prev_align.height,
+            x.prev_align.rotation,
             iterations=config.sampling.height_iterations,
             tile=waves.TILE,
             approx=mode != "interpret",
@@ -877,8 +860,8 @@ def _cheap_tiers_kernel(
 
     def single_jnp():
         # what the kernel computes, by _cheap_tiers' own functions (an active radial layer)
-        pos_new, yaw_new = _cheap_move(config, stats, None, step, body, steer_xz, moving, is_npc)
-        prev = _select(was_full != 0, lod.init_align(body.position, body.rotation), prev_align)
+        pos_new, yaw_new = _cheap_move(config, stats, None, x)
+        prev = _select(was_full != 0, lod.init_align(body.position, body.rotation), x.prev_align)
         target_h = jax.vmap(lod.single_target, in_axes=(None, 0, None, None, None))(
             lp, pos_new, layers, t, config.sampling
         )
@@ -912,7 +895,9 @@ def _cheap_tiers_kernel(
     tri_h, tri_sw = _triangle_targets(
         config, p_new, y_new, layers, None, t, _triangle_points_of(stats, None), None
     )
-    prev = _select(rows(prev_tier) == 0, lod.init_align(b.position, b.rotation), rows(prev_align))
+    prev = _select(
+        rows(x.prev_tier) == 0, lod.init_align(b.position, b.rotation), rows(x.prev_align)
+    )
     al = jax.vmap(lod.follow_targets, in_axes=(None, 0, 0, 0, 0, None))(
         lp, prev, tri_h, tri_sw, y_new, dt
     )
@@ -924,21 +909,20 @@ def _cheap_tiers_kernel(
     return body_out, overflow
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 3, 5))
-def _cheap_tiers_fast(mode, config, stats, s_axis, layers, l_axis, *rest):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def _cheap_tiers_fast(mode, config, stats, layers, x):
     """:func:`_cheap_tiers_kernel`, differentiated as :func:`_cheap_tiers` (the kernel has no
     derivatives of its own: the tuner's gradients go through the ``jnp`` path)."""
-    return _cheap_tiers_kernel(mode, config, stats, s_axis, layers, l_axis, *rest)
+    return _cheap_tiers_kernel(mode, config, stats, layers, x)
 
 
 @_cheap_tiers_fast.defjvp
-def _cheap_tiers_fast_jvp(mode, config, s_axis, l_axis, primals, tangents):
-    def ref(stats, layers, *rest):
-        return _cheap_tiers(config, stats, s_axis, layers, l_axis, *rest)
+def _cheap_tiers_fast_jvp(mode, config, primals, tangents):
+    def ref(stats, layers, x):
+        return _cheap_tiers(config, stats, None, layers, None, x)
 
     _, tan = jax.jvp(ref, primals, tangents)
-    stats, layers, *rest = primals
-    return _cheap_tiers_kernel(mode, config, stats, s_axis, layers, l_axis, *rest), tan
+    return _cheap_tiers_kernel(mode, config, *primals), tan
 
 
 def _triangle_points_of(stats, s_axis):
