@@ -243,7 +243,7 @@ def stage_functions(config, params, state, inputs):
             "cheap_tiers (all boats, masked)",
             cheap_fn,
             body,
-            state.align,
+            lod.init_align(body.position, body.rotation),
             steer,
             state.tier,
             layers,

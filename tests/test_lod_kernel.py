@@ -68,9 +68,7 @@ def _run(path, gpu_kernel, **lod):
 
 def _cheap_inputs(state, rng):
     """Every input the cheap tiers read, drawn so that each case occurs: tilted rotations, a
-    steering point near or far, each move, boats that were in full physics last step, and
-    triangle boats among the single-point ones."""
-    from wavejax import lod
+    steering point near or far, each move, and triangle boats among the single-point ones."""
     from wavejax import math as wm
 
     n = state.tier.shape[0]
@@ -84,15 +82,6 @@ def _cheap_inputs(state, rng):
     )
     steer = pos[:, [0, 2]] + rng.normal(0, 1, (n, 2)) * rng.choice([0.01, 1.0, 30.0], (n, 1))
     kind = rng.integers(0, 3, n)  # 0: coast, 1: still, 2: moving
-    prev_tier = rng.integers(0, 3, n)
-    align = lod.AlignState(
-        height=f32(rng.normal(0, 0.5, n)),
-        rotation=wm.quat_from_euler_deg(
-            f32(rng.uniform(-20, 20, n)),
-            f32(rng.uniform(-180, 180, n)),
-            f32(rng.uniform(-20, 20, n)),
-        ),
-    )
     tier = jnp.asarray(rng.integers(1, 3, n), jnp.int32)
     is_tri = (tier == 1) & jnp.asarray(rng.uniform(size=n) < 0.8)
     return (
@@ -100,8 +89,6 @@ def _cheap_inputs(state, rng):
         f32(steer),
         jnp.asarray(kind == 2),
         jnp.asarray(kind >= 1),
-        jnp.asarray(prev_tier, jnp.int32),
-        align,
         is_tri,
         tier,
     )

@@ -141,8 +141,10 @@ class FleetState:
 
     ``step`` (int32: steps done; the next step runs at t = step · dt); ``body`` [N]; ``forces``
     (wave-push memory) [N]; ``last`` (the previous step's ForceResult) [N]; ``dynamics`` [N];
-    ``npc`` [N]; ``tier`` [N]; ``align`` [N]; ``props`` [N]; ``sea``; ``chase`` (chase fields,
-    or ``None``); ``mjx`` (the MJX data, dynamic applier only).
+    ``npc`` [N]; ``tier`` [N]; ``props`` [N]; ``sea``; ``chase`` (chase fields, or ``None``);
+    ``mjx`` (the MJX data, dynamic applier only). SimpleWaterAlign's state is the boat's pose
+    (:func:`wavejax.lod.init_align`: a cheap boat's height and rotation are the smoothed ones,
+    and a boat leaving full physics starts from its pose), so it is not kept twice.
     """
 
     step: Array
@@ -152,7 +154,6 @@ class FleetState:
     dynamics: dynamics.DynamicsState
     npc: drivers.NPCState
     tier: Array
-    align: lod.AlignState
     props: props.PropState
     sea: sea.SeaState
     chase: Any
@@ -611,9 +612,7 @@ def step(
             still = (npc_state.state == drivers.IDLE) | (npc_state.state == drivers.ANCHOR)
             moving = is_npc & ~still
             is_tri = cheap & (lod.align_mode(tier) == lod.ALIGN_TRIANGLE)
-            x = CheapInputs(
-                n, t, body, steer_xz, moving, is_npc, state.tier, state.align, is_tri, tier
-            )
+            x = CheapInputs(n, t, body, steer_xz, moving, is_npc, is_tri, tier)
             kmode = _lod_kernel_mode(config, s_axis, l_axis, fdt)
             if kmode is None:
                 cheap_body, tri_overflow = _cheap_tiers(config, stats, s_axis, layers, l_axis, x)
@@ -631,13 +630,9 @@ def step(
             else:
                 body_out = _select(cheap, cheap_body, phys_body)
                 result_out = _select(cheap, last_cheap, result)
-            # A cheap boat's alignment state is its new pose's height and rotation (its body is
-            # built from them), a simulated boat's starts from its pose: one form for both.
-            align = lod.init_align(body_out.position, body_out.rotation)
         else:
             body_out = phys_body
             result_out = result
-            align = state.align
 
     with jax.named_scope("props"):
         ms = jax.vmap(_max_speed, in_axes=(s_axis,))(stats) if s_axis == 0 else _max_speed(stats)
@@ -663,7 +658,6 @@ def step(
         dynamics=dyn,
         npc=npc_state,
         tier=tier,
-        align=align,
         props=prop_state,
         sea=sea_state,
         chase=chase,
@@ -699,9 +693,8 @@ def step(
 class CheapInputs:
     """What the cheap tiers read in a step, for N boats: the step count and time ``t`` (s),
     every boat's ``body`` before the step, its steering target ``steer_xz [N, 2]`` (m), whether
-    it makes the NPC fallback move (``moving [N]``) or is an NPC at all (``is_npc [N]``), its
-    tier and alignment state at the last step (``prev_tier [N]``, ``prev_align``), whether it
-    aligns to the triangle targets now (``is_tri [N]``) and its tier now (``tier [N]``)."""
+    it makes the NPC fallback move (``moving [N]``) or is an NPC at all (``is_npc [N]``),
+    whether it aligns to the triangle targets (``is_tri [N]``) and its tier (``tier [N]``)."""
 
     step: Array
     t: Array
@@ -709,8 +702,6 @@ class CheapInputs:
     steer_xz: Array
     moving: Array
     is_npc: Array
-    prev_tier: Array
-    prev_align: lod.AlignState
     is_tri: Array
     tier: Array
 
@@ -765,9 +756,8 @@ def _cheap_tiers(
     fdt = body.position.dtype
     pos_new, yaw_new = _cheap_move(config, stats, s_axis, x)
     tri = _triangle_points_of(stats, s_axis)
-    align_prev = _select(
-        x.prev_tier == 0, lod.init_align(body.position, body.rotation), x.prev_align
-    )
+    # SimpleWaterAlign smooths from the pose (its state: see FleetState)
+    align_prev = lod.init_align(body.position, body.rotation)
     # Every boat gets the single-point target (one height query); the boats in triangle mode
     # (tier 1, or a tier-0 boat that did not fit the physics buffer) get the triangle's (three
     # more), computed in a buffer of lod_triangle_capacity rows when that is set, so that
@@ -838,7 +828,6 @@ def _cheap_tiers_kernel(
         lod_kernel.MOVE_NPC,
         jnp.where(x.is_npc, lod_kernel.MOVE_STILL, lod_kernel.MOVE_COAST),
     ).astype(jnp.int32)
-    was_full = (x.prev_tier == 0).astype(jnp.int32)
 
     def kernel(packed):
         return lod_kernel.cheap_single(
@@ -849,9 +838,6 @@ def _cheap_tiers_kernel(
             body.velocity,
             x.steer_xz.astype(fdt),
             move,
-            was_full,
-            x.prev_align.height,
-            x.prev_align.rotation,
             iterations=config.sampling.height_iterations,
             tile=waves.TILE,
             approx=mode != "interpret",
@@ -861,7 +847,7 @@ def _cheap_tiers_kernel(
     def single_jnp():
         # what the kernel computes, by _cheap_tiers' own functions (an active radial layer)
         pos_new, yaw_new = _cheap_move(config, stats, None, x)
-        prev = _select(was_full != 0, lod.init_align(body.position, body.rotation), x.prev_align)
+        prev = lod.init_align(body.position, body.rotation)
         target_h = jax.vmap(lod.single_target, in_axes=(None, 0, None, None, None))(
             lp, pos_new, layers, t, config.sampling
         )
@@ -895,9 +881,7 @@ def _cheap_tiers_kernel(
     tri_h, tri_sw = _triangle_targets(
         config, p_new, y_new, layers, None, t, _triangle_points_of(stats, None), None
     )
-    prev = _select(
-        rows(x.prev_tier) == 0, lod.init_align(b.position, b.rotation), rows(x.prev_align)
-    )
+    prev = lod.init_align(b.position, b.rotation)
     al = jax.vmap(lod.follow_targets, in_axes=(None, 0, 0, 0, 0, None))(
         lp, prev, tri_h, tri_sw, y_new, dt
     )
@@ -1122,7 +1106,7 @@ def init_state(
             )
     tier = jnp.zeros((n,), jnp.int32) if tiers is None else jnp.asarray(tiers, jnp.int32)
     stats, s_axis = _boat_axis(params.stats, n)
-    sea_state, fstate, layers, dyn, npc, pst, align = _initial_parts(
+    sea_state, fstate, layers, dyn, npc, pst = _initial_parts(
         config, int(ring_size), s_axis, params, stats.props, bodies, reference
     )
     last = _initial_result(
@@ -1145,7 +1129,6 @@ def init_state(
         dynamics=dyn,
         npc=npc,
         tier=tier,
-        align=align,
         props=pst,
         sea=sea_state,
         chase=chase,
@@ -1181,8 +1164,7 @@ def _initial_parts(
             lambda x: jnp.broadcast_to(x, (n,) + x.shape), props.init_props(prop_stats)
         )
     )
-    align = lod.init_align(bodies.position, bodies.rotation)
-    return sea_state, fstate, layers, dyn, npc, pst, align
+    return sea_state, fstate, layers, dyn, npc, pst
 
 
 __all__ = [

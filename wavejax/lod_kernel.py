@@ -4,8 +4,8 @@ move and the single-point SimpleWaterAlign (SPEC §11).
 In a LOD fleet most boats are cheap, and XLA splits their step into a dozen passes over the
 whole fleet (the fallback move, the water query, the smoothing, the selects between them), each
 reading and writing every boat's state: at 10^6 boats on an H100 they took 0.42 ms of a 1.2 ms
-step (``docs/benchmarks.md``, session 23). This kernel reads each boat's pose, velocity, steering
-target and alignment state once and writes its new pose once. Per boat it computes what
+step (``docs/benchmarks.md``, session 23). This kernel reads each boat's pose, velocity and steering
+target once and writes its new pose once. Per boat it computes what
 :func:`wavejax.fleet.step` computes for a cheap boat without a triangle target:
 
 - the heading kept as the rotation's twist about +Y (:func:`wavejax.math.twist_yaw`);
@@ -101,9 +101,6 @@ def cheap_boat(
     velocity_xz,
     target_xz,
     move,
-    was_full,
-    align_height,
-    align_rotation,
     *,
     iterations: int,
     tile: float,
@@ -115,11 +112,10 @@ def cheap_boat(
     ``const(row, layer)``: the sea's packed constants (:data:`gerstner_kernel.PACK_SHAPE`, time
     ``t``); ``scalar(i)``: the per-call scalars (``P_*``). Per boat (arrays of one shape):
     ``position (x, y, z)`` (m), ``rotation (w, x, y, z)``, ``velocity_xz (vx, vz)`` (m/s),
-    ``target_xz`` (m, the driver's steering point), ``move`` (``MOVE_*``), ``was_full`` (the
-    boat was in full physics last step: its alignment starts from its pose), ``align_height``
-    (m) and ``align_rotation`` (the alignment state). Returns ``(position (x, y, z), velocity (x,
-    y, z), rotation (w, x, y, z), yaw)``: the new pose, ``(pose − position) / dt``, and the yaw
-    kept (rad, the twist the triangle target needs).
+    ``target_xz`` (m, the driver's steering point) and ``move`` (``MOVE_*``); the smoothing
+    starts from the pose (:func:`wavejax.lod.init_align`). Returns ``(position (x, y, z),
+    velocity (x, y, z), rotation (w, x, y, z), yaw)``: the new pose, ``(pose − position) / dt``,
+    and the yaw kept (rad, the twist the triangle target needs).
     """
     px, py, pz = position
     qw, qx, qy, qz = rotation
@@ -145,11 +141,9 @@ def cheap_boat(
     nx = jnp.where(moving, mx, jnp.where(coast, px + vx * dt, px))
     nz = jnp.where(moving, mz, jnp.where(coast, pz + vz * dt, pz))
     yaw = jnp.where(moving, new_yaw, yaw)
-    # lod.follow_targets toward the single-point target, from the pose if the boat just left
-    # full physics (lod.init_align)
-    aw, ax, ay, az = align_rotation
-    h0 = jnp.where(was_full, py, align_height)
-    q0 = [jnp.where(was_full, a, b) for a, b in zip(rotation, (aw, ax, ay, az), strict=True)]
+    # lod.follow_targets toward the single-point target from the pose (lod.init_align: the
+    # alignment state is the pose)
+    h0, q0 = py, rotation
     target = gk.height_at(const, nx, nz, iterations=iterations, tile=tile, sin=sin, cos=cos)
     target = target + scalar(P_BOB)
     blend = scalar(P_BLEND)
@@ -172,9 +166,6 @@ def _kernel(
     vel_ref,
     tgt_ref,
     move_ref,
-    full_ref,
-    ah_ref,
-    arot_ref,
     opos_ref,
     ovel_ref,
     orot_ref,
@@ -215,9 +206,6 @@ def _kernel(
         [load(vel_ref, 3, k) for k in (0, 2)],
         [load(tgt_ref, 2, k) for k in range(2)],
         load(move_ref, 1, 0),
-        load(full_ref, 1, 0) != 0,
-        load(ah_ref, 1, 0),
-        [load(arot_ref, 4, k) for k in range(4)],
         iterations=iterations,
         tile=tile,
         **trig,
@@ -238,9 +226,6 @@ def cheap_single(
     velocity: Array,
     target_xz: Array,
     move: Array,
-    was_full: Array,
-    align_height: Array,
-    align_rotation: Array,
     *,
     iterations: int,
     tile: float,
@@ -248,11 +233,10 @@ def cheap_single(
     interpret: bool = False,
 ):
     """:func:`cheap_boat` for every boat by the kernel: ``position [N, 3]``, ``rotation [N,
-    4]``, ``velocity [N, 3]``, ``target_xz [N, 2]``, ``move [N]`` (int32), ``was_full [N]``
-    (int32), ``align_height [N]``, ``align_rotation [N, 4]``; ``packed`` the sea's constants,
-    ``scalars [16]`` (``P_*``). Returns ``(position [N, 3], velocity [N, 3], rotation [N, 4],
-    yaw [N])``. ``interpret`` on a CPU, where ``approx`` must be off (the approximate sine and
-    cosine are the GPU's)."""
+    4]``, ``velocity [N, 3]``, ``target_xz [N, 2]``, ``move [N]`` (int32); ``packed`` the sea's
+    constants, ``scalars [16]`` (``P_*``). Returns ``(position [N, 3], velocity [N, 3],
+    rotation [N, 4], yaw [N])``. ``interpret`` on a CPU, where ``approx`` must be off (the
+    approximate sine and cosine are the GPU's)."""
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import triton as plgpu
 
@@ -271,7 +255,7 @@ def cheap_single(
             a = jnp.pad(a, ((0, rows - n), (0, 0)))
         return a.reshape(-1)
 
-    args = (position, rotation, velocity, target_xz, move, was_full, align_height, align_rotation)
+    args = (position, rotation, velocity, target_xz, move)
     out = pl.pallas_call(
         functools.partial(_kernel, n=n, iterations=iterations, tile=tile, approx=approx),
         out_shape=[jax.ShapeDtypeStruct((k * rows,), dtype) for k in (3, 3, 4, 1)],
