@@ -750,56 +750,65 @@ def _cheap_tiers(
     boats (standing still for the other NPCs, a coast with the horizontal velocity for boats
     without an NPC driver), then SimpleWaterAlign toward the single-point target, or the
     triangle's for the boats in ``is_tri``."""
-    body, t, is_tri, tier = x.body, x.t, x.is_tri, x.tier
-    n_boats = tier.shape[0]
-    dt = config.dt
-    fdt = body.position.dtype
+    n_boats = x.tier.shape[0]
     pos_new, yaw_new = _cheap_move(config, stats, s_axis, x)
-    tri = _triangle_points_of(stats, s_axis)
-    # SimpleWaterAlign smooths from the pose (its state: see FleetState)
-    align_prev = lod.init_align(body.position, body.rotation)
     # Every boat gets the single-point target (one height query); the boats in triangle mode
     # (tier 1, or a tier-0 boat that did not fit the physics buffer) get the triangle's (three
     # more), computed in a buffer of lod_triangle_capacity rows when that is set, so that
     # single-point boats cost one query, not four.
     target_h = jax.vmap(lod.single_target, in_axes=(s_axis, 0, l_axis, None, None))(
-        stats.lod, pos_new, layers, t, config.sampling
+        stats.lod, pos_new, layers, x.t, config.sampling
     )
-    ident = wm.quat_identity((n_boats,), dtype=fdt)
-    tri_cap = config.lod_triangle_capacity
-    tri_overflow = jnp.zeros((), jnp.int32)
-    if 0 < tri_cap < n_boats:
-        tgather, tscatter, in_buf = _compaction(is_tri, tri_cap)
+    ident = wm.quat_identity((n_boats,), dtype=pos_new.dtype)
+    tri = _triangle_points_of(stats, s_axis)
+    rows, put, tri_overflow = _triangle_rows(config, x)
+    tri_h, tri_sw = _triangle_targets(
+        config,
+        rows(pos_new),
+        rows(yaw_new),
+        layers if l_axis is None else rows(layers),
+        l_axis,
+        x.t,
+        tri if s_axis is None else rows(tri),
+        s_axis,
+    )
+    target_h, target_sw = put((target_h, ident), (tri_h, tri_sw))
+    body = _aligned_body(config, stats.lod, s_axis, x.body, pos_new, yaw_new, target_h, target_sw)
+    return body, tri_overflow
+
+
+def _triangle_rows(config: FleetConfig, x: CheapInputs):
+    """``(rows, put, overflow)`` for the boats in ``x.is_tri``: ``rows(tree)`` their rows of
+    ``[N, ...]`` leaves and ``put(base, new)`` those rows written over ``base`` (a buffer of
+    ``lod_triangle_capacity`` rows when that is below N, else every boat and a select), and how
+    many tier-1 boats did not fit the buffer."""
+    n_boats = x.tier.shape[0]
+    cap = config.lod_triangle_capacity
+    if 0 < cap < n_boats:
+        rows, put, in_buf = _compaction(x.is_tri, cap)
         # Counted once per boat: a tier-0 boat already counted for the physics buffer is not
         # counted again when it also misses this one.
-        tri_overflow = jnp.sum(is_tri & ~in_buf & (tier != 0))
-        tri_h, tri_sw = _triangle_targets(
-            config,
-            tgather(pos_new),
-            tgather(yaw_new),
-            layers if l_axis is None else tgather(layers),
-            l_axis,
-            t,
-            tri if s_axis is None else tgather(tri),
-            s_axis,
-        )
-        target_h, target_sw = tscatter((target_h, ident), (tri_h, tri_sw))
-    else:
-        tri_h, tri_sw = _triangle_targets(config, pos_new, yaw_new, layers, l_axis, t, tri, s_axis)
-        target_h = jnp.where(is_tri, tri_h, target_h)
-        target_sw = jnp.where(is_tri[:, None], tri_sw, ident)
+        return rows, put, jnp.sum(x.is_tri & ~in_buf & (x.tier != 0))
+    return (
+        (lambda tree: tree),
+        (lambda base, new: _select(x.is_tri, new, base)),
+        jnp.zeros((), jnp.int32),
+    )
+
+
+def _aligned_body(config, lod_params, s_axis, body, pos_new, yaw_new, target_h, target_sw):
+    """SimpleWaterAlign toward ``(target_h [B], target_sw [B, 4])`` from the pose of ``body``
+    (its state: see FleetState) for B boats moved to ``pos_new`` with yaw ``yaw_new``: the cheap
+    body, its velocity ``(pose − position) / dt`` and no angular velocity."""
+    dt = config.dt
     align = jax.vmap(lod.follow_targets, in_axes=(s_axis, 0, 0, 0, 0, None))(
-        stats.lod, align_prev, target_h, target_sw, yaw_new, dt
+        lod_params, lod.init_align(body.position, body.rotation), target_h, target_sw, yaw_new, dt
     )
-    pos_cheap = pos_new.at[:, 1].set(align.height)
-    vel_cheap = (pos_cheap - body.position) / dt
-    cheap_body = BodyState(
-        position=pos_cheap,
-        rotation=align.rotation,
-        velocity=vel_cheap,
-        angular_velocity=jnp.zeros_like(vel_cheap),
+    pos = pos_new.at[:, 1].set(align.height)
+    vel = (pos - body.position) / dt
+    return BodyState(
+        position=pos, rotation=align.rotation, velocity=vel, angular_velocity=jnp.zeros_like(vel)
     )
-    return cheap_body, tri_overflow
 
 
 def _cheap_tiers_kernel(
@@ -810,11 +819,10 @@ def _cheap_tiers_kernel(
     active, and wherever the program is not lowered for CUDA under "auto", the same values by
     :func:`_cheap_tiers`' functions); the triangle boats' rows are then computed as
     :func:`_cheap_tiers` computes them and written over those."""
-    body, t, is_tri, tier = x.body, x.t, x.is_tri, x.tier
-    n_boats = tier.shape[0]
-    dt = config.dt
+    body, t = x.body, x.t
+    n_boats = x.tier.shape[0]
     fdt = body.position.dtype
-    dtj = jnp.asarray(dt, fdt)
+    dtj = jnp.asarray(config.dt, fdt)
     lp = stats.lod
     scalars = jnp.zeros((lod_kernel.SCALARS,), fdt)
     scalars = scalars.at[lod_kernel.P_DT].set(dtj)
@@ -830,7 +838,7 @@ def _cheap_tiers_kernel(
     ).astype(jnp.int32)
 
     def kernel(packed):
-        return lod_kernel.cheap_single(
+        pos, vel, rot, yaw = lod_kernel.cheap_single(
             packed,
             scalars,
             body.position,
@@ -843,54 +851,36 @@ def _cheap_tiers_kernel(
             approx=mode != "interpret",
             interpret=mode == "interpret",
         )
+        cheap = BodyState(
+            position=pos, rotation=rot, velocity=vel, angular_velocity=jnp.zeros_like(vel)
+        )
+        return cheap, yaw
 
     def single_jnp():
         # what the kernel computes, by _cheap_tiers' own functions (an active radial layer)
         pos_new, yaw_new = _cheap_move(config, stats, None, x)
-        prev = lod.init_align(body.position, body.rotation)
         target_h = jax.vmap(lod.single_target, in_axes=(None, 0, None, None, None))(
             lp, pos_new, layers, t, config.sampling
         )
         ident = wm.quat_identity((n_boats,), dtype=fdt)
-        al = jax.vmap(lod.follow_targets, in_axes=(None, 0, 0, 0, 0, None))(
-            lp, prev, target_h, ident, yaw_new, dt
-        )
-        pos = pos_new.at[:, 1].set(al.height)
-        return pos, (pos - body.position) / dt, al.rotation, yaw_new
+        return _aligned_body(config, lp, None, body, pos_new, yaw_new, target_h, ident), yaw_new
 
     def single(t):
         return waves.with_directional_pack(layers, t, kernel, single_jnp)
 
     if mode == "interpret":
-        pos, vel, rot, yaw = single(t)
+        cheap, yaw = single(t)
     else:
-        pos, vel, rot, yaw = jax.lax.platform_dependent(
-            t, cuda=single, default=lambda t: single_jnp()
-        )
-    overflow = jnp.zeros((), jnp.int32)
-    tri_cap = config.lod_triangle_capacity
-    if 0 < tri_cap < n_boats:
-        rows, put, in_buf = _compaction(is_tri, tri_cap)
-        overflow = jnp.sum(is_tri & ~in_buf & (tier != 0))
-    else:
-        rows, put = (lambda tree: tree), (lambda base, new: _select(is_tri, new, base))
-    # the triangle boats, as _cheap_tiers has them: their targets at the moved pose, the
-    # smoothing from their alignment state
-    b = rows(body)
-    p_new, y_new = rows((pos, yaw))
+        cheap, yaw = jax.lax.platform_dependent(t, cuda=single, default=lambda t: single_jnp())
+    # the triangle boats, as _cheap_tiers has them: their targets at the moved pose (the
+    # kernel's, whose height the smoothing replaces), the smoothing from their pose
+    rows, put, overflow = _triangle_rows(config, x)
+    p_new, y_new = rows((cheap.position, yaw))
     tri_h, tri_sw = _triangle_targets(
         config, p_new, y_new, layers, None, t, _triangle_points_of(stats, None), None
     )
-    prev = lod.init_align(b.position, b.rotation)
-    al = jax.vmap(lod.follow_targets, in_axes=(None, 0, 0, 0, 0, None))(
-        lp, prev, tri_h, tri_sw, y_new, dt
-    )
-    p_tri = p_new.at[:, 1].set(al.height)
-    pos, vel, rot = put((pos, vel, rot), (p_tri, (p_tri - b.position) / dt, al.rotation))
-    body_out = BodyState(
-        position=pos, rotation=rot, velocity=vel, angular_velocity=jnp.zeros_like(vel)
-    )
-    return body_out, overflow
+    tri_body = _aligned_body(config, lp, None, rows(body), p_new, y_new, tri_h, tri_sw)
+    return put(cheap, tri_body), overflow
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))

@@ -1489,18 +1489,11 @@ def kernel_mode(cfg: SamplingConfig, dtype) -> str | None:
 def with_directional_pack(layers: Layers, t: Array, directional, general):
     """``directional(packed)`` while no radial layer is active, ``packed`` the finite-difference
     kernel's constants at time ``t`` (:data:`gerstner_kernel.PACK_SHAPE`; the rows for ``t``
-    alone are meant), else ``general()``. A ``lax.cond`` on the traced layers, as
-    :func:`_dispatch`'s (SeaCommands can crossfade a radial layer in at run time); a Python
-    choice on concrete ones."""
-    c = _consts(layers)
-    pred = _any_radial(layers)
-
-    def fast(cc):
-        return directional(_pack_fd(_unstack(cc), t, 0.0, 0.0))
-
-    if _concrete(pred):
-        return general() if bool(pred) else fast(c)
-    return jax.lax.cond(pred, lambda cc: general(), fast, c)
+    alone are meant), else ``general()``: by :func:`_dispatch` (a ``lax.cond`` on traced layers,
+    since SeaCommands can crossfade a radial layer in at run time)."""
+    return _dispatch(
+        layers, lambda c, radial: general() if radial else directional(_pack_fd(c, t, 0.0, 0.0))
+    )
 
 
 def _kernel_flat(kernel, packed, px, pz, mw):
