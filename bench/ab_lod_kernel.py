@@ -42,6 +42,8 @@ def _compiled(fleet_, steps, kernel_on):
         return fleet.rollout(config, p, s, steps, outputs=outputs)
 
     compiled, comp_s = harness.compile_fn(fn, params, state)
+    conds = harness.conditionals_of(compiled.as_text())
+    print(f"  {len(conds)} conditionals in the optimised program: {conds}", flush=True)
     return compiled, comp_s, params, state
 
 

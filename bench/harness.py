@@ -224,6 +224,20 @@ def op_scope_of(op_name: str) -> str | None:
     return "/".join(parts) if parts else None
 
 
+def conditionals_of(hlo_text: str) -> list[str]:
+    """The ``op_name``s of the ``conditional`` instructions left in an optimised HLO text (one
+    per ``lax.cond`` that XLA kept: on a GPU each copies its predicate to the host and waits for
+    it before the branch is launched, unless command buffers take conditionals)."""
+    import re
+
+    out = []
+    for line in hlo_text.splitlines():
+        if " = " in line and re.search(r"[\s)] ?conditional\(", line):
+            m = re.search(r'op_name="([^"]*)"', line)
+            out.append(m.group(1) if m else line.strip()[:80])
+    return out
+
+
 def fusions_of_both_branches(hlo_text: str) -> list[str]:
     """The fusions of an optimised HLO text that hold operations of both branches of one
     ``lax.cond`` (by their ``op_name``s, ``…/branch_0_fun/…`` and ``…/branch_1_fun/…`` under the

@@ -66,9 +66,10 @@ def _run(path, gpu_kernel, **lod):
     return config, params, state, run
 
 
-def _cheap_inputs(state, rng):
+def _cheap_inputs(state, rng, tri_rows=None):
     """Every input the cheap tiers read, drawn so that each case occurs: tilted rotations, a
-    steering point near or far, each move, and triangle boats among the single-point ones."""
+    steering point near or far, each move, and triangle boats among the single-point ones (in
+    the first ``tri_rows`` boats only, when given)."""
     from wavejax import math as wm
 
     n = state.tier.shape[0]
@@ -84,6 +85,8 @@ def _cheap_inputs(state, rng):
     kind = rng.integers(0, 3, n)  # 0: coast, 1: still, 2: moving
     tier = jnp.asarray(rng.integers(1, 3, n), jnp.int32)
     is_tri = (tier == 1) & jnp.asarray(rng.uniform(size=n) < 0.8)
+    if tri_rows is not None:
+        is_tri = is_tri & (jnp.arange(n) < tri_rows)
     return (
         body,
         f32(steer),
@@ -101,8 +104,10 @@ def _cheap_inputs(state, rng):
 def test_cheap_tiers_kernel_matches_the_jnp_path(fleet_file, rng, tri_cap, radial, mode):
     """One call of the cheap tiers, both ways: the kernel (interpreted, or compiled on a GPU)
     and the fleet step's own path, for random inputs of every case; with the triangle boats by
-    selects over the fleet (no buffer), in a buffer smaller than them (overflow counted), and
-    in a large one with a radial layer active (the kernel's ``jnp`` branch)."""
+    selects over the fleet (no buffer; they are all in the kernel's first block, so that its
+    second block takes the branch without the triangle's queries), in a buffer smaller than
+    them (overflow counted), and in a large one with a radial layer active (the kernel's
+    ``jnp`` branch)."""
     from test_gerstner_kernel import RADIAL, _profile
 
     from wavejax import waves
@@ -119,8 +124,11 @@ def test_cheap_tiers_kernel_matches_the_jnp_path(fleet_file, rng, tri_cap, radia
         assert bool(waves._any_radial(layers))
     step = jnp.asarray(37, jnp.int32)
     t = step.astype(jnp.float32) * config.dt
-    x = fleet.CheapInputs(step, t, *_cheap_inputs(state, rng))
+    tri_rows = lod_kernel.BLOCK if tri_cap == 0 else None
+    x = fleet.CheapInputs(step, t, *_cheap_inputs(state, rng, tri_rows))
     assert fleet._lod_kernel_mode(config, None, None, jnp.float32) == mode
+    n_tri = np.asarray(x.is_tri)
+    assert n_tri.sum() > 0 and (tri_rows is None or not n_tri[tri_rows:].any())
 
     def both(stats, layers, x):
         return (

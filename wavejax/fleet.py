@@ -226,6 +226,17 @@ def _select(mask: Array, a, b):
     return jax.tree_util.tree_map(sel, a, b)
 
 
+def _buffer_slots(mask: Array) -> Array:
+    """The slot of each boat of ``mask [N]`` in a buffer of them (their order: a running count)."""
+    return jnp.cumsum(mask.astype(jnp.int32)) - 1
+
+
+def _buffer_members(mask: Array, capacity: int) -> Array:
+    """``[N]``: the boats of ``mask`` that :func:`_compaction`'s buffer of ``capacity`` rows
+    holds (the first ``capacity`` of them)."""
+    return mask & (_buffer_slots(mask) < capacity)
+
+
 def _compaction(mask: Array, capacity: int):
     """A static buffer of the first ``capacity`` boats where ``mask [N]`` holds.
 
@@ -238,8 +249,8 @@ def _compaction(mask: Array, capacity: int):
     # indices into the slots (the boats that are not members go out of range and are dropped).
     # jnp.nonzero(size=) does the same with a scatter-add of all N boats into the slots, whose
     # atomics serialise on a GPU: 0.7 ms each of the two in the LOD step at 10^6 boats (H100).
-    slot = jnp.cumsum(mask.astype(jnp.int32)) - 1
-    member = mask & (slot < capacity)
+    slot = _buffer_slots(mask)
+    member = mask & (slot < capacity)  # _buffer_members
     idx = (
         jnp.full((capacity,), n, jnp.int32)
         .at[jnp.where(member, slot, capacity)]
@@ -814,31 +825,44 @@ def _aligned_body(config, lod_params, s_axis, body, pos_new, yaw_new, target_h, 
 def _cheap_tiers_kernel(
     mode: str, config: FleetConfig, stats, layers, x: CheapInputs
 ) -> tuple[BodyState, Array]:
-    """:func:`_cheap_tiers` with the single-point work for every boat in one pass of
-    :func:`lod_kernel.cheap_single` (the fleet shares its stats and sea; while a radial layer is
-    active, and wherever the program is not lowered for CUDA under "auto", the same values by
-    :func:`_cheap_tiers`' functions); the triangle boats' rows are then computed as
-    :func:`_cheap_tiers` computes them and written over those."""
+    """:func:`_cheap_tiers` in one pass of :func:`lod_kernel.cheap_tiers` over the fleet (the
+    fleet shares its stats and sea). The triangle boats are those the triangle buffer of
+    :func:`_cheap_tiers` would hold (the first ``lod_triangle_capacity`` of them), so both paths
+    give the same targets and overflow count; no buffer is gathered or scattered. While a radial
+    layer is active, and wherever the program is not lowered for CUDA under "auto", the values
+    are :func:`_cheap_tiers`' own."""
     body, t = x.body, x.t
     n_boats = x.tier.shape[0]
     fdt = body.position.dtype
     dtj = jnp.asarray(config.dt, fdt)
     lp = stats.lod
-    scalars = jnp.zeros((lod_kernel.SCALARS,), fdt)
-    scalars = scalars.at[lod_kernel.P_DT].set(dtj)
-    scalars = scalars.at[lod_kernel.P_MOVE].set(stats.npc.fallback_move_speed * dtj)
-    scalars = scalars.at[lod_kernel.P_TURN].set(stats.npc.fallback_turn_speed * dtj)
-    scalars = scalars.at[lod_kernel.P_BLEND].set(wm.exp_blend(dtj, lp.align_speed))
+    hx, hz = 0.5 * stats.hull.size[0], 0.5 * stats.hull.size[2]
     bob = lp.bob_amplitude * jnp.sin(2.0 * jnp.pi * lp.bob_frequency * t + lp.bob_phase)
-    scalars = scalars.at[lod_kernel.P_BOB].set(bob)
+    scalars = jnp.zeros((lod_kernel.SCALARS,), fdt)
+    for i, v in (
+        (lod_kernel.P_DT, dtj),
+        (lod_kernel.P_MOVE, stats.npc.fallback_move_speed * dtj),
+        (lod_kernel.P_TURN, stats.npc.fallback_turn_speed * dtj),
+        (lod_kernel.P_BLEND, wm.exp_blend(dtj, lp.align_speed)),
+        (lod_kernel.P_BOB, bob),
+        (lod_kernel.P_HX, hx),
+        (lod_kernel.P_HZ, hz),
+    ):
+        scalars = scalars.at[i].set(v)
     move = jnp.where(
         x.moving,
         lod_kernel.MOVE_NPC,
         jnp.where(x.is_npc, lod_kernel.MOVE_STILL, lod_kernel.MOVE_COAST),
     ).astype(jnp.int32)
+    cap = config.lod_triangle_capacity
+    if 0 < cap < n_boats:
+        in_buf = _buffer_members(x.is_tri, cap)
+        overflow = jnp.sum(x.is_tri & ~in_buf & (x.tier != 0))  # as _triangle_rows counts it
+    else:
+        in_buf, overflow = x.is_tri, jnp.zeros((), jnp.int32)
 
     def kernel(packed):
-        pos, vel, rot, yaw = lod_kernel.cheap_single(
+        pos, vel, rot = lod_kernel.cheap_tiers(
             packed,
             scalars,
             body.position,
@@ -846,41 +870,25 @@ def _cheap_tiers_kernel(
             body.velocity,
             x.steer_xz.astype(fdt),
             move,
+            in_buf.astype(jnp.int32),
             iterations=config.sampling.height_iterations,
             tile=waves.TILE,
             approx=mode != "interpret",
             interpret=mode == "interpret",
         )
-        cheap = BodyState(
+        return BodyState(
             position=pos, rotation=rot, velocity=vel, angular_velocity=jnp.zeros_like(vel)
         )
-        return cheap, yaw
 
-    def single_jnp():
-        # what the kernel computes, by _cheap_tiers' own functions (an active radial layer)
-        pos_new, yaw_new = _cheap_move(config, stats, None, x)
-        target_h = jax.vmap(lod.single_target, in_axes=(None, 0, None, None, None))(
-            lp, pos_new, layers, t, config.sampling
-        )
-        ident = wm.quat_identity((n_boats,), dtype=fdt)
-        return _aligned_body(config, lp, None, body, pos_new, yaw_new, target_h, ident), yaw_new
+    def reference():
+        return _cheap_tiers(config, stats, None, layers, None, x)[0]
 
-    def single(t):
-        return waves.with_directional_pack(layers, t, kernel, single_jnp)
+    def run(t):
+        return waves.with_directional_pack(layers, t, kernel, reference)
 
     if mode == "interpret":
-        cheap, yaw = single(t)
-    else:
-        cheap, yaw = jax.lax.platform_dependent(t, cuda=single, default=lambda t: single_jnp())
-    # the triangle boats, as _cheap_tiers has them: their targets at the moved pose (the
-    # kernel's, whose height the smoothing replaces), the smoothing from their pose
-    rows, put, overflow = _triangle_rows(config, x)
-    p_new, y_new = rows((cheap.position, yaw))
-    tri_h, tri_sw = _triangle_targets(
-        config, p_new, y_new, layers, None, t, _triangle_points_of(stats, None), None
-    )
-    tri_body = _aligned_body(config, lp, None, rows(body), p_new, y_new, tri_h, tri_sw)
-    return put(cheap, tri_body), overflow
+        return run(t), overflow
+    return jax.lax.platform_dependent(t, cuda=run, default=lambda t: reference()), overflow
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
