@@ -2,7 +2,7 @@
 in one process, and the work unit beside them for the LOD ratio of issue 8.
 
     python bench/ab_lod_kernel.py [--sizes 1000000] [--steps 20] [--repeats 7] [--rounds 2]
-                                  [--no-baseline]
+                                  [--no-baseline] [--save-hlo DIR]
 
 For each fleet size the benchmark's LOD fleet (``bench/run.py``'s ``lod`` variant) is compiled
 twice, with ``lod_kernel.ON_AUTO`` on and off (the switch is read when the step is traced), and
@@ -30,8 +30,10 @@ import run as bench_run  # noqa: E402
 
 from wavejax import fleet, lod_kernel  # noqa: E402
 
+SAVE_HLO = ""  # a folder for the optimised programs' text (--save-hlo)
 
-def _compiled(fleet_, steps, kernel_on):
+
+def _compiled(fleet_, steps, kernel_on, name=""):
     """``(compiled rollout, compile s, params, state)`` of a built fleet, the kernel on or off
     (the switch is read while the step is traced)."""
     lod_kernel.ON_AUTO = kernel_on
@@ -42,8 +44,15 @@ def _compiled(fleet_, steps, kernel_on):
         return fleet.rollout(config, p, s, steps, outputs=outputs)
 
     compiled, comp_s = harness.compile_fn(fn, params, state)
-    conds = harness.conditionals_of(compiled.as_text())
+    text = compiled.as_text()
+    conds = harness.conditionals_of(text)
     print(f"  {len(conds)} conditionals in the optimised program: {conds}", flush=True)
+    if SAVE_HLO and name:
+        import gzip
+
+        os.makedirs(SAVE_HLO, exist_ok=True)
+        with gzip.open(os.path.join(SAVE_HLO, f"hlo_{name}.txt.gz"), "wt") as f:
+            f.write(text)
     return compiled, comp_s, params, state
 
 
@@ -55,14 +64,17 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--no-baseline", action="store_true")
+    ap.add_argument("--save-hlo", default="", help="write the optimised programs' text here")
     a = ap.parse_args(argv)
+    global SAVE_HLO
+    SAVE_HLO = a.save_hlo
     kind = jax.devices()[0].device_kind
     rows = []
     for n in a.sizes:
         forms = {}
         built = bench_run.build_fleet("lod", n)  # one fleet for both forms
         for name, on in (("kernel", True), ("jnp", False)):
-            forms[name] = _compiled(built, a.steps, on)
+            forms[name] = _compiled(built, a.steps, on, f"lod_{name}_{n}")
             print(f"{kind} N={n} {name}: compiled in {forms[name][1]:.1f} s", flush=True)
         best = {name: [] for name in forms}
         for _ in range(a.rounds):
@@ -113,7 +125,7 @@ def main(argv=None) -> list[dict]:
     if not a.no_baseline:
         n = max(a.sizes)
         compiled, comp_s, params, state = _compiled(
-            bench_run.build_fleet("work_unit", n), a.steps, True
+            bench_run.build_fleet("work_unit", n), a.steps, True, f"work_unit_{n}"
         )
         tms = [
             harness.time_compiled(compiled, params, state, repeats=a.repeats)["median_s"]
