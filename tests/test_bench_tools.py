@@ -60,6 +60,30 @@ def test_kernel_bytes_and_arithmetic_from_hlo():
     ] == ["reduce", "copy", "other", "gather"]
 
 
+def test_conditionals_left_in_a_compiled_program_are_counted():
+    """``harness.conditionals_of`` lists a ``lax.cond`` that XLA keeps (a branch holding a
+    loop is not made a select), none for a program without one, and one per kept cond."""
+    import harness
+    import jax
+    import jax.numpy as jnp
+
+    def loop(v):
+        return jax.lax.fori_loop(0, 3, lambda i, a: jnp.sin(a) + a, v)
+
+    def one(x):
+        return jax.lax.cond(x[0] > 0, loop, lambda v: v * 2.0, x)
+
+    def two(x):
+        return one(one(x) + 1.0)
+
+    x = jnp.arange(8.0)
+    text = lambda f: jax.jit(f).lower(x).compile().as_text()  # noqa: E731
+    assert harness.conditionals_of(text(loop)) == []
+    found = harness.conditionals_of(text(one))
+    assert len(found) == 1 and "cond" in found[0]
+    assert len(harness.conditionals_of(text(two))) == 2
+
+
 def test_plot_draws_one_series_per_card_and_honours_since(tmp_path, monkeypatch):
     rows = [
         {
