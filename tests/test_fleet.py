@@ -2,6 +2,7 @@
 tree, shapes and dtypes. The long rollout, save and resume and the trajectory file are in
 test_fleet_long.py."""
 
+import functools
 import os
 
 import jax
@@ -52,18 +53,28 @@ def small_scenario(tmp_path_factory):
     return str(p)
 
 
-def test_mixed_fleet_step_traced_once(small_scenario):
+@pytest.fixture(scope="module")
+def small_step(small_scenario):
+    """The small scenario loaded once and its step jitted once, with a count of its traces: the
+    tests that step this config (the trace check, the masked LOD run) share one compiled program
+    (each compile of the fleet step is ~30 s of the suite's CPU)."""
     config, params, state, _ = scenario.load(small_scenario)
-    # A mixed fleet: per-boat stats with a leading axis of N (three kinds: player, npc, npc+mass).
-    assert params.stats.hull.mass.shape == (13,)
-    assert len(set(np.asarray(params.stats.hull.mass).tolist())) == 3
     traces = {"n": 0}
 
     def f(p, s, i):
         traces["n"] += 1
         return fleet.step(config, p, s, i)
 
-    jf = jax.jit(f)
+    return config, params, state, jax.jit(f), traces
+
+
+def test_mixed_fleet_step_traced_once(small_step):
+    config, params, state, jf, traces = small_step
+    # A mixed fleet: per-boat stats with a leading axis of N (three kinds: player, npc, npc+mass).
+    assert params.stats.hull.mass.shape == (13,)
+    assert len(set(np.asarray(params.stats.hull.mass).tolist())) == 3
+    # The count covers every call of the shared step in this module (the masked LOD run's too,
+    # when it ran first, with other param values): one trace in all.
     inp = fleet.no_inputs(13)
     s1, out1 = jf(params, state, inp)
     s2, _ = jf(params, s1, inp)
@@ -96,11 +107,13 @@ def _with_lod(path, **lod):
     return config, params, state
 
 
-def test_compacted_lod_equals_masked_lod(small_scenario):
+def test_compacted_lod_equals_masked_lod(small_scenario, small_step):
     """The compacted buffers (``lod.capacity``, ``lod.triangle_capacity``) change the cost, not
     the result: the same fleet with every tier present gives the masked run's states, and a
     buffer too small counts its overflow instead of failing."""
     steps = 60
+    small_config, _, _, shared_step, traces = small_step
+    inp = fleet.no_inputs(13)  # what fleet.rollout feeds every step when given no inputs
     # Distances [20, 45] over a 60 m spawn disk: all three tiers at once.
     runs = {}
     for name, caps in {
@@ -109,12 +122,21 @@ def test_compacted_lod_equals_masked_lod(small_scenario):
         "tiny": {"capacity": 1, "triangle_capacity": 1},
     }.items():
         config, params, state = _with_lod(small_scenario, distances=[20, 45], **caps)
-        run = jax.jit(
-            lambda p, s, c=config: fleet.rollout(
-                c, p, s, steps, outputs=("lod_tier", "lod_overflow", "position")
-            )
-        )
-        runs[name] = jax.device_get(run(params, state))
+        if not caps:
+            # The distances are per-boat params: the masked run is the small scenario's own
+            # config, so it steps through the shared compiled step (no compile of its own).
+            assert config == small_config
+            one = shared_step
+        else:
+            one = functools.partial(fleet.step_jit, config)
+        # ``steps`` calls of one jitted step: what fleet.rollout scans, kept per step.
+        rows = []
+        for _ in range(steps):
+            state, out = one(params, state, inp)
+            rows.append({k: out[k] for k in ("lod_tier", "lod_overflow", "position")})
+        stacked = jax.tree_util.tree_map(lambda *x: np.stack(x), *jax.device_get(rows))
+        runs[name] = jax.device_get(state), stacked
+    assert traces["n"] == 1  # the new distances are values: the shared step did not retrace
     (fm, om), (fc, oc), (ft, ot) = runs["masked"], runs["compact"], runs["tiny"]
     tiers = np.asarray(om["lod_tier"])
     assert {0, 1, 2} <= set(np.unique(tiers).tolist())
@@ -204,14 +226,19 @@ def test_a_tilted_cheap_boat_keeps_its_yaw(cheap_fleet):
     np.testing.assert_allclose(np.asarray(twist), 0.0, atol=1e-5)
 
 
-def test_rollout_takes_specs_argument_order(small_scenario):
+def test_rollout_takes_specs_argument_order(small_step, monkeypatch):
     """SPEC §12 writes ``rollout(params, state, inputs, n)``; the code's ``(…, n, inputs)`` and
     that order trace to the same program (so give the same run), and a step count that is not an
     int is refused. One order is compiled and run; the others are compared as jaxprs (tracing
     only: three compiles of the rollout were a minute and a half of the suite)."""
-    config, params, state, _ = scenario.load(small_scenario)
+    config, params, state, _, _ = small_step
     base = fleet.no_inputs(13)
     inp = base.replace(override=jnp.ones((13,), bool), throttle=jnp.full((13,), 0.5))
+    # The step under a jit of its own inside the scan: its jaxpr, with the same argument types in
+    # all three orders, is traced once and reused (a trace of the 13-boat step is ~5 s), and the
+    # compared texts still hold it whole (a call's jaxpr prints inline). The scan, its length,
+    # how the inputs reach the step (a [T] axis or a constant) are each order's own trace.
+    monkeypatch.setattr(fleet, "step", jax.jit(fleet.step, static_argnums=0))
 
     def run(*order):
         return lambda p, s: fleet.rollout(config, p, s, *order, ("position",))
