@@ -226,17 +226,6 @@ def _select(mask: Array, a, b):
     return jax.tree_util.tree_map(sel, a, b)
 
 
-def _buffer_slots(mask: Array) -> Array:
-    """The slot of each boat of ``mask [N]`` in a buffer of them (their order: a running count)."""
-    return jnp.cumsum(mask.astype(jnp.int32)) - 1
-
-
-def _buffer_members(mask: Array, capacity: int) -> Array:
-    """``[N]``: the boats of ``mask`` that :func:`_compaction`'s buffer of ``capacity`` rows
-    holds (the first ``capacity`` of them)."""
-    return mask & (_buffer_slots(mask) < capacity)
-
-
 def _compaction(mask: Array, capacity: int):
     """A static buffer of the first ``capacity`` boats where ``mask [N]`` holds.
 
@@ -249,8 +238,8 @@ def _compaction(mask: Array, capacity: int):
     # indices into the slots (the boats that are not members go out of range and are dropped).
     # jnp.nonzero(size=) does the same with a scatter-add of all N boats into the slots, whose
     # atomics serialise on a GPU: 0.7 ms each of the two in the LOD step at 10^6 boats (H100).
-    slot = _buffer_slots(mask)
-    member = mask & (slot < capacity)  # _buffer_members
+    slot = jnp.cumsum(mask.astype(jnp.int32)) - 1
+    member = mask & (slot < capacity)
     idx = (
         jnp.full((capacity,), n, jnp.int32)
         .at[jnp.where(member, slot, capacity)]
@@ -772,7 +761,7 @@ def _cheap_tiers(
     )
     ident = wm.quat_identity((n_boats,), dtype=pos_new.dtype)
     tri = _triangle_points_of(stats, s_axis)
-    rows, put, tri_overflow = _triangle_rows(config, x)
+    rows, put, _, tri_overflow = _triangle_rows(config, x)
     tri_h, tri_sw = _triangle_targets(
         config,
         rows(pos_new),
@@ -789,20 +778,23 @@ def _cheap_tiers(
 
 
 def _triangle_rows(config: FleetConfig, x: CheapInputs):
-    """``(rows, put, overflow)`` for the boats in ``x.is_tri``: ``rows(tree)`` their rows of
-    ``[N, ...]`` leaves and ``put(base, new)`` those rows written over ``base`` (a buffer of
-    ``lod_triangle_capacity`` rows when that is below N, else every boat and a select), and how
-    many tier-1 boats did not fit the buffer."""
+    """``(rows, put, held, overflow)`` for the boats in ``x.is_tri``: ``rows(tree)`` their rows
+    of ``[N, ...]`` leaves and ``put(base, new)`` those rows written over ``base`` (a buffer of
+    ``lod_triangle_capacity`` rows when that is below N, else every boat and a select), the
+    boats that get the triangle targets (``held [N]``) and how many tier-1 boats did not fit the
+    buffer. (A caller that needs only ``held`` and the count leaves the buffer's gather and
+    scatter unused, and XLA drops them.)"""
     n_boats = x.tier.shape[0]
     cap = config.lod_triangle_capacity
     if 0 < cap < n_boats:
         rows, put, in_buf = _compaction(x.is_tri, cap)
         # Counted once per boat: a tier-0 boat already counted for the physics buffer is not
         # counted again when it also misses this one.
-        return rows, put, jnp.sum(x.is_tri & ~in_buf & (x.tier != 0))
+        return rows, put, in_buf, jnp.sum(x.is_tri & ~in_buf & (x.tier != 0))
     return (
         (lambda tree: tree),
         (lambda base, new: _select(x.is_tri, new, base)),
+        x.is_tri,
         jnp.zeros((), jnp.int32),
     )
 
@@ -832,11 +824,10 @@ def _cheap_tiers_kernel(
     layer is active, and wherever the program is not lowered for CUDA under "auto", the values
     are :func:`_cheap_tiers`' own."""
     body, t = x.body, x.t
-    n_boats = x.tier.shape[0]
     fdt = body.position.dtype
     dtj = jnp.asarray(config.dt, fdt)
     lp = stats.lod
-    hx, hz = 0.5 * stats.hull.size[0], 0.5 * stats.hull.size[2]
+    tri = _triangle_points_of(stats, None)  # (0, 0, hz), (−hx, 0, −hz), (hx, 0, −hz)
     bob = lp.bob_amplitude * jnp.sin(2.0 * jnp.pi * lp.bob_frequency * t + lp.bob_phase)
     scalars = jnp.zeros((lod_kernel.SCALARS,), fdt)
     for i, v in (
@@ -845,8 +836,8 @@ def _cheap_tiers_kernel(
         (lod_kernel.P_TURN, stats.npc.fallback_turn_speed * dtj),
         (lod_kernel.P_BLEND, wm.exp_blend(dtj, lp.align_speed)),
         (lod_kernel.P_BOB, bob),
-        (lod_kernel.P_HX, hx),
-        (lod_kernel.P_HZ, hz),
+        (lod_kernel.P_HX, tri[2, 0]),
+        (lod_kernel.P_HZ, tri[0, 2]),
     ):
         scalars = scalars.at[i].set(v)
     move = jnp.where(
@@ -854,12 +845,7 @@ def _cheap_tiers_kernel(
         lod_kernel.MOVE_NPC,
         jnp.where(x.is_npc, lod_kernel.MOVE_STILL, lod_kernel.MOVE_COAST),
     ).astype(jnp.int32)
-    cap = config.lod_triangle_capacity
-    if 0 < cap < n_boats:
-        in_buf = _buffer_members(x.is_tri, cap)
-        overflow = jnp.sum(x.is_tri & ~in_buf & (x.tier != 0))  # as _triangle_rows counts it
-    else:
-        in_buf, overflow = x.is_tri, jnp.zeros((), jnp.int32)
+    _, _, in_buf, overflow = _triangle_rows(config, x)
 
     def kernel(packed):
         pos, vel, rot = lod_kernel.cheap_tiers(
